@@ -1,0 +1,357 @@
+"""Compiled single-state kernels (numba) for the simulator's inner loop.
+
+Same mathematics as :mod:`quadcrawler.kinematics` and :mod:`quadcrawler.model`
+(the reference), written for one state with scalar loops and exploiting the
+structure of the problem:
+
+* Since every C_R_B is orthogonal, ``L^T L = sum_i [[I, -S_i], [S_i, -S_i^2]]``
+  does not depend on the contact frames, and the forward solve is the
+  least-squares fit of a rigid-body twist to the wanted sprocket-centre
+  velocities ``u_i = r_i beta_dot_i x_Ci - J_alpha_i alpha_dot_i`` (in {B}):
+  a 6x6 symmetric positive definite system, solved by Cholesky.
+* In the coordinated-sprocket solve each beta_dot_i appears only in the
+  x_C row of leg i, so those four rows are met exactly and the other five
+  twist components come from the eight (y_C, z_C) rows: a 5x5 system.
+
+Tests hold these kernels to the reference (to round-off) on random machines
+and states.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+_PIVOT_RTOL = 1e-13  # Cholesky pivots below this (relative) are treated as zero
+
+
+@njit(cache=True)
+def terrain_height_normal(kind, params, x, y):
+    """Terrain height (m) and unit normal (nx, ny, nz) at world (x, y).
+
+    kind 0: flat, params = [height].
+    """
+    return params[0], 0.0, 0.0, 1.0
+
+
+@njit(cache=True)
+def rotation_exp(th, out):
+    """Rodrigues: out = exp(S(th)), a rotation matrix."""
+    a2 = th[0] * th[0] + th[1] * th[1] + th[2] * th[2]
+    if a2 < 1e-12:
+        s = 1.0 - a2 / 6.0
+        c = 0.5 - a2 / 24.0
+    else:
+        a = np.sqrt(a2)
+        s = np.sin(a) / a
+        c = (1.0 - np.cos(a)) / a2
+    x, y, z = th[0], th[1], th[2]
+    out[0, 0] = 1.0 - c * (y * y + z * z)
+    out[0, 1] = -s * z + c * x * y
+    out[0, 2] = s * y + c * x * z
+    out[1, 0] = s * z + c * x * y
+    out[1, 1] = 1.0 - c * (x * x + z * z)
+    out[1, 2] = -s * x + c * y * z
+    out[2, 0] = -s * y + c * x * z
+    out[2, 1] = s * x + c * y * z
+    out[2, 2] = 1.0 - c * (x * x + y * y)
+
+
+@njit(cache=True)
+def contact_geometry(hips, lengths, dirs, sides, outr, alpha, p, R, tkind, tparams, s_b, ja, Rcb):
+    """Sprocket centres s_b (4,3), J_alpha ja (4,3) and C_R_B Rcb (4,3,3)."""
+    for i in range(4):
+        ca = np.cos(alpha[i])
+        sa = np.sin(alpha[i])
+        s_b[i, 0] = hips[i, 0] + dirs[i] * lengths[i] * ca
+        s_b[i, 1] = hips[i, 1] + sides[i] * outr[i]
+        s_b[i, 2] = hips[i, 2] - lengths[i] * sa
+        ja[i, 0] = -dirs[i] * lengths[i] * sa
+        ja[i, 1] = 0.0
+        ja[i, 2] = -lengths[i] * ca
+        wx = p[0] + R[0, 0] * s_b[i, 0] + R[0, 1] * s_b[i, 1] + R[0, 2] * s_b[i, 2]
+        wy = p[1] + R[1, 0] * s_b[i, 0] + R[1, 1] * s_b[i, 1] + R[1, 2] * s_b[i, 2]
+        _, nx, ny, nz = terrain_height_normal(tkind, tparams, wx, wy)
+        # x_C: x_B projected on the terrain plane (in {A})
+        dot = R[0, 0] * nx + R[1, 0] * ny + R[2, 0] * nz
+        xx = R[0, 0] - dot * nx
+        xy = R[1, 0] - dot * ny
+        xz = R[2, 0] - dot * nz
+        nrm = np.sqrt(xx * xx + xy * xy + xz * xz)
+        if nrm < 1e-12:
+            # degenerate: x_B along the normal; build x_C from y_B instead
+            dot = R[0, 1] * nx + R[1, 1] * ny + R[2, 1] * nz
+            yx = R[0, 1] - dot * nx
+            yy = R[1, 1] - dot * ny
+            yz = R[2, 1] - dot * nz
+            xx = yy * nz - yz * ny
+            xy = yz * nx - yx * nz
+            xz = yx * ny - yy * nx
+            nrm = np.sqrt(xx * xx + xy * xy + xz * xz)
+        xx /= nrm
+        xy /= nrm
+        xz /= nrm
+        yx = ny * xz - nz * xy
+        yy = nz * xx - nx * xz
+        yz = nx * xy - ny * xx
+        # C_R_B = R_ac^T R_ab: row k is the k-th {C} axis expressed in {B}
+        for j in range(3):
+            Rcb[i, 0, j] = xx * R[0, j] + xy * R[1, j] + xz * R[2, j]
+            Rcb[i, 1, j] = yx * R[0, j] + yy * R[1, j] + yz * R[2, j]
+            Rcb[i, 2, j] = nx * R[0, j] + ny * R[1, j] + nz * R[2, j]
+
+
+@njit(cache=True)
+def _cholesky_solve(A, b, n, x):
+    """Solve the SPD n x n system A x = b in place (A, b overwritten).
+
+    A pivot below _PIVOT_RTOL times the largest diagonal entry is treated
+    as zero and its unknown set to zero, so no NaN can come out.
+    """
+    dmax = 0.0
+    for k in range(n):
+        dmax = max(dmax, A[k, k])
+    tol = _PIVOT_RTOL * dmax
+    for k in range(n):
+        for j in range(k):
+            A[k, k] -= A[k, j] * A[k, j]
+        if A[k, k] <= tol:
+            A[k, k] = 0.0
+        else:
+            A[k, k] = np.sqrt(A[k, k])
+        for i in range(k + 1, n):
+            for j in range(k):
+                A[i, k] -= A[i, j] * A[k, j]
+            A[i, k] = A[i, k] / A[k, k] if A[k, k] > 0.0 else 0.0
+    for i in range(n):
+        acc = b[i]
+        for j in range(i):
+            acc -= A[i, j] * x[j]
+        x[i] = acc / A[i, i] if A[i, i] > 0.0 else 0.0
+    for i in range(n - 1, -1, -1):
+        acc = x[i]
+        for j in range(i + 1, n):
+            acc -= A[j, i] * x[j]
+        x[i] = acc / A[i, i] if A[i, i] > 0.0 else 0.0
+
+
+@njit(cache=True)
+def forward_solve(s_b, ja, Rcb, radii, arate, brate, twist, residual):
+    """Forward model: least-squares twist (6,) and no-slip residual (12,)."""
+    M = np.zeros((6, 6))
+    b = np.zeros(6)
+    for i in range(4):
+        sx, sy, sz = s_b[i, 0], s_b[i, 1], s_b[i, 2]
+        rb = radii[i] * brate[i]
+        ux = rb * Rcb[i, 0, 0] - ja[i, 0] * arate[i]
+        uy = rb * Rcb[i, 0, 1] - ja[i, 1] * arate[i]
+        uz = rb * Rcb[i, 0, 2] - ja[i, 2] * arate[i]
+        b[0] += ux
+        b[1] += uy
+        b[2] += uz
+        b[3] += sy * uz - sz * uy
+        b[4] += sz * ux - sx * uz
+        b[5] += sx * uy - sy * ux
+        # upper-right block -S(s), lower-right -S(s)^2 = |s|^2 I - s s^T
+        M[0, 4] += sz
+        M[0, 5] -= sy
+        M[1, 3] -= sz
+        M[1, 5] += sx
+        M[2, 3] += sy
+        M[2, 4] -= sx
+        ss = sx * sx + sy * sy + sz * sz
+        M[3, 3] += ss - sx * sx
+        M[4, 4] += ss - sy * sy
+        M[5, 5] += ss - sz * sz
+        M[3, 4] -= sx * sy
+        M[3, 5] -= sx * sz
+        M[4, 5] -= sy * sz
+    M[0, 0] = 4.0
+    M[1, 1] = 4.0
+    M[2, 2] = 4.0
+    for i in range(6):
+        for j in range(i):
+            M[i, j] = M[j, i]
+    _cholesky_solve(M, b, 6, twist)
+    _residual(s_b, ja, Rcb, radii, arate, brate, twist, residual)
+
+
+@njit(cache=True)
+def _residual(s_b, ja, Rcb, radii, arate, brate, twist, residual):
+    v0, v1, v2, w0, w1, w2 = twist[0], twist[1], twist[2], twist[3], twist[4], twist[5]
+    for i in range(4):
+        sx, sy, sz = s_b[i, 0], s_b[i, 1], s_b[i, 2]
+        gx = v0 + w1 * sz - w2 * sy + ja[i, 0] * arate[i]
+        gy = v1 + w2 * sx - w0 * sz + ja[i, 1] * arate[i]
+        gz = v2 + w0 * sy - w1 * sx + ja[i, 2] * arate[i]
+        for k in range(3):
+            residual[3 * i + k] = Rcb[i, k, 0] * gx + Rcb[i, k, 1] * gy + Rcb[i, k, 2] * gz
+        residual[3 * i] -= radii[i] * brate[i]
+
+
+@njit(cache=True)
+def coordinated_solve(s_b, ja, Rcb, radii, arate, vx, brate, twist):
+    """Coordinated sprocket rates brate (4,) and the twist (6,) for forward speed vx."""
+    N = np.zeros((5, 5))
+    b = np.zeros(5)
+    row = np.zeros(6)
+    for i in range(4):
+        sx, sy, sz = s_b[i, 0], s_b[i, 1], s_b[i, 2]
+        for k in (1, 2):
+            cx, cy, cz = Rcb[i, k, 0], Rcb[i, k, 1], Rcb[i, k, 2]
+            row[0] = cx
+            row[1] = cy
+            row[2] = cz
+            row[3] = sy * cz - sz * cy
+            row[4] = sz * cx - sx * cz
+            row[5] = sx * cy - sy * cx
+            rhs = -(cx * vx + (cx * ja[i, 0] + cy * ja[i, 1] + cz * ja[i, 2]) * arate[i])
+            for a in range(5):
+                b[a] += row[a + 1] * rhs
+                for c in range(a, 5):
+                    N[a, c] += row[a + 1] * row[c + 1]
+    for a in range(5):
+        for c in range(a):
+            N[a, c] = N[c, a]
+    z = np.zeros(5)
+    _cholesky_solve(N, b, 5, z)
+    twist[0] = vx
+    for a in range(5):
+        twist[a + 1] = z[a]
+    v0, v1, v2, w0, w1, w2 = twist[0], twist[1], twist[2], twist[3], twist[4], twist[5]
+    for i in range(4):
+        sx, sy, sz = s_b[i, 0], s_b[i, 1], s_b[i, 2]
+        gx = v0 + w1 * sz - w2 * sy + ja[i, 0] * arate[i]
+        gy = v1 + w2 * sx - w0 * sz + ja[i, 1] * arate[i]
+        gz = v2 + w0 * sy - w1 * sx + ja[i, 2] * arate[i]
+        brate[i] = (Rcb[i, 0, 0] * gx + Rcb[i, 0, 1] * gy + Rcb[i, 0, 2] * gz) / radii[i]
+
+
+@njit(cache=True)
+def _derivative(t, p, R, alpha, mach, lim_lo, lim_hi, times, arates, brates, fspeed, mode,
+                tkind, tparams, s_b, ja, Rcb, ar, br, twist, residual):
+    """Rates at (t, state): fills ar, br, twist, residual; returns nothing."""
+    hips, lengths, dirs, sides, outr, radii = mach
+    for i in range(4):
+        ar[i] = np.interp(t, times, arates[:, i])
+        if alpha[i] >= lim_hi[i] and ar[i] > 0.0:
+            ar[i] = 0.0
+        elif alpha[i] <= lim_lo[i] and ar[i] < 0.0:
+            ar[i] = 0.0
+    contact_geometry(hips, lengths, dirs, sides, outr, alpha, p, R, tkind, tparams, s_b, ja, Rcb)
+    if mode == 1:
+        vx = np.interp(t, times, fspeed)
+        coordinated_solve(s_b, ja, Rcb, radii, ar, vx, br, twist)
+    else:
+        for i in range(4):
+            br[i] = np.interp(t, times, brates[:, i])
+    forward_solve(s_b, ja, Rcb, radii, ar, br, twist, residual)
+
+
+@njit(cache=True)
+def _matmul3(A, B, out):
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
+
+
+@njit(cache=True)
+def _dexpinv(th, w, out):
+    """Inverse of the SO(3) exponential's differential, to fourth order:
+    out = w - th x w / 2 + th x (th x w) / 12."""
+    c0 = th[1] * w[2] - th[2] * w[1]
+    c1 = th[2] * w[0] - th[0] * w[2]
+    c2 = th[0] * w[1] - th[1] * w[0]
+    d0 = th[1] * c2 - th[2] * c1
+    d1 = th[2] * c0 - th[0] * c2
+    d2 = th[0] * c1 - th[1] * c0
+    out[0] = w[0] - 0.5 * c0 + d0 / 12.0
+    out[1] = w[1] - 0.5 * c1 + d1 / 12.0
+    out[2] = w[2] - 0.5 * c2 + d2 / 12.0
+
+
+@njit(cache=True)
+def run_steps(k0, k1, dt, p, R, alpha, beta, mach, lim_lo, lim_hi, times, arates, brates,
+              fspeed, mode, tkind, tparams, out_p, out_R, out_alpha, out_beta, out_twist,
+              out_ar, out_br, out_res, out_gap, out_cmd):
+    """Advance rows k0 -> k1 with RKMK4 (Munthe-Kaas RK4 on SO(3)).
+
+    Row k of the outputs holds the state at t = k dt and the rates and twist
+    evaluated there (the first stage of the next step). p, R, alpha, beta are
+    updated in place. The last row's rates are filled when k1 is the final
+    row, by a final derivative evaluation.
+    """
+    hips, lengths, dirs, sides, outr, radii = mach
+    s_b = np.zeros((4, 3))
+    ja = np.zeros((4, 3))
+    Rcb = np.zeros((4, 3, 3))
+    ar = np.zeros((4, 4))
+    br = np.zeros((4, 4))
+    tw = np.zeros((4, 6))
+    res = np.zeros(12)
+    kth = np.zeros((4, 3))
+    kp = np.zeros((4, 3))
+    th = np.zeros(3)
+    Rs = np.zeros((3, 3))
+    E = np.zeros((3, 3))
+    ps = np.zeros(3)
+    als = np.zeros(4)
+    w = np.zeros(3)
+    n_rows = out_p.shape[0]
+    for k in range(k0, k1):
+        t = k * dt
+        # stage 1 = outputs of row k
+        _derivative(t, p, R, alpha, mach, lim_lo, lim_hi, times, arates, brates, fspeed, mode,
+                    tkind, tparams, s_b, ja, Rcb, ar[0], br[0], tw[0], res)
+        out_p[k] = p
+        out_R[k] = R
+        out_alpha[k] = alpha
+        out_beta[k] = beta
+        out_twist[k] = tw[0]
+        out_ar[k] = ar[0]
+        out_br[k] = br[0]
+        out_res[k] = np.sqrt(np.sum(res * res))
+        for i in range(4):
+            out_cmd[k, i] = np.interp(t, times, arates[:, i])
+            h, nx, ny, nz = terrain_height_normal(
+                tkind, tparams,
+                p[0] + R[0, 0] * s_b[i, 0] + R[0, 1] * s_b[i, 1] + R[0, 2] * s_b[i, 2],
+                p[1] + R[1, 0] * s_b[i, 0] + R[1, 1] * s_b[i, 1] + R[1, 2] * s_b[i, 2])
+            sz = p[2] + R[2, 0] * s_b[i, 0] + R[2, 1] * s_b[i, 1] + R[2, 2] * s_b[i, 2]
+            out_gap[k, i] = (sz - h) * nz - radii[i]
+        if k == n_rows - 1:
+            return
+        th[:] = 0.0
+        for stage in range(4):
+            if stage > 0:
+                c = 0.5 * dt if stage < 3 else dt
+                for j in range(3):
+                    th[j] = c * kth[stage - 1, j]
+                    ps[j] = p[j] + c * kp[stage - 1, j]
+                for i in range(4):
+                    als[i] = alpha[i] + c * ar[stage - 1, i]
+                rotation_exp(th, E)
+                _matmul3(R, E, Rs)
+                ts = t + c
+                _derivative(ts, ps, Rs, als, mach, lim_lo, lim_hi, times, arates, brates,
+                            fspeed, mode, tkind, tparams, s_b, ja, Rcb, ar[stage], br[stage],
+                            tw[stage], res)
+            else:
+                Rs[:] = R
+            w[0] = tw[stage, 3]
+            w[1] = tw[stage, 4]
+            w[2] = tw[stage, 5]
+            _dexpinv(th, w, kth[stage])
+            for j in range(3):
+                kp[stage, j] = (Rs[j, 0] * tw[stage, 0] + Rs[j, 1] * tw[stage, 1]
+                                + Rs[j, 2] * tw[stage, 2])
+        for j in range(3):
+            th[j] = dt / 6.0 * (kth[0, j] + 2.0 * kth[1, j] + 2.0 * kth[2, j] + kth[3, j])
+            p[j] += dt / 6.0 * (kp[0, j] + 2.0 * kp[1, j] + 2.0 * kp[2, j] + kp[3, j])
+        rotation_exp(th, E)
+        _matmul3(R, E, Rs)
+        R[:] = Rs
+        for i in range(4):
+            alpha[i] += dt / 6.0 * (ar[0, i] + 2.0 * ar[1, i] + 2.0 * ar[2, i] + ar[3, i])
+            beta[i] += dt / 6.0 * (br[0, i] + 2.0 * br[1, i] + 2.0 * br[2, i] + br[3, i])
+            alpha[i] = min(max(alpha[i], lim_lo[i]), lim_hi[i])

@@ -1,0 +1,70 @@
+"""Input errors: one exception type for everything a user can get wrong.
+
+Files and command-line arguments are checked once, where they enter the
+package (STYLE item 6). Every problem becomes an :class:`InputError` that
+names the file, the key and the offending value, so that the command line
+can print it as one line and exit with status 2.
+"""
+
+from __future__ import annotations
+
+import difflib
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+__all__ = ["InputError", "did_you_mean"]
+
+
+class InputError(ValueError):
+    """A bad file or argument given by the user.
+
+    Parameters
+    ----------
+    message : str
+        What is wrong, in a few words ("must be positive").
+    file : str or Path, optional
+        The file the value came from (or ``"<argument>"``).
+    key : str, optional
+        Dotted key of the value inside the file (``"leg[2].link_length"``).
+    value : Any, optional
+        The offending value, shown with ``repr``.
+    """
+
+    _MISSING = object()
+
+    def __init__(
+        self,
+        message: str,
+        *,
+        file: str | Path | None = None,
+        key: str | None = None,
+        value: Any = _MISSING,
+    ) -> None:
+        self.message = message
+        self.file = None if file is None else str(file)
+        self.key = key
+        self.value = value
+        super().__init__(self.one_line())
+
+    def one_line(self) -> str:
+        """The error as one line: ``FILE: key 'K': MESSAGE (got VALUE)``."""
+        parts = []
+        if self.file is not None:
+            parts.append(f"{self.file}:")
+        if self.key is not None:
+            parts.append(f"key '{self.key}':")
+        parts.append(self.message)
+        text = " ".join(parts)
+        if self.value is not InputError._MISSING:
+            shown = repr(self.value)
+            if len(shown) > 80:
+                shown = shown[:77] + "..."
+            text += f" (got {shown})"
+        return text.replace("\n", " ")
+
+
+def did_you_mean(word: str, choices: Iterable[str]) -> str:
+    """A ``"; did you mean 'x'?"`` suffix when a close match exists, else ``""``."""
+    close = difflib.get_close_matches(word, list(choices), n=1, cutoff=0.6)
+    return f"; did you mean '{close[0]}'?" if close else ""

@@ -1,0 +1,309 @@
+"""The machine description: an immutable, validated model of one crawler machine.
+
+The machine is built and checked once (from a TOML file, SPEC section 3) into
+a frozen :class:`Machine`; positions, angles and rates live in a separate
+:class:`~quadcrawler.state.State`. Everything inside is in SI units (m, kg,
+rad); degrees appear only in the file.
+
+Leg order everywhere is 1 front-left, 2 front-right, 3 rear-left,
+4 rear-right (index 0..3 in arrays).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ._files import read_toml, resolve
+from ._validate import Table
+from .errors import InputError
+
+__all__ = ["LEG_NAMES", "Leg", "Machine", "load_machine", "machine_from_dict"]
+
+LEG_NAMES = ("front_left", "front_right", "rear_left", "rear_right")
+"""Default leg names, in leg order."""
+
+_SIDES = (1, -1, 1, -1)  # sigma_i: +1 left, -1 right (SPEC section 1)
+
+_DEFAULT_CRAWLER_MASS = 600.0  # kg, per crawler, when the file gives none
+_DEFAULT_LINK_MASS = 200.0  # kg, per leg link, when the file gives none
+
+_TOP_KEYS = frozenset({"name", "description", "platform", "crawler", "leg"})
+_PLATFORM_KEYS = frozenset({"mass", "size", "inertia"})
+_CRAWLER_KEYS = frozenset({"sprocket_radius", "length", "width", "mass"})
+_LEG_KEYS = frozenset(
+    {
+        "name",
+        "hip",
+        "link_length",
+        "direction",
+        "alpha_limits_deg",
+        "outrigger",
+        "outrigger_limits",
+        "link_mass",
+    }
+) | _CRAWLER_KEYS
+
+
+def _frozen(a: Any) -> np.ndarray:
+    out = np.array(a, dtype=float)
+    out.setflags(write=False)
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class Leg:
+    """One leg with its crawler.
+
+    Attributes
+    ----------
+    name : str
+        Leg name (``"front_left"``, ...).
+    hip_b : ndarray, shape (3,), m, in {B}
+        Hip joint position h_i.
+    link_length : float, m
+        l_i, hip joint to sprocket centre.
+    direction : int
+        d_i: +1 for a leg pointing forward, -1 for one pointing backward.
+    side : int
+        sigma_i: +1 for a left leg, -1 for a right leg.
+    alpha_limits : tuple of float, rad
+        (lower, upper) joint-angle limits, alpha measured downward from the
+        horizontal in the leg's pointing direction.
+    outrigger : float, m
+        Default outrigger extension e_i (lateral, outward).
+    outrigger_limits : tuple of float, m
+        (lower, upper) outrigger extension limits.
+    sprocket_radius : float, m
+        r_i.
+    crawler_length, crawler_width : float, m
+        Track contact patch size.
+    crawler_mass, link_mass : float, kg
+        Masses of the crawler and the leg link.
+    """
+
+    name: str
+    hip_b: np.ndarray
+    link_length: float
+    direction: int
+    side: int
+    alpha_limits: tuple[float, float]
+    outrigger: float
+    outrigger_limits: tuple[float, float]
+    sprocket_radius: float
+    crawler_length: float
+    crawler_width: float
+    crawler_mass: float
+    link_mass: float
+
+
+@dataclass(frozen=True, eq=False)
+class Machine:
+    """An immutable crawler machine (the model; the state lives elsewhere).
+
+    Attributes
+    ----------
+    name : str
+        Machine name.
+    platform_mass : float, kg
+        Mass of the upper body; {B} has its origin at its centre of gravity.
+    platform_size : ndarray, shape (3,), m
+        Length, width, height of the platform box.
+    platform_inertia_b : ndarray, shape (3, 3), kg m^2, in {B}
+        Platform inertia about its centre of gravity.
+    legs : tuple of Leg
+        The four legs in leg order.
+    source : str
+        File the machine was read from (``"<dict>"`` if built in memory).
+
+    Notes
+    -----
+    The per-leg arrays (``hips_b``, ``link_lengths``, ...) stack the leg
+    values in leg order for the vectorised kernels; they are read-only.
+    """
+
+    name: str
+    platform_mass: float
+    platform_size: np.ndarray
+    platform_inertia_b: np.ndarray
+    legs: tuple[Leg, Leg, Leg, Leg]
+    source: str = "<dict>"
+    hips_b: np.ndarray = field(init=False, repr=False)
+    link_lengths: np.ndarray = field(init=False, repr=False)
+    directions: np.ndarray = field(init=False, repr=False)
+    sides: np.ndarray = field(init=False, repr=False)
+    outriggers: np.ndarray = field(init=False, repr=False)
+    sprocket_radii: np.ndarray = field(init=False, repr=False)
+    alpha_lower: np.ndarray = field(init=False, repr=False)
+    alpha_upper: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        put = object.__setattr__
+        put(self, "hips_b", _frozen([leg.hip_b for leg in self.legs]))
+        put(self, "link_lengths", _frozen([leg.link_length for leg in self.legs]))
+        put(self, "directions", _frozen([leg.direction for leg in self.legs]))
+        put(self, "sides", _frozen([leg.side for leg in self.legs]))
+        put(self, "outriggers", _frozen([leg.outrigger for leg in self.legs]))
+        put(self, "sprocket_radii", _frozen([leg.sprocket_radius for leg in self.legs]))
+        put(self, "alpha_lower", _frozen([leg.alpha_limits[0] for leg in self.legs]))
+        put(self, "alpha_upper", _frozen([leg.alpha_limits[1] for leg in self.legs]))
+
+    @property
+    def total_mass(self) -> float:
+        """Mass of the whole machine, kg."""
+        return self.platform_mass + sum(leg.crawler_mass + leg.link_mass for leg in self.legs)
+
+
+def box_inertia(mass: float, size: np.ndarray) -> np.ndarray:
+    """Inertia of a solid box about its centre, shape (3, 3), kg m^2."""
+    a, b, c = size
+    return np.diag([b * b + c * c, a * a + c * c, a * a + b * b]) * (mass / 12.0)
+
+
+def load_machine(name_or_path: str | Path, *, relative_to: Path | None = None) -> Machine:
+    """Load and validate a machine file (SPEC section 3).
+
+    Parameters
+    ----------
+    name_or_path : str or Path
+        A shipped machine name (``"default"``) or the path of a TOML file.
+    relative_to : Path, optional
+        Folder against which a relative path is tried first.
+
+    Returns
+    -------
+    Machine
+
+    Raises
+    ------
+    InputError
+        On a missing file, malformed TOML or any invalid value; the message
+        names the file, the key and the value.
+    """
+    path = resolve(name_or_path, "machine", relative_to=relative_to)
+    return machine_from_dict(read_toml(path), file=path)
+
+
+def machine_from_dict(data: dict[str, Any], *, file: str | Path = "<dict>") -> Machine:
+    """Validate a parsed machine table and build the :class:`Machine`.
+
+    See :func:`load_machine`; ``file`` is used only in messages.
+    """
+    top = Table(data, file)
+    top.check_known(_TOP_KEYS)
+    name = top.string("name", "machine")
+    if top.has("description"):
+        top.string("description")
+
+    plat = top.table("platform", required=True)
+    plat.check_known(_PLATFORM_KEYS)
+    mass = plat.number("mass", positive=True)
+    size = plat.vector("size", 3, positive=True)
+    if plat.has("inertia"):
+        inertia = _read_inertia(plat)
+    else:
+        inertia = box_inertia(mass, size)
+
+    crawler = top.table("crawler")
+    crawler.check_known(_CRAWLER_KEYS)
+    crawler_defaults = {
+        "sprocket_radius": crawler.number("sprocket_radius", 0.3, positive=True),
+        "length": crawler.number("length", 1.2, positive=True),
+        "width": crawler.number("width", 0.4, positive=True),
+        "mass": crawler.number("mass", _DEFAULT_CRAWLER_MASS, positive=True),
+    }
+
+    raw_legs = top.raw("leg")
+    if not isinstance(raw_legs, list) or not all(isinstance(x, dict) for x in raw_legs):
+        raise top.error("leg", "expected an array of [[leg]] tables", raw_legs)
+    if len(raw_legs) != 4:
+        raise top.error("leg", f"expected exactly four [[leg]] tables, got {len(raw_legs)}")
+    legs = tuple(
+        _read_leg(Table(raw, file, f"leg[{i + 1}]"), i, crawler_defaults)
+        for i, raw in enumerate(raw_legs)
+    )
+    _check_leg_order(legs, file)
+    return Machine(
+        name=name,
+        platform_mass=mass,
+        platform_size=_frozen(size),
+        platform_inertia_b=_frozen(inertia),
+        legs=legs,  # type: ignore[arg-type]
+        source=str(file),
+    )
+
+
+def _read_inertia(plat: Table) -> np.ndarray:
+    value = plat.raw("inertia")
+    if isinstance(value, list) and len(value) == 3 and all(isinstance(r, list) for r in value):
+        inertia = plat.matrix("inertia", 3)
+        if not np.allclose(inertia, inertia.T):
+            raise plat.error("inertia", "must be symmetric", value)
+    else:
+        inertia = np.diag(plat.vector("inertia", 3, positive=True))
+    eig = np.linalg.eigvalsh(inertia)
+    a, b, c = np.sort(eig)
+    if a <= 0.0 or a + b < c * (1.0 - 1e-12):
+        raise plat.error(
+            "inertia", "must be positive definite and meet the triangle inequality", value
+        )
+    return inertia
+
+
+def _read_leg(t: Table, index: int, crawler: dict[str, float]) -> Leg:
+    t.check_known(_LEG_KEYS)
+    name = t.string("name", LEG_NAMES[index])
+    hip = t.vector("hip", 3)
+    link_length = t.number("link_length", positive=True)
+    direction = t.string("direction", choices=("forward", "backward"))
+    lim = t.vector("alpha_limits_deg", 2)
+    if not -180.0 <= lim[0] < lim[1] <= 180.0:
+        raise t.error(
+            "alpha_limits_deg", "must be ordered [lower, upper] within [-180, 180] deg",
+            lim.tolist(),
+        )
+    e_lim = t.vector("outrigger_limits", 2, [0.0, 0.0], nonnegative=True)
+    if e_lim[0] > e_lim[1]:
+        raise t.error("outrigger_limits", "must be ordered [lower, upper]", e_lim.tolist())
+    e = t.number("outrigger", float(e_lim[0]), nonnegative=True)
+    if not e_lim[0] <= e <= e_lim[1]:
+        raise t.error(
+            "outrigger", f"must lie within outrigger_limits {e_lim.tolist()}", e
+        )
+    return Leg(
+        name=name,
+        hip_b=_frozen(hip),
+        link_length=link_length,
+        direction=1 if direction == "forward" else -1,
+        side=_SIDES[index],
+        alpha_limits=(math.radians(lim[0]), math.radians(lim[1])),
+        outrigger=e,
+        outrigger_limits=(float(e_lim[0]), float(e_lim[1])),
+        sprocket_radius=t.number("sprocket_radius", crawler["sprocket_radius"], positive=True),
+        crawler_length=t.number("length", crawler["length"], positive=True),
+        crawler_width=t.number("width", crawler["width"], positive=True),
+        crawler_mass=t.number("mass", crawler["mass"], positive=True),
+        link_mass=t.number("link_mass", _DEFAULT_LINK_MASS, positive=True),
+    )
+
+
+def _check_leg_order(legs: tuple[Leg, ...], file: str | Path) -> None:
+    """Legs must come as front-left, front-right, rear-left, rear-right."""
+    checks = (
+        (0, 1, 1, "leg 1 (front-left) must lie left of leg 2 (front-right): larger hip y"),
+        (2, 3, 1, "leg 3 (rear-left) must lie left of leg 4 (rear-right): larger hip y"),
+        (0, 2, 0, "leg 1 (front-left) must lie ahead of leg 3 (rear-left): larger hip x"),
+        (1, 3, 0, "leg 2 (front-right) must lie ahead of leg 4 (rear-right): larger hip x"),
+    )
+    for a, b, axis, message in checks:
+        if not legs[a].hip_b[axis] > legs[b].hip_b[axis]:
+            raise InputError(
+                message + " (legs are listed in leg order)",
+                file=file,
+                key=f"leg[{a + 1}].hip",
+                value=legs[a].hip_b.tolist(),
+            )

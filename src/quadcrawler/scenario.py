@@ -1,0 +1,228 @@
+"""Scenario files (SPEC section 4): machine, initial pose, terrain and inputs."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ._files import read_toml, resolve
+from ._validate import Table
+from .errors import InputError
+from .machine import Machine, load_machine
+from .terrain import FlatTerrain, Terrain
+
+__all__ = ["InputProfile", "Scenario", "load_scenario", "scenario_from_dict"]
+
+MAX_STEPS = 20_000_000
+"""Largest number of output steps a scenario may ask for."""
+
+_TOP_KEYS = frozenset(
+    {"name", "description", "machine", "duration", "dt", "initial", "terrain", "inputs"}
+)
+_INITIAL_KEYS = frozenset({"alpha_deg", "rpy_deg", "position", "outrigger"})
+_INPUT_KEYS = frozenset(
+    {"time", "alpha_rate_deg_s", "sprocket_rate", "sprocket", "forward_speed"}
+)
+_TERRAIN_KINDS = ("flat",)
+
+
+@dataclass(frozen=True, eq=False)
+class InputProfile:
+    """Piecewise-linear inputs in time (held constant outside ``time``).
+
+    Attributes
+    ----------
+    time : ndarray, shape (k,), s, increasing
+    alpha_rate : ndarray, shape (k, 4), rad/s
+        Leg joint rates at each time.
+    sprocket : str
+        ``"given"`` (``sprocket_rate`` is used) or ``"coordinated"`` (the
+        simulator computes the sprocket rates from the state, the joint rates
+        and ``forward_speed``).
+    sprocket_rate : ndarray, shape (k, 4), rad/s
+        Given sprocket rates (zeros when coordinated).
+    forward_speed : ndarray, shape (k,), m/s
+        Wanted vx for coordinated sprocket rates (zeros when given).
+    """
+
+    time: np.ndarray
+    alpha_rate: np.ndarray
+    sprocket: str
+    sprocket_rate: np.ndarray
+    forward_speed: np.ndarray
+
+    def alpha_rate_at(self, t: float) -> np.ndarray:
+        """Commanded joint rates at time ``t``, rad/s, shape (4,)."""
+        return np.array([np.interp(t, self.time, self.alpha_rate[:, i]) for i in range(4)])
+
+    def sprocket_rate_at(self, t: float) -> np.ndarray:
+        """Given sprocket rates at time ``t``, rad/s, shape (4,)."""
+        return np.array([np.interp(t, self.time, self.sprocket_rate[:, i]) for i in range(4)])
+
+    def forward_speed_at(self, t: float) -> float:
+        """Wanted forward speed at ``t``, m/s."""
+        return float(np.interp(t, self.time, self.forward_speed))
+
+
+@dataclass(frozen=True, eq=False)
+class Scenario:
+    """One run: the machine, where it starts, the ground and the inputs.
+
+    Attributes
+    ----------
+    name : str
+    machine : Machine
+    duration : float, s
+    dt : float, s
+        Output and integration step.
+    initial_alpha : ndarray, shape (4,), rad
+    initial_rpy : ndarray, shape (3,), rad
+    initial_xy : ndarray, shape (2,), m, in {A}
+        The height of {B} is chosen so that the crawlers rest on the terrain.
+    initial_outrigger : ndarray, shape (4,), m
+    terrain : Terrain
+    inputs : InputProfile
+    source : str
+        File it was read from.
+    """
+
+    name: str
+    machine: Machine
+    duration: float
+    dt: float
+    initial_alpha: np.ndarray
+    initial_rpy: np.ndarray
+    initial_xy: np.ndarray
+    initial_outrigger: np.ndarray
+    terrain: Terrain
+    inputs: InputProfile
+    source: str = "<dict>"
+
+    @property
+    def n_steps(self) -> int:
+        """Number of integration steps (the CSV has one row more)."""
+        return int(round(self.duration / self.dt))
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Load and validate a scenario file (SPEC section 4).
+
+    Parameters
+    ----------
+    name_or_path : str or Path
+        A shipped scenario name (``"pitch"``, ``"roll"``, ``"heave"``,
+        ``"drive"``) or the path of a TOML file. The scenario's ``machine``
+        is a shipped name or a path relative to the scenario file.
+
+    Raises
+    ------
+    InputError
+        Naming the file, the key and the value of the first problem found.
+    """
+    path = resolve(name_or_path, "scenario")
+    return scenario_from_dict(read_toml(path), file=path)
+
+
+def scenario_from_dict(data: dict[str, Any], *, file: str | Path = "<dict>") -> Scenario:
+    """Validate a parsed scenario table; see :func:`load_scenario`."""
+    top = Table(data, file)
+    top.check_known(_TOP_KEYS)
+    folder = Path(file).parent if str(file) != "<dict>" else None
+    name = top.string("name", Path(str(file)).stem if str(file) != "<dict>" else "scenario")
+    if top.has("description"):
+        top.string("description")
+    machine_ref = top.string("machine", "default")
+    try:
+        machine = load_machine(machine_ref, relative_to=folder)
+    except InputError as exc:
+        if exc.file == machine_ref:  # the reference itself was not found
+            raise top.error("machine", exc.message, machine_ref) from None
+        raise
+    duration = top.number("duration", positive=True)
+    dt = top.number("dt", 0.001, positive=True)
+    if dt > duration:
+        raise top.error("dt", f"must not exceed duration {duration:g} s", dt)
+    n = duration / dt
+    if abs(n - round(n)) > 1e-6 * max(n, 1.0):
+        raise top.error("dt", f"must divide duration {duration:g} s into whole steps", dt)
+    if round(n) > MAX_STEPS:
+        raise top.error("dt", f"gives {round(n)} steps, more than {MAX_STEPS}", dt)
+
+    ini = top.table("initial", required=True)
+    ini.check_known(_INITIAL_KEYS)
+    alpha = np.radians(ini.vector("alpha_deg", 4))
+    for i in range(4):
+        lo, hi = machine.legs[i].alpha_limits
+        if not lo <= alpha[i] <= hi:
+            raise ini.error(
+                f"alpha_deg[{i}]",
+                f"outside leg {i + 1}'s alpha_limits_deg "
+                f"[{math.degrees(lo):g}, {math.degrees(hi):g}] of machine '{machine.name}'",
+                float(math.degrees(alpha[i])),
+            )
+    rpy = np.radians(ini.vector("rpy_deg", 3, [0.0, 0.0, 0.0]))
+    if abs(rpy[1]) >= math.radians(89.0):
+        raise ini.error("rpy_deg[1]", "pitch must lie within (-89, 89) deg", math.degrees(rpy[1]))
+    position = ini.vector("position", (2, 3), [0.0, 0.0])
+    outrigger = ini.vector("outrigger", 4, machine.outriggers.tolist(), nonnegative=True)
+    for i in range(4):
+        lo, hi = machine.legs[i].outrigger_limits
+        if not lo <= outrigger[i] <= hi:
+            raise ini.error(
+                f"outrigger[{i}]", f"outside leg {i + 1}'s outrigger_limits [{lo:g}, {hi:g}]",
+                float(outrigger[i]),
+            )
+
+    terrain = _read_terrain(top.table("terrain"))
+    inputs = _read_inputs(top.table("inputs", required=True))
+    return Scenario(
+        name=name,
+        machine=machine,
+        duration=duration,
+        dt=dt,
+        initial_alpha=alpha,
+        initial_rpy=rpy,
+        initial_xy=position[:2].copy(),
+        initial_outrigger=outrigger,
+        terrain=terrain,
+        inputs=inputs,
+        source=str(file),
+    )
+
+
+def _read_terrain(t: Table) -> Terrain:
+    kind = t.string("kind", "flat", choices=_TERRAIN_KINDS)
+    if kind == "flat":
+        t.check_known(frozenset({"kind", "height"}))
+        return FlatTerrain(t.number("height", 0.0))
+    raise AssertionError(kind)  # pragma: no cover (choices checked above)
+
+
+def _read_inputs(t: Table) -> InputProfile:
+    t.check_known(_INPUT_KEYS)
+    time = t.vector("time", None)
+    if np.any(np.diff(time) <= 0.0):
+        raise t.error("time", "must be strictly increasing", time.tolist())
+    k = time.size
+    alpha_rate = np.radians(t.matrix("alpha_rate_deg_s", 4))
+    if alpha_rate.shape[0] != k:
+        raise t.error(
+            "alpha_rate_deg_s", f"expected {k} rows (one per time), got {alpha_rate.shape[0]}"
+        )
+    if t.has("sprocket_rate"):
+        if t.has("sprocket") or t.has("forward_speed"):
+            raise t.error("sprocket_rate", "give either sprocket_rate or sprocket = "
+                          "\"coordinated\" with forward_speed, not both")
+        rate = t.matrix("sprocket_rate", 4)
+        if rate.shape[0] != k:
+            raise t.error("sprocket_rate", f"expected {k} rows (one per time), got {rate.shape[0]}")
+        return InputProfile(time, alpha_rate, "given", rate, np.zeros(k))
+    if not t.has("sprocket"):
+        raise t.error("sprocket", 'missing: give sprocket_rate, or sprocket = "coordinated"')
+    mode = t.string("sprocket", choices=("coordinated",))
+    speed = t.vector("forward_speed", k) if t.has("forward_speed") else np.zeros(k)
+    return InputProfile(time, alpha_rate, mode, np.zeros((k, 4)), speed)

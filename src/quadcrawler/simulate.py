@@ -1,0 +1,385 @@
+"""The kinematic simulator: integrate the paper's model under a scenario's inputs.
+
+State: position of {B} in {A}, attitude R_ab on SO(3), joint angles alpha and
+sprocket angles beta. Rates: the scenario's joint rates, the given or
+coordinated sprocket rates, and the platform twist from the forward model
+(paper eq. 7, least squares). Integration: fixed-step fourth-order
+Runge-Kutta-Munthe-Kaas (RK4 in the exponential coordinates of the step's
+initial attitude, with the fourth-order dexp^-1 correction), so the
+attitude stays a rotation. A joint at a limit is held there while its
+command pushes past it; the run records the event.
+"""
+
+from __future__ import annotations
+
+import math
+import time as _time
+import warnings
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from . import _kernels
+from .kinematics import sprocket_positions
+from .machine import Machine
+from .model import coordinated_sprocket_rates, forward_twist
+from .rotations import rpy_to_matrix
+from .scenario import Scenario
+from .state import State, pack_rates
+from .trajectory import Trajectory
+
+__all__ = [
+    "JointLimitEvent",
+    "JointLimitWarning",
+    "SimulationResult",
+    "initial_state",
+    "simulate",
+    "simulate_reference",
+]
+
+_CHUNK = 2000  # steps per compiled call (progress bar granularity)
+
+
+class JointLimitWarning(UserWarning):
+    """A joint reached its limit during a run and was held there."""
+
+
+@dataclass(frozen=True)
+class JointLimitEvent:
+    """A joint held at a limit while its command pushed past it.
+
+    Attributes
+    ----------
+    leg : int
+        Leg number, 1..4.
+    limit : str
+        ``"lower"`` or ``"upper"``.
+    angle_deg : float
+        The limit, deg.
+    t_start, t_end : float, s
+        When the joint was held (``t_end`` is the last row held).
+    """
+
+    leg: int
+    limit: str
+    angle_deg: float
+    t_start: float
+    t_end: float
+
+    @property
+    def duration(self) -> float:
+        return self.t_end - self.t_start
+
+
+@dataclass(frozen=True, eq=False)
+class SimulationResult:
+    """A finished run.
+
+    Attributes
+    ----------
+    scenario : Scenario
+    trajectory : Trajectory
+    events : tuple of JointLimitEvent
+    wall_time_s : float
+        Integration time, s (compilation excluded).
+    extra_metrics : dict
+        Engine-specific metrics (solver convergence for MuJoCo, ...).
+    """
+
+    scenario: Scenario
+    trajectory: Trajectory
+    events: tuple[JointLimitEvent, ...]
+    wall_time_s: float
+    extra_metrics: dict[str, Any] = field(default_factory=dict)
+
+    def metrics(self) -> dict[str, Any]:
+        """The run's metrics, as written to ``metrics.json``."""
+        tr = self.trajectory
+        rpy = tr.rpy
+        sim_time = float(tr.t[-1] - tr.t[0]) if tr.t.size > 1 else 0.0
+        out: dict[str, Any] = {
+            "scenario": self.scenario.name,
+            "machine": self.scenario.machine.name,
+            "engine": tr.engine,
+            "duration_s": sim_time,
+            "dt_s": self.scenario.dt,
+            "rows": int(tr.t.size),
+            "max_abs_roll_deg": float(np.degrees(np.max(np.abs(rpy[:, 0])))),
+            "max_abs_pitch_deg": float(np.degrees(np.max(np.abs(rpy[:, 1])))),
+            "max_residual_m_s": float(np.max(tr.residual)),
+            "max_abs_contact_gap_m": float(np.max(np.abs(tr.gap))),
+            "final_position_m": tr.position_a[-1].tolist(),
+            "final_rpy_deg": np.degrees(rpy[-1]).tolist(),
+            "wall_time_s": self.wall_time_s,
+            "realtime_factor": sim_time / self.wall_time_s if self.wall_time_s > 0 else None,
+            "joint_limit_events": [
+                {
+                    "leg": e.leg,
+                    "limit": e.limit,
+                    "angle_deg": e.angle_deg,
+                    "t_start_s": e.t_start,
+                    "t_end_s": e.t_end,
+                }
+                for e in self.events
+            ],
+            "time_at_joint_limits_s": float(sum(e.duration for e in self.events)),
+        }
+        out.update(self.extra_metrics)
+        return out
+
+
+def initial_state(scenario: Scenario) -> State:
+    """The scenario's initial state, {B} raised so the crawlers rest on the terrain.
+
+    The height is the lowest at which no sprocket centre is closer than r_i
+    to the terrain (vertically): the crawler(s) lowest relative to the
+    ground touch it. If the initial angles and attitude don't let all four
+    touch, the others hang above (see the ``gap`` columns).
+    """
+    m = scenario.machine
+    R = rpy_to_matrix(scenario.initial_rpy)
+    s_b = sprocket_positions(m, scenario.initial_alpha, scenario.initial_outrigger)
+    rel = s_b @ R.T
+    xy = scenario.initial_xy + rel[:, :2]
+    ground = scenario.terrain.height(xy)
+    z = float(np.max(ground + m.sprocket_radii - rel[:, 2]))
+    return State(
+        position_a=np.array([*scenario.initial_xy, z]),
+        R_ab=R,
+        alpha=scenario.initial_alpha,
+        outrigger=scenario.initial_outrigger,
+    )
+
+
+def _machine_arrays(m: Machine, outrigger: np.ndarray) -> tuple[np.ndarray, ...]:
+    return (
+        np.ascontiguousarray(m.hips_b),
+        np.ascontiguousarray(m.link_lengths),
+        np.ascontiguousarray(m.directions),
+        np.ascontiguousarray(m.sides),
+        np.ascontiguousarray(outrigger, dtype=float),
+        np.ascontiguousarray(m.sprocket_radii),
+    )
+
+
+def _allocate(n: int) -> dict[str, np.ndarray]:
+    return {
+        "p": np.zeros((n, 3)),
+        "R": np.zeros((n, 3, 3)),
+        "alpha": np.zeros((n, 4)),
+        "beta": np.zeros((n, 4)),
+        "twist": np.zeros((n, 6)),
+        "ar": np.zeros((n, 4)),
+        "br": np.zeros((n, 4)),
+        "res": np.zeros(n),
+        "gap": np.zeros((n, 4)),
+        "cmd": np.zeros((n, 4)),
+    }
+
+
+def _kernel_args(scenario: Scenario) -> tuple[Any, ...]:
+    m, inp = scenario.machine, scenario.inputs
+    tkind, tparams = scenario.terrain.kernel_params()
+    return (
+        _machine_arrays(m, scenario.initial_outrigger),
+        np.ascontiguousarray(m.alpha_lower),
+        np.ascontiguousarray(m.alpha_upper),
+        np.ascontiguousarray(inp.time),
+        np.ascontiguousarray(inp.alpha_rate),
+        np.ascontiguousarray(inp.sprocket_rate),
+        np.ascontiguousarray(inp.forward_speed),
+        1 if inp.sprocket == "coordinated" else 0,
+        int(tkind),
+        np.ascontiguousarray(tparams, dtype=float),
+    )
+
+
+def _run_chunk(k0: int, k1: int, dt: float, st: list[np.ndarray], args: tuple, out: dict) -> None:
+    p, R, alpha, beta = st
+    mach, lo, hi, times, arates, brates, fspeed, mode, tkind, tparams = args
+    _kernels.run_steps(
+        k0, k1, dt, p, R, alpha, beta, mach, lo, hi, times, arates, brates, fspeed, mode,
+        tkind, tparams, out["p"], out["R"], out["alpha"], out["beta"], out["twist"],
+        out["ar"], out["br"], out["res"], out["gap"], out["cmd"],
+    )
+
+
+def _warm_up(scenario: Scenario) -> None:
+    """Compile (or load from cache) the kernels for this argument types, untimed."""
+    st0 = initial_state(scenario)
+    st = [st0.position_a.copy(), st0.R_ab.copy(), st0.alpha.copy(), st0.beta.copy()]
+    _run_chunk(0, 2, scenario.dt, st, _kernel_args(scenario), _allocate(2))
+
+
+def simulate(scenario: Scenario, *, progress: bool = False) -> SimulationResult:
+    """Run the kinematic simulator on a scenario.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    progress : bool
+        Show a progress bar (on stderr) when the run takes longer than a
+        second.
+
+    Returns
+    -------
+    SimulationResult
+        Trajectory with ``n_steps + 1`` rows at ``t = k dt``, joint-limit
+        events (each also issued as a :class:`JointLimitWarning`), wall time.
+    """
+    _warm_up(scenario)
+    n = scenario.n_steps + 1
+    st0 = initial_state(scenario)
+    st = [st0.position_a.copy(), st0.R_ab.copy(), st0.alpha.copy(), st0.beta.copy()]
+    args = _kernel_args(scenario)
+    out = _allocate(n)
+    bar = None
+    start = _time.perf_counter()
+    try:
+        k = 0
+        while k < n:
+            k1 = min(k + _CHUNK, n)
+            _run_chunk(k, k1, scenario.dt, st, args, out)
+            if progress and bar is None and k1 < n:
+                elapsed = _time.perf_counter() - start
+                if elapsed * n / k1 > 1.0:
+                    bar = _progress_bar(n)
+            if bar is not None:
+                bar[0].update(bar[1], completed=k1)
+            k = k1
+    finally:
+        if bar is not None:
+            bar[0].stop()
+    wall = _time.perf_counter() - start
+    traj = Trajectory(
+        t=np.arange(n) * scenario.dt,
+        position_a=out["p"],
+        R_ab=out["R"],
+        twist_b=out["twist"],
+        alpha=out["alpha"],
+        alpha_rate=out["ar"],
+        sprocket_rate=out["br"],
+        residual=out["res"],
+        beta=out["beta"],
+        gap=out["gap"],
+        engine="kinematic",
+    )
+    events = limit_events(scenario.machine, traj, out["cmd"])
+    for e in events:
+        warnings.warn(
+            f"leg {e.leg} joint held at its {e.limit} limit {e.angle_deg:g} deg "
+            f"from t = {e.t_start:g} s to {e.t_end:g} s",
+            JointLimitWarning,
+            stacklevel=2,
+        )
+    return SimulationResult(scenario, traj, tuple(events), wall)
+
+
+def _progress_bar(total: int):
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    bar = Progress(
+        TextColumn("simulating"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
+        TimeRemainingColumn(), transient=True,
+    )
+    bar.start()
+    return bar, bar.add_task("sim", total=total)
+
+
+def limit_events(
+    machine: Machine, traj: Trajectory, commanded: np.ndarray
+) -> list[JointLimitEvent]:
+    """Contiguous spans where a joint sat at a limit while commanded past it."""
+    events = []
+    for i in range(4):
+        lo, hi = machine.legs[i].alpha_limits
+        for limit, angle, pushing in (
+            ("upper", hi, commanded[:, i] > 0.0),
+            ("lower", lo, commanded[:, i] < 0.0),
+        ):
+            held = pushing & (np.abs(traj.alpha[:, i] - angle) <= 1e-12) & (
+                traj.alpha_rate[:, i] == 0.0
+            )
+            if not np.any(held):
+                continue
+            edges = np.flatnonzero(np.diff(np.concatenate([[0], held.astype(int), [0]])))
+            for a, b in zip(edges[::2], edges[1::2], strict=True):
+                events.append(
+                    JointLimitEvent(i + 1, limit, math.degrees(angle), traj.t[a], traj.t[b - 1])
+                )
+    return sorted(events, key=lambda e: e.t_start)
+
+
+def simulate_reference(scenario: Scenario, n_steps: int | None = None) -> Trajectory:
+    """The same integration in plain Python over the reference model.
+
+    Slow (a few hundred steps per second); it exists so tests can hold the
+    compiled simulator to it. Rows, columns and the joint-limit handling are
+    as in :func:`simulate`.
+    """
+    from scipy.spatial.transform import Rotation
+
+    m, inp, dt, terrain = scenario.machine, scenario.inputs, scenario.dt, scenario.terrain
+    n = (scenario.n_steps if n_steps is None else n_steps) + 1
+    st0 = initial_state(scenario)
+    p, R, alpha, beta = st0.position_a.copy(), st0.R_ab.copy(), st0.alpha.copy(), np.zeros(4)
+    out = _allocate(n)
+
+    def rates(t: float, p: np.ndarray, R: np.ndarray, alpha: np.ndarray):
+        ar = inp.alpha_rate_at(t)
+        ar[(alpha >= m.alpha_upper) & (ar > 0.0)] = 0.0
+        ar[(alpha <= m.alpha_lower) & (ar < 0.0)] = 0.0
+        state = State(p, R, alpha, outrigger=scenario.initial_outrigger)
+        if inp.sprocket == "coordinated":
+            br = coordinated_sprocket_rates(
+                m, state, ar, inp.forward_speed_at(t), terrain
+            ).sprocket_rate
+        else:
+            br = inp.sprocket_rate_at(t)
+        sol = forward_twist(m, state, pack_rates(ar, br), terrain)
+        return ar, br, sol
+
+    def dexpinv(th: np.ndarray, w: np.ndarray) -> np.ndarray:
+        c = np.cross(th, w)
+        return w - 0.5 * c + np.cross(th, c) / 12.0
+
+    for k in range(n):
+        t = k * dt
+        ar, br, sol = rates(t, p, R, alpha)
+        s_a = p + sprocket_positions(m, alpha, scenario.initial_outrigger) @ R.T
+        ground = terrain.height(s_a[:, :2])
+        normal_z = terrain.normal(s_a[:, :2])[:, 2]
+        out["p"][k], out["R"][k], out["alpha"][k], out["beta"][k] = p, R, alpha, beta
+        out["twist"][k], out["ar"][k], out["br"][k] = sol.twist, ar, br
+        out["res"][k] = sol.residual_norm
+        out["gap"][k] = (s_a[:, 2] - ground) * normal_z - m.sprocket_radii
+        out["cmd"][k] = inp.alpha_rate_at(t)
+        if k == n - 1:
+            break
+        ks_th, ks_p, ks_a, ks_b = [], [], [], []
+        th = np.zeros(3)
+        for stage, c in enumerate((0.0, 0.5 * dt, 0.5 * dt, dt)):
+            if stage == 0:
+                Rs, s_ar, s_br, s_sol = R, ar, br, sol
+            else:
+                th = c * ks_th[-1]
+                Rs = R @ Rotation.from_rotvec(th).as_matrix()
+                s_ar, s_br, s_sol = rates(t + c, p + c * ks_p[-1], Rs, alpha + c * ks_a[-1])
+            ks_th.append(dexpinv(th, s_sol.twist[3:]))
+            ks_p.append(Rs @ s_sol.twist[:3])
+            ks_a.append(s_ar)
+            ks_b.append(s_br)
+
+        def comb(ks: list[np.ndarray]) -> np.ndarray:
+            return dt / 6.0 * (ks[0] + 2.0 * ks[1] + 2.0 * ks[2] + ks[3])
+
+        R = R @ Rotation.from_rotvec(comb(ks_th)).as_matrix()
+        p = p + comb(ks_p)
+        alpha = np.clip(alpha + comb(ks_a), m.alpha_lower, m.alpha_upper)
+        beta = beta + comb(ks_b)
+    return Trajectory(
+        t=np.arange(n) * dt, position_a=out["p"], R_ab=out["R"], twist_b=out["twist"],
+        alpha=out["alpha"], alpha_rate=out["ar"], sprocket_rate=out["br"], residual=out["res"],
+        beta=out["beta"], gap=out["gap"], engine="kinematic",
+    )

@@ -1,0 +1,97 @@
+"""Time series of one run, in the columns of SPEC section 6."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .rotations import matrix_to_rpy
+
+__all__ = ["CSV_COLUMNS", "EXTRA_COLUMNS", "Trajectory", "read_trajectory_csv"]
+
+CSV_COLUMNS = (
+    "t", "x", "y", "z", "roll", "pitch", "yaw",
+    "vx", "vy", "vz", "wx", "wy", "wz",
+    "alpha1", "alpha2", "alpha3", "alpha4",
+    "alpha_rate1", "alpha_rate2", "alpha_rate3", "alpha_rate4",
+    "sprocket_rate1", "sprocket_rate2", "sprocket_rate3", "sprocket_rate4",
+    "residual",
+)
+"""The columns SPEC section 6 fixes, in order."""
+
+EXTRA_COLUMNS = (
+    "beta1", "beta2", "beta3", "beta4",
+    "gap1", "gap2", "gap3", "gap4",
+)
+"""Columns that follow: sprocket angles (rad) and contact gaps (m): the
+height of each sprocket centre above the terrain along the normal, minus r
+(zero when the crawler rests on the ground)."""
+
+
+@dataclass(frozen=True, eq=False)
+class Trajectory:
+    """One run's time series (n rows).
+
+    Attributes
+    ----------
+    t : ndarray, shape (n,), s
+    position_a : ndarray, shape (n, 3), m, in {A}
+        Position of the {B} origin.
+    R_ab : ndarray, shape (n, 3, 3)
+        Attitude of {B}.
+    twist_b : ndarray, shape (n, 6)
+        [v (m/s); w (rad/s)] in {B} at that row's state and inputs.
+    alpha : ndarray, shape (n, 4), rad
+    alpha_rate : ndarray, shape (n, 4), rad/s
+        Joint rates applied (zero at a joint held at its limit).
+    sprocket_rate : ndarray, shape (n, 4), rad/s
+    residual : ndarray, shape (n,), m/s
+        Norm of the no-slip residual (kinematic engine), or of the measured
+        slip velocities of the four patches (multibody engine).
+    beta : ndarray, shape (n, 4), rad
+    gap : ndarray, shape (n, 4), m
+        Sprocket-centre height above the terrain minus r.
+    engine : str
+        ``"kinematic"`` or ``"mujoco"``.
+    """
+
+    t: np.ndarray
+    position_a: np.ndarray
+    R_ab: np.ndarray
+    twist_b: np.ndarray
+    alpha: np.ndarray
+    alpha_rate: np.ndarray
+    sprocket_rate: np.ndarray
+    residual: np.ndarray
+    beta: np.ndarray
+    gap: np.ndarray
+    engine: str = "kinematic"
+
+    @property
+    def rpy(self) -> np.ndarray:
+        """Roll, pitch, yaw, rad, shape (n, 3)."""
+        return matrix_to_rpy(self.R_ab)
+
+    def table(self) -> np.ndarray:
+        """All columns (:data:`CSV_COLUMNS` then :data:`EXTRA_COLUMNS`), shape (n, 34)."""
+        return np.column_stack(
+            [
+                self.t, self.position_a, self.rpy, self.twist_b, self.alpha, self.alpha_rate,
+                self.sprocket_rate, self.residual, self.beta, self.gap,
+            ]
+        )
+
+    def write_csv(self, path: str | Path) -> None:
+        """Write ``trajectory.csv`` (SPEC section 6: header row, SI units)."""
+        header = ",".join(CSV_COLUMNS + EXTRA_COLUMNS)
+        np.savetxt(path, self.table(), delimiter=",", header=header, comments="", fmt="%.10g")
+
+
+def read_trajectory_csv(path: str | Path) -> dict[str, np.ndarray]:
+    """Read a trajectory CSV into a dict of columns (by header name)."""
+    with open(path, encoding="utf-8") as fh:
+        header = fh.readline().strip().split(",")
+    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    return {name: data[:, k] for k, name in enumerate(header)}
