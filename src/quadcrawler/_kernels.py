@@ -355,3 +355,26 @@ def run_steps(k0, k1, dt, p, R, alpha, beta, mach, lim_lo, lim_hi, times, arates
             alpha[i] += dt / 6.0 * (ar[0, i] + 2.0 * ar[1, i] + 2.0 * ar[2, i] + ar[3, i])
             beta[i] += dt / 6.0 * (br[0, i] + 2.0 * br[1, i] + 2.0 * br[2, i] + br[3, i])
             alpha[i] = min(max(alpha[i], lim_lo[i]), lim_hi[i])
+
+
+@njit(cache=True)
+def forward_state(mach, alpha, p, R, tkind, tparams, arate, brate, twist, residual):
+    """Forward model at one state: geometry, then the least-squares twist."""
+    hips, lengths, dirs, sides, outr, radii = mach
+    s_b = np.empty((4, 3))
+    ja = np.empty((4, 3))
+    Rcb = np.empty((4, 3, 3))
+    contact_geometry(hips, lengths, dirs, sides, outr, alpha, p, R, tkind, tparams, s_b, ja, Rcb)
+    forward_solve(s_b, ja, Rcb, radii, arate, brate, twist, residual)
+
+
+@njit(cache=True)
+def forward_loop(n, mach, alpha, p, R, tkind, tparams, arate, brate, twist, residual):
+    """``n`` forward solves at slightly different states (for benchmarks)."""
+    a = alpha.copy()
+    acc = 0.0
+    for k in range(n):
+        a[0] = alpha[0] + 1e-9 * k
+        forward_state(mach, a, p, R, tkind, tparams, arate, brate, twist, residual)
+        acc += twist[2]
+    return acc

@@ -1,0 +1,184 @@
+"""The ``quadcrawler`` command: a thin shell over the Python API.
+
+Bad input (a missing file, malformed TOML, a wrong key, type or value, a bad
+argument) ends with exit status 2 and one line on stderr naming the file,
+the key and the value; outputs are written to a temporary folder and renamed
+when complete, so nothing partial is left behind.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+from typing import NoReturn
+
+from .errors import InputError
+
+__all__ = ["main"]
+
+EXIT_INPUT = 2
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports errors as one line and exit status 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_INPUT, f"{self.prog}: error: <argument>: {message}\n")
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    p = _Parser(
+        prog="quadcrawler",
+        description="Differential-kinematic model and simulation of four-legged crawler "
+        "machines (posture control).",
+    )
+    sub = p.add_subparsers(dest="verb", required=True, parser_class=_Parser)
+
+    s = sub.add_parser("simulate", help="run a scenario; write trajectory.csv, metrics.json, plots")
+    s.add_argument("scenario", help="scenario file, or a shipped name (pitch, roll, heave, drive)")
+    s.add_argument("--engine", choices=("kinematic", "mujoco"), default="kinematic")
+    s.add_argument("--out", required=True, type=Path, help="output folder (replaced)")
+    s.add_argument("--video", action="store_true", help="also render an MP4 and a still (mujoco)")
+    s.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+
+    r = sub.add_parser("reproduce", help="the paper's verification: model against MuJoCo")
+    r.add_argument("--out", required=True, type=Path, help="output folder (replaced)")
+    r.add_argument("--quiet", action="store_true")
+
+    e = sub.add_parser("export-mjcf", help="write the MuJoCo model (MJCF) of a machine")
+    e.add_argument("machine", help="machine file, or a shipped name (default)")
+    e.add_argument("-o", "--output", required=True, type=Path, help="MJCF file to write")
+
+    b = sub.add_parser("bench", help="benchmark the model and the simulator")
+    b.add_argument("--json", action="store_true", help="print the figures as JSON")
+    b.add_argument("--repeat", type=int, default=7, help="timing repeats (median is reported)")
+
+    sub.add_parser("list", help="list the shipped machines and scenarios")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit status."""
+    args = _build_parser().parse_args(argv)
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            status = _dispatch(args)
+        for w in caught:
+            if issubclass(w.category, UserWarning):
+                print(f"quadcrawler: warning: {w.message}", file=sys.stderr)
+        return status
+    except InputError as exc:
+        print(f"quadcrawler: error: {exc.one_line()}", file=sys.stderr)
+        return EXIT_INPUT
+    except KeyboardInterrupt:
+        print("quadcrawler: interrupted; no output written", file=sys.stderr)
+        return 130
+
+
+def _dispatch(args: argparse.Namespace) -> int:
+    if args.verb == "simulate":
+        return _simulate(args)
+    if args.verb == "reproduce":
+        return _reproduce(args)
+    if args.verb == "export-mjcf":
+        return _export(args)
+    if args.verb == "bench":
+        return _bench(args)
+    if args.verb == "list":
+        return _list()
+    raise AssertionError(args.verb)  # pragma: no cover
+
+
+def _simulate(args: argparse.Namespace) -> int:
+    from .outputs import atomic_output_dir, check_output_dir, write_json
+    from .plots import write_run_plots
+    from .scenario import load_scenario
+
+    check_output_dir(args.out)
+    scenario = load_scenario(args.scenario)
+    if args.engine == "mujoco":
+        from .mujoco_plant import simulate_mujoco
+
+        result = simulate_mujoco(scenario, progress=not args.quiet)
+    else:
+        if args.video:
+            raise InputError("--video needs --engine mujoco", file="<argument>", key="--video")
+        from .simulate import simulate
+
+        result = simulate(scenario, progress=not args.quiet)
+    with atomic_output_dir(args.out) as tmp:
+        result.trajectory.write_csv(tmp / "trajectory.csv")
+        write_json(tmp / "metrics.json", result.metrics())
+        write_run_plots(result.trajectory, tmp, scenario.name)
+        if args.video:
+            from .render import render_video
+
+            render_video(result, tmp / "run.mp4", tmp / "run.png")
+    if not args.quiet:
+        m = result.metrics()
+        print(
+            f"{scenario.name} ({m['engine']}): {m['rows']} rows over {m['duration_s']:g} s; "
+            f"max |roll| {m['max_abs_roll_deg']:.3f} deg, max |pitch| "
+            f"{m['max_abs_pitch_deg']:.3f} deg, max residual {m['max_residual_m_s']:.3g} m/s; "
+            f"{m['realtime_factor']:.0f}x real time -> {args.out}"
+        )
+    return 0
+
+
+def _reproduce(args: argparse.Namespace) -> int:
+    from .outputs import check_output_dir
+    from .verification import reproduce
+
+    check_output_dir(args.out)
+    summary = reproduce(args.out, progress=not args.quiet)
+    if not args.quiet:
+        for case, data in summary.get("cases", {}).items():
+            print(f"{case}: verified={data.get('verified')}")
+        print(f"report: {args.out / 'report.html'}")
+    return 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    from .machine import load_machine
+    from .mujoco_plant import export_mjcf
+
+    machine = load_machine(args.machine)
+    out = Path(args.output)
+    if not out.absolute().parent.is_dir():
+        raise InputError("parent folder does not exist", file=str(out))
+    export_mjcf(machine, out)
+    print(f"wrote {out}")
+    return 0
+
+
+def _bench(args: argparse.Namespace) -> int:
+    import json
+
+    from .bench import run_benchmarks
+
+    if args.repeat < 1:
+        raise InputError("must be at least 1", file="<argument>", key="--repeat",
+                         value=args.repeat)
+    figures = run_benchmarks(repeat=args.repeat)
+    if args.json:
+        print(json.dumps(figures, indent=2))
+    else:
+        for key, value in figures.items():
+            print(f"{key:32s} {value}")
+    return 0
+
+
+def _list() -> int:
+    from ._files import shipped_names
+
+    print("machines: " + ", ".join(shipped_names("machine")))
+    print("scenarios: " + ", ".join(shipped_names("scenario")))
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

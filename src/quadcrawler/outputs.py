@@ -1,0 +1,82 @@
+"""Writing a run's outputs so that nothing partial is ever left behind.
+
+Everything goes into a fresh temporary folder beside the target; only when
+all files are written is it renamed onto the target (an existing target is
+replaced as a whole). On any error the temporary folder is removed.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import InputError
+
+__all__ = ["atomic_output_dir", "check_output_dir", "to_jsonable", "write_json"]
+
+
+def check_output_dir(path: str | Path) -> Path:
+    """Refuse an output path that cannot become a folder (before any work)."""
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise InputError("exists and is not a folder", file=str(out))
+    parent = out.absolute().parent
+    if not parent.is_dir():
+        raise InputError("parent folder does not exist", file=str(out))
+    if not os.access(parent, os.W_OK):
+        raise InputError("parent folder is not writable", file=str(out))
+    return out
+
+
+@contextmanager
+def atomic_output_dir(path: str | Path) -> Iterator[Path]:
+    """Yield a temporary folder that becomes ``path`` when the block succeeds.
+
+    Examples
+    --------
+    >>> with atomic_output_dir("run1") as tmp:       # doctest: +SKIP
+    ...     (tmp / "metrics.json").write_text("{}")
+    """
+    out = check_output_dir(path).absolute()
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    try:
+        yield tmp
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    old = None
+    if out.exists():
+        old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
+        os.rename(out, old / "previous")
+    os.rename(tmp, out)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def to_jsonable(value: Any) -> Any:
+    """Arrays to lists, numpy scalars to floats, inf/NaN to None (strict JSON)."""
+    if isinstance(value, dict):
+        return {str(k): to_jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [to_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return to_jsonable(value.tolist())
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def write_json(path: str | Path, data: Any) -> None:
+    """Write ``data`` as indented, strict JSON."""
+    Path(path).write_text(json.dumps(to_jsonable(data), indent=2, allow_nan=False) + "\n")
