@@ -257,17 +257,18 @@ def _matmul3(A, B, out):
 
 @njit(cache=True)
 def _dexpinv(th, w, out):
-    """Inverse of the SO(3) exponential's differential, to fourth order:
-    out = w - th x w / 2 + th x (th x w) / 12."""
+    """Inverse of the SO(3) exponential's differential for R = R0 exp(S(th)) and a
+    body-frame angular velocity w (right trivialisation), to fourth order:
+    th_dot = w + th x w / 2 + th x (th x w) / 12."""
     c0 = th[1] * w[2] - th[2] * w[1]
     c1 = th[2] * w[0] - th[0] * w[2]
     c2 = th[0] * w[1] - th[1] * w[0]
     d0 = th[1] * c2 - th[2] * c1
     d1 = th[2] * c0 - th[0] * c2
     d2 = th[0] * c1 - th[1] * c0
-    out[0] = w[0] - 0.5 * c0 + d0 / 12.0
-    out[1] = w[1] - 0.5 * c1 + d1 / 12.0
-    out[2] = w[2] - 0.5 * c2 + d2 / 12.0
+    out[0] = w[0] + 0.5 * c0 + d0 / 12.0
+    out[1] = w[1] + 0.5 * c1 + d1 / 12.0
+    out[2] = w[2] + 0.5 * c2 + d2 / 12.0
 
 
 @njit(cache=True)

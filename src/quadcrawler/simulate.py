@@ -5,7 +5,8 @@ sprocket angles beta. Rates: the scenario's joint rates, the given or
 coordinated sprocket rates, and the platform twist from the forward model
 (paper eq. 7, least squares). Integration: fixed-step fourth-order
 Runge-Kutta-Munthe-Kaas (RK4 in the exponential coordinates of the step's
-initial attitude, with the fourth-order dexp^-1 correction), so the
+initial attitude, R = R0 exp(S(theta)), with the fourth-order dexp^-1
+correction for a body-frame angular velocity), so the
 attitude stays a rotation. A joint at a limit is held there while its
 command pushes past it; the run records the event.
 """
@@ -341,8 +342,9 @@ def simulate_reference(scenario: Scenario, n_steps: int | None = None) -> Trajec
         return ar, br, sol
 
     def dexpinv(th: np.ndarray, w: np.ndarray) -> np.ndarray:
+        # R = R0 exp(S(th)), body angular velocity w: th_dot = dexp_{-th}^{-1}(w)
         c = np.cross(th, w)
-        return w - 0.5 * c + np.cross(th, c) / 12.0
+        return w + 0.5 * c + np.cross(th, c) / 12.0
 
     for k in range(n):
         t = k * dt

@@ -1,0 +1,58 @@
+"""Shared test fixtures: random machines and states, seeded."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from quadcrawler import Machine, State, load_machine, machine_from_dict
+
+
+def random_machine_dict(rng: np.random.Generator) -> dict:
+    """A valid machine table with random geometry (front/rear, left/right kept)."""
+    legs = []
+    for i in range(4):
+        front = i < 2
+        left = i % 2 == 0
+        x = rng.uniform(0.8, 2.5) * (1 if front else -1)
+        y = rng.uniform(0.5, 1.5) * (1 if left else -1)
+        lo = rng.uniform(5.0, 40.0)
+        hi = rng.uniform(70.0, 89.0)
+        legs.append(
+            {
+                "hip": [float(x), float(y), float(rng.uniform(-0.8, 0.1))],
+                "link_length": float(rng.uniform(0.6, 2.0)),
+                "direction": str(rng.choice(["forward", "backward"])),
+                "alpha_limits_deg": [float(lo), float(hi)],
+                "outrigger": float(rng.uniform(0.0, 0.3)),
+                "outrigger_limits": [0.0, 0.5],
+                "sprocket_radius": float(rng.uniform(0.2, 0.5)),
+            }
+        )
+    return {
+        "name": "random",
+        "platform": {"mass": float(rng.uniform(2000, 20000)), "size": [4.0, 2.0, 0.8]},
+        "leg": legs,
+    }
+
+
+def random_machine(rng: np.random.Generator) -> Machine:
+    return machine_from_dict(random_machine_dict(rng))
+
+
+def random_state(machine: Machine, rng: np.random.Generator, tilt_deg: float = 20.0) -> State:
+    alpha = rng.uniform(machine.alpha_lower + 0.05, machine.alpha_upper - 0.05)
+    rpy = np.radians(rng.uniform(-tilt_deg, tilt_deg, 3))
+    rpy[2] = rng.uniform(-np.pi, np.pi)
+    return State.from_rpy(machine, alpha, rpy, rng.uniform(-5, 5, 3))
+
+
+@pytest.fixture
+def default_machine() -> Machine:
+    return load_machine("default")
+
+
+@pytest.fixture(params=range(5), ids=lambda k: f"seed{k}")
+def machine_and_rng(request) -> tuple[Machine, np.random.Generator]:
+    rng = np.random.default_rng(1000 + request.param)
+    return random_machine(rng), rng
