@@ -119,10 +119,10 @@ def test_fourth_order_convergence():
 
 def test_joint_limit_stops_the_joint_and_is_recorded():
     data = scenario_dict(duration=1.0, dt=0.001)
-    data["initial"] = {"alpha_deg": [80, 60, 60, 60]}
+    data["initial"] = {"alpha_deg": [80, 80, 80, 80]}
     data["inputs"] = {
         "time": [0.0, 1.0],
-        "alpha_rate_deg_s": [[10, 0, 0, 0], [10, 0, 0, 0]],
+        "alpha_rate_deg_s": [[10, 10, 10, 10], [10, 10, 10, 10]],
         "sprocket": "coordinated",
     }
     scenario = scenario_from_dict(data)
@@ -133,13 +133,15 @@ def test_joint_limit_stops_the_joint_and_is_recorded():
     alpha1 = np.degrees(result.trajectory.alpha[:, 0])
     assert np.max(alpha1) == pytest.approx(85.0, abs=1e-9)  # the machine's upper limit
     assert np.all(alpha1 <= 85.0 + 1e-9)
-    (event,) = result.events
-    assert event.leg == 1 and event.limit == "upper" and event.angle_deg == pytest.approx(85.0)
-    assert event.t_start == pytest.approx(0.5, abs=2e-3) and event.t_end == pytest.approx(1.0)
+    assert sorted(e.leg for e in result.events) == [1, 2, 3, 4]
+    for event in result.events:
+        assert event.limit == "upper" and event.angle_deg == pytest.approx(85.0)
+        assert event.t_start == pytest.approx(0.5, abs=2e-3)
+        assert event.t_end == pytest.approx(1.0)
     metrics = result.metrics()
-    assert metrics["time_at_joint_limits_s"] == pytest.approx(0.5, abs=2e-3)
+    assert metrics["time_at_joint_limits_s"] == pytest.approx(4 * 0.5, abs=8e-3)
     assert metrics["joint_limit_events"][0]["leg"] == 1
-    # once held, the joint reports zero rate, so the other legs keep contact
+    # once held, the joint reports zero rate, and the crawlers keep contact
     held = result.trajectory.alpha[:, 0] == scenario.machine.alpha_upper[0]
     assert np.count_nonzero(held) > 400
     assert np.all(result.trajectory.alpha_rate[held, 0] == 0.0)

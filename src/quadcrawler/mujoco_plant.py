@@ -299,6 +299,7 @@ def build_spec(
     spec.modelname = f"quadcrawler_{machine.name}"
     spec.compiler.inertiafromgeom = mujoco.mjtInertiaFromGeom.mjINERTIAFROMGEOM_FALSE
     spec.compiler.autolimits = True
+    spec.compiler.degree = False
     opt = spec.option
     opt.timestep = s.timestep
     opt.gravity = [0.0, 0.0, -GRAVITY]
