@@ -62,3 +62,5 @@ def read_toml(path: Path) -> dict[str, Any]:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"malformed TOML: {exc}", file=path) from None
+    except RecursionError:
+        raise InputError("malformed TOML: nested too deeply", file=path) from None

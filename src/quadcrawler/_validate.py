@@ -144,7 +144,10 @@ def check_number(
 ) -> float:
     if not _is_number(value):
         raise table.error(name, "expected a number", value)
-    x = float(value)
+    try:
+        x = float(value)
+    except OverflowError:
+        raise table.error(name, "must be a finite number", value) from None
     if not math.isfinite(x):
         raise table.error(name, "must be a finite number", value)
     if positive and not x > 0.0:

@@ -87,6 +87,18 @@ def sprocket_positions_world(machine: Machine, state: State) -> np.ndarray:
     return state.position_a + s_b @ state.R_ab.T
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of (n, 3) arrays (cheaper than np.cross for small n)."""
+    return np.stack(
+        [
+            a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1],
+            a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+            a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0],
+        ],
+        axis=1,
+    )
+
+
 def contact_frames(R_ab: np.ndarray, normals_a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Rotations C_R_B from {B} to each contact frame {C_i} (SPEC section 1).
 
@@ -118,8 +130,8 @@ def contact_frames(R_ab: np.ndarray, normals_a: np.ndarray) -> tuple[np.ndarray,
     bad = norm <= 1e-12
     if np.any(bad):
         y_proj = R_ab[:, 1] - (n[bad] @ R_ab[:, 1])[:, None] * n[bad]
-        x_c[bad] = np.cross(y_proj / np.linalg.norm(y_proj, axis=1)[:, None], n[bad])
-    y_c = np.cross(n, x_c)
+        x_c[bad] = _cross(y_proj / np.linalg.norm(y_proj, axis=1)[:, None], n[bad])
+    y_c = _cross(n, x_c)
     R_ac = np.stack([x_c, y_c, n], axis=-1)  # columns are the {C} axes in {A}
     R_cb = np.swapaxes(R_ac, -1, -2) @ R_ab
     return R_cb, norm
@@ -174,10 +186,10 @@ def constraint_jacobians(
     s_a = state.position_a + s_b @ state.R_ab.T
     normals = terrain.normal(s_a[:, :2])
     R_cb, frame_sin = contact_frames(state.R_ab, normals)
-    L = np.zeros((12, 6))
+    # the four blocks of eqs. 5 and 12 at once (leg_constraint does one leg)
+    L = np.concatenate([R_cb, -R_cb @ skew(s_b)], axis=2).reshape(12, 6)
     J = np.zeros((12, 8))
-    for i in range(4):
-        L_i, J_i = leg_constraint(R_cb[i], s_b[i], j_b[i], machine.sprocket_radii[i])
-        L[3 * i : 3 * i + 3] = L_i
-        J[3 * i : 3 * i + 3, 2 * i : 2 * i + 2] = J_i
+    rows = np.arange(12).reshape(4, 3)
+    J[rows, 2 * np.arange(4)[:, None]] = np.einsum("ijk,ik->ij", R_cb, j_b)
+    J[3 * np.arange(4), 2 * np.arange(4) + 1] = -machine.sprocket_radii
     return ContactJacobians(L, J, s_b, j_b, R_cb, frame_sin)
