@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-from conftest import random_state
 from scipy.spatial.transform import Rotation
 
 from quadcrawler import (
@@ -14,6 +13,8 @@ from quadcrawler import (
     sprocket_positions,
 )
 from quadcrawler.rotations import matrix_to_rpy, rpy_to_matrix, skew
+
+from conftest import random_state
 
 
 def test_alpha_jacobian_matches_finite_differences(machine_and_rng):
@@ -46,7 +47,7 @@ def test_constraint_rows_match_finite_differences_of_sprocket_motion(machine_and
         twist = rng.normal(size=6)
         arate = rng.normal(size=4)
 
-        def world_sprockets(delta: float) -> np.ndarray:
+        def world_sprockets(delta, state=state, twist=twist, arate=arate) -> np.ndarray:
             p = state.position_a + delta * state.R_ab @ twist[:3]
             R = state.R_ab @ Rotation.from_rotvec(delta * twist[3:]).as_matrix()
             s = sprocket_positions(machine, state.alpha + delta * arate, state.outrigger)
@@ -55,7 +56,8 @@ def test_constraint_rows_match_finite_differences_of_sprocket_motion(machine_and
         fd = (world_sprockets(h) - world_sprockets(-h)) / (2 * h)  # (4, 3) in {A}
         for i in range(4):
             R_ca = jac.R_cb[i] @ state.R_ab.T
-            predicted = jac.L[3 * i : 3 * i + 3] @ twist + jac.J_star[3 * i : 3 * i + 3, 2 * i] * arate[i]
+            rows = slice(3 * i, 3 * i + 3)
+            predicted = jac.L[rows] @ twist + jac.J_star[rows, 2 * i] * arate[i]
             np.testing.assert_allclose(R_ca @ fd[i], predicted, atol=1e-7)
             np.testing.assert_allclose(
                 jac.J_star[3 * i : 3 * i + 3, 2 * i + 1], [-machine.sprocket_radii[i], 0, 0]

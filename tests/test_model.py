@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.linalg
-from conftest import random_state
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -21,6 +20,8 @@ from quadcrawler import (
     posture_inverse,
 )
 from quadcrawler.model import _lstsq
+
+from conftest import random_state
 
 A = np.radians(1.0)  # 1 deg/s joint rate used in the hand-worked values
 L_, R_ = 1.2, 0.3  # default machine: link length and sprocket radius

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from quadcrawler import (
+    ContactWarning,
     JointLimitWarning,
     initial_state,
     load_scenario,
@@ -154,7 +155,8 @@ def test_initial_pose_rests_the_crawlers_on_the_ground():
     # unequal legs: the lowest crawler touches, the others hang above
     uneven = scenario_from_dict(scenario_dict(initial={"alpha_deg": [60, 60, 60, 50],
                                                       "rpy_deg": [0, 0, 0]}))
-    gap = simulate(uneven).trajectory.gap[0]
+    with pytest.warns(ContactWarning, match="crawler"):
+        gap = simulate(uneven).trajectory.gap[0]
     assert np.min(gap) == pytest.approx(0.0, abs=1e-12)
     assert gap[3] == pytest.approx(1.2 * (np.sin(np.radians(60)) - np.sin(np.radians(50))))
 

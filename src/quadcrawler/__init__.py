@@ -46,6 +46,7 @@ from .model import (
 )
 from .scenario import InputProfile, Scenario, load_scenario, scenario_from_dict
 from .simulate import (
+    ContactWarning,
     JointLimitEvent,
     JointLimitWarning,
     SimulationResult,
@@ -65,6 +66,7 @@ __all__ = [
     "LEG_NAMES",
     "TWIST_NAMES",
     "ContactJacobians",
+    "ContactWarning",
     "FlatTerrain",
     "InputError",
     "InputProfile",

@@ -282,7 +282,7 @@ def run_steps(k0, k1, dt, p, R, alpha, beta, mach, lim_lo, lim_hi, times, arates
     updated in place. The last row's rates are filled when k1 is the final
     row, by a final derivative evaluation.
     """
-    hips, lengths, dirs, sides, outr, radii = mach
+    radii = mach[5]
     s_b = np.zeros((4, 3))
     ja = np.zeros((4, 3))
     Rcb = np.zeros((4, 3, 3))
@@ -314,7 +314,7 @@ def run_steps(k0, k1, dt, p, R, alpha, beta, mach, lim_lo, lim_hi, times, arates
         out_res[k] = np.sqrt(np.sum(res * res))
         for i in range(4):
             out_cmd[k, i] = np.interp(t, times, arates[:, i])
-            h, nx, ny, nz = terrain_height_normal(
+            h, _, _, nz = terrain_height_normal(
                 tkind, tparams,
                 p[0] + R[0, 0] * s_b[i, 0] + R[0, 1] * s_b[i, 1] + R[0, 2] * s_b[i, 2],
                 p[1] + R[1, 0] * s_b[i, 0] + R[1, 1] * s_b[i, 1] + R[1, 2] * s_b[i, 2])

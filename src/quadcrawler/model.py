@@ -24,9 +24,9 @@ from .terrain import Terrain
 
 __all__ = [
     "DEFAULT_TASK",
+    "ILL_CONDITIONED",
     "LEG_SINGULARITY_TOL",
     "RANK_RTOL",
-    "ILL_CONDITIONED",
     "TWIST_NAMES",
     "PostureSolution",
     "RateSolution",

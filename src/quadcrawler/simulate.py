@@ -31,6 +31,7 @@ from .state import State, pack_rates
 from .trajectory import Trajectory
 
 __all__ = [
+    "ContactWarning",
     "JointLimitEvent",
     "JointLimitWarning",
     "SimulationResult",
@@ -44,6 +45,14 @@ _CHUNK = 2000  # steps per compiled call (progress bar granularity)
 
 class JointLimitWarning(UserWarning):
     """A joint reached its limit during a run and was held there."""
+
+
+class ContactWarning(UserWarning):
+    """The initial pose leaves a crawler off the ground (the model assumes contact)."""
+
+
+START_GAP_TOL = 1e-3
+"""Initial contact gap (m) above which a run warns that a crawler hangs in the air."""
 
 
 @dataclass(frozen=True)
@@ -266,6 +275,15 @@ def simulate(scenario: Scenario, *, progress: bool = False) -> SimulationResult:
         gap=out["gap"],
         engine="kinematic",
     )
+    hanging = np.flatnonzero(traj.gap[0] > START_GAP_TOL)
+    if hanging.size:
+        warnings.warn(
+            "initial pose leaves crawler(s) "
+            + ", ".join(f"{i + 1} ({1e3 * traj.gap[0, i]:.1f} mm)" for i in hanging)
+            + " above the ground; the kinematic model assumes all four in contact",
+            ContactWarning,
+            stacklevel=2,
+        )
     events = limit_events(scenario.machine, traj, out["cmd"])
     for e in events:
         warnings.warn(

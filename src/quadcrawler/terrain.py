@@ -17,7 +17,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["FlatTerrain", "Terrain", "TERRAIN_FLAT"]
+__all__ = ["TERRAIN_FLAT", "FlatTerrain", "Terrain"]
 
 TERRAIN_FLAT = 0
 """Kernel kind code of :class:`FlatTerrain`."""
