@@ -32,7 +32,12 @@ _SIDES = (1, -1, 1, -1)  # sigma_i: +1 left, -1 right (SPEC section 1)
 _DEFAULT_CRAWLER_MASS = 600.0  # kg, per crawler, when the file gives none
 _DEFAULT_LINK_MASS = 200.0  # kg, per leg link, when the file gives none
 
-_TOP_KEYS = frozenset({"name", "description", "platform", "crawler", "leg"})
+_TOP_KEYS = frozenset(
+    {"name", "description", "platform", "crawler", "leg", "payload", "stability"}
+)
+_PAYLOAD_KEYS = frozenset({"mass", "position"})
+_STABILITY_KEYS = frozenset({"margin_threshold"})
+_DEFAULT_MARGIN_THRESHOLD = 0.3  # m, static stability margin below which the interlock acts
 _PLATFORM_KEYS = frozenset({"mass", "size", "inertia"})
 _CRAWLER_KEYS = frozenset({"sprocket_radius", "length", "width", "mass"})
 _LEG_KEYS = frozenset(
@@ -117,6 +122,12 @@ class Machine:
         Platform inertia about its centre of gravity.
     legs : tuple of Leg
         The four legs in leg order.
+    payload_mass : float, kg
+        Optional payload carried by the platform (0 for none).
+    payload_position_b : ndarray, shape (3,), m, in {B}
+        Where the payload's centre of gravity sits.
+    margin_threshold : float, m
+        Static stability margin below which the stability interlock acts.
     source : str
         File the machine was read from (``"<dict>"`` if built in memory).
 
@@ -131,6 +142,9 @@ class Machine:
     platform_size: np.ndarray
     platform_inertia_b: np.ndarray
     legs: tuple[Leg, Leg, Leg, Leg]
+    payload_mass: float = 0.0
+    payload_position_b: np.ndarray = field(default_factory=lambda: _frozen([0.0, 0.0, 0.0]))
+    margin_threshold: float = _DEFAULT_MARGIN_THRESHOLD
     source: str = "<dict>"
     hips_b: np.ndarray = field(init=False, repr=False)
     link_lengths: np.ndarray = field(init=False, repr=False)
@@ -154,8 +168,9 @@ class Machine:
 
     @property
     def total_mass(self) -> float:
-        """Mass of the whole machine, kg."""
-        return self.platform_mass + sum(leg.crawler_mass + leg.link_mass for leg in self.legs)
+        """Mass of the whole machine with its payload, kg."""
+        legs = sum(leg.crawler_mass + leg.link_mass for leg in self.legs)
+        return self.platform_mass + legs + self.payload_mass
 
 
 def box_inertia(mass: float, size: np.ndarray) -> np.ndarray:
@@ -227,12 +242,22 @@ def machine_from_dict(data: dict[str, Any], *, file: str | Path = "<dict>") -> M
         for i, raw in enumerate(raw_legs)
     )
     _check_leg_order(legs, file)
+    payload = top.table("payload")
+    payload.check_known(_PAYLOAD_KEYS)
+    payload_mass = payload.number("mass", 0.0, nonnegative=True)
+    payload_position = payload.vector("position", 3, [0.0, 0.0, 0.0])
+    stab = top.table("stability")
+    stab.check_known(_STABILITY_KEYS)
+    threshold = stab.number("margin_threshold", _DEFAULT_MARGIN_THRESHOLD, nonnegative=True)
     return Machine(
         name=name,
         platform_mass=mass,
         platform_size=_frozen(size),
         platform_inertia_b=_frozen(inertia),
         legs=legs,  # type: ignore[arg-type]
+        payload_mass=payload_mass,
+        payload_position_b=_frozen(payload_position),
+        margin_threshold=threshold,
         source=str(file),
     )
 
