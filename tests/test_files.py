@@ -12,6 +12,7 @@ import dataclasses
 import json
 import math
 import tomllib
+import warnings
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -110,6 +111,17 @@ def set_path(data: dict[str, Any], path: tuple, value: Any) -> dict[str, Any]:
     for k in path[:-1]:
         node = node[k]
     node[path[-1]] = value
+    return out
+
+
+def dotted_key(path: tuple) -> str:
+    """The key an error names for ``path``: ``("leg", 1, "hip", 0)`` -> ``leg[2].hip[0]``."""
+    out = ""
+    for prev, k in zip((None, *path), path, strict=False):
+        if isinstance(k, int):
+            out += f"[{k + 1}]" if prev == "leg" else f"[{k}]"
+        else:
+            out += f".{k}" if out else k
     return out
 
 
@@ -337,8 +349,7 @@ def test_machine_leg_order_equal_hips_refused():
 def test_machine_positive_values(path, value):
     data = set_path(default_machine_dict(), path, value)
     err = machine_error(data)
-    want = ".".join(f"leg[{p + 1}]" if isinstance(p, int) else p for p in path)
-    assert err.key is not None and err.key.startswith(want)
+    assert err.key is not None and err.key.startswith(dotted_key(path))
     assert err.value == value or (isinstance(value, list) and err.value in value)
     assert "positive" in err.message or "negative" in err.message
 
@@ -526,40 +537,31 @@ def test_machine_leg_overrides_crawler_defaults():
     np.testing.assert_allclose(m.sprocket_radii, [0.3, 0.3, 0.45, 0.3])
 
 
-@pytest.mark.xfail(
-    reason="BUG _validate.check_number: float() of an integer beyond float range raises "
-    "OverflowError, not InputError",
-    strict=True,
-    raises=InputError,
+@pytest.mark.parametrize(
+    ("path", "key"),
+    [(("platform", "mass"), "platform.mass"),
+     (("leg", 0, "alpha_limits_deg", 0), "leg[1].alpha_limits_deg[0]")],
 )
-def test_machine_huge_integer_is_input_error():
-    data = set_path(default_machine_dict(), ("platform", "mass"), 10**400)
-    machine_error(data)
-    raise AssertionError("unreachable")  # pragma: no cover  (machine_error raises inside)
+def test_machine_huge_integer_is_input_error(path, key):
+    err = machine_error(set_path(default_machine_dict(), path, 10**400))
+    assert err.key == key
 
 
-@pytest.mark.xfail(
-    reason="BUG _validate.check_number: an integer literal beyond float range in a TOML "
-    "file (tomllib accepts any size) raises OverflowError, not InputError",
-    strict=True,
-)
 def test_machine_file_huge_integer(tmp_path):
+    """tomllib accepts integers of any size; beyond float range they are refused."""
     p = tmp_path / "m.toml"
-    p.write_text(shipped_text("machine", "default").replace("mass = 8000.0", "mass = 1" + "0" * 400))
+    text = shipped_text("machine", "default")
+    p.write_text(text.replace("mass = 8000.0", "mass = 1" + "0" * 400))
     err = raises_input_error(load_machine, p)
     assert err.key == "platform.mass"
 
 
-@pytest.mark.xfail(
-    reason="BUG _files.read_toml: tomllib raises RecursionError on deeply nested arrays "
-    "or inline tables; it is not turned into an InputError",
-    strict=True,
-)
 @pytest.mark.parametrize(
     "text", ["a = " + "[" * 5000 + "]" * 5000, "a = " + "{b = " * 3000 + "1" + "}" * 3000],
     ids=["arrays", "tables"],
 )
 def test_deeply_nested_toml_is_input_error(tmp_path, text):
+    """tomllib recurses per nesting level; too deep is an input error, not RecursionError."""
     p = tmp_path / "deep.toml"
     p.write_text(text)
     err = raises_input_error(load_machine, p)
@@ -583,8 +585,12 @@ def test_machine_error_one_line_names_file_key_value(tmp_path):
 
 
 def user_machine_dict() -> dict[str, Any]:
-    """A machine unlike the default: other hips, links, directions, radii."""
-    return {
+    """A machine unlike the default: other hips, links, directions, radii.
+
+    The hip heights are chosen so that, at alpha = 60 deg on every leg and a
+    level platform, all four crawlers touch flat ground.
+    """
+    data = {
         "name": "user",
         "platform": {"mass": 5000.0, "size": [3.0, 1.6, 0.6]},
         "crawler": {"sprocket_radius": 0.25, "length": 1.0, "width": 0.3},
@@ -600,6 +606,10 @@ def user_machine_dict() -> dict[str, Any]:
              "alpha_limits_deg": [5.0, 85.0]},
         ],
     }
+    for leg in data["leg"]:
+        r = leg.get("sprocket_radius", 0.25)
+        leg["hip"][2] = -1.4 + leg["link_length"] * math.sin(math.radians(60.0)) + r
+    return data
 
 
 def test_user_machine_loads_and_runs(tmp_path):
@@ -618,7 +628,10 @@ def test_user_machine_loads_and_runs(tmp_path):
     sp.write_text(dump_toml(sc))
     s = load_scenario(sp)
     assert s.machine.name == "user"
-    result = qc.simulate(s)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # all four crawlers on the ground, no joint limit
+        result = qc.simulate(s)
+    assert result.events == ()
     tr = result.trajectory
     assert tr.t.size == s.n_steps + 1 == 6
     table = tr.table()
@@ -627,8 +640,8 @@ def test_user_machine_loads_and_runs(tmp_path):
     # joint rates as commanded, the joint angles integrate them
     np.testing.assert_allclose(tr.alpha[-1] - tr.alpha[0],
                                np.radians([1.0, 1.0, -1.0, -1.0]) * 0.05, atol=1e-9)
-    # the crawlers that rest on the ground at the start have no gap
-    assert np.min(np.abs(tr.gap[0])) < 1e-9
+    # all four crawlers rest on the ground at the start
+    np.testing.assert_allclose(tr.gap[0], 0.0, atol=1e-9)
 
     # and the default machine through the same path gives the same kind of result
     d = qc.simulate(scenario_from_dict(short_scenario_dict()))
@@ -691,13 +704,8 @@ def test_scenario_missing_duration():
     assert err.key == "duration"
 
 
-@pytest.mark.xfail(
-    reason="BUG scenario.py line 149-150: duration/dt overflows to inf and round(inf) "
-    "raises OverflowError instead of an InputError",
-    strict=True,
-)
 @pytest.mark.parametrize(
-    "over", [{"duration": 1e306}, {"duration": 1e300, "dt": 1e-300}], ids=["long", "tiny-dt"]
+    "over", [{"duration": 1e307}, {"duration": 1e300, "dt": 1e-300}], ids=["long", "tiny-dt"]
 )
 def test_scenario_huge_step_count_is_input_error(over):
     err = scenario_error(short_scenario_dict(**over))
@@ -980,14 +988,23 @@ def test_input_error_one_line_format():
     assert isinstance(err, ValueError)
 
 
-@pytest.mark.xfail(
-    reason="BUG errors.InputError.one_line: only '\\n' is replaced, so a key containing "
-    "'\\r' (or another line separator) is printed raw and the error spans two lines",
-    strict=True,
-)
 @pytest.mark.parametrize("sep", ["\r", "\u2028"], ids=["cr", "u2028"])
 def test_input_error_one_line_with_line_separators_in_key(sep):
     data = short_scenario_dict()
     data[f"bad{sep}key"] = 1
     err = scenario_error(data)
     assert len(err.one_line().splitlines()) == 1
+
+
+def test_machine_huge_finite_values_give_finite_inertia():
+    data = default_machine_dict()
+    data["platform"]["mass"] = 1e300
+    data["platform"]["size"] = [1e200, 1e200, 1e200]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        try:
+            m = machine_from_dict(data)
+        except InputError as err:
+            assert err.key is not None and err.key.startswith("platform")
+            return
+    assert np.all(np.isfinite(m.platform_inertia_b))

@@ -61,7 +61,7 @@ class InputError(ValueError):
             if len(shown) > 80:
                 shown = shown[:77] + "..."
             text += f" (got {shown})"
-        return text.replace("\n", " ")
+        return " ".join(text.splitlines())
 
 
 def did_you_mean(word: str, choices: Iterable[str]) -> str:

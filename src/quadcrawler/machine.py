@@ -154,6 +154,8 @@ class Machine:
     sprocket_radii: np.ndarray = field(init=False, repr=False)
     alpha_lower: np.ndarray = field(init=False, repr=False)
     alpha_upper: np.ndarray = field(init=False, repr=False)
+    crawler_lengths: np.ndarray = field(init=False, repr=False)
+    crawler_widths: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         put = object.__setattr__
@@ -165,6 +167,8 @@ class Machine:
         put(self, "sprocket_radii", _frozen([leg.sprocket_radius for leg in self.legs]))
         put(self, "alpha_lower", _frozen([leg.alpha_limits[0] for leg in self.legs]))
         put(self, "alpha_upper", _frozen([leg.alpha_limits[1] for leg in self.legs]))
+        put(self, "crawler_lengths", _frozen([leg.crawler_length for leg in self.legs]))
+        put(self, "crawler_widths", _frozen([leg.crawler_width for leg in self.legs]))
 
     @property
     def total_mass(self) -> float:
@@ -222,6 +226,8 @@ def machine_from_dict(data: dict[str, Any], *, file: str | Path = "<dict>") -> M
         inertia = _read_inertia(plat)
     else:
         inertia = box_inertia(mass, size)
+    if not np.all(np.isfinite(inertia)):
+        raise plat.error("mass", "gives a non-finite platform inertia with this size", mass)
 
     crawler = top.table("crawler")
     crawler.check_known(_CRAWLER_KEYS)

@@ -24,11 +24,31 @@ from .errors import InputError
 __all__ = ["atomic_output_dir", "check_output_dir", "to_jsonable", "write_json"]
 
 
+MARKER = ".quadcrawler-output"
+"""File left in every output folder: only such folders (or empty ones) are replaced."""
+
+
 def check_output_dir(path: str | Path) -> Path:
-    """Refuse an output path that cannot become a folder (before any work)."""
+    """Refuse an output path that cannot become a folder, before any work.
+
+    An existing folder is only replaced when it is empty or was written by
+    quadcrawler (it holds the marker file); a folder that holds the working
+    directory is never replaced.
+    """
     out = Path(path)
     if out.exists() and not out.is_dir():
         raise InputError("exists and is not a folder", file=str(out))
+    if out.is_dir():
+        here = Path.cwd().resolve()
+        if out.resolve() == here or out.resolve() in here.parents:
+            raise InputError("is (or holds) the working folder; choose a new output folder",
+                             file=str(out))
+        if any(out.iterdir()) and not (out / MARKER).is_file():
+            raise InputError(
+                "exists, is not empty and was not written by quadcrawler; "
+                "remove it or choose another output folder",
+                file=str(out),
+            )
     parent = out.absolute().parent
     if not parent.is_dir():
         raise InputError("parent folder does not exist", file=str(out))
@@ -49,6 +69,7 @@ def atomic_output_dir(path: str | Path) -> Iterator[Path]:
     out = check_output_dir(path).absolute()
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
     try:
+        (tmp / MARKER).write_text("written by quadcrawler; this folder is replaced whole\n")
         yield tmp
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)

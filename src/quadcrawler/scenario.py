@@ -13,7 +13,7 @@ from ._files import read_toml, resolve
 from ._validate import Table
 from .errors import InputError
 from .machine import Machine, load_machine
-from .terrain import FlatTerrain, Terrain
+from .terrain import Terrain, terrain_from_table
 
 __all__ = ["InputProfile", "Scenario", "load_scenario", "scenario_from_dict"]
 
@@ -27,7 +27,6 @@ _INITIAL_KEYS = frozenset({"alpha_deg", "rpy_deg", "position", "outrigger"})
 _INPUT_KEYS = frozenset(
     {"time", "alpha_rate_deg_s", "sprocket_rate", "sprocket", "forward_speed"}
 )
-_TERRAIN_KINDS = ("flat",)
 
 
 @dataclass(frozen=True, eq=False)
@@ -147,10 +146,10 @@ def scenario_from_dict(data: dict[str, Any], *, file: str | Path = "<dict>") -> 
     if dt > duration:
         raise top.error("dt", f"must not exceed duration {duration:g} s", dt)
     n = duration / dt
+    if not math.isfinite(n) or n > MAX_STEPS:
+        raise top.error("dt", f"gives more than {MAX_STEPS} steps for duration {duration:g} s", dt)
     if abs(n - round(n)) > 1e-6 * max(n, 1.0):
         raise top.error("dt", f"must divide duration {duration:g} s into whole steps", dt)
-    if round(n) > MAX_STEPS:
-        raise top.error("dt", f"gives {round(n)} steps, more than {MAX_STEPS}", dt)
 
     ini = top.table("initial", required=True)
     ini.check_known(_INITIAL_KEYS)
@@ -177,7 +176,7 @@ def scenario_from_dict(data: dict[str, Any], *, file: str | Path = "<dict>") -> 
                 float(outrigger[i]),
             )
 
-    terrain = _read_terrain(top.table("terrain"))
+    terrain = terrain_from_table(top.table("terrain"), folder)
     inputs = _read_inputs(top.table("inputs", required=True))
     return Scenario(
         name=name,
@@ -192,14 +191,6 @@ def scenario_from_dict(data: dict[str, Any], *, file: str | Path = "<dict>") -> 
         inputs=inputs,
         source=str(file),
     )
-
-
-def _read_terrain(t: Table) -> Terrain:
-    kind = t.string("kind", "flat", choices=_TERRAIN_KINDS)
-    if kind == "flat":
-        t.check_known(frozenset({"kind", "height"}))
-        return FlatTerrain(t.number("height", 0.0))
-    raise AssertionError(kind)  # pragma: no cover (choices checked above)
 
 
 def _read_inputs(t: Table) -> InputProfile:
