@@ -229,6 +229,9 @@ def test_simulate_user_machine_relative_to_scenario(tmp_path, monkeypatch):
 def test_joint_limit_warning_and_event(tmp_path):
     data = short_scenario_dict(duration=0.1, dt=0.01)
     data["initial"]["alpha_deg"] = [84.0, 60.0, 21.0, 60.0]
+    # a warped stance: keep it as given (no settling) and let only the pose follow
+    data["initial"]["settle"] = False
+    data["contact"] = {"correction": "pose"}
     data["inputs"] = {
         "time": [0.0, 0.1],
         "alpha_rate_deg_s": [[50.0, 0.0, -50.0, 0.0]] * 2,

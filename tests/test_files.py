@@ -624,6 +624,9 @@ def test_user_machine_loads_and_runs(tmp_path):
     np.testing.assert_allclose(m.alpha_lower, np.radians([10.0, 15.0, 10.0, 5.0]))
 
     sc = short_scenario_dict(machine="user.toml")
+    # front against rear is not a no-slip motion for this uneven machine: with the
+    # default correction the legs would follow the ground a little; keep them exact
+    sc["contact"] = {"correction": "pose"}
     sp = tmp_path / "s.toml"
     sp.write_text(dump_toml(sc))
     s = load_scenario(sp)

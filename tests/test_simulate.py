@@ -17,6 +17,7 @@ from quadcrawler import (
     simulate,
     simulate_reference,
 )
+from quadcrawler.kinematics import contact_gaps
 
 
 def scenario_dict(**overrides):
@@ -108,6 +109,7 @@ def test_fourth_order_convergence():
             "alpha_rate_deg_s": [[8, -6, 4, 9], [-8, 6, 5, -4]],
             "sprocket_rate": [[3.0, 0.3, -2.5, 0.8], [0.2, 3.0, 0.5, -2.4]],
         }
+        data["contact"] = {"correction": "none"}  # the integrator alone
         tr = simulate(scenario_from_dict(data)).trajectory
         return np.concatenate([tr.position_a[-1], tr.R_ab[-1].ravel()])
 
@@ -152,13 +154,19 @@ def test_joint_limit_stops_the_joint_and_is_recorded():
 def test_initial_pose_rests_the_crawlers_on_the_ground():
     level = initial_state(load_scenario("pitch"))
     assert level.position_a[2] == pytest.approx(0.3 + 0.4 + 1.2 * np.sin(np.radians(60)))
-    # unequal legs: the lowest crawler touches, the others hang above
-    uneven = scenario_from_dict(scenario_dict(initial={"alpha_deg": [60, 60, 60, 50],
-                                                      "rpy_deg": [0, 0, 0]}))
+    # unequal legs, not settled: the lowest crawler touches, the others hang above
+    data = scenario_dict(initial={"alpha_deg": [60, 60, 60, 50], "rpy_deg": [0, 0, 0],
+                                  "settle": False})
     with pytest.warns(ContactWarning, match="crawler"):
-        gap = simulate(uneven).trajectory.gap[0]
+        gap = simulate(scenario_from_dict(data)).trajectory.gap[0]
     assert np.min(gap) == pytest.approx(0.0, abs=1e-12)
     assert gap[3] == pytest.approx(1.2 * (np.sin(np.radians(60)) - np.sin(np.radians(50))))
+    # settled (the default): the platform tilts until all four rest on the ground
+    data["initial"]["settle"] = True
+    state = initial_state(scenario_from_dict(data))
+    machine = load_scenario("pitch").machine
+    np.testing.assert_allclose(contact_gaps(machine, state), 0.0, atol=1e-9)
+    assert abs(state.rpy[0]) > 0.01 or abs(state.rpy[1]) > 0.01
 
 
 def test_metrics_report_the_run():

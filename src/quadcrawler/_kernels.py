@@ -22,16 +22,31 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from ._terrain_kernels import patch_plane
+
 _PIVOT_RTOL = 1e-13  # Cholesky pivots below this (relative) are treated as zero
+
+WS_FORWARD = 42  # scratch floats of forward_solve
+WS_COORDINATED = 41  # of coordinated_solve
+WS_PROJECT = 84  # of project_to_contact
+WS_SIZE = 84  # enough for each of them (they run one at a time)
+
+PROJECTION_TOL = 1e-12
+"""Contact gap (m) below which the per-step correction does nothing."""
 
 
 @njit(cache=True)
-def terrain_height_normal(kind, params, x, y):
-    """Terrain height (m) and unit normal (nx, ny, nz) at world (x, y).
-
-    kind 0: flat, params = [height].
-    """
-    return params[0], 0.0, 0.0, 1.0
+def heading(R):
+    """Unit horizontal heading (hx, hy): x_B projected on the world x-y plane."""
+    hx, hy = R[0, 0], R[1, 0]
+    n = np.sqrt(hx * hx + hy * hy)
+    if n < 1e-9:  # x_B vertical: use -z_B, then y_B
+        hx, hy = -R[0, 2], -R[1, 2]
+        n = np.sqrt(hx * hx + hy * hy)
+        if n < 1e-9:
+            hx, hy = R[0, 1], R[1, 1]
+            n = np.sqrt(hx * hx + hy * hy)
+    return hx / n, hy / n
 
 
 @njit(cache=True)
@@ -58,8 +73,15 @@ def rotation_exp(th, out):
 
 
 @njit(cache=True)
-def contact_geometry(hips, lengths, dirs, sides, outr, alpha, p, R, tkind, tparams, s_b, ja, Rcb):
-    """Sprocket centres s_b (4,3), J_alpha ja (4,3) and C_R_B Rcb (4,3,3)."""
+def contact_geometry(mach, alpha, p, R, tkind, tparams, s_b, ja, Rcb, gh, gn):
+    """Sprocket centres s_b (4,3), J_alpha ja (4,3), C_R_B Rcb (4,3,3), and the
+    support plane under each patch: height gh (4,) and unit normal gn (4,3) in {A}.
+
+    ``mach`` = (hips, lengths, dirs, sides, outriggers, radii, crawler lengths,
+    crawler widths).
+    """
+    hips, lengths, dirs, sides, outr, _, clen, cwid = mach
+    hx, hy = heading(R)
     for i in range(4):
         ca = np.cos(alpha[i])
         sa = np.sin(alpha[i])
@@ -71,7 +93,11 @@ def contact_geometry(hips, lengths, dirs, sides, outr, alpha, p, R, tkind, tpara
         ja[i, 2] = -lengths[i] * ca
         wx = p[0] + R[0, 0] * s_b[i, 0] + R[0, 1] * s_b[i, 1] + R[0, 2] * s_b[i, 2]
         wy = p[1] + R[1, 0] * s_b[i, 0] + R[1, 1] * s_b[i, 1] + R[1, 2] * s_b[i, 2]
-        _, nx, ny, nz = terrain_height_normal(tkind, tparams, wx, wy)
+        h, nx, ny, nz = patch_plane(tkind, tparams, wx, wy, hx, hy, clen[i], cwid[i])
+        gh[i] = h
+        gn[i, 0] = nx
+        gn[i, 1] = ny
+        gn[i, 2] = nz
         # x_C: x_B projected on the terrain plane (in {A})
         dot = R[0, 0] * nx + R[1, 0] * ny + R[2, 0] * nz
         xx = R[0, 0] - dot * nx
@@ -99,6 +125,116 @@ def contact_geometry(hips, lengths, dirs, sides, outr, alpha, p, R, tkind, tpara
             Rcb[i, 0, j] = xx * R[0, j] + xy * R[1, j] + xz * R[2, j]
             Rcb[i, 1, j] = yx * R[0, j] + yy * R[1, j] + yz * R[2, j]
             Rcb[i, 2, j] = nx * R[0, j] + ny * R[1, j] + nz * R[2, j]
+
+
+@njit(cache=True)
+def contact_gaps(mach, alpha, p, R, tkind, tparams, gaps):
+    """Distance of each sprocket centre from its support plane, minus r: gaps (4,).
+
+    Allocates; not for inner loops."""
+    s_b = np.empty((4, 3))
+    ja = np.empty((4, 3))
+    Rcb = np.empty((4, 3, 3))
+    gh = np.empty(4)
+    gn = np.empty((4, 3))
+    contact_geometry(mach, alpha, p, R, tkind, tparams, s_b, ja, Rcb, gh, gn)
+    for i in range(4):
+        sz = p[2] + R[2, 0] * s_b[i, 0] + R[2, 1] * s_b[i, 1] + R[2, 2] * s_b[i, 2]
+        gaps[i] = (sz - gh[i]) * gn[i, 2] - mach[5][i]
+
+
+@njit(cache=True)
+def project_to_contact(mach, alpha, p, R, lim_lo, lim_hi, tkind, tparams, mode, weight_alpha,
+                       iterations, tol, geo, ws):
+    """Position-level correction: put every sprocket centre at r from its support plane.
+
+    Gauss-Newton on the four gaps g. The correction is the smallest weighted
+    change of the pose (height z, and rotations about the world x and y axes
+    through the {B} origin; x, y and yaw are kept) and, with ``mode`` 2, of the
+    joint angles (weighted ``weight_alpha`` times heavier), that zeroes the
+    linearised gaps; with ``mode`` 1 only the pose moves (least squares). A
+    joint sitting at one of its limits is not moved.
+    p, R and alpha are updated in place. Returns the largest |gap| left (m).
+    ``geo`` = (s_b, ja, Rcb, gh, gn) and ``ws`` (:data:`WS_PROJECT` floats) are
+    scratch space.
+    """
+    s_b, ja, Rcb, gh, gn = geo
+    G = ws[0:28].reshape((4, 7))
+    g = ws[28:32]
+    d = ws[32:39]
+    M = ws[39:55].reshape((4, 4))
+    y = ws[55:59]
+    rhs = ws[59:63]
+    th = ws[63:66]
+    E = ws[66:75].reshape((3, 3))
+    Rn = ws[75:84].reshape((3, 3))
+    radii = mach[5]
+    worst = 0.0
+    for it in range(iterations + 1):
+        contact_geometry(mach, alpha, p, R, tkind, tparams, s_b, ja, Rcb, gh, gn)
+        worst = 0.0
+        for i in range(4):
+            rx = R[0, 0] * s_b[i, 0] + R[0, 1] * s_b[i, 1] + R[0, 2] * s_b[i, 2]
+            ry = R[1, 0] * s_b[i, 0] + R[1, 1] * s_b[i, 1] + R[1, 2] * s_b[i, 2]
+            rz = R[2, 0] * s_b[i, 0] + R[2, 1] * s_b[i, 1] + R[2, 2] * s_b[i, 2]
+            nx, ny, nz = gn[i, 0], gn[i, 1], gn[i, 2]
+            g[i] = (p[2] + rz - gh[i]) * nz - radii[i]
+            worst = max(worst, abs(g[i]))
+            G[i, 0] = nz
+            G[i, 1] = ry * nz - rz * ny  # (r x n)_x
+            G[i, 2] = rz * nx - rx * nz  # (r x n)_y
+            jx = R[0, 0] * ja[i, 0] + R[0, 1] * ja[i, 1] + R[0, 2] * ja[i, 2]
+            jy = R[1, 0] * ja[i, 0] + R[1, 1] * ja[i, 1] + R[1, 2] * ja[i, 2]
+            jz = R[2, 0] * ja[i, 0] + R[2, 1] * ja[i, 1] + R[2, 2] * ja[i, 2]
+            for k in range(4):
+                G[i, 3 + k] = 0.0
+            if lim_lo[i] < alpha[i] < lim_hi[i]:  # a joint at its stop is held rigid
+                G[i, 3 + i] = nx * jx + ny * jy + nz * jz
+        if worst <= tol or it == iterations:
+            break
+        d[:] = 0.0
+        if mode == 2:
+            # d = -W^-2 G^T (G W^-2 G^T)^-1 g, W = diag(1, 1, 1, w, w, w, w)
+            winv2 = 1.0 / (weight_alpha * weight_alpha)
+            for a in range(4):
+                for b in range(4):
+                    acc = 0.0
+                    for k in range(7):
+                        acc += G[a, k] * G[b, k] * (1.0 if k < 3 else winv2)
+                    M[a, b] = acc
+                M[a, a] += 1e-15
+            for a in range(4):
+                rhs[a] = -g[a]
+            _cholesky_solve(M, rhs, 4, y)
+            for k in range(7):
+                acc = 0.0
+                for a in range(4):
+                    acc += G[a, k] * y[a]
+                d[k] = acc * (1.0 if k < 3 else winv2)
+        else:
+            N = M[:3, :3]
+            N[:] = 0.0
+            rhs[:] = 0.0
+            for a in range(3):
+                for i in range(4):
+                    rhs[a] -= G[i, a] * g[i]
+                for b in range(3):
+                    for i in range(4):
+                        N[a, b] += G[i, a] * G[i, b]
+                N[a, a] += 1e-15
+            _cholesky_solve(N, rhs, 3, y)
+            for k in range(3):
+                d[k] = y[k]
+        p[2] += d[0]
+        th[0] = d[1]
+        th[1] = d[2]
+        th[2] = 0.0
+        rotation_exp(th, E)
+        _matmul3(E, R, Rn)  # world-frame rotation about the {B} origin
+        R[:] = Rn
+        for i in range(4):
+            alpha[i] = min(max(alpha[i] + d[3 + i], lim_lo[i]), lim_hi[i])
+    return worst
 
 
 @njit(cache=True)
@@ -136,10 +272,15 @@ def _cholesky_solve(A, b, n, x):
 
 
 @njit(cache=True)
-def forward_solve(s_b, ja, Rcb, radii, arate, brate, twist, residual):
-    """Forward model: least-squares twist (6,) and no-slip residual (12,)."""
-    M = np.zeros((6, 6))
-    b = np.zeros(6)
+def forward_solve(s_b, ja, Rcb, radii, arate, brate, twist, residual, ws):
+    """Forward model: least-squares twist (6,) and no-slip residual (12,).
+
+    ``ws``: scratch space of at least :data:`WS_FORWARD` floats.
+    """
+    M = ws[0:36].reshape((6, 6))
+    b = ws[36:42]
+    M[:] = 0.0
+    b[:] = 0.0
     for i in range(4):
         sx, sy, sz = s_b[i, 0], s_b[i, 1], s_b[i, 2]
         rb = radii[i] * brate[i]
@@ -190,11 +331,17 @@ def _residual(s_b, ja, Rcb, radii, arate, brate, twist, residual):
 
 
 @njit(cache=True)
-def coordinated_solve(s_b, ja, Rcb, radii, arate, vx, brate, twist):
-    """Coordinated sprocket rates brate (4,) and the twist (6,) for forward speed vx."""
-    N = np.zeros((5, 5))
-    b = np.zeros(5)
-    row = np.zeros(6)
+def coordinated_solve(s_b, ja, Rcb, radii, arate, vx, brate, twist, ws):
+    """Coordinated sprocket rates brate (4,) and the twist (6,) for forward speed vx.
+
+    ``ws``: scratch space of at least :data:`WS_COORDINATED` floats.
+    """
+    N = ws[0:25].reshape((5, 5))
+    b = ws[25:30]
+    row = ws[30:36]
+    z = ws[36:41]
+    N[:] = 0.0
+    b[:] = 0.0
     for i in range(4):
         sx, sy, sz = s_b[i, 0], s_b[i, 1], s_b[i, 2]
         for k in (1, 2):
@@ -213,7 +360,6 @@ def coordinated_solve(s_b, ja, Rcb, radii, arate, vx, brate, twist):
     for a in range(5):
         for c in range(a):
             N[a, c] = N[c, a]
-    z = np.zeros(5)
     _cholesky_solve(N, b, 5, z)
     twist[0] = vx
     for a in range(5):
@@ -228,24 +374,63 @@ def coordinated_solve(s_b, ja, Rcb, radii, arate, vx, brate, twist):
 
 
 @njit(cache=True)
+def _segment(times, t):
+    """Piecewise-linear interpolation weights: (j, w) with value = (1-w) y[j] + w y[j+1].
+
+    Held constant outside ``times`` (as np.interp)."""
+    n = times.size
+    if n == 1 or t <= times[0]:
+        return 0, 0.0
+    if t >= times[n - 1]:
+        return n - 2, 1.0
+    lo = 0
+    hi = n - 1
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if times[mid] <= t:
+            lo = mid
+        else:
+            hi = mid
+    return lo, (t - times[lo]) / (times[lo + 1] - times[lo])
+
+
+@njit(cache=True)
+def _lerp(table, j, w, i):
+    if table.shape[0] == 1:
+        return table[0, i]
+    return (1.0 - w) * table[j, i] + w * table[j + 1, i]
+
+
+@njit(cache=True)
+def _lerp1(values, j, w):
+    if values.size == 1:
+        return values[0]
+    return (1.0 - w) * values[j] + w * values[j + 1]
+
+
+@njit(cache=True)
 def _derivative(t, p, R, alpha, mach, lim_lo, lim_hi, times, arates, brates, fspeed, mode,
-                tkind, tparams, s_b, ja, Rcb, ar, br, twist, residual):
-    """Rates at (t, state): fills ar, br, twist, residual; returns nothing."""
-    hips, lengths, dirs, sides, outr, radii = mach
+                tkind, tparams, s_b, ja, Rcb, gh, gn, ar, br, twist, residual, ws, geometry):
+    """Rates at (t, state): fills ar, br, twist, residual; returns nothing.
+
+    With ``geometry`` False, s_b, ja, Rcb, gh, gn already hold this state's
+    contact geometry."""
+    radii = mach[5]
+    j, w = _segment(times, t)
     for i in range(4):
-        ar[i] = np.interp(t, times, arates[:, i])
+        ar[i] = _lerp(arates, j, w, i)
         if alpha[i] >= lim_hi[i] and ar[i] > 0.0:
             ar[i] = 0.0
         elif alpha[i] <= lim_lo[i] and ar[i] < 0.0:
             ar[i] = 0.0
-    contact_geometry(hips, lengths, dirs, sides, outr, alpha, p, R, tkind, tparams, s_b, ja, Rcb)
+    if geometry:
+        contact_geometry(mach, alpha, p, R, tkind, tparams, s_b, ja, Rcb, gh, gn)
     if mode == 1:
-        vx = np.interp(t, times, fspeed)
-        coordinated_solve(s_b, ja, Rcb, radii, ar, vx, br, twist)
+        coordinated_solve(s_b, ja, Rcb, radii, ar, _lerp1(fspeed, j, w), br, twist, ws)
     else:
         for i in range(4):
-            br[i] = np.interp(t, times, brates[:, i])
-    forward_solve(s_b, ja, Rcb, radii, ar, br, twist, residual)
+            br[i] = _lerp(brates, j, w, i)
+    forward_solve(s_b, ja, Rcb, radii, ar, br, twist, residual, ws)
 
 
 @njit(cache=True)
@@ -273,19 +458,22 @@ def _dexpinv(th, w, out):
 
 @njit(cache=True)
 def run_steps(k0, k1, dt, p, R, alpha, beta, mach, lim_lo, lim_hi, times, arates, brates,
-              fspeed, mode, tkind, tparams, out_p, out_R, out_alpha, out_beta, out_twist,
-              out_ar, out_br, out_res, out_gap, out_cmd):
+              fspeed, mode, tkind, tparams, projection, weight_alpha, out_p, out_R, out_alpha,
+              out_beta, out_twist, out_ar, out_br, out_res, out_gap, out_cmd):
     """Advance rows k0 -> k1 with RKMK4 (Munthe-Kaas RK4 on SO(3)).
 
     Row k of the outputs holds the state at t = k dt and the rates and twist
     evaluated there (the first stage of the next step). p, R, alpha, beta are
-    updated in place. The last row's rates are filled when k1 is the final
-    row, by a final derivative evaluation.
+    updated in place. After each step (before its row is recorded), with
+    ``projection`` 1 (pose) or 2 (pose and legs), one Gauss-Newton step of
+    :func:`project_to_contact` removes the drift of the contact constraints.
     """
     radii = mach[5]
     s_b = np.zeros((4, 3))
     ja = np.zeros((4, 3))
     Rcb = np.zeros((4, 3, 3))
+    gh = np.zeros(4)
+    gn = np.zeros((4, 3))
     ar = np.zeros((4, 4))
     br = np.zeros((4, 4))
     tw = np.zeros((4, 6))
@@ -298,12 +486,20 @@ def run_steps(k0, k1, dt, p, R, alpha, beta, mach, lim_lo, lim_hi, times, arates
     ps = np.zeros(3)
     als = np.zeros(4)
     w = np.zeros(3)
+    ws = np.zeros(WS_SIZE)
+    geo = (s_b, ja, Rcb, gh, gn)
     n_rows = out_p.shape[0]
     for k in range(k0, k1):
         t = k * dt
+        fresh = True
+        if projection > 0 and k > 0:
+            # the correction of the previous step; it leaves this state's geometry behind
+            project_to_contact(mach, alpha, p, R, lim_lo, lim_hi, tkind, tparams, projection,
+                               weight_alpha, 1, PROJECTION_TOL, geo, ws)
+            fresh = False
         # stage 1 = outputs of row k
         _derivative(t, p, R, alpha, mach, lim_lo, lim_hi, times, arates, brates, fspeed, mode,
-                    tkind, tparams, s_b, ja, Rcb, ar[0], br[0], tw[0], res)
+                    tkind, tparams, s_b, ja, Rcb, gh, gn, ar[0], br[0], tw[0], res, ws, fresh)
         out_p[k] = p
         out_R[k] = R
         out_alpha[k] = alpha
@@ -312,14 +508,11 @@ def run_steps(k0, k1, dt, p, R, alpha, beta, mach, lim_lo, lim_hi, times, arates
         out_ar[k] = ar[0]
         out_br[k] = br[0]
         out_res[k] = np.sqrt(np.sum(res * res))
+        jc, wc = _segment(times, t)
         for i in range(4):
-            out_cmd[k, i] = np.interp(t, times, arates[:, i])
-            h, _, _, nz = terrain_height_normal(
-                tkind, tparams,
-                p[0] + R[0, 0] * s_b[i, 0] + R[0, 1] * s_b[i, 1] + R[0, 2] * s_b[i, 2],
-                p[1] + R[1, 0] * s_b[i, 0] + R[1, 1] * s_b[i, 1] + R[1, 2] * s_b[i, 2])
+            out_cmd[k, i] = _lerp(arates, jc, wc, i)
             sz = p[2] + R[2, 0] * s_b[i, 0] + R[2, 1] * s_b[i, 1] + R[2, 2] * s_b[i, 2]
-            out_gap[k, i] = (sz - h) * nz - radii[i]
+            out_gap[k, i] = (sz - gh[i]) * gn[i, 2] - radii[i]
         if k == n_rows - 1:
             return
         th[:] = 0.0
@@ -335,8 +528,8 @@ def run_steps(k0, k1, dt, p, R, alpha, beta, mach, lim_lo, lim_hi, times, arates
                 _matmul3(R, E, Rs)
                 ts = t + c
                 _derivative(ts, ps, Rs, als, mach, lim_lo, lim_hi, times, arates, brates,
-                            fspeed, mode, tkind, tparams, s_b, ja, Rcb, ar[stage], br[stage],
-                            tw[stage], res)
+                            fspeed, mode, tkind, tparams, s_b, ja, Rcb, gh, gn, ar[stage],
+                            br[stage], tw[stage], res, ws, True)
             else:
                 Rs[:] = R
             w[0] = tw[stage, 3]
@@ -361,12 +554,14 @@ def run_steps(k0, k1, dt, p, R, alpha, beta, mach, lim_lo, lim_hi, times, arates
 @njit(cache=True)
 def forward_state(mach, alpha, p, R, tkind, tparams, arate, brate, twist, residual):
     """Forward model at one state: geometry, then the least-squares twist."""
-    hips, lengths, dirs, sides, outr, radii = mach
     s_b = np.empty((4, 3))
     ja = np.empty((4, 3))
     Rcb = np.empty((4, 3, 3))
-    contact_geometry(hips, lengths, dirs, sides, outr, alpha, p, R, tkind, tparams, s_b, ja, Rcb)
-    forward_solve(s_b, ja, Rcb, radii, arate, brate, twist, residual)
+    gh = np.empty(4)
+    gn = np.empty((4, 3))
+    ws = np.empty(WS_FORWARD)
+    contact_geometry(mach, alpha, p, R, tkind, tparams, s_b, ja, Rcb, gh, gn)
+    forward_solve(s_b, ja, Rcb, mach[5], arate, brate, twist, residual, ws)
 
 
 @njit(cache=True)

@@ -9,6 +9,7 @@ when complete, so nothing partial is left behind.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import warnings
 from collections.abc import Sequence
@@ -62,6 +63,8 @@ def _build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit status."""
+    # MuJoCo picks its GL backend at first import: headless EGL unless the user chose
+    os.environ.setdefault("MUJOCO_GL", "egl")
     args = _build_parser().parse_args(argv)
     try:
         with warnings.catch_warnings(record=True) as caught:

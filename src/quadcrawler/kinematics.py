@@ -35,6 +35,9 @@ __all__ = [
     "alpha_jacobians",
     "constraint_jacobians",
     "contact_frames",
+    "contact_gaps",
+    "contact_planes",
+    "heading_a",
     "leg_constraint",
     "sprocket_positions",
     "sprocket_positions_world",
@@ -85,6 +88,54 @@ def sprocket_positions_world(machine: Machine, state: State) -> np.ndarray:
     """Sprocket centres in {A}, shape (4, 3), m."""
     s_b = sprocket_positions(machine, state.alpha, state.outrigger)
     return state.position_a + s_b @ state.R_ab.T
+
+
+def heading_a(R_ab: np.ndarray) -> np.ndarray:
+    """Unit horizontal heading of the platform: x_B projected on the world x-y plane.
+
+    Falls back to the projection of -z_B (then y_B) when x_B is vertical.
+    """
+    for col, sign in ((0, 1.0), (2, -1.0), (1, 1.0)):
+        h = sign * R_ab[:2, col]
+        n = float(np.hypot(h[0], h[1]))
+        if n > 1e-9:
+            return h / n
+    return np.array([1.0, 0.0])  # pragma: no cover (a rotation has a non-vertical column)
+
+
+def contact_planes(
+    machine: Machine, state: State, terrain: Terrain | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The terrain support plane under each crawler's contact patch.
+
+    The patch (the crawler's length along the platform heading, its width
+    across) is centred below the sprocket centre.
+
+    Returns
+    -------
+    sprockets_a : ndarray, shape (4, 3), m, in {A}
+    heights : ndarray, shape (4,), m
+        Height of each plane below its sprocket centre.
+    normals_a : ndarray, shape (4, 3)
+        Unit upward plane normals in {A}.
+    """
+    terrain = _FLAT if terrain is None else terrain
+    s_b = sprocket_positions(machine, state.alpha, state.outrigger)
+    s_a = state.position_a + s_b @ state.R_ab.T
+    heading = np.broadcast_to(heading_a(state.R_ab), (4, 2))
+    heights, normals = terrain.patch(
+        s_a[:, :2], heading, machine.crawler_lengths, machine.crawler_widths
+    )
+    return s_a, heights, normals
+
+
+def contact_gaps(machine: Machine, state: State, terrain: Terrain | None = None) -> np.ndarray:
+    """Distance of each sprocket centre from its support plane, minus r (m, shape (4,)).
+
+    Zero when the crawler rests on the ground; positive when it hangs above.
+    """
+    s_a, heights, normals = contact_planes(machine, state, terrain)
+    return (s_a[:, 2] - heights) * normals[:, 2] - machine.sprocket_radii
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -177,14 +228,12 @@ def constraint_jacobians(
 ) -> ContactJacobians:
     """Build L (12x6) and J* (12x8) of paper eq. 7 at ``state``.
 
-    The contact normal of leg i is the terrain normal below its sprocket
-    centre.
+    The contact normal of leg i is the normal of the terrain's support plane
+    under its contact patch (:func:`contact_planes`).
     """
-    terrain = _FLAT if terrain is None else terrain
     s_b = sprocket_positions(machine, state.alpha, state.outrigger)
     j_b = alpha_jacobians(machine, state.alpha)
-    s_a = state.position_a + s_b @ state.R_ab.T
-    normals = terrain.normal(s_a[:, :2])
+    _, _, normals = contact_planes(machine, state, terrain)
     R_cb, frame_sin = contact_frames(state.R_ab, normals)
     # the four blocks of eqs. 5 and 12 at once (leg_constraint does one leg)
     L = np.concatenate([R_cb, -R_cb @ skew(s_b)], axis=2).reshape(12, 6)

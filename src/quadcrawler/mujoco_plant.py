@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import math
 import time as _time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -41,7 +41,6 @@ import numpy as np
 
 from .kinematics import sprocket_positions
 from .machine import Machine
-from .rotations import rpy_to_matrix
 from .state import State
 from .terrain import FlatTerrain, Terrain
 
@@ -133,7 +132,7 @@ class PlantSettings:
     ls_iterations: int = 50
     tolerance: float = 1e-10
     cone: str = "elliptic"
-    impratio: float = 10.0
+    impratio: float = 1.0
     friction: float = 0.8
     contact_solref: tuple[float, float] = (0.02, 1.0)
     contact_solimp: tuple[float, ...] = (0.95, 0.99, 0.001, 0.5, 2.0)
@@ -292,7 +291,9 @@ def build_spec(
     state = rest_state(machine) if state is None else state
     terrain = FlatTerrain() if terrain is None else terrain
     if not isinstance(terrain, FlatTerrain):
-        raise NotImplementedError(f"the MuJoCo plant supports flat terrain only, not {terrain.kind}")
+        raise NotImplementedError(
+            f"the MuJoCo plant supports flat terrain only, not {terrain.kind}"
+        )
     kp, kv, lim = _servo_gains(machine, s)
 
     spec = mujoco.MjSpec()
@@ -361,7 +362,6 @@ def build_spec(
                     xyaxes=[0.78, -0.63, 0.0, 0.25, 0.31, 0.92],
                     mode=mujoco.mjtCamLight.mjCAMLIGHT_TRACKCOM)
 
-    roller_radius = 0.0
     for i, leg in enumerate(machine.legs):
         n = i + 1
         d = float(leg.direction)
@@ -396,7 +396,8 @@ def build_spec(
         x_h = x_h / np.linalg.norm(x_h) if np.linalg.norm(x_h) > 1e-9 else np.array([1.0, 0, 0])
         R_a_c = np.column_stack([x_h, np.cross([0.0, 0.0, 1.0], x_h), [0.0, 0.0, 1.0]])
         R_leg_c = R_a_leg.T @ R_a_c
-        cr = body.add_body(name=f"crawler{n}", pos=tip.tolist(), quat=_matrix_quat(R_leg_c).tolist())
+        cr = body.add_body(name=f"crawler{n}", pos=tip.tolist(),
+                           quat=_matrix_quat(R_leg_c).tolist())
         for jname, axis in ((f"pitch{n}", [0.0, 1.0, 0.0]), (f"roll{n}", [1.0, 0.0, 0.0])):
             j = cr.add_joint(name=jname, type=mujoco.mjtJoint.mjJNT_HINGE, axis=axis)
             j.damping = [s.passive_damping, 0.0, 0.0]
@@ -427,7 +428,6 @@ def build_spec(
             box.contype = 0
             box.conaffinity = 0
             rr = min(0.5 * L / s.n_rollers, 0.8 * r)
-            roller_radius = rr
             xs = np.linspace(-0.5 * L + rr, 0.5 * L - rr, s.n_rollers)
             for k, xk in enumerate(xs):
                 rb = cr.add_body(name=f"roller{n}_{k}", pos=[float(xk), 0.0, -(r - rr)])
@@ -466,13 +466,16 @@ def build_spec(
         spec.add_sensor(name=f"hip_torque{n}", type=st.mjSENS_JOINTACTFRC, objname=f"hip{n}",
                         objtype=mujoco.mjtObj.mjOBJ_JOINT)
 
-    # Hip servos: kp (alpha_cmd - alpha) + kv (alpha_dot_cmd - alpha_dot).
+    # Hip servos: kp (alpha_cmd - alpha) + kv (alpha_dot_cmd - alpha_dot); ctrl 0..3 are
+    # the commanded angles, 4..7 the commanded rates.
     for i in range(4):
         n = i + 1
         a = spec.add_actuator(name=f"servo_pos{n}", target=f"hip{n}",
                               trntype=mujoco.mjtTrn.mjTRN_JOINT)
         a.set_to_position(kp=float(kp[i]))
         a.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
+    for i in range(4):
+        n = i + 1
         b = spec.add_actuator(name=f"servo_vel{n}", target=f"hip{n}",
                               trntype=mujoco.mjtTrn.mjTRN_JOINT)
         b.set_to_velocity(kv=float(kv[i]))
@@ -482,7 +485,9 @@ def build_spec(
             for k in range(s.n_rollers):
                 a = spec.add_actuator(name=f"roller{i + 1}_{k}", target=f"roller{i + 1}_{k}",
                                       trntype=mujoco.mjtTrn.mjTRN_JOINT)
-                a.set_to_intvelocity(kp=float(s.roller_kp), actrange=[-1e6, 1e6])
+                a.set_to_intvelocity(kp=float(s.roller_kp), dampratio=1.0)
+                a.actlimited = mujoco.mjtLimited.mjLIMITED_TRUE
+                a.actrange = [-1e7, 1e7]
                 a.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
     return spec
 
@@ -637,7 +642,6 @@ def simulate_mujoco(
     import mujoco
 
     from .simulate import SimulationResult, initial_state, simulate
-    from .trajectory import Trajectory
 
     s = PlantSettings() if settings is None else settings
     m = scenario.machine
@@ -692,7 +696,6 @@ def simulate_mujoco(
     surf = model.geom_surfacevel
     tg = plant.track_geoms
     rollers = plant.act_roller
-    roll_gain = radii / plant.roller_radius if rollers.size else radii
 
     def set_tracks(speed: np.ndarray) -> None:
         if rollers.size:
@@ -713,9 +716,17 @@ def simulate_mujoco(
     # Settling: servos hold alpha0, tracks stopped.
     data.ctrl[:] = ctrl_hold
     set_tracks(np.zeros(4))
+    # First half without friction, so the servo sag spreads the legs freely
+    # instead of pre-loading the patches sideways; then with friction.
+    friction = model.geom_friction[:, 0].copy()
+    model.geom_friction[:, 0] = 0.0
     for j in range(n_settle):
+        if j == n_settle // 2:
+            model.geom_friction[:, 0] = friction
+            data.qvel[:] = 0.0
         mujoco.mj_step(model, data)
         solver_stats(j)
+    model.geom_friction[:, 0] = friction
     settle_speed = float(np.linalg.norm(data.qvel[:6]))
     data.time = 0.0
 
@@ -743,7 +754,6 @@ def simulate_mujoco(
     if bar is not None:
         bar[0].stop()
     wall = _time.perf_counter() - start
-    del roll_gain
 
     traj, slip = _trajectory_from_sensors(
         plant, sens, t_plant, h, t_out, alpha_profile, sprocket_profile, track_speed
@@ -918,6 +928,3 @@ def plant_realtime_factor(
     info = res.extra_metrics["mujoco"]
     return (scenario.duration + info["settle_time_s"]) / info["plant_wall_time_s"]
 
-
-def _unused() -> None:  # pragma: no cover
-    replace, rpy_to_matrix  # noqa: B018

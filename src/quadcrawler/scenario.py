@@ -21,9 +21,12 @@ MAX_STEPS = 20_000_000
 """Largest number of output steps a scenario may ask for."""
 
 _TOP_KEYS = frozenset(
-    {"name", "description", "machine", "duration", "dt", "initial", "terrain", "inputs"}
+    {"name", "description", "machine", "duration", "dt", "initial", "terrain", "inputs",
+     "contact"}
 )
-_INITIAL_KEYS = frozenset({"alpha_deg", "rpy_deg", "position", "outrigger"})
+_INITIAL_KEYS = frozenset({"alpha_deg", "rpy_deg", "position", "outrigger", "settle"})
+_CONTACT_KEYS = frozenset({"correction"})
+_CORRECTIONS = ("pose_and_legs", "pose", "none")
 _INPUT_KEYS = frozenset(
     {"time", "alpha_rate_deg_s", "sprocket_rate", "sprocket", "forward_speed"}
 )
@@ -85,6 +88,14 @@ class Scenario:
     initial_outrigger : ndarray, shape (4,), m
     terrain : Terrain
     inputs : InputProfile
+    settle : bool
+        Whether the initial pose is settled so that all four crawlers rest on
+        the terrain (smallest change of attitude, then of leg angles); if not,
+        only the height is chosen.
+    correction : str
+        Position-level contact correction after each step:
+        ``"pose_and_legs"`` (default), ``"pose"`` or ``"none"``
+        (see :mod:`quadcrawler.contact`).
     source : str
         File it was read from.
     """
@@ -99,6 +110,8 @@ class Scenario:
     initial_outrigger: np.ndarray
     terrain: Terrain
     inputs: InputProfile
+    settle: bool = True
+    correction: str = "pose_and_legs"
     source: str = "<dict>"
 
     @property
@@ -176,8 +189,14 @@ def scenario_from_dict(data: dict[str, Any], *, file: str | Path = "<dict>") -> 
                 float(outrigger[i]),
             )
 
+    settle = ini.raw("settle", True)
+    if not isinstance(settle, bool):
+        raise ini.error("settle", "expected true or false", settle)
     terrain = terrain_from_table(top.table("terrain"), folder)
     inputs = _read_inputs(top.table("inputs", required=True))
+    contact = top.table("contact")
+    contact.check_known(_CONTACT_KEYS)
+    correction = contact.string("correction", "pose_and_legs", choices=_CORRECTIONS)
     return Scenario(
         name=name,
         machine=machine,
@@ -189,6 +208,8 @@ def scenario_from_dict(data: dict[str, Any], *, file: str | Path = "<dict>") -> 
         initial_outrigger=outrigger,
         terrain=terrain,
         inputs=inputs,
+        settle=settle,
+        correction=correction,
         source=str(file),
     )
 

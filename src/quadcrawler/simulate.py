@@ -22,7 +22,8 @@ from typing import Any
 import numpy as np
 
 from . import _kernels
-from .kinematics import sprocket_positions
+from .contact import ALPHA_WEIGHT, project_to_contact
+from .kinematics import contact_gaps, sprocket_positions
 from .machine import Machine
 from .model import coordinated_sprocket_rates, forward_twist
 from .rotations import rpy_to_matrix
@@ -53,6 +54,9 @@ class ContactWarning(UserWarning):
 
 START_GAP_TOL = 1e-3
 """Initial contact gap (m) above which a run warns that a crawler hangs in the air."""
+
+LEG_FOLLOW_WARN_DEG = 0.5
+"""Leg-angle correction (deg) by settling or contact correction above which a run warns."""
 
 
 @dataclass(frozen=True)
@@ -134,18 +138,41 @@ class SimulationResult:
                 for e in self.events
             ],
             "time_at_joint_limits_s": float(sum(e.duration for e in self.events)),
+            "max_alpha_correction_deg": _alpha_correction_deg(tr),
+            "terrain": self.scenario.terrain.kind,
+            "contact_correction": self.scenario.correction,
         }
         out.update(self.extra_metrics)
         return out
 
 
-def initial_state(scenario: Scenario) -> State:
-    """The scenario's initial state, {B} raised so the crawlers rest on the terrain.
+def _alpha_correction_deg(tr: Trajectory) -> float:
+    """Largest difference between the joint angles and the integral of their rates, deg.
 
-    The height is the lowest at which no sprocket centre is closer than r_i
-    to the terrain (vertically): the crawler(s) lowest relative to the
-    ground touch it. If the initial angles and attitude don't let all four
-    touch, the others hang above (see the ``gap`` columns).
+    What the position-level correction changed in the legs (the rates are
+    integrated by the trapezoid rule, exact to O(dt^2)).
+    """
+    if tr.t.size < 2:
+        return 0.0
+    dt = np.diff(tr.t)[:, None]
+    integral = tr.alpha[0] + np.concatenate(
+        [np.zeros((1, 4)), np.cumsum(0.5 * dt * (tr.alpha_rate[1:] + tr.alpha_rate[:-1]), axis=0)]
+    )
+    return float(np.degrees(np.max(np.abs(tr.alpha - integral))))
+
+
+def initial_state(scenario: Scenario) -> State:
+    """The scenario's initial state, resting on the terrain.
+
+    {B} is first raised to the lowest height at which no sprocket centre is
+    closer than r_i to the terrain (vertically), so the crawler lowest
+    relative to the ground touches it. With ``scenario.settle`` (the
+    default), the pose is then settled by :func:`quadcrawler.contact.project_to_contact`
+    until all four crawlers rest on their support planes (within 1e-9 m):
+    the attitude moves first, the leg angles only where the attitude cannot
+    do it. On flat ground with equal legs nothing moves. Without settling,
+    crawlers that don't reach the ground hang above it (see the ``gap``
+    columns).
     """
     m = scenario.machine
     R = rpy_to_matrix(scenario.initial_rpy)
@@ -154,12 +181,26 @@ def initial_state(scenario: Scenario) -> State:
     xy = scenario.initial_xy + rel[:, :2]
     ground = scenario.terrain.height(xy)
     z = float(np.max(ground + m.sprocket_radii - rel[:, 2]))
-    return State(
+    state = State(
         position_a=np.array([*scenario.initial_xy, z]),
         R_ab=R,
         alpha=scenario.initial_alpha,
         outrigger=scenario.initial_outrigger,
     )
+    if scenario.settle:
+        state, _ = project_to_contact(
+            m, state, scenario.terrain, "pose_and_legs", SETTLE_ITERATIONS, SETTLE_TOL
+        )
+    return state
+
+
+SETTLE_ITERATIONS = 50
+"""Gauss-Newton steps at most when settling the initial pose."""
+
+SETTLE_TOL = 1e-9
+"""Contact gap (m) to which the initial pose is settled."""
+
+_CORRECTION_CODES = {"none": 0, "pose": 1, "pose_and_legs": 2}
 
 
 def _machine_arrays(m: Machine, outrigger: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -170,6 +211,8 @@ def _machine_arrays(m: Machine, outrigger: np.ndarray) -> tuple[np.ndarray, ...]
         np.ascontiguousarray(m.sides),
         np.ascontiguousarray(outrigger, dtype=float),
         np.ascontiguousarray(m.sprocket_radii),
+        np.ascontiguousarray(m.crawler_lengths),
+        np.ascontiguousarray(m.crawler_widths),
     )
 
 
@@ -202,15 +245,18 @@ def _kernel_args(scenario: Scenario) -> tuple[Any, ...]:
         1 if inp.sprocket == "coordinated" else 0,
         int(tkind),
         np.ascontiguousarray(tparams, dtype=float),
+        _CORRECTION_CODES[scenario.correction],
+        ALPHA_WEIGHT,
     )
 
 
 def _run_chunk(k0: int, k1: int, dt: float, st: list[np.ndarray], args: tuple, out: dict) -> None:
     p, R, alpha, beta = st
-    mach, lo, hi, times, arates, brates, fspeed, mode, tkind, tparams = args
+    mach, lo, hi, times, arates, brates, fspeed, mode, tkind, tparams, proj, weight = args
     _kernels.run_steps(
         k0, k1, dt, p, R, alpha, beta, mach, lo, hi, times, arates, brates, fspeed, mode,
-        tkind, tparams, out["p"], out["R"], out["alpha"], out["beta"], out["twist"],
+        tkind, tparams, proj, weight, out["p"], out["R"], out["alpha"], out["beta"],
+        out["twist"],
         out["ar"], out["br"], out["res"], out["gap"], out["cmd"],
     )
 
@@ -275,6 +321,23 @@ def simulate(scenario: Scenario, *, progress: bool = False) -> SimulationResult:
         gap=out["gap"],
         engine="kinematic",
     )
+    settled = np.degrees(np.max(np.abs(st0.alpha - scenario.initial_alpha)))
+    if settled > LEG_FOLLOW_WARN_DEG:
+        warnings.warn(
+            f"settling the initial pose moved the leg angles by up to {settled:.2f} deg: the "
+            "given angles and attitude don't let all four crawlers rest on the terrain",
+            ContactWarning,
+            stacklevel=2,
+        )
+    followed = _alpha_correction_deg(traj)
+    if followed > LEG_FOLLOW_WARN_DEG:
+        warnings.warn(
+            f"the legs followed the ground by up to {followed:.2f} deg beyond their commanded "
+            "motion (contact correction 'pose_and_legs'): the commanded joint motion is not "
+            "consistent with four crawlers on this terrain",
+            ContactWarning,
+            stacklevel=2,
+        )
     hanging = np.flatnonzero(traj.gap[0] > START_GAP_TOL)
     if hanging.size:
         warnings.warn(
@@ -367,13 +430,11 @@ def simulate_reference(scenario: Scenario, n_steps: int | None = None) -> Trajec
     for k in range(n):
         t = k * dt
         ar, br, sol = rates(t, p, R, alpha)
-        s_a = p + sprocket_positions(m, alpha, scenario.initial_outrigger) @ R.T
-        ground = terrain.height(s_a[:, :2])
-        normal_z = terrain.normal(s_a[:, :2])[:, 2]
         out["p"][k], out["R"][k], out["alpha"][k], out["beta"][k] = p, R, alpha, beta
         out["twist"][k], out["ar"][k], out["br"][k] = sol.twist, ar, br
         out["res"][k] = sol.residual_norm
-        out["gap"][k] = (s_a[:, 2] - ground) * normal_z - m.sprocket_radii
+        out["gap"][k] = contact_gaps(m, State(p, R, alpha, outrigger=scenario.initial_outrigger),
+                                     terrain)
         out["cmd"][k] = inp.alpha_rate_at(t)
         if k == n - 1:
             break
@@ -398,6 +459,13 @@ def simulate_reference(scenario: Scenario, n_steps: int | None = None) -> Trajec
         p = p + comb(ks_p)
         alpha = np.clip(alpha + comb(ks_a), m.alpha_lower, m.alpha_upper)
         beta = beta + comb(ks_b)
+        if scenario.correction != "none":
+            corrected, _ = project_to_contact(
+                m, State(p, R, alpha, outrigger=scenario.initial_outrigger), terrain,
+                scenario.correction, 1,
+            )
+            p, R, alpha = (corrected.position_a.copy(), corrected.R_ab.copy(),
+                           corrected.alpha.copy())
     return Trajectory(
         t=np.arange(n) * dt, position_a=out["p"], R_ab=out["R"], twist_b=out["twist"],
         alpha=out["alpha"], alpha_rate=out["ar"], sprocket_rate=out["br"], residual=out["res"],

@@ -1,26 +1,53 @@
 """Terrain: ground height and normal as functions of world position.
 
-The kinematic model only ever asks the terrain two things, at world
-positions ``xy_a`` (m, in {A}): the height z(x, y) and the unit normal. Any
-terrain that answers them can be used, so new kinds (slopes, steps, height
-maps) plug in without touching the model or the simulator.
+The kinematic model asks the terrain three things, at world positions
+``xy_a`` (m, in {A}): the height z(x, y), the unit normal at a point, and the
+support plane under a crawler's contact patch (:meth:`Terrain.patch`). Any
+terrain that answers them can be used. Every shipped kind also describes
+itself as a kind code and a parameter array (:meth:`Terrain.kernel_params`)
+evaluated by the compiled queries in :mod:`quadcrawler._terrain_kernels`;
+the Python methods call the same code, so the reference model, the compiled
+simulator and the MuJoCo plant all see the same ground.
 
-For the compiled simulator a terrain also describes itself as a kind code
-and a parameter array (:meth:`Terrain.kernel_params`), evaluated inside the
-kernel by :func:`quadcrawler._kernels.terrain_height_normal`.
+Kinds (scenario ``[terrain]`` table, docs/conventions.md section 4):
+
+* ``flat``: ``height`` (m, default 0);
+* ``slope``: ``grade_deg``, ``heading_deg`` (uphill direction, from world x
+  towards y), through z = 0 at the world origin;
+* ``step``: ``x`` (m, where the step starts), ``height`` (m, may be negative),
+  ``ramp`` (m, horizontal length of the ramp, 0 for a sharp edge);
+* ``heightmap``: ``file`` (``.npy`` or 16-bit PNG, rows along y), ``cell`` (m),
+  ``origin`` (m, world x, y of the first cell), ``scale`` (m per unit);
+* ``rough``: ``seed``, ``amplitude`` (m, peak height), ``wavelength`` (m,
+  shortest wavelength), ``size`` (m x m, centred on ``origin``, default the
+  world origin): a seeded random field, flat outside ``size``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["TERRAIN_FLAT", "FlatTerrain", "Terrain"]
+from . import _terrain_kernels as tk
+from ._validate import Table
+from .errors import InputError
 
-TERRAIN_FLAT = 0
-"""Kernel kind code of :class:`FlatTerrain`."""
+__all__ = [
+    "FlatTerrain",
+    "HeightmapTerrain",
+    "SlopeTerrain",
+    "StepTerrain",
+    "Terrain",
+    "rough_terrain",
+    "terrain_from_table",
+]
+
+MAX_GRID_CELLS = 4_000_000
+"""Largest height map (cells) a scenario may use."""
 
 
 @runtime_checkable
@@ -37,27 +64,262 @@ class Terrain(Protocol):
         """Unit ground normal in {A} (pointing up), shape (..., 2) -> (..., 3)."""
         ...
 
+    def patch(
+        self, xy_a: np.ndarray, heading_a: np.ndarray, length: np.ndarray, width: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Support plane under contact patches: (height (n,), unit normal (n, 3))."""
+        ...
+
     def kernel_params(self) -> tuple[int, np.ndarray]:
-        """Kind code and float parameters for the compiled simulator."""
+        """Kind code and float parameters for the compiled queries."""
         ...
 
 
+class _KernelTerrain:
+    """Python queries on top of the compiled ones."""
+
+    kind: str
+
+    def kernel_params(self) -> tuple[int, np.ndarray]:  # pragma: no cover (abstract)
+        raise NotImplementedError
+
+    def _hn(self, xy_a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        xy = np.asarray(xy_a, dtype=float)
+        flat = np.ascontiguousarray(xy.reshape(-1, 2))
+        kind, params = self.kernel_params()
+        h = np.empty(flat.shape[0])
+        n = np.empty((flat.shape[0], 3))
+        tk.batch_height_normal(kind, params, flat[:, 0].copy(), flat[:, 1].copy(), h, n)
+        return h.reshape(xy.shape[:-1]), n.reshape((*xy.shape[:-1], 3))
+
+    def height(self, xy_a: np.ndarray) -> np.ndarray:
+        return self._hn(xy_a)[0]
+
+    def normal(self, xy_a: np.ndarray) -> np.ndarray:
+        return self._hn(xy_a)[1]
+
+    def patch(
+        self, xy_a: np.ndarray, heading_a: np.ndarray, length: np.ndarray, width: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        xy = np.ascontiguousarray(np.asarray(xy_a, dtype=float).reshape(-1, 2))
+        hd = np.ascontiguousarray(np.asarray(heading_a, dtype=float).reshape(-1, 2))
+        n_pts = xy.shape[0]
+        lengths = np.ascontiguousarray(np.broadcast_to(length, (n_pts,)), dtype=float)
+        widths = np.ascontiguousarray(np.broadcast_to(width, (n_pts,)), dtype=float)
+        kind, params = self.kernel_params()
+        h = np.empty(n_pts)
+        n = np.empty((n_pts, 3))
+        tk.batch_patch_plane(kind, params, xy[:, 0].copy(), xy[:, 1].copy(), hd[:, 0].copy(),
+                             hd[:, 1].copy(), lengths, widths, h, n)
+        return h, n
+
+
 @dataclass(frozen=True)
-class FlatTerrain:
-    """A horizontal plane ``z = height`` (m)."""
+class FlatTerrain(_KernelTerrain):
+    """A horizontal plane ``z = height_m``."""
 
     height_m: float = 0.0
     kind: str = "flat"
 
-    def height(self, xy_a: np.ndarray) -> np.ndarray:
-        xy_a = np.asarray(xy_a, dtype=float)
-        return np.full(xy_a.shape[:-1], self.height_m)
+    def kernel_params(self) -> tuple[int, np.ndarray]:
+        return tk.FLAT, np.array([self.height_m])
 
-    def normal(self, xy_a: np.ndarray) -> np.ndarray:
-        xy_a = np.asarray(xy_a, dtype=float)
-        out = np.zeros((*xy_a.shape[:-1], 3))
-        out[..., 2] = 1.0
-        return out
+
+@dataclass(frozen=True)
+class SlopeTerrain(_KernelTerrain):
+    """An inclined plane through z = 0 at the world origin.
+
+    Parameters
+    ----------
+    grade : float, rad
+        Inclination from the horizontal.
+    heading : float, rad
+        Uphill direction, measured from world x towards y.
+    """
+
+    grade: float
+    heading: float = 0.0
+    kind: str = "slope"
 
     def kernel_params(self) -> tuple[int, np.ndarray]:
-        return TERRAIN_FLAT, np.array([self.height_m])
+        return tk.SLOPE, np.array(
+            [math.tan(self.grade), math.cos(self.heading), math.sin(self.heading), 0.0]
+        )
+
+
+@dataclass(frozen=True)
+class StepTerrain(_KernelTerrain):
+    """Flat at z = 0 before ``x0``, then a ramp of length ``ramp`` up to ``height_m``."""
+
+    x0: float
+    height_m: float
+    ramp: float = 0.0
+    kind: str = "step"
+
+    def kernel_params(self) -> tuple[int, np.ndarray]:
+        return tk.STEP, np.array([self.x0, self.height_m, self.ramp])
+
+
+@dataclass(frozen=True, eq=False)
+class HeightmapTerrain(_KernelTerrain):
+    """Heights on a regular grid, bilinear in between, held at the edges.
+
+    Attributes
+    ----------
+    heights : ndarray, shape (ny, nx), m
+        ``heights[j, i]`` at world (origin[0] + i cell, origin[1] + j cell).
+    cell : float, m
+    origin : tuple of float, m
+    kind : str
+        ``"heightmap"`` or ``"rough"`` (a generated one).
+    """
+
+    heights: np.ndarray
+    cell: float
+    origin: tuple[float, float] = (0.0, 0.0)
+    kind: str = "heightmap"
+    _params: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        z = np.array(self.heights, dtype=float)
+        z.setflags(write=False)
+        object.__setattr__(self, "heights", z)
+        ny, nx = z.shape
+        params = np.concatenate([[self.origin[0], self.origin[1], self.cell, nx, ny], z.ravel()])
+        object.__setattr__(self, "_params", params)
+
+    def kernel_params(self) -> tuple[int, np.ndarray]:
+        return tk.GRID, self._params
+
+    @property
+    def extent(self) -> tuple[float, float, float, float]:
+        """(x_min, x_max, y_min, y_max) of the grid, m."""
+        ny, nx = self.heights.shape
+        return (self.origin[0], self.origin[0] + (nx - 1) * self.cell,
+                self.origin[1], self.origin[1] + (ny - 1) * self.cell)
+
+
+def rough_terrain(
+    seed: int,
+    amplitude: float,
+    wavelength: float,
+    size: tuple[float, float],
+    origin: tuple[float, float] = (0.0, 0.0),
+) -> HeightmapTerrain:
+    """A seeded random field: reproducible, flat (z = 0) outside ``size``.
+
+    White noise on a grid of ``wavelength / 8`` cells is low-pass filtered
+    (Gaussian, no wavelengths shorter than ``wavelength``), scaled so that its
+    peak is ``amplitude`` and faded to zero over one wavelength at the border.
+
+    Parameters
+    ----------
+    seed : int
+    amplitude : float, m
+    wavelength : float, m
+    size : (float, float), m
+        Extent in x and y, centred on ``origin`` (world x, y).
+    """
+    rng = np.random.default_rng(seed)
+    cell = wavelength / 8.0
+    nx = int(math.ceil(size[0] / cell)) + 1
+    ny = int(math.ceil(size[1] / cell)) + 1
+    noise = rng.standard_normal((ny, nx))
+    kx = np.fft.fftfreq(nx, d=cell)
+    ky = np.fft.fftfreq(ny, d=cell)
+    k2 = kx[None, :] ** 2 + ky[:, None] ** 2
+    sigma = 0.5 / wavelength  # the filter's width in cycles per metre
+    field_ = np.real(np.fft.ifft2(np.fft.fft2(noise) * np.exp(-0.5 * k2 / sigma**2)))
+    x = np.arange(nx) * cell
+    y = np.arange(ny) * cell
+
+    def fade(t: np.ndarray, extent: float) -> np.ndarray:
+        edge = np.minimum(t, extent - t) / wavelength
+        return 0.5 - 0.5 * np.cos(np.pi * np.clip(edge, 0.0, 1.0))
+
+    field_ *= fade(y, y[-1])[:, None] * fade(x, x[-1])[None, :]
+    peak = np.max(np.abs(field_))
+    heights = field_ * (amplitude / peak) if peak > 0 else field_
+    corner = (origin[0] - 0.5 * x[-1], origin[1] - 0.5 * y[-1])
+    return HeightmapTerrain(heights, cell, corner, kind="rough")
+
+
+_KINDS = ("flat", "slope", "step", "heightmap", "rough")
+_KEYS = {
+    "flat": {"kind", "height"},
+    "slope": {"kind", "grade_deg", "heading_deg"},
+    "step": {"kind", "x", "height", "ramp"},
+    "heightmap": {"kind", "file", "cell", "origin", "scale"},
+    "rough": {"kind", "seed", "amplitude", "wavelength", "size", "origin"},
+}
+
+
+def terrain_from_table(t: Table, folder: Path | None = None) -> Terrain:
+    """Build the terrain of a scenario's ``[terrain]`` table (validated)."""
+    kind = t.string("kind", "flat", choices=_KINDS)
+    t.check_known(frozenset(_KEYS[kind]))
+    if kind == "flat":
+        return FlatTerrain(t.number("height", 0.0))
+    if kind == "slope":
+        grade = t.number("grade_deg", low=-60.0, high=60.0)
+        return SlopeTerrain(math.radians(grade), math.radians(t.number("heading_deg", 0.0)))
+    if kind == "step":
+        return StepTerrain(
+            t.number("x"), t.number("height", low=-5.0, high=5.0),
+            t.number("ramp", 0.0, nonnegative=True),
+        )
+    if kind == "rough":
+        seed = t.raw("seed")
+        if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
+            raise t.error("seed", "expected a non-negative integer", seed)
+        amplitude = t.number("amplitude", nonnegative=True, high=5.0)
+        wavelength = t.number("wavelength", positive=True)
+        size = t.vector("size", 2, positive=True)
+        if (size[0] / wavelength * 8 + 1) * (size[1] / wavelength * 8 + 1) > MAX_GRID_CELLS:
+            raise t.error("size", f"gives more than {MAX_GRID_CELLS} grid cells; "
+                          "use a longer wavelength or a smaller size", size.tolist())
+        origin = t.vector("origin", 2, [0.0, 0.0])
+        return rough_terrain(seed, amplitude, wavelength, (size[0], size[1]),
+                             (origin[0], origin[1]))
+    return _heightmap(t, folder)
+
+
+def _heightmap(t: Table, folder: Path | None) -> HeightmapTerrain:
+    name = t.string("file")
+    path = Path(name)
+    if not path.is_absolute() and folder is not None:
+        path = folder / path
+    cell = t.number("cell", positive=True)
+    origin = t.vector("origin", 2, [0.0, 0.0])
+    scale = t.number("scale", 1.0, positive=True)
+    if not path.is_file():
+        raise t.error("file", f"no such height-map file: {path}", name)
+    try:
+        if path.suffix.lower() == ".npy":
+            z = np.load(path, allow_pickle=False)
+        elif path.suffix.lower() == ".png":
+            from PIL import Image
+
+            with Image.open(path) as img:
+                if img.mode not in ("I;16", "I;16B", "I", "L"):
+                    raise t.error("file", f"PNG must be 16-bit greyscale, got mode {img.mode}",
+                                  name)
+                z = np.array(img, dtype=float)
+        else:
+            raise t.error("file", "height map must be a .npy or a 16-bit .png file", name)
+    except InputError:
+        raise
+    except Exception as exc:  # a corrupt file: numpy and Pillow raise many kinds
+        raise t.error("file", f"cannot read height map: {exc}", name) from None
+    z = np.asarray(z)
+    if z.ndim != 2 or min(z.shape) < 2:
+        raise t.error("file", f"height map must be a 2-D array of at least 2 x 2, got shape "
+                      f"{z.shape}", name)
+    if z.size > MAX_GRID_CELLS:
+        raise t.error("file", f"height map has more than {MAX_GRID_CELLS} cells", name)
+    if not np.issubdtype(z.dtype, np.number) or np.issubdtype(z.dtype, np.complexfloating):
+        raise t.error("file", f"height map must hold real numbers, got {z.dtype}", name)
+    z = z.astype(float) * scale
+    if not np.all(np.isfinite(z)):
+        raise t.error("file", "height map holds NaN or infinite values", name)
+    return HeightmapTerrain(z, cell, (float(origin[0]), float(origin[1])))
