@@ -65,7 +65,9 @@ def run_benchmarks(repeat: int = 7) -> dict[str, Any]:
         from Python, median), ``forward_solve_kernel_us`` (the same inside a
         compiled loop), ``reference_forward_solve_us`` (plain NumPy/SVD
         implementation), ``sim_realtime_factor`` (10 s ``pitch`` scenario at
-        its 1 kHz step), with the CPU and the package versions.
+        its 1 kHz step), ``mujoco_realtime_factor`` (the MuJoCo plant on the
+        same scenario, one core, settling included), with the CPU and the
+        package versions.
     """
     scenario = load_scenario("pitch")
     machine = scenario.machine
@@ -100,6 +102,9 @@ def run_benchmarks(repeat: int = 7) -> dict[str, Any]:
     rtf = statistics.median(
         scenario.duration / simulate(scenario).wall_time_s for _ in range(repeat)
     )
+    from .mujoco_plant import plant_realtime_factor
+
+    mujoco_rtf = statistics.median(plant_realtime_factor(scenario) for _ in range(min(repeat, 3)))
     return {
         "cpu": _cpu_name(),
         "cores": os.cpu_count(),
@@ -109,4 +114,5 @@ def run_benchmarks(repeat: int = 7) -> dict[str, Any]:
         "reference_forward_solve_us": round(reference_us, 2),
         "sim_realtime_factor": round(rtf, 1),
         "sim_scenario": f"{scenario.name}: {scenario.duration:g} s at dt = {scenario.dt:g} s",
+        "mujoco_realtime_factor": round(mujoco_rtf, 1),
     }
