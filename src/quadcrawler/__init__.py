@@ -54,8 +54,17 @@ from .simulate import (
     simulate,
     simulate_reference,
 )
+from .stability import (
+    ExternalForce,
+    StabilityMargins,
+    StabilityResult,
+    format_table,
+    stability_analysis,
+    stability_margins,
+    stability_report,
+)
 from .state import State, pack_rates, unpack_rates
-from .terrain import FlatTerrain, Terrain
+from .terrain import FlatTerrain, HeightmapTerrain, SlopeTerrain, StepTerrain, Terrain
 from .trajectory import CSV_COLUMNS, Trajectory, read_trajectory_csv
 
 __version__ = "0.1.0"
@@ -67,7 +76,9 @@ __all__ = [
     "TWIST_NAMES",
     "ContactJacobians",
     "ContactWarning",
+    "ExternalForce",
     "FlatTerrain",
+    "HeightmapTerrain",
     "InputError",
     "InputProfile",
     "JointLimitEvent",
@@ -78,9 +89,13 @@ __all__ = [
     "RateSolution",
     "Scenario",
     "SimulationResult",
+    "SlopeTerrain",
     "Solution",
     "SprocketSolution",
+    "StabilityMargins",
+    "StabilityResult",
     "State",
+    "StepTerrain",
     "Terrain",
     "Trajectory",
     "TwistSolution",
@@ -88,6 +103,7 @@ __all__ = [
     "constraint_jacobians",
     "contact_frames",
     "coordinated_sprocket_rates",
+    "format_table",
     "forward_twist",
     "initial_state",
     "inverse_rates",
@@ -102,5 +118,8 @@ __all__ = [
     "simulate_reference",
     "sprocket_positions",
     "sprocket_positions_world",
+    "stability_analysis",
+    "stability_margins",
+    "stability_report",
     "unpack_rates",
 ]

@@ -57,6 +57,17 @@ def _build_parser() -> argparse.ArgumentParser:
     b.add_argument("--json", action="store_true", help="print the figures as JSON")
     b.add_argument("--repeat", type=int, default=7, help="timing repeats (median is reported)")
 
+    st = sub.add_parser("stability", help="rollover stability: margins, tip-over angles, plots")
+    st.add_argument("machine", help="machine file, or a shipped name (default)")
+    st.add_argument("--scenario", help="take terrain and initial pose from this scenario")
+    st.add_argument("--alpha-deg", type=float, nargs=4, metavar="A",
+                    help="leg joint angles, deg (default: the scenario's, else 60)")
+    st.add_argument("--rpy-deg", type=float, nargs=3, metavar=("R", "P", "Y"),
+                    help="roll, pitch, yaw of the platform, deg (default 0)")
+    st.add_argument("--outrigger", type=float, nargs=4, metavar="E",
+                    help="outrigger extensions, m (default: the machine's)")
+    st.add_argument("--out", required=True, type=Path, help="output folder (replaced)")
+
     sub.add_parser("list", help="list the shipped machines and scenarios")
     return p
 
@@ -91,6 +102,8 @@ def _dispatch(args: argparse.Namespace) -> int:
         return _export(args)
     if args.verb == "bench":
         return _bench(args)
+    if args.verb == "stability":
+        return _stability(args)
     if args.verb == "list":
         return _list()
     raise AssertionError(args.verb)  # pragma: no cover
@@ -172,6 +185,73 @@ def _bench(args: argparse.Namespace) -> int:
     else:
         for key, value in figures.items():
             print(f"{key:32s} {value}")
+    return 0
+
+
+def _stability(args: argparse.Namespace) -> int:
+    import dataclasses
+    import math
+
+    import numpy as np
+
+    from .machine import load_machine
+    from .outputs import check_output_dir
+    from .scenario import load_scenario
+    from .simulate import initial_state
+    from .stability import format_table, rest_on_terrain, stability_analysis, stability_report
+    from .state import State
+    from .terrain import FlatTerrain
+
+    check_output_dir(args.out)
+    machine = load_machine(args.machine)
+    for name, values in (("--alpha-deg", args.alpha_deg), ("--rpy-deg", args.rpy_deg),
+                         ("--outrigger", args.outrigger)):
+        if values is not None and not all(math.isfinite(v) for v in values):
+            raise InputError("must be finite numbers", file="<argument>", key=name,
+                             value=values)
+    if args.scenario is not None:
+        scenario = dataclasses.replace(load_scenario(args.scenario), machine=machine)
+    else:
+        scenario = None
+    if args.alpha_deg is not None:
+        alpha = np.radians(args.alpha_deg)
+    elif scenario is not None:
+        alpha = scenario.initial_alpha
+    else:
+        alpha = np.clip(np.radians(60.0), machine.alpha_lower, machine.alpha_upper)
+    bad = (alpha < machine.alpha_lower) | (alpha > machine.alpha_upper)
+    if np.any(bad):
+        i = int(np.flatnonzero(bad)[0])
+        lo, hi = np.degrees(machine.legs[i].alpha_limits)
+        raise InputError(f"leg {i + 1} outside its alpha_limits_deg [{lo:g}, {hi:g}]",
+                         file="<argument>", key="--alpha-deg", value=args.alpha_deg)
+    outrigger = machine.outriggers if args.outrigger is None else np.array(args.outrigger)
+    for i, leg in enumerate(machine.legs):
+        lo, hi = leg.outrigger_limits
+        if not lo <= outrigger[i] <= hi:
+            raise InputError(f"leg {i + 1} outside its outrigger_limits [{lo:g}, {hi:g}]",
+                             file="<argument>", key="--outrigger", value=args.outrigger)
+    rpy = np.radians(args.rpy_deg) if args.rpy_deg is not None else (
+        scenario.initial_rpy if scenario is not None else np.zeros(3))
+    if abs(rpy[1]) >= math.radians(89.0):
+        raise InputError("pitch must lie within (-89, 89) deg", file="<argument>",
+                         key="--rpy-deg", value=args.rpy_deg)
+    if scenario is not None:
+        # the run's start: settled on the terrain unless angles or attitude are overridden
+        scenario = dataclasses.replace(
+            scenario, initial_alpha=alpha, initial_rpy=rpy, initial_outrigger=outrigger,
+            settle=scenario.settle and args.alpha_deg is None and args.rpy_deg is None,
+        )
+        terrain, state = scenario.terrain, initial_state(scenario)
+    else:  # the given angles and attitude, lowest crawler resting on flat ground
+        terrain = FlatTerrain()
+        state = rest_on_terrain(
+            machine, State.from_rpy(machine, alpha, rpy, outrigger=outrigger), terrain
+        )
+    result = stability_analysis(machine, state, terrain)
+    stability_report(machine, state, terrain, out_dir=args.out)
+    print(format_table(result))
+    print(f"-> {args.out}")
     return 0
 
 

@@ -35,7 +35,7 @@ import numpy as np
 from numba import njit
 from scipy.spatial import ConvexHull
 
-from .kinematics import contact_frames, sprocket_positions
+from .kinematics import contact_frames, contact_planes, sprocket_positions
 from .machine import Machine
 from .outputs import atomic_output_dir, check_output_dir, write_json
 from .state import State
@@ -241,9 +241,7 @@ def _patches(
     machine: Machine, state: State, terrain: Terrain
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Patch corners (4, 4, 3), centres (4, 3), normals (4, 3), gaps (4,), all in {A}."""
-    s_b = sprocket_positions(machine, state.alpha, state.outrigger)
-    s_a = state.position_a + s_b @ state.R_ab.T
-    normals = terrain.normal(s_a[:, :2])
+    s_a, ground, normals = contact_planes(machine, state, terrain)  # patch support planes
     R_cb, _ = contact_frames(state.R_ab, normals)
     R_ac = state.R_ab @ np.swapaxes(R_cb, -1, -2)  # columns x_C, y_C, n in {A}
     r = machine.sprocket_radii
@@ -253,7 +251,6 @@ def _patches(
     offsets = _CORNER_SIGNS[None, :, :] * half[:, None, :]  # (4, 4, 2)
     corners = (centres[:, None, :] + offsets[..., 0:1] * R_ac[:, None, :, 0]
                + offsets[..., 1:2] * R_ac[:, None, :, 1])
-    ground = terrain.height(s_a[:, :2])
     gaps = (s_a[:, 2] - ground) * normals[:, 2] - r
     return corners, centres, normals, gaps
 
@@ -1343,8 +1340,7 @@ def stability_margins(
     legs = machine.legs
     acc = _ZERO3 if acceleration_a is None else np.asarray(acceleration_a, dtype=float)
     s_b = sprocket_positions(machine, state.alpha, state.outrigger)
-    s_a = state.position_a + s_b @ state.R_ab.T
-    normals = terrain.normal(s_a[:, :2])
+    s_a, _, normals = contact_planes(machine, state, terrain)
     verts = np.empty((16, 3))
     hull_idx = np.empty(16, dtype=np.int64)
     ssm, fasm, nesm, i_s, i_f, i_n, k = _margins_kernel(
