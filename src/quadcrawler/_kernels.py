@@ -31,6 +31,8 @@ WS_COORDINATED = 41  # of coordinated_solve
 WS_PROJECT = 84  # of project_to_contact
 WS_SIZE = 84  # enough for each of them (they run one at a time)
 
+CONTACT_WEIGHT = 100.0  # as quadcrawler.slip.CONTACT_WEIGHT
+
 PROJECTION_TOL = 1e-12
 """Contact gap (m) below which the per-step correction does nothing."""
 
@@ -331,6 +333,107 @@ def _residual(s_b, ja, Rcb, radii, arate, brate, twist, residual):
 
 
 @njit(cache=True)
+def contact_loads(mach, masses, alpha, p, R, s_b, gn, loads, ws):
+    """Normal loads (4,) N from the static balance of the weight (see quadcrawler.slip).
+
+    ``masses`` = [link masses (4), crawler masses (4), payload mass, payload
+    position in {B} (3), total mass, gravity]; s_b and gn: this state's
+    contact geometry. Minimum-norm loads of the three balance equations;
+    patches with negative load lift off and the rest are solved again.
+    """
+    hips, radii = mach[0], mach[5]
+    cog = ws[0:3]
+    for j in range(3):
+        acc = masses[8] * masses[9 + j]
+        for i in range(4):
+            acc += masses[i] * 0.5 * (hips[i, j] + s_b[i, j]) + masses[4 + i] * s_b[i, j]
+        cog[j] = acc / masses[12]
+    cx = p[0] + R[0, 0] * cog[0] + R[0, 1] * cog[1] + R[0, 2] * cog[2]
+    cy = p[1] + R[1, 0] * cog[0] + R[1, 1] * cog[1] + R[1, 2] * cog[2]
+    rx = ws[3:7]
+    ry = ws[7:11]
+    for i in range(4):
+        ax = p[0] + R[0, 0] * s_b[i, 0] + R[0, 1] * s_b[i, 1] + R[0, 2] * s_b[i, 2]
+        ay = p[1] + R[1, 0] * s_b[i, 0] + R[1, 1] * s_b[i, 1] + R[1, 2] * s_b[i, 2]
+        rx[i] = ax - radii[i] * gn[i, 0] - cx
+        ry[i] = ay - radii[i] * gn[i, 1] - cy
+    weight = masses[12] * masses[13]
+    active = ws[11:15]
+    active[:] = 1.0
+    M = ws[15:24].reshape((3, 3))
+    lam = ws[24:27]
+    rhs = ws[27:30]
+    for _ in range(4):
+        M[:] = 0.0
+        for i in range(4):
+            if active[i] > 0.0:
+                a0, a1, a2 = 1.0, rx[i], ry[i]
+                M[0, 0] += a0 * a0
+                M[0, 1] += a0 * a1
+                M[0, 2] += a0 * a2
+                M[1, 1] += a1 * a1
+                M[1, 2] += a1 * a2
+                M[2, 2] += a2 * a2
+        M[1, 0] = M[0, 1]
+        M[2, 0] = M[0, 2]
+        M[2, 1] = M[1, 2]
+        rhs[0] = weight
+        rhs[1] = 0.0
+        rhs[2] = 0.0
+        _cholesky_solve(M, rhs, 3, lam)
+        negative = False
+        for i in range(4):
+            if active[i] > 0.0:
+                loads[i] = lam[0] + lam[1] * rx[i] + lam[2] * ry[i]
+                if loads[i] < 0.0:
+                    negative = True
+            else:
+                loads[i] = 0.0
+        if not negative:
+            break
+        for i in range(4):
+            if loads[i] <= 0.0:
+                active[i] = 0.0
+    for i in range(4):
+        loads[i] = max(loads[i], 0.0)
+
+
+@njit(cache=True)
+def weighted_forward_solve(s_b, ja, Rcb, radii, arate, brate, weights, track_scale, twist,
+                           residual, ws):
+    """Weighted least-squares twist (6,) with the sprocket speeds scaled by
+    ``track_scale``, and the unweighted no-slip residual (12,) at the nominal rates."""
+    M = ws[0:36].reshape((6, 6))
+    b = ws[36:42]
+    row = ws[42:48]
+    M[:] = 0.0
+    b[:] = 0.0
+    for i in range(4):
+        sx, sy, sz = s_b[i, 0], s_b[i, 1], s_b[i, 2]
+        for k in range(3):
+            cx, cy, cz = Rcb[i, k, 0], Rcb[i, k, 1], Rcb[i, k, 2]
+            row[0] = cx
+            row[1] = cy
+            row[2] = cz
+            row[3] = sy * cz - sz * cy
+            row[4] = sz * cx - sx * cz
+            row[5] = sx * cy - sy * cx
+            rhs = -(cx * ja[i, 0] + cy * ja[i, 1] + cz * ja[i, 2]) * arate[i]
+            if k == 0:
+                rhs += radii[i] * brate[i] * track_scale
+            w = weights[3 * i + k]
+            for a in range(6):
+                b[a] += w * row[a] * rhs
+                for c in range(a, 6):
+                    M[a, c] += w * row[a] * row[c]
+    for a in range(6):
+        for c in range(a):
+            M[a, c] = M[c, a]
+    _cholesky_solve(M, b, 6, twist)
+    _residual(s_b, ja, Rcb, radii, arate, brate, twist, residual)
+
+
+@njit(cache=True)
 def coordinated_solve(s_b, ja, Rcb, radii, arate, vx, brate, twist, ws):
     """Coordinated sprocket rates brate (4,) and the twist (6,) for forward speed vx.
 
@@ -410,7 +513,8 @@ def _lerp1(values, j, w):
 
 @njit(cache=True)
 def _derivative(t, p, R, alpha, mach, lim_lo, lim_hi, times, arates, brates, fspeed, mode,
-                tkind, tparams, s_b, ja, Rcb, gh, gn, ar, br, twist, residual, ws, geometry):
+                tkind, tparams, s_b, ja, Rcb, gh, gn, ar, br, twist, residual, ws, geometry,
+                fmodel):
     """Rates at (t, state): fills ar, br, twist, residual; returns nothing.
 
     With ``geometry`` False, s_b, ja, Rcb, gh, gn already hold this state's
@@ -430,7 +534,24 @@ def _derivative(t, p, R, alpha, mach, lim_lo, lim_hi, times, arates, brates, fsp
     else:
         for i in range(4):
             br[i] = _lerp(brates, j, w, i)
-    forward_solve(s_b, ja, Rcb, radii, ar, br, twist, residual, ws)
+    fcode, slip_ratio, lateral_ratio, masses, loads, weights = fmodel
+    if fcode == 0:
+        forward_solve(s_b, ja, Rcb, radii, ar, br, twist, residual, ws)
+    else:
+        contact_loads(mach, masses, alpha, p, R, s_b, gn, loads, ws)
+        mean = 0.25 * (loads[0] + loads[1] + loads[2] + loads[3])
+        for i in range(4):
+            wi = loads[i] / mean if mean > 0.0 else 1.0
+            if fcode == 1:
+                weights[3 * i] = wi
+                weights[3 * i + 1] = wi
+                weights[3 * i + 2] = wi
+            else:
+                weights[3 * i] = wi
+                weights[3 * i + 1] = wi * lateral_ratio
+                weights[3 * i + 2] = wi * CONTACT_WEIGHT
+        scale = 1.0 - slip_ratio if fcode == 2 else 1.0
+        weighted_forward_solve(s_b, ja, Rcb, radii, ar, br, weights, scale, twist, residual, ws)
 
 
 @njit(cache=True)
@@ -458,8 +579,8 @@ def _dexpinv(th, w, out):
 
 @njit(cache=True)
 def run_steps(k0, k1, dt, p, R, alpha, beta, mach, lim_lo, lim_hi, times, arates, brates,
-              fspeed, mode, tkind, tparams, projection, weight_alpha, out_p, out_R, out_alpha,
-              out_beta, out_twist, out_ar, out_br, out_res, out_gap, out_cmd):
+              fspeed, mode, tkind, tparams, projection, weight_alpha, fmodel, out_p, out_R,
+              out_alpha, out_beta, out_twist, out_ar, out_br, out_res, out_gap, out_cmd):
     """Advance rows k0 -> k1 with RKMK4 (Munthe-Kaas RK4 on SO(3)).
 
     Row k of the outputs holds the state at t = k dt and the rates and twist
@@ -499,7 +620,8 @@ def run_steps(k0, k1, dt, p, R, alpha, beta, mach, lim_lo, lim_hi, times, arates
             fresh = False
         # stage 1 = outputs of row k
         _derivative(t, p, R, alpha, mach, lim_lo, lim_hi, times, arates, brates, fspeed, mode,
-                    tkind, tparams, s_b, ja, Rcb, gh, gn, ar[0], br[0], tw[0], res, ws, fresh)
+                    tkind, tparams, s_b, ja, Rcb, gh, gn, ar[0], br[0], tw[0], res, ws, fresh,
+                    fmodel)
         out_p[k] = p
         out_R[k] = R
         out_alpha[k] = alpha
@@ -529,7 +651,7 @@ def run_steps(k0, k1, dt, p, R, alpha, beta, mach, lim_lo, lim_hi, times, arates
                 ts = t + c
                 _derivative(ts, ps, Rs, als, mach, lim_lo, lim_hi, times, arates, brates,
                             fspeed, mode, tkind, tparams, s_b, ja, Rcb, gh, gn, ar[stage],
-                            br[stage], tw[stage], res, ws, True)
+                            br[stage], tw[stage], res, ws, True, fmodel)
             else:
                 Rs[:] = R
             w[0] = tw[stage, 3]

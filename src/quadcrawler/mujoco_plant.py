@@ -42,7 +42,7 @@ import numpy as np
 from .kinematics import sprocket_positions
 from .machine import Machine
 from .state import State
-from .terrain import FlatTerrain, Terrain
+from .terrain import FlatTerrain, HeightmapTerrain, SlopeTerrain, StepTerrain, Terrain
 
 if TYPE_CHECKING:  # pragma: no cover
     import mujoco
@@ -56,9 +56,11 @@ __all__ = [
     "PlantSettings",
     "build_plant",
     "export_mjcf",
+    "ground_heights",
     "plant_realtime_factor",
     "rest_state",
     "simulate_mujoco",
+    "terrain_rest_state",
 ]
 
 GRAVITY = 9.81
@@ -123,6 +125,20 @@ class PlantSettings:
         Armature of the crawler's passive joints (conditioning).
     settle_time : float, s
         Settling phase with zero inputs before t = 0.
+    hfield_max_error : float, m
+        Largest height difference allowed between MuJoCo's triangulated
+        height field and the terrain's bilinear interpolation: the grid is
+        refined (each cell split k x k, heights from the terrain) until the
+        bound max|z00 + z11 - z01 - z10| / (4 k^2) meets it.
+    hfield_max_cells : int
+        Largest refined height field (cells); caps the refinement.
+    hfield_margin : float, m
+        For a height map whose border is not level: width of the border
+        band (edge heights held, as :class:`~quadcrawler.terrain.HeightmapTerrain`
+        does) added around the field before the level frame takes over.
+    ground_extent : float, m
+        Half-size of the ground pieces around the course (planes are
+        infinite for contacts; boxes and frames reach this far).
     """
 
     timestep: float = 0.002
@@ -145,6 +161,10 @@ class PlantSettings:
     passive_damping: float = 200.0
     passive_armature: float = 5.0
     settle_time: float = 1.0
+    hfield_max_error: float = 1e-4
+    hfield_max_cells: int = 4_000_000
+    hfield_margin: float = 10.0
+    ground_extent: float = 80.0
 
     def __post_init__(self) -> None:
         if self.track_model not in TRACK_MODELS:
@@ -184,6 +204,10 @@ class MujocoPlant:
         Contact box geoms of the crawlers.
     sensor_slices : dict of str to slice
         Where each recorded quantity lies in ``sensordata``.
+    terrain : Terrain
+        The ground the plant was built on.
+    ground : dict
+        How it was built (:func:`add_ground`).
     """
 
     machine: Machine
@@ -202,6 +226,8 @@ class MujocoPlant:
     roller_radius: float
     track_geoms: np.ndarray
     sensor_slices: dict[str, slice] = field(default_factory=dict)
+    terrain: Terrain = field(default_factory=FlatTerrain)
+    ground: dict[str, Any] = field(default_factory=dict)
 
 
 # ---------------------------------------------------------------------------
@@ -262,6 +288,256 @@ def _servo_gains(machine: Machine, s: PlantSettings) -> tuple[np.ndarray, ...]:
     return kp, kv, lim
 
 
+# ---------------------------------------------------------------------------
+# The ground
+
+
+_GROUND_RGBA = [0.55, 0.6, 0.5, 1.0]
+_BOX_DEPTH = 1.0
+"""m: how far the ground boxes reach below the lowest ground height."""
+
+
+def _ground_geom(spec: Any, s: PlantSettings, name: str, **kw: Any) -> Any:
+    g = spec.worldbody.add_geom(name=name, rgba=list(_GROUND_RGBA), **kw)
+    g.friction = [s.friction, 0.005, 0.0001]
+    g.condim = 3
+    g.solref = list(s.contact_solref)
+    g.solimp = list(s.contact_solimp)
+    return g
+
+
+def _ground_box(spec: Any, s: PlantSettings, name: str, x: tuple[float, float],
+                y: tuple[float, float], top: float, bottom: float) -> Any:
+    """An axis-aligned ground box spanning x, y (m) from ``bottom`` to ``top``."""
+    import mujoco
+
+    return _ground_geom(
+        spec, s, name, type=mujoco.mjtGeom.mjGEOM_BOX,
+        size=[0.5 * (x[1] - x[0]), 0.5 * (y[1] - y[0]), 0.5 * (top - bottom)],
+        pos=[0.5 * (x[0] + x[1]), 0.5 * (y[0] + y[1]), 0.5 * (top + bottom)],
+    )
+
+
+def add_ground(spec: Any, terrain: Terrain, settings: PlantSettings | None = None
+               ) -> dict[str, Any]:
+    """Build ``terrain`` as world geoms of ``spec`` (all named ``ground*``).
+
+    - flat: a plane at the height (exact);
+    - slope: a plane through the origin, normal ``terrain.normal`` (exact);
+    - step: a plane at the lower level, an axis-aligned box for the upper
+      level and, for ``ramp > 0``, a box tilted to the ramp's grade whose top
+      face joins the two levels (exact: the corners lie on the terrain's
+      edges);
+    - heightmap, rough: a MuJoCo ``hfield`` on the terrain's grid, each cell
+      split k x k with heights from ``terrain.height`` (bilinear), so that
+      MuJoCo's two triangles per cell stay within
+      ``settings.hfield_max_error`` of the bilinear surface; a field whose
+      border is not level gets a band of ``settings.hfield_margin`` with the
+      edge heights held; around it, four boxes with their top at the border
+      height (0 for rough terrain) reach ``settings.ground_extent``.
+
+    Returns
+    -------
+    dict
+        ``kind``, ``representation``, ``geoms`` (names) and, for a height
+        field, ``hfield_shape`` (nrow, ncol), ``refinement`` k and
+        ``max_interpolation_error_m`` (the bound above).
+    """
+    import mujoco
+
+    s = PlantSettings() if settings is None else settings
+    F = s.ground_extent
+    geom_t = mujoco.mjtGeom
+    info: dict[str, Any] = {"kind": terrain.kind}
+    if isinstance(terrain, FlatTerrain):
+        _ground_geom(spec, s, "ground", type=geom_t.mjGEOM_PLANE, size=[F, F, 0.1],
+                     pos=[0.0, 0.0, terrain.height_m])
+        info.update(representation="plane", geoms=["ground"])
+    elif isinstance(terrain, SlopeTerrain):
+        n = terrain.normal(np.zeros(2))
+        _ground_geom(spec, s, "ground", type=geom_t.mjGEOM_PLANE, size=[F, F, 0.1],
+                     pos=[0.0, 0.0, float(terrain.height(np.zeros(2)))],
+                     quat=_vector_quat(n).tolist())
+        info.update(representation="tilted plane", geoms=["ground"])
+    elif isinstance(terrain, StepTerrain):
+        x0, h, ramp = float(terrain.x0), float(terrain.height_m), float(terrain.ramp)
+        lo, hi = min(0.0, h), max(0.0, h)
+        _ground_geom(spec, s, "ground", type=geom_t.mjGEOM_PLANE, size=[F, F, 0.1],
+                     pos=[0.0, 0.0, lo])
+        geoms = ["ground"]
+        if h != 0.0:
+            xs = (x0 + ramp, x0 + ramp + 2.0 * F) if h > 0.0 else (x0 - 2.0 * F, x0)
+            _ground_box(spec, s, "ground_upper", xs, (-F, F), hi, lo - _BOX_DEPTH)
+            geoms.append("ground_upper")
+            if ramp > 0.0:
+                theta = math.atan2(h, ramp)
+                n = np.array([-math.sin(theta), 0.0, math.cos(theta)])
+                mid = np.array([x0 + 0.5 * ramp, 0.0, 0.5 * h]) - 0.5 * _BOX_DEPTH * n
+                _ground_geom(spec, s, "ground_ramp", type=geom_t.mjGEOM_BOX,
+                             size=[0.5 * math.hypot(ramp, h), F, 0.5 * _BOX_DEPTH],
+                             pos=mid.tolist(), quat=_vector_quat(n).tolist())
+                geoms.append("ground_ramp")
+        info.update(representation="plane and boxes", geoms=geoms)
+    elif isinstance(terrain, HeightmapTerrain):
+        info.update(_add_hfield(spec, terrain, s))
+    else:
+        raise NotImplementedError(f"the MuJoCo plant cannot build terrain {terrain.kind!r}")
+    return info
+
+
+def _vector_quat(n: np.ndarray) -> np.ndarray:
+    """Quaternion of the smallest rotation taking world z to the unit vector ``n``."""
+    n = np.asarray(n, dtype=float) / np.linalg.norm(n)
+    axis = np.cross([0.0, 0.0, 1.0], n)
+    sa = float(np.linalg.norm(axis))
+    if sa < 1e-15:
+        return np.array([1.0, 0.0, 0.0, 0.0])
+    return _axis_angle_quat(axis, math.atan2(sa, float(n[2])))
+
+
+def _add_hfield(spec: Any, terrain: HeightmapTerrain, s: PlantSettings) -> dict[str, Any]:
+    import mujoco
+
+    F = s.ground_extent
+    z = np.asarray(terrain.heights, dtype=float)
+    cell = float(terrain.cell)
+    ox, oy = float(terrain.origin[0]), float(terrain.origin[1])
+    edge = np.concatenate([z[0], z[-1], z[:, 0], z[:, -1]])
+    pad = 0
+    if np.ptp(edge) > 1e-12:  # not level: hold the edge heights over a margin
+        pad = int(math.ceil(s.hfield_margin / cell))
+    ny, nx = z.shape[0] + 2 * pad, z.shape[1] + 2 * pad
+    ox, oy = ox - pad * cell, oy - pad * cell
+    zp = np.pad(z, pad, mode="edge") if pad else z
+    twist = np.abs(zp[1:, 1:] + zp[:-1, :-1] - zp[1:, :-1] - zp[:-1, 1:])
+    w = float(twist.max()) if twist.size else 0.0
+    k = max(1, int(math.ceil(math.sqrt(w / (4.0 * s.hfield_max_error))))) if w > 0 else 1
+    while k > 1 and ((nx - 1) * k + 1) * ((ny - 1) * k + 1) > s.hfield_max_cells:
+        k -= 1
+    ncol, nrow = (nx - 1) * k + 1, (ny - 1) * k + 1
+    xs = ox + np.arange(ncol) * (cell / k)
+    ys = oy + np.arange(nrow) * (cell / k)
+    X, Y = np.meshgrid(xs, ys)  # rows along y (MuJoCo's first row is at y = -size[1])
+    zf = terrain.height(np.stack([X, Y], axis=-1))
+    zmin, zmax = float(zf.min()), float(zf.max())
+    zrange = max(zmax - zmin, 1e-9)
+    rx, ry = 0.5 * (ncol - 1) * cell / k, 0.5 * (nrow - 1) * cell / k
+    spec.add_hfield(name="terrain", nrow=nrow, ncol=ncol,
+                    size=[rx, ry, zrange, _BOX_DEPTH],
+                    userdata=((zf - zmin) / zrange).ravel().tolist())
+    _ground_geom(spec, s, "ground", type=mujoco.mjtGeom.mjGEOM_HFIELD, hfieldname="terrain",
+                 pos=[ox + rx, oy + ry, zmin])
+    # The level frame around the field, its top at the (lowest) border height.
+    border = float(np.concatenate([zf[0], zf[-1], zf[:, 0], zf[:, -1]]).min())
+    x0, x1, y0, y1 = ox, ox + 2.0 * rx, oy, oy + 2.0 * ry
+    bottom = min(zmin, border) - _BOX_DEPTH
+    frame = {
+        "ground_frame_xlo": ((x0 - F, x0), (y0 - F, y1 + F)),
+        "ground_frame_xhi": ((x1, x1 + F), (y0 - F, y1 + F)),
+        "ground_frame_ylo": ((x0, x1), (y0 - F, y0)),
+        "ground_frame_yhi": ((x0, x1), (y1, y1 + F)),
+    }
+    for name, (bx, by) in frame.items():
+        _ground_box(spec, s, name, bx, by, border, bottom)
+    if w > 0 and k > 1:
+        err = w / (4.0 * k * k)
+    else:
+        err = w / 4.0
+    return {
+        "representation": "hfield and level frame",
+        "geoms": ["ground", *frame],
+        "hfield_shape": [nrow, ncol],
+        "refinement": k,
+        "border_margin_m": pad * cell,
+        "border_height_m": border,
+        "max_interpolation_error_m": err,
+    }
+
+
+def ground_heights(plant: MujocoPlant, xy_a: np.ndarray) -> np.ndarray:
+    """Height of the plant's ground under world points, by vertical rays (``mj_ray``).
+
+    The machine is lifted out of the way (1 km up) before casting.
+
+    Parameters
+    ----------
+    plant : MujocoPlant
+    xy_a : ndarray, shape (n, 2), m, in {A}
+
+    Returns
+    -------
+    ndarray, shape (n,), m
+        The first surface hit from 100 m above (NaN where none is).
+    """
+    import mujoco
+
+    model = plant.model
+    data = mujoco.MjData(model)
+    data.qpos[2] = 1000.0
+    mujoco.mj_forward(model, data)
+    xy = np.asarray(xy_a, dtype=float).reshape(-1, 2)
+    top = 100.0
+    out = np.full(xy.shape[0], np.nan)
+    gid = np.zeros(1, dtype=np.int32)
+    down = np.array([0.0, 0.0, -1.0])
+    for k, (x, y) in enumerate(xy):
+        d = mujoco.mj_ray(model, data, np.array([x, y, top]), down, None, 1, -1, gid)
+        if d >= 0:
+            out[k] = top - d
+    return out
+
+
+def _crawler_frames(machine: Machine, state: State, terrain: Terrain) -> np.ndarray:
+    """Contact frames {C_i} in {A} of the four patches at ``state``, shape (4, 3, 3)."""
+    from .kinematics import contact_planes
+
+    _, _, normals = contact_planes(machine, state, terrain)
+    x_b = state.R_ab[:, 0]
+    out = np.zeros((4, 3, 3))
+    for i in range(4):
+        z = normals[i] / np.linalg.norm(normals[i])
+        x = x_b - np.dot(x_b, z) * z
+        if np.linalg.norm(x) < 1e-9:
+            y_b = state.R_ab[:, 1]
+            y = y_b - np.dot(y_b, z) * z
+            x = np.cross(y, z)
+        x = x / np.linalg.norm(x)
+        out[i] = np.column_stack([x, np.cross(z, x), z])
+    return out
+
+
+def terrain_rest_state(
+    machine: Machine, terrain: Terrain, alpha: np.ndarray | None = None,
+    xy_a: tuple[float, float] = (0.0, 0.0),
+) -> State:
+    """A state resting on ``terrain`` at ``xy_a``: the pose of
+    :func:`quadcrawler.simulate.initial_state` (raised until the lowest
+    crawler touches, then settled by
+    :func:`quadcrawler.contact.project_to_contact`), yaw 0.
+
+    Parameters
+    ----------
+    machine : Machine
+    terrain : Terrain
+    alpha : ndarray, shape (4,), rad, optional
+        Joint angles to start from (default mid-range).
+    xy_a : (float, float), m
+        Where {B} stands.
+    """
+    from .contact import project_to_contact
+    from .simulate import SETTLE_ITERATIONS, SETTLE_TOL
+
+    st = rest_state(machine, alpha)
+    s_b = sprocket_positions(machine, st.alpha, st.outrigger)
+    xy = np.asarray(xy_a, dtype=float)
+    ground = terrain.height(xy + s_b[:, :2])
+    z = float(np.max(ground + machine.sprocket_radii - s_b[:, 2]))
+    st = State(np.array([xy[0], xy[1], z]), np.eye(3), st.alpha, outrigger=st.outrigger)
+    st, _ = project_to_contact(machine, st, terrain, "pose_and_legs", SETTLE_ITERATIONS,
+                               SETTLE_TOL)
+    return st
+
+
 def build_spec(
     machine: Machine,
     state: State | None = None,
@@ -276,24 +552,33 @@ def build_spec(
     state : State, optional
         Pose the model is built in (default :func:`rest_state`). The hip
         joints get ``ref = alpha_i``, so ``qpos`` of a hip *is* alpha_i; the
-        crawlers are built level (their passive joints at zero).
+        crawlers are built resting on their patch planes (their passive
+        joints at zero): each crawler frame is the contact frame {C_i} of
+        its patch's support plane (``terrain.patch``, as in the kinematic
+        model): z along the plane's normal, x along x_B projected onto it.
     settings : PlantSettings, optional
     terrain : Terrain, optional
-        Only flat terrain is supported (a plane at its height).
+        The ground (default flat at z = 0), built by :func:`add_ground`.
 
     Returns
     -------
     mujoco.MjSpec
     """
+    return _build_spec(machine, state, settings, terrain)[0]
+
+
+def _build_spec(
+    machine: Machine,
+    state: State | None = None,
+    settings: PlantSettings | None = None,
+    terrain: Terrain | None = None,
+) -> tuple[mujoco.MjSpec, dict[str, Any]]:
+    """:func:`build_spec` and the description of the ground (:func:`add_ground`)."""
     import mujoco
 
     s = PlantSettings() if settings is None else settings
     state = rest_state(machine) if state is None else state
     terrain = FlatTerrain() if terrain is None else terrain
-    if not isinstance(terrain, FlatTerrain):
-        raise NotImplementedError(
-            f"the MuJoCo plant supports flat terrain only, not {terrain.kind}"
-        )
     kp, kv, lim = _servo_gains(machine, s)
 
     spec = mujoco.MjSpec()
@@ -331,15 +616,7 @@ def build_spec(
     vis.headlight.ambient = [0.35, 0.35, 0.35]
     vis.headlight.diffuse = [0.6, 0.6, 0.6]
 
-    size_ext = float(max(machine.platform_size)) * 20.0
-    ground = spec.worldbody.add_geom(
-        name="ground", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[size_ext, size_ext, 0.1],
-        pos=[0.0, 0.0, terrain.height_m], rgba=[0.55, 0.6, 0.5, 1.0],
-    )
-    ground.friction = [s.friction, 0.005, 0.0001]
-    ground.condim = 3
-    ground.solref = list(s.contact_solref)
-    ground.solimp = list(s.contact_solimp)
+    ground = add_ground(spec, terrain, s)
     spec.worldbody.add_light(name="sun", pos=[0.0, 0.0, 12.0], dir=[0.2, 0.3, -1.0],
                              diffuse=[0.6, 0.6, 0.6])
 
@@ -362,6 +639,7 @@ def build_spec(
                     xyaxes=[0.78, -0.63, 0.0, 0.25, 0.31, 0.92],
                     mode=mujoco.mjtCamLight.mjCAMLIGHT_TRACKCOM)
 
+    R_a_c_all = _crawler_frames(machine, state, terrain)
     for i, leg in enumerate(machine.legs):
         n = i + 1
         d = float(leg.direction)
@@ -389,13 +667,9 @@ def build_spec(
                       fromto=[0.0, 0.0, 0.0, *tip.tolist()], size=[0.08, 0, 0],
                       contype=0, conaffinity=0, rgba=[0.3, 0.3, 0.35, 1.0])
 
-        # Crawler frame: level (z up in {A}), x along x_B's horizontal part.
+        # Crawler frame: the contact frame {C_i} of its patch plane (SPEC 1).
         R_a_leg = state.R_ab @ R_leg
-        x_b = state.R_ab[:, 0]
-        x_h = np.array([x_b[0], x_b[1], 0.0])
-        x_h = x_h / np.linalg.norm(x_h) if np.linalg.norm(x_h) > 1e-9 else np.array([1.0, 0, 0])
-        R_a_c = np.column_stack([x_h, np.cross([0.0, 0.0, 1.0], x_h), [0.0, 0.0, 1.0]])
-        R_leg_c = R_a_leg.T @ R_a_c
+        R_leg_c = R_a_leg.T @ R_a_c_all[i]
         cr = body.add_body(name=f"crawler{n}", pos=tip.tolist(),
                            quat=_matrix_quat(R_leg_c).tolist())
         for jname, axis in ((f"pitch{n}", [0.0, 1.0, 0.0]), (f"roll{n}", [1.0, 0.0, 0.0])):
@@ -458,6 +732,7 @@ def build_spec(
     for n in range(1, 5):
         sensor(f"patch_vel{n}", st.mjSENS_FRAMELINVEL, f"patch{n}", site)
         sensor(f"track_x{n}", st.mjSENS_FRAMEXAXIS, f"sprocket{n}", site)
+        sensor(f"track_z{n}", st.mjSENS_FRAMEZAXIS, f"sprocket{n}", site)
         sensor(f"sprocket_pos{n}", st.mjSENS_FRAMEPOS, f"sprocket{n}", site)
     for n in range(1, 5):
         spec.add_sensor(name=f"alpha{n}", type=st.mjSENS_JOINTPOS, objname=f"hip{n}",
@@ -489,7 +764,7 @@ def build_spec(
                 a.actlimited = mujoco.mjtLimited.mjLIMITED_TRUE
                 a.actrange = [-1e7, 1e7]
                 a.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
-    return spec
+    return spec, ground
 
 
 def build_plant(
@@ -503,7 +778,8 @@ def build_plant(
 
     s = PlantSettings() if settings is None else settings
     state = rest_state(machine) if state is None else state
-    spec = build_spec(machine, state, s, terrain)
+    terrain = FlatTerrain() if terrain is None else terrain
+    spec, ground = _build_spec(machine, state, s, terrain)
     model = spec.compile()
     kp, kv, lim = _servo_gains(machine, s)
 
@@ -547,6 +823,8 @@ def build_plant(
             [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"track{n}") for n in range(1, 5)]
         ),
         sensor_slices=slices,
+        terrain=terrain,
+        ground=ground,
     )
 
 
@@ -608,6 +886,7 @@ def simulate_mujoco(
     progress: bool = False,
     alpha_profile: np.ndarray | None = None,
     sprocket_profile: np.ndarray | None = None,
+    alpha_target: np.ndarray | None = None,
     settings: PlantSettings | None = None,
 ) -> SimulationResult:
     """Run a scenario on the MuJoCo plant.
@@ -620,13 +899,23 @@ def simulate_mujoco(
     progress : bool
         Show a progress bar on stderr for runs longer than a second.
     alpha_profile : ndarray, shape (n_steps + 1, 4), rad/s, optional
-        Joint rates at the output rows t = k dt (linear in between). Default:
-        the scenario's inputs, or, for coordinated sprocket rates, the rates
-        the kinematic run applied (``simulate(scenario).trajectory.alpha_rate``).
+        Joint rates at the output rows t = k dt (linear in between), the
+        servos' velocity feed-forward. Default: the scenario's inputs; with
+        ``alpha_target``, its time derivative.
     sprocket_profile : ndarray, shape (n_steps + 1, 4), rad/s, optional
         Sprocket rates at the output rows. Default: the scenario's given
         rates, or, for coordinated ones, the kinematic run's
         ``trajectory.sprocket_rate`` (fed open loop).
+    alpha_target : ndarray, shape (n_steps + 1, 4), rad, optional
+        Joint angles the servos follow at the output rows. Default: the
+        integral of ``alpha_profile`` from the initial angles; but for
+        coordinated sprocket rates with neither ``alpha_profile`` nor
+        ``alpha_target`` given, the kinematic run's joint angles
+        (``simulate(scenario).trajectory.alpha``), which include the legs'
+        position-level contact correction on uneven ground (contact
+        ``"pose_and_legs"``: the legs follow the terrain there; the plant's
+        legs follow their commands exactly), so that both engines move the
+        legs alike.
     settings : PlantSettings, optional
 
     Returns
@@ -652,13 +941,22 @@ def simulate_mujoco(
         if inp.sprocket == "coordinated":
             kin = simulate(scenario).trajectory
             kin_ar, kin_br = kin.alpha_rate, kin.sprocket_rate
+            if alpha_profile is None and alpha_target is None:
+                alpha_target = kin.alpha
         else:
             kin_ar = np.column_stack([np.interp(t_out, inp.time, inp.alpha_rate[:, i])
                                       for i in range(4)])
             kin_br = np.column_stack([np.interp(t_out, inp.time, inp.sprocket_rate[:, i])
                                       for i in range(4)])
-        alpha_profile = kin_ar if alpha_profile is None else alpha_profile
+        if alpha_profile is None and alpha_target is None:
+            alpha_profile = kin_ar
         sprocket_profile = kin_br if sprocket_profile is None else sprocket_profile
+    if alpha_target is not None:
+        alpha_target = np.asarray(alpha_target, dtype=float)
+        if alpha_target.shape != (n_out, 4):
+            raise ValueError(f"alpha_target must have shape ({n_out}, 4)")
+        if alpha_profile is None:
+            alpha_profile = np.gradient(alpha_target, t_out, axis=0)
     alpha_profile = np.asarray(alpha_profile, dtype=float)
     sprocket_profile = np.asarray(sprocket_profile, dtype=float)
     if alpha_profile.shape != (n_out, 4) or sprocket_profile.shape != (n_out, 4):
@@ -675,7 +973,10 @@ def simulate_mujoco(
     # step's midpoint, the position target at its end.
     t_plant = np.arange(n_plant + 1) * h
     t_mid = t_plant[:-1] + 0.5 * h
-    alpha_cmd_out = st0.alpha + _cumulative(t_out, alpha_profile)
+    if alpha_target is None:
+        alpha_cmd_out = st0.alpha + _cumulative(t_out, alpha_profile)
+    else:
+        alpha_cmd_out = alpha_target
     alpha_cmd_out = np.clip(alpha_cmd_out, m.alpha_lower, m.alpha_upper)
     ar_cmd = np.column_stack([np.interp(t_mid, t_out, alpha_profile[:, i]) for i in range(4)])
     a_cmd = np.column_stack([np.interp(t_plant[1:], t_out, alpha_cmd_out[:, i])
@@ -716,18 +1017,23 @@ def simulate_mujoco(
     # Settling: servos hold alpha0, tracks stopped.
     data.ctrl[:] = ctrl_hold
     set_tracks(np.zeros(4))
-    # First half without friction, so the servo sag spreads the legs freely
-    # instead of pre-loading the patches sideways; then with friction.
+    # On flat ground the first half runs without friction, so the servo sag
+    # spreads the legs freely instead of pre-loading the patches sideways;
+    # then with friction. On any other ground friction holds the machine
+    # from the start (it would slide down a slope or into a hollow).
     friction = model.geom_friction[:, 0].copy()
-    model.geom_friction[:, 0] = 0.0
+    frictionless = isinstance(scenario.terrain, FlatTerrain)
+    if frictionless:
+        model.geom_friction[:, 0] = 0.0
     for j in range(n_settle):
-        if j == n_settle // 2:
+        if frictionless and j == n_settle // 2:
             model.geom_friction[:, 0] = friction
             data.qvel[:] = 0.0
         mujoco.mj_step(model, data)
         solver_stats(j)
     model.geom_friction[:, 0] = friction
     settle_speed = float(np.linalg.norm(data.qvel[:6]))
+    settle_shift = (data.qpos[:3] - st0.position_a).tolist()
     data.time = 0.0
 
     bar = None
@@ -755,8 +1061,13 @@ def simulate_mujoco(
         bar[0].stop()
     wall = _time.perf_counter() - start
 
+    warn_counts = {
+        w.name: int(data.warning[int(w)].number) for w in mujoco.mjtWarning
+        if int(data.warning[int(w)].number) > 0
+    }
     traj, slip = _trajectory_from_sensors(
-        plant, sens, t_plant, h, t_out, alpha_profile, sprocket_profile, track_speed
+        plant, sens, t_plant, h, t_out, alpha_profile, sprocket_profile, track_speed,
+        alpha_cmd_out,
     )
     cap = s.iterations
     extra = {
@@ -767,6 +1078,15 @@ def simulate_mujoco(
             "plant_steps": int(n_plant),
             "settle_time_s": n_settle * h,
             "platform_speed_after_settling": settle_speed,
+            "platform_shift_in_settling_m": settle_shift,
+            "terrain": dict(plant.ground),
+            "legs_follow": "kinematic joint angles" if alpha_target is not None
+            else "integral of joint rates",
+            "mujoco_warnings": warn_counts,
+            "finite": bool(np.all(np.isfinite(sens))),
+            "min_platform_up_z": slip["min_up"],
+            "min_crawler_normal_alignment": slip["min_align"].tolist(),
+            "max_abs_gap_m": float(np.max(np.abs(traj.gap))),
             "solver": s.solver,
             "integrator": s.integrator,
             "cone": s.cone,
@@ -806,12 +1126,16 @@ def _trajectory_from_sensors(
     alpha_profile: np.ndarray,
     sprocket_profile: np.ndarray,
     track_speed: np.ndarray,
+    alpha_cmd: np.ndarray,
 ) -> tuple[Any, dict[str, Any]]:
     """Rows at the output times from the per-step sensor record.
 
     Positions are sampled at the plant's steps t_j. MuJoCo's semi-implicit
     step makes the velocity of state j the mean over (t_j - h, t_j), so
     velocities (twist, slip) are placed at t_j - h/2 before interpolation.
+    ``gap`` is measured as the kinematic model does: the sprocket centre's
+    distance from its patch's support plane (``terrain.patch`` under the
+    measured sprocket position and platform heading), minus r.
     """
     from scipy.spatial.transform import Rotation, Slerp
 
@@ -829,23 +1153,30 @@ def _trajectory_from_sensors(
     w_b = np.einsum("nji,nj->ni", R, w_a)
     alpha = np.column_stack([sens[:, sl[f"alpha{n}"]][:, 0] for n in range(1, 5)])
     torque = np.column_stack([sens[:, sl[f"hip_torque{n}"]][:, 0] for n in range(1, 5)])
-    gap = np.column_stack(
-        [sens[:, sl[f"sprocket_pos{n}"]][:, 2] for n in range(1, 5)]
-    ) - m.sprocket_radii  # flat ground at the plant's plane (height added below)
+    sprockets = np.stack([sens[:, sl[f"sprocket_pos{n}"]] for n in range(1, 5)], axis=1)
+    headings = R[:, :2, 0] / np.maximum(np.linalg.norm(R[:, :2, 0], axis=1), 1e-9)[:, None]
+    ns = sprockets.shape[0]
+    plane_h, plane_n = plant.terrain.patch(
+        sprockets[:, :, :2].reshape(-1, 2), np.repeat(headings, 4, axis=0),
+        np.tile(m.crawler_lengths, ns), np.tile(m.crawler_widths, ns),
+    )
+    plane_h = plane_h.reshape(ns, 4)
+    plane_n = plane_n.reshape(ns, 4, 3)
+    gap = (sprockets[:, :, 2] - plane_h) * plane_n[:, :, 2] - m.sprocket_radii
+    track_z = np.stack([sens[:, sl[f"track_z{n}"]] for n in range(1, 5)], axis=1)
+    align = np.einsum("nij,nij->ni", track_z, plane_n)
     # Slip of each patch: its velocity minus the belt's ground-contact speed.
     # The velocity of state j came from the step j-1 command.
     speed_prev = np.vstack([np.zeros((1, 4)), track_speed])[: sens.shape[0]]
+    # Components along the crawler's own x and y (it conforms to the ground).
     slip = np.zeros((sens.shape[0], 4, 2))
     for i, n in enumerate(range(1, 5)):
         vp = sens[:, sl[f"patch_vel{n}"]]
         xc = sens[:, sl[f"track_x{n}"]]
-        xc_h = xc.copy()
-        xc_h[:, 2] = 0.0
-        xc_h /= np.linalg.norm(xc_h, axis=1)[:, None]
-        yc_h = np.column_stack([-xc_h[:, 1], xc_h[:, 0]])
+        yc = np.cross(track_z[:, i], xc)
         rel = vp - speed_prev[:, i : i + 1] * xc
-        slip[:, i, 0] = np.einsum("nj,nj->n", rel[:, :2], xc_h[:, :2])
-        slip[:, i, 1] = np.einsum("nj,nj->n", rel[:, :2], yc_h)
+        slip[:, i, 0] = np.einsum("nj,nj->n", rel, xc)
+        slip[:, i, 1] = np.einsum("nj,nj->n", rel, yc)
     slip_norm = np.sqrt(np.sum(slip**2, axis=(1, 2)))
 
     t_vel = t_plant - 0.5 * h
@@ -868,27 +1199,20 @@ def _trajectory_from_sensors(
         sprocket_rate=sprocket_profile.copy(),
         residual=at(t_vel, slip_norm),
         beta=plant.rest.beta + _cumulative(t_out, sprocket_profile),
-        gap=at(t_plant, gap) - _ground_height(plant),
+        gap=at(t_plant, gap),
         engine="mujoco",
     )
-    alpha_cmd = plant.rest.alpha + _cumulative(t_out, alpha_profile)
     info = {
         "max": float(slip_norm.max()),
         "rms": float(np.sqrt(np.mean(slip_norm**2))),
         "max_long": np.abs(slip[:, :, 0]).max(axis=0),
         "max_lat": np.abs(slip[:, :, 1]).max(axis=0),
         "max_torque": np.abs(torque).max(axis=0),
-        "max_alpha_err": float(np.abs(traj.alpha - np.clip(alpha_cmd, m.alpha_lower,
-                                                           m.alpha_upper)).max()),
+        "max_alpha_err": float(np.abs(traj.alpha - alpha_cmd).max()),
+        "min_up": float(R[:, 2, 2].min()),
+        "min_align": align.min(axis=0),
     }
     return traj, info
-
-
-def _ground_height(plant: MujocoPlant) -> float:
-    import mujoco
-
-    gid = mujoco.mj_name2id(plant.model, mujoco.mjtObj.mjOBJ_GEOM, "ground")
-    return float(plant.model.geom_pos[gid, 2])
 
 
 def _progress(total: int):

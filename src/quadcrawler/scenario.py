@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -13,6 +13,7 @@ from ._files import read_toml, resolve
 from ._validate import Table
 from .errors import InputError
 from .machine import Machine, load_machine
+from .slip import FORWARD_MODELS, ForwardModel
 from .terrain import Terrain, terrain_from_table
 
 __all__ = ["InputProfile", "Scenario", "load_scenario", "scenario_from_dict"]
@@ -22,8 +23,9 @@ MAX_STEPS = 20_000_000
 
 _TOP_KEYS = frozenset(
     {"name", "description", "machine", "duration", "dt", "initial", "terrain", "inputs",
-     "contact"}
+     "contact", "model"}
 )
+_MODEL_KEYS = frozenset({"forward", "slip_ratio", "lateral_ratio"})
 _INITIAL_KEYS = frozenset({"alpha_deg", "rpy_deg", "position", "outrigger", "settle"})
 _CONTACT_KEYS = frozenset({"correction"})
 _CORRECTIONS = ("pose_and_legs", "pose", "none")
@@ -96,6 +98,9 @@ class Scenario:
         Position-level contact correction after each step:
         ``"pose_and_legs"`` (default), ``"pose"`` or ``"none"``
         (see :mod:`quadcrawler.contact`).
+    forward_model : ForwardModel
+        The forward solution the kinematic simulator uses (default the
+        paper's least squares; see :mod:`quadcrawler.slip`).
     source : str
         File it was read from.
     """
@@ -112,6 +117,7 @@ class Scenario:
     inputs: InputProfile
     settle: bool = True
     correction: str = "pose_and_legs"
+    forward_model: ForwardModel = field(default_factory=ForwardModel)
     source: str = "<dict>"
 
     @property
@@ -197,6 +203,13 @@ def scenario_from_dict(data: dict[str, Any], *, file: str | Path = "<dict>") -> 
     contact = top.table("contact")
     contact.check_known(_CONTACT_KEYS)
     correction = contact.string("correction", "pose_and_legs", choices=_CORRECTIONS)
+    model = top.table("model")
+    model.check_known(_MODEL_KEYS)
+    forward_model = ForwardModel(
+        model.string("forward", "least-squares", choices=FORWARD_MODELS),
+        model.number("slip_ratio", 0.0, low=-1.0, high=0.95),
+        model.number("lateral_ratio", 1.0, positive=True, high=1e6),
+    )
     return Scenario(
         name=name,
         machine=machine,
@@ -210,6 +223,7 @@ def scenario_from_dict(data: dict[str, Any], *, file: str | Path = "<dict>") -> 
         inputs=inputs,
         settle=settle,
         correction=correction,
+        forward_model=forward_model,
         source=str(file),
     )
 

@@ -28,6 +28,7 @@ from .machine import Machine
 from .model import coordinated_sprocket_rates, forward_twist
 from .rotations import rpy_to_matrix
 from .scenario import Scenario
+from .slip import GRAVITY, forward_twist_model
 from .state import State, pack_rates
 from .trajectory import Trajectory
 
@@ -141,6 +142,11 @@ class SimulationResult:
             "max_alpha_correction_deg": _alpha_correction_deg(tr),
             "terrain": self.scenario.terrain.kind,
             "contact_correction": self.scenario.correction,
+            "forward_model": {
+                "kind": self.scenario.forward_model.kind,
+                "slip_ratio": self.scenario.forward_model.slip_ratio,
+                "lateral_ratio": self.scenario.forward_model.lateral_ratio,
+            },
         }
         out.update(self.extra_metrics)
         return out
@@ -247,15 +253,26 @@ def _kernel_args(scenario: Scenario) -> tuple[Any, ...]:
         np.ascontiguousarray(tparams, dtype=float),
         _CORRECTION_CODES[scenario.correction],
         ALPHA_WEIGHT,
+        _forward_model_args(scenario),
     )
+
+
+def _forward_model_args(scenario: Scenario) -> tuple[Any, ...]:
+    m, fm = scenario.machine, scenario.forward_model
+    masses = np.concatenate([
+        [leg.link_mass for leg in m.legs], [leg.crawler_mass for leg in m.legs],
+        [m.payload_mass], m.payload_position_b, [m.total_mass, GRAVITY],
+    ])
+    return (fm.code, float(fm.slip_ratio), float(fm.lateral_ratio), masses, np.zeros(4),
+            np.ones(12))
 
 
 def _run_chunk(k0: int, k1: int, dt: float, st: list[np.ndarray], args: tuple, out: dict) -> None:
     p, R, alpha, beta = st
-    mach, lo, hi, times, arates, brates, fspeed, mode, tkind, tparams, proj, weight = args
+    mach, lo, hi, times, arates, brates, fspeed, mode, tkind, tparams, proj, weight, fm = args
     _kernels.run_steps(
         k0, k1, dt, p, R, alpha, beta, mach, lo, hi, times, arates, brates, fspeed, mode,
-        tkind, tparams, proj, weight, out["p"], out["R"], out["alpha"], out["beta"],
+        tkind, tparams, proj, weight, fm, out["p"], out["R"], out["alpha"], out["beta"],
         out["twist"],
         out["ar"], out["br"], out["res"], out["gap"], out["cmd"],
     )
@@ -419,7 +436,11 @@ def simulate_reference(scenario: Scenario, n_steps: int | None = None) -> Trajec
             ).sprocket_rate
         else:
             br = inp.sprocket_rate_at(t)
-        sol = forward_twist(m, state, pack_rates(ar, br), terrain)
+        if scenario.forward_model.kind == "least-squares":
+            sol = forward_twist(m, state, pack_rates(ar, br), terrain)
+        else:
+            sol = forward_twist_model(m, state, pack_rates(ar, br), scenario.forward_model,
+                                      terrain)
         return ar, br, sol
 
     def dexpinv(th: np.ndarray, w: np.ndarray) -> np.ndarray:

@@ -1,0 +1,107 @@
+"""Forward models that account for slip: loads, weights, limits, compiled = reference."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from conftest import random_state
+from test_simulate import scenario_dict
+
+from quadcrawler import State, forward_twist, pack_rates, scenario_from_dict, simulate
+from quadcrawler.simulate import simulate_reference
+from quadcrawler.slip import (
+    GRAVITY,
+    ForwardModel,
+    center_of_gravity_b,
+    contact_loads,
+    forward_twist_model,
+)
+
+
+def level(machine, rpy=(0.0, 0.0, 0.0)):
+    return State.from_rpy(machine, np.radians([60] * 4), rpy, [0, 0, 1.739])
+
+
+def test_loads_balance_the_weight(machine_and_rng):
+    machine, rng = machine_and_rng
+    for _ in range(10):
+        state = random_state(machine, rng, tilt_deg=8.0)
+        loads = contact_loads(machine, state)
+        assert np.all(loads >= 0.0)
+        assert loads.sum() == pytest.approx(machine.total_mass * GRAVITY)
+        from quadcrawler.kinematics import contact_planes
+
+        s_a, _, n = contact_planes(machine, state)
+        patches = s_a - machine.sprocket_radii[:, None] * n
+        cog = state.position_a + state.R_ab @ center_of_gravity_b(machine, state.alpha,
+                                                                   state.outrigger)
+        inside = np.all(loads > 0.0)
+        if inside:  # no lift-off: the loads' moment about the CoG vanishes
+            np.testing.assert_allclose(loads @ (patches[:, :2] - cog[:2]), 0.0, atol=1e-6)
+
+
+def test_loads_by_symmetry_and_tilt(default_machine):
+    loads = contact_loads(default_machine, level(default_machine))
+    np.testing.assert_allclose(loads, default_machine.total_mass * GRAVITY / 4)
+    # the whole machine tipped nose down (positive pitch): the CoG, 1.07 m above the
+    # sprocket centres, moves forward over the patches, the front crawlers carry more
+    nose_down = contact_loads(default_machine, level(default_machine, (0.0, 0.1, 0.0)))
+    assert nose_down[0] > nose_down[2] and nose_down[1] > nose_down[3]
+    np.testing.assert_allclose(nose_down[0], nose_down[1])
+
+
+def test_consistent_inputs_give_the_same_twist_in_every_model(default_machine):
+    """Weights only decide where slip goes: without slip all models agree."""
+    state = level(default_machine, (0.02, -0.03, 0.4))
+    from quadcrawler import coordinated_sprocket_rates
+
+    coord = coordinated_sprocket_rates(default_machine, state, np.radians([4, 4, -4, -4]), 0.2)
+    plain = forward_twist(default_machine, state, coord.q_dot)
+    for kind in ("load-weighted", "slip"):
+        sol = forward_twist_model(default_machine, state, coord.q_dot,
+                                  ForwardModel(kind, 0.0, 0.2))
+        np.testing.assert_allclose(sol.twist, plain.twist, atol=1e-12)
+        assert sol.residual_norm < 1e-12
+
+
+def test_skid_steer_limits(default_machine):
+    """Tracks at 0.6 and 0.3 m/s (left, right), legs still, level, tracks at y = +-1 m."""
+    state = level(default_machine)
+    q = pack_rates(np.zeros(4), [2.0, 1.0, 2.0, 1.0])
+    # lateral creep free: the yaw rate of ideal skid steering, (V_r - V_l) / track width
+    free = forward_twist_model(default_machine, state, q, ForwardModel("slip", 0.0, 1e-9))
+    assert free.twist[5] == pytest.approx((0.3 - 0.6) / 2.0, rel=1e-6)
+    assert free.twist[0] == pytest.approx(0.45, rel=1e-9)
+    # a slip ratio scales every track speed
+    slipping = forward_twist_model(default_machine, state, q, ForwardModel("slip", 0.2, 1e-9))
+    np.testing.assert_allclose(slipping.twist, 0.8 * free.twist, atol=1e-9)
+    # stiffer lateral creep resists the turn: the yaw rate shrinks, and isotropic creep
+    # on equal loads is the paper's plain least squares
+    yaw = [forward_twist_model(default_machine, state, q, ForwardModel("slip", 0.0, k)).twist[5]
+           for k in (0.01, 0.1, 1.0, 10.0)]
+    assert all(abs(a) > abs(b) for a, b in zip(yaw, yaw[1:], strict=False))
+    plain = forward_twist(default_machine, state, q).twist[5]
+    assert yaw[2] == pytest.approx(plain, rel=1e-9)
+
+
+@pytest.mark.parametrize("kind", ["load-weighted", "slip"])
+def test_compiled_forward_models_match_the_reference(kind):
+    scenario = scenario_from_dict(scenario_dict())
+    scenario = dataclasses.replace(scenario, forward_model=ForwardModel(kind, 0.1, 0.3))
+    fast = simulate(scenario).trajectory
+    ref = simulate_reference(scenario)
+    for name in ("position_a", "R_ab", "twist_b", "alpha", "residual", "gap"):
+        np.testing.assert_allclose(getattr(fast, name), getattr(ref, name), atol=1e-10,
+                                   err_msg=name)
+
+
+def test_scenario_model_table():
+    data = scenario_dict()
+    data["model"] = {"forward": "slip", "slip_ratio": 0.05, "lateral_ratio": 0.4}
+    scenario = scenario_from_dict(data)
+    assert scenario.forward_model == ForwardModel("slip", 0.05, 0.4)
+    assert simulate(scenario).metrics()["forward_model"]["kind"] == "slip"
+    with pytest.raises(Exception, match="model.forward"):
+        scenario_from_dict({**data, "model": {"forward": "magic"}})
