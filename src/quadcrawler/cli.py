@@ -68,6 +68,12 @@ def _build_parser() -> argparse.ArgumentParser:
                     help="outrigger extensions, m (default: the machine's)")
     st.add_argument("--out", required=True, type=Path, help="output folder (replaced)")
 
+    i = sub.add_parser("identify", help="fit the slip model to a measured trajectory CSV")
+    i.add_argument("trajectory", type=Path, help="trajectory.csv (SPEC section 6 columns)")
+    i.add_argument("--scenario", required=True,
+                   help="the scenario it was driven in (machine, terrain, outriggers)")
+    i.add_argument("--out", required=True, type=Path, help="output folder (replaced)")
+
     sub.add_parser("list", help="list the shipped machines and scenarios")
     return p
 
@@ -104,6 +110,8 @@ def _dispatch(args: argparse.Namespace) -> int:
         return _bench(args)
     if args.verb == "stability":
         return _stability(args)
+    if args.verb == "identify":
+        return _identify(args)
     if args.verb == "list":
         return _list()
     raise AssertionError(args.verb)  # pragma: no cover
@@ -251,6 +259,33 @@ def _stability(args: argparse.Namespace) -> int:
     result = stability_analysis(machine, state, terrain)
     stability_report(machine, state, terrain, out_dir=args.out)
     print(format_table(result))
+    print(f"-> {args.out}")
+    return 0
+
+
+def _identify(args: argparse.Namespace) -> int:
+    from .identify import identify_slip, load_measurements
+    from .outputs import atomic_output_dir, check_output_dir, write_json
+    from .scenario import load_scenario
+
+    check_output_dir(args.out)
+    scenario = load_scenario(args.scenario)
+    data = load_measurements(args.trajectory)
+    result = identify_slip(scenario.machine, data, scenario.terrain, scenario.initial_outrigger)
+    with atomic_output_dir(args.out) as tmp:
+        write_json(tmp / "identified.json", result.as_dict())
+        (tmp / "model.toml").write_text(
+            "# paste into a scenario file to use the identified slip model\n"
+            "[model]\n"
+            'forward = "slip"\n'
+            f"slip_ratio = {result.model.slip_ratio:.6g}\n"
+            f"lateral_ratio = {result.model.lateral_ratio:.6g}\n"
+        )
+    print(f"slip_ratio = {result.model.slip_ratio:.4g}, lateral_ratio = "
+          f"{result.model.lateral_ratio:.4g} ({result.rows} rows, converged: "
+          f"{result.converged})")
+    for name in result.rmse_plain:
+        print(f"  {name}: RMSE {result.rmse_plain[name]:.4g} -> {result.rmse_fitted[name]:.4g}")
     print(f"-> {args.out}")
     return 0
 

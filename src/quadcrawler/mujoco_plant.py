@@ -834,23 +834,51 @@ def export_mjcf(
     *,
     settings: PlantSettings | None = None,
     state: State | None = None,
+    terrain: Terrain | None = None,
+    scenario: Scenario | None = None,
 ) -> Path:
     """Write the plant of ``machine`` as an MJCF file.
 
     The file loads in plain MuJoCo (``mujoco.MjModel.from_xml_path``); its
-    ``qpos0`` is ``state`` (default :func:`rest_state`: level, crawlers
-    resting on the ground at z = 0, joints mid-range), hip ``qpos`` equal
-    alpha_i, and ctrl of ``servo_pos<i>`` is the commanded alpha_i (rad),
-    of ``servo_vel<i>`` its rate (rad/s). Track speeds are the geoms'
-    ``surfacevel`` x components (m/s, = -r_i beta_dot_i) or the rollers'
-    ``intvelocity`` controls (rad/s).
+    ``qpos0`` is ``state``, hip ``qpos`` equal alpha_i, and ctrl of
+    ``servo_pos<i>`` is the commanded alpha_i (rad), of ``servo_vel<i>`` its
+    rate (rad/s). Track speeds are the geoms' ``surfacevel`` x components
+    (m/s, = -r_i beta_dot_i) or the rollers' ``intvelocity`` controls (rad/s).
+
+    Parameters
+    ----------
+    machine : Machine
+    path : str or Path
+    settings : PlantSettings, optional
+    state : State, optional
+        Default: :func:`quadcrawler.simulate.initial_state` of ``scenario``;
+        else :func:`terrain_rest_state` on ``terrain``; else
+        :func:`rest_state` (level, crawlers on flat ground at z = 0, joints
+        mid-range).
+    terrain : Terrain, optional
+        The ground written with the machine (default: the scenario's, else
+        flat at z = 0). A height field's elevation data is written inline
+        (``<hfield elevation=...>``), so the file stands alone.
+    scenario : Scenario, optional
+        Gives the default ``terrain`` and ``state``.
 
     Returns
     -------
     Path
         The file written.
     """
-    plant = build_plant(machine, state, settings)
+    if terrain is None and scenario is not None:
+        terrain = scenario.terrain
+    if state is None:
+        if scenario is not None:
+            from .simulate import initial_state
+
+            state = initial_state(scenario)
+        elif terrain is not None and not isinstance(terrain, FlatTerrain):
+            state = terrain_rest_state(machine, terrain)
+        elif isinstance(terrain, FlatTerrain) and terrain.height_m != 0.0:
+            state = terrain_rest_state(machine, terrain)
+    plant = build_plant(machine, state, settings, terrain)
     xml = plant.spec.to_xml()
     out = Path(path)
     out.write_text(xml, encoding="utf-8")
@@ -937,7 +965,7 @@ def simulate_mujoco(
     inp = scenario.inputs
     n_out = scenario.n_steps + 1
     t_out = np.arange(n_out) * scenario.dt
-    if alpha_profile is None or sprocket_profile is None:
+    if sprocket_profile is None or (alpha_profile is None and alpha_target is None):
         if inp.sprocket == "coordinated":
             kin = simulate(scenario).trajectory
             kin_ar, kin_br = kin.alpha_rate, kin.sprocket_rate
@@ -1062,8 +1090,8 @@ def simulate_mujoco(
     wall = _time.perf_counter() - start
 
     warn_counts = {
-        w.name: int(data.warning[int(w)].number) for w in mujoco.mjtWarning
-        if int(data.warning[int(w)].number) > 0
+        mujoco.mjtWarning(k).name: int(data.warning[k].number)
+        for k in range(len(data.warning)) if int(data.warning[k].number) > 0
     }
     traj, slip = _trajectory_from_sensors(
         plant, sens, t_plant, h, t_out, alpha_profile, sprocket_profile, track_speed,

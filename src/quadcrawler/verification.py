@@ -359,7 +359,7 @@ def _case_section(case: CaseComparison, figures: list[Path]) -> str:
 
 
 def _report_html(cases: list[CaseComparison], figures: dict[str, list[Path]],
-                 notes: list[str]) -> str:
+                 notes: list[str], extra_html: str = "") -> str:
     first = cases[0]
     mach = first.kinematic.scenario.machine
     info = first.mujoco.extra_metrics.get("mujoco", {})
@@ -441,6 +441,7 @@ run, fed open loop; constant-speed cases: the scenario's rates</td></tr>
 <th>max final gradient</th><th>real-time factor</th></tr>{conv}</table>
 {note_html}
 {body}
+{extra_html}
 </body></html>
 """
 
@@ -503,6 +504,11 @@ def reproduce(out_dir: str | Path, *, progress: bool = False) -> dict[str, Any]:
             "max_mbd_slip_m_s": float(np.max(mbd.trajectory.residual)),
         }
 
+    from .slip_study import slip_study
+
+    study = slip_study({c.name: c.mujoco for c in cases if c.kind == "constant_speed"},
+                       progress=progress)
+
     judged = [c for c in cases if c.kind == "coordinated"]
     metrics: dict[str, Any] = {
         "target": {
@@ -513,12 +519,15 @@ def reproduce(out_dir: str | Path, *, progress: bool = False) -> dict[str, Any]:
         "verified": all(c.verified for c in judged),
         "cases": {c.name: c.as_dict() for c in cases},
         "sensitivity_stiff_contact": sensitivity,
+        "slip_models": study.as_dict(),
     }
     notes = _notes(cases, sensitivity)
     metrics["notes"] = notes
     with atomic_output_dir(out_dir) as tmp:
         figures = {c.name: _figures(c, tmp) for c in cases}
-        (tmp / "report.html").write_text(_report_html(cases, figures, notes), encoding="utf-8")
+        slip_html = study.html([_img(p) for p in study.figures(tmp)])
+        (tmp / "report.html").write_text(_report_html(cases, figures, notes, slip_html),
+                                         encoding="utf-8")
         write_json(tmp / "metrics.json", metrics)
     return metrics
 
