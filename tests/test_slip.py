@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
 
 import numpy as np
 import pytest
@@ -82,7 +83,7 @@ def test_skid_steer_limits(default_machine):
     # on equal loads is the paper's plain least squares
     yaw = [forward_twist_model(default_machine, state, q, ForwardModel("slip", 0.0, k)).twist[5]
            for k in (0.01, 0.1, 1.0, 10.0)]
-    assert all(abs(a) > abs(b) for a, b in zip(yaw, yaw[1:], strict=False))
+    assert all(abs(a) > abs(b) for a, b in itertools.pairwise(yaw))
     plain = forward_twist(default_machine, state, q).twist[5]
     assert yaw[2] == pytest.approx(plain, rel=1e-9)
 
@@ -104,7 +105,7 @@ def test_scenario_model_table():
     scenario = scenario_from_dict(data)
     assert scenario.forward_model == ForwardModel("slip", 0.05, 0.4)
     assert simulate(scenario).metrics()["forward_model"]["kind"] == "slip"
-    with pytest.raises(Exception, match="model.forward"):
+    with pytest.raises(Exception, match=r"model\.forward"):
         scenario_from_dict({**data, "model": {"forward": "magic"}})
 
 
