@@ -17,9 +17,9 @@ from quadcrawler.slip import (
     contact_loads,
     forward_twist_model,
 )
-from test_simulate import scenario_dict
 
 from conftest import random_state
+from test_simulate import scenario_dict
 
 
 def level(machine, rpy=(0.0, 0.0, 0.0)):

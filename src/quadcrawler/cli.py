@@ -52,6 +52,7 @@ def _build_parser() -> argparse.ArgumentParser:
     e = sub.add_parser("export-mjcf", help="write the MuJoCo model (MJCF) of a machine")
     e.add_argument("machine", help="machine file, or a shipped name (default)")
     e.add_argument("-o", "--output", required=True, type=Path, help="MJCF file to write")
+    e.add_argument("--scenario", help="also write this scenario's terrain and initial pose")
 
     b = sub.add_parser("bench", help="benchmark the model and the simulator")
     b.add_argument("--json", action="store_true", help="print the figures as JSON")
@@ -174,7 +175,17 @@ def _export(args: argparse.Namespace) -> int:
     out = Path(args.output)
     if not out.absolute().parent.is_dir():
         raise InputError("parent folder does not exist", file=str(out))
-    export_mjcf(machine, out)
+    if out.is_dir():
+        raise InputError("is a folder; give the MJCF file to write", file=str(out))
+    if args.scenario is not None:
+        import dataclasses
+
+        from .scenario import load_scenario
+
+        scenario = dataclasses.replace(load_scenario(args.scenario), machine=machine)
+        export_mjcf(machine, out, terrain=scenario.terrain, scenario=scenario)
+    else:
+        export_mjcf(machine, out)
     print(f"wrote {out}")
     return 0
 

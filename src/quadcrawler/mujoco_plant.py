@@ -24,7 +24,10 @@ Plant (one MuJoCo model, built with :class:`mujoco.MjSpec`):
   commanded joint rates;
 - each track drives at r_i beta_dot_i, either as an ideal belt (the contact
   box's ``surfacevel``, track model ``"surfacevel"``) or as rollers on
-  ``intvelocity`` actuators (track model ``"rollers"``).
+  ``intvelocity`` actuators (track model ``"rollers"``);
+- ``ground*``: the scenario's terrain (:func:`add_ground`): planes and boxes
+  where those are exact (flat, slope, step), a height field for height maps
+  and rough terrain.
 
 All quantities are SI (m, kg, s, rad, N, N m).
 """

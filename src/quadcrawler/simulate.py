@@ -194,9 +194,11 @@ def initial_state(scenario: Scenario) -> State:
         outrigger=scenario.initial_outrigger,
     )
     if scenario.settle:
-        state, _ = project_to_contact(
-            m, state, scenario.terrain, "pose_and_legs", SETTLE_ITERATIONS, SETTLE_TOL
-        )
+        # the pose first (least squares), then the legs for what the pose cannot do
+        for correction in ("pose", "pose_and_legs"):
+            state, _ = project_to_contact(
+                m, state, scenario.terrain, correction, SETTLE_ITERATIONS, SETTLE_TOL
+            )
     return state
 
 
