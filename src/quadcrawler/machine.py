@@ -21,8 +21,11 @@ import numpy as np
 from ._files import read_toml, resolve
 from ._validate import Table
 from .errors import InputError
+from .hydraulics import HydraulicSystem, hydraulics_from_tables
 
-__all__ = ["LEG_NAMES", "Leg", "Machine", "load_machine", "machine_from_dict"]
+__all__ = [
+    "LEG_NAMES", "Leg", "Machine", "load_machine", "machine_from_dict", "machine_hydraulics",
+]
 
 LEG_NAMES = ("front_left", "front_right", "rear_left", "rear_right")
 """Default leg names, in leg order."""
@@ -33,7 +36,7 @@ _DEFAULT_CRAWLER_MASS = 600.0  # kg, per crawler, when the file gives none
 _DEFAULT_LINK_MASS = 200.0  # kg, per leg link, when the file gives none
 
 _TOP_KEYS = frozenset(
-    {"name", "description", "platform", "crawler", "leg", "payload", "stability"}
+    {"name", "description", "platform", "crawler", "leg", "payload", "stability", "hydraulics"}
 )
 _PAYLOAD_KEYS = frozenset({"mass", "position"})
 _STABILITY_KEYS = frozenset({"margin_threshold"})
@@ -50,6 +53,7 @@ _LEG_KEYS = frozenset(
         "outrigger",
         "outrigger_limits",
         "link_mass",
+        "cylinder",
     }
 ) | _CRAWLER_KEYS
 
@@ -128,6 +132,12 @@ class Machine:
         Where the payload's centre of gravity sits.
     margin_threshold : float, m
         Static stability margin below which the stability interlock acts.
+    hydraulics : HydraulicSystem or None
+        The leg cylinders, pump and valves (:mod:`quadcrawler.hydraulics`):
+        the file's ``[hydraulics]`` and ``[leg.cylinder]`` tables, the
+        shipped defaults where absent. None only for a machine built in
+        memory without them (:func:`machine_hydraulics` then gives the
+        defaults).
     source : str
         File the machine was read from (``"<dict>"`` if built in memory).
 
@@ -145,6 +155,7 @@ class Machine:
     payload_mass: float = 0.0
     payload_position_b: np.ndarray = field(default_factory=lambda: _frozen([0.0, 0.0, 0.0]))
     margin_threshold: float = _DEFAULT_MARGIN_THRESHOLD
+    hydraulics: HydraulicSystem | None = None
     source: str = "<dict>"
     hips_b: np.ndarray = field(init=False, repr=False)
     link_lengths: np.ndarray = field(init=False, repr=False)
@@ -175,6 +186,17 @@ class Machine:
         """Mass of the whole machine with its payload, kg."""
         legs = sum(leg.crawler_mass + leg.link_mass for leg in self.legs)
         return self.platform_mass + legs + self.payload_mass
+
+
+def machine_hydraulics(machine: Machine) -> HydraulicSystem:
+    """The machine's hydraulics, or the shipped defaults for its legs when it has none."""
+    if machine.hydraulics is not None:
+        return machine.hydraulics
+    return hydraulics_from_tables(
+        Table({}, "<defaults>", "hydraulics"),
+        [Table({}, "<defaults>", f"leg[{i + 1}].cylinder") for i in range(4)],
+        [leg.link_length for leg in machine.legs], [leg.alpha_limits for leg in machine.legs],
+    )
 
 
 def box_inertia(mass: float, size: np.ndarray) -> np.ndarray:
@@ -243,9 +265,9 @@ def machine_from_dict(data: dict[str, Any], *, file: str | Path = "<dict>") -> M
         raise top.error("leg", "expected an array of [[leg]] tables", raw_legs)
     if len(raw_legs) != 4:
         raise top.error("leg", f"expected exactly four [[leg]] tables, got {len(raw_legs)}")
+    leg_tables = [Table(raw, file, f"leg[{i + 1}]") for raw in raw_legs]
     legs = tuple(
-        _read_leg(Table(raw, file, f"leg[{i + 1}]"), i, crawler_defaults)
-        for i, raw in enumerate(raw_legs)
+        _read_leg(t, i, crawler_defaults) for i, t in enumerate(leg_tables)
     )
     _check_leg_order(legs, file)
     payload = top.table("payload")
@@ -255,6 +277,10 @@ def machine_from_dict(data: dict[str, Any], *, file: str | Path = "<dict>") -> M
     stab = top.table("stability")
     stab.check_known(_STABILITY_KEYS)
     threshold = stab.number("margin_threshold", _DEFAULT_MARGIN_THRESHOLD, nonnegative=True)
+    hydraulics = hydraulics_from_tables(
+        top.table("hydraulics"), [t.table("cylinder") for t in leg_tables],
+        [leg.link_length for leg in legs], [leg.alpha_limits for leg in legs],
+    )
     return Machine(
         name=name,
         platform_mass=mass,
@@ -264,6 +290,7 @@ def machine_from_dict(data: dict[str, Any], *, file: str | Path = "<dict>") -> M
         payload_mass=payload_mass,
         payload_position_b=_frozen(payload_position),
         margin_threshold=threshold,
+        hydraulics=hydraulics,
         source=str(file),
     )
 

@@ -13,6 +13,7 @@ command pushes past it; the run records the event.
 
 from __future__ import annotations
 
+import functools
 import math
 import time as _time
 import warnings
@@ -148,8 +149,60 @@ class SimulationResult:
                 "lateral_ratio": self.scenario.forward_model.lateral_ratio,
             },
         }
+        out.update(self._margins)
         out.update(self.extra_metrics)
         return out
+
+    @functools.cached_property
+    def _margins(self) -> dict[str, Any]:
+        return margin_metrics(self.scenario, self.trajectory)
+
+
+MARGIN_RATE_HZ = 50.0
+"""Rate at which a run's stability margins are evaluated for its metrics, Hz."""
+
+
+def margin_metrics(scenario: Scenario, tr: Trajectory) -> dict[str, Any]:
+    """The smallest stability margins of a run and when they occurred.
+
+    Static margin, force-angle measure (with the inertial force from the
+    platform's acceleration, by central differences of its position) and
+    NESM (:func:`quadcrawler.stability.stability_margins`), every
+    1 / :data:`MARGIN_RATE_HZ` s; and how long the static margin stayed
+    below the machine's ``margin_threshold``.
+    """
+    from .stability import stability_margins
+
+    m = scenario.machine
+    if tr.t.size < 2:
+        return {}
+    step = max(1, int(round(1.0 / (MARGIN_RATE_HZ * (tr.t[1] - tr.t[0])))))
+    idx = np.arange(0, tr.t.size, step)
+    t = tr.t[idx]
+    acc = np.zeros((idx.size, 3))
+    if idx.size >= 3:
+        p = tr.position_a[idx]
+        h = t[1] - t[0]
+        acc[1:-1] = (p[2:] - 2.0 * p[1:-1] + p[:-2]) / (h * h)
+    values = np.empty((idx.size, 3))
+    for j, k in enumerate(idx):
+        state = State(tr.position_a[k], tr.R_ab[k], tr.alpha[k],
+                      outrigger=scenario.initial_outrigger)
+        sm = stability_margins(m, state, scenario.terrain, acc[j])
+        values[j] = (sm.static_margin_m, sm.fasm, sm.nesm_m)
+    low = np.argmin(values, axis=0)
+    below = values[:, 0] < m.margin_threshold
+    return {
+        "min_static_margin_m": float(values[low[0], 0]),
+        "min_static_margin_t_s": float(t[low[0]]),
+        "min_fasm_n_m": float(values[low[1], 1]),
+        "min_fasm_t_s": float(t[low[1]]),
+        "min_nesm_m": float(values[low[2], 2]),
+        "min_nesm_t_s": float(t[low[2]]),
+        "margin_threshold_m": m.margin_threshold,
+        "time_below_margin_threshold_s": float(np.count_nonzero(below) * step
+                                               * (tr.t[1] - tr.t[0])),
+    }
 
 
 def _alpha_correction_deg(tr: Trajectory) -> float:

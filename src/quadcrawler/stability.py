@@ -26,6 +26,7 @@ them together to round-off.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -237,10 +238,19 @@ class SupportPolygon:
 _CORNER_SIGNS = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
 
 
+SUPPORTS = ("patch", "axle")
+"""Support models: ``"patch"`` (rigid crawlers: the patch rectangles carry the machine;
+the default), ``"axle"`` (crawlers pivot freely about their axles, as their passive
+pitch and roll joints let them: each carries the machine at its sprocket centre)."""
+
+
 def _patches(
-    machine: Machine, state: State, terrain: Terrain
+    machine: Machine, state: State, terrain: Terrain, support: str = "patch"
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Patch corners (4, 4, 3), centres (4, 3), normals (4, 3), gaps (4,), all in {A}."""
+    """Patch corners (4, 4, 3), centres (4, 3), normals (4, 3), gaps (4,), all in {A}.
+
+    With ``support="axle"`` every crawler's four "corners" are its sprocket centre.
+    """
     s_a, ground, normals = contact_planes(machine, state, terrain)  # patch support planes
     R_cb, _ = contact_frames(state.R_ab, normals)
     R_ac = state.R_ab @ np.swapaxes(R_cb, -1, -2)  # columns x_C, y_C, n in {A}
@@ -252,6 +262,10 @@ def _patches(
     corners = (centres[:, None, :] + offsets[..., 0:1] * R_ac[:, None, :, 0]
                + offsets[..., 1:2] * R_ac[:, None, :, 1])
     gaps = (s_a[:, 2] - ground) * normals[:, 2] - r
+    if support == "axle":
+        return np.repeat(s_a[:, None, :], 4, axis=1), s_a, normals, gaps
+    if support != "patch":
+        raise ValueError(f"support must be one of {SUPPORTS}, got {support!r}")
     return corners, centres, normals, gaps
 
 
@@ -283,7 +297,7 @@ def _hull_2d(points_2d: np.ndarray) -> np.ndarray:
 
 
 def support_polygon(
-    machine: Machine, state: State, terrain: Terrain | None = None
+    machine: Machine, state: State, terrain: Terrain | None = None, support: str = "patch"
 ) -> SupportPolygon:
     """The support polygon of the four contact patches at ``state``.
 
@@ -299,13 +313,15 @@ def support_polygon(
     state : State
     terrain : Terrain, optional
         Default :class:`~quadcrawler.terrain.FlatTerrain` at height 0.
+    support : str
+        ``"patch"`` or ``"axle"`` (:data:`SUPPORTS`).
 
     Returns
     -------
     SupportPolygon
     """
     terrain = _FLAT if terrain is None else terrain
-    corners, centres, normals, gaps = _patches(machine, state, terrain)
+    corners, centres, normals, gaps = _patches(machine, state, terrain, support)
     flat = corners.reshape(16, 3)
     idx = _hull_2d(flat[:, :2])
     return SupportPolygon(
@@ -790,7 +806,8 @@ def _tipover(polygon: SupportPolygon, cog_a: np.ndarray, R_ab: np.ndarray,
                          critical_edges=tuple(crit), axes_a=np.array(axes))
 
 
-def tipover_angles(machine: Machine, state: State, terrain: Terrain | None = None) -> TipoverAngles:
+def tipover_angles(machine: Machine, state: State, terrain: Terrain | None = None,
+                   support: str = "patch") -> TipoverAngles:
     """Tip-over angles forward, backward, left and right, rad (closed form).
 
     The machine keeps its configuration relative to the ground while the
@@ -813,14 +830,34 @@ def tipover_angles(machine: Machine, state: State, terrain: Terrain | None = Non
     state : State
     terrain : Terrain, optional
         Default flat ground.
+    support : str
+        ``"patch"`` (rigid crawlers, the default) or ``"axle"`` (crawlers
+        pivoting freely about their axles: the tipping axis runs through the
+        downhill sprocket centres, and a crawler whose reaction line, parallel
+        to the tilted gravity through its axle, leaves its patch rolls onto
+        its own edge: at atan(W / 2r) across, atan(L / 2r) along, measured
+        from the ground normal, so the angle is capped there).
 
     Returns
     -------
     TipoverAngles
     """
     mm = mass_model(machine, state)
-    polygon = support_polygon(machine, state, terrain)
-    return _tipover(polygon, mm.cog_a, state.R_ab, _static(polygon, mm.cog_a).inside)
+    polygon = support_polygon(machine, state, terrain, support)
+    result = _tipover(polygon, mm.cog_a, state.R_ab, _static(polygon, mm.cog_a).inside)
+    if support == "patch":
+        return result
+    # A crawler pivoting about its axle carries a reaction through the axle; tilted by
+    # more than atan(half patch size / r) from its patch normal, that line leaves the
+    # patch and the crawler itself rolls onto its edge (Notes).
+    r = machine.sprocket_radii
+    along = float(np.min(np.arctan(0.5 * machine.crawler_lengths / r)))
+    across = float(np.min(np.arctan(0.5 * machine.crawler_widths / r)))
+    limits = {"forward": along, "backward": along, "left": across, "right": across}
+    angles = {d: min(getattr(result, d), limits[d]) for d in DIRECTIONS}
+    crit = tuple(c if angles[d] == getattr(result, d) else -1
+                 for d, c in zip(DIRECTIONS, result.critical_edges, strict=True))
+    return dataclasses.replace(result, **angles, critical_edges=crit)
 
 
 # -------------------------------------------------------------------- the whole analysis
@@ -1532,6 +1569,12 @@ def stability_report(
     tilt = tilt_sweep(machine, state, terrain=terrain)
     outr = outrigger_sweep(machine, state, terrain=terrain)
     data = _summary(result, machine, state)
+    axle = tipover_angles(machine, state, terrain, support="axle")
+    data["tipover_angles_axle_deg"] = {d: float(np.degrees(getattr(axle, d))) for d in DIRECTIONS}
+    data["tipover_angles_axle_note"] = (
+        "crawlers pivoting freely about their axles (passive pitch and roll joints): "
+        "tipping about the downhill sprocket centres, capped where a crawler rolls onto "
+        "its own edge; this is what the MuJoCo plant shows (docs/stability.md)")
     data["acceleration_a"] = (None if acceleration_a is None
                               else _check_vector(acceleration_a, "acceleration_a").tolist())
     data["external_force"] = (None if external_force is None else {

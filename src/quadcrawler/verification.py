@@ -508,6 +508,9 @@ def reproduce(out_dir: str | Path, *, progress: bool = False) -> dict[str, Any]:
 
     study = slip_study({c.name: c.mujoco for c in cases if c.kind == "constant_speed"},
                        progress=progress)
+    from .tipover_validation import validate_tipover
+
+    tipover = validate_tipover(cases[0].kinematic.scenario.machine)
 
     judged = [c for c in cases if c.kind == "coordinated"]
     metrics: dict[str, Any] = {
@@ -520,16 +523,45 @@ def reproduce(out_dir: str | Path, *, progress: bool = False) -> dict[str, Any]:
         "cases": {c.name: c.as_dict() for c in cases},
         "sensitivity_stiff_contact": sensitivity,
         "slip_models": study.as_dict(),
+        "tipover_validation": tipover.as_dict(),
     }
     notes = _notes(cases, sensitivity)
     metrics["notes"] = notes
     with atomic_output_dir(out_dir) as tmp:
         figures = {c.name: _figures(c, tmp) for c in cases}
-        slip_html = study.html([_img(p) for p in study.figures(tmp)])
+        slip_html = study.html([_img(p) for p in study.figures(tmp)]) + _tipover_html(tipover)
         (tmp / "report.html").write_text(_report_html(cases, figures, notes, slip_html),
                                          encoding="utf-8")
         write_json(tmp / "metrics.json", metrics)
     return metrics
+
+
+def _tipover_html(v: Any) -> str:
+    """Report section: tip-over angles measured on the plant against the predictions."""
+    rows = "".join(
+        f"<tr><td>{d}</td><td>{v.measured_deg[d]:.2f}</td><td>{v.predicted_axle_deg[d]:.2f}"
+        f" ({v.errors_deg[d]:+.2f})</td><td>{v.predicted_patch_deg[d]:.2f}</td></tr>"
+        for d in v.measured_deg
+    )
+    verdict = "agree within 1 deg" if v.agrees else "do NOT agree within 1 deg"
+    return (
+        "<h2>Tip-over angles: plant against prediction</h2>"
+        f"<p>Default machine at alpha = {v.alpha_deg:g} deg on level ground; gravity in the "
+        "plant is tilted step by step in each direction (servos hold the legs, tracks "
+        f"stopped, friction raised to {v.friction:g} so that the machine tips before it "
+        "slides) until the uphill crawlers carry less than 0.1 % of the weight; bisection "
+        "to 0.02 deg. Prediction: <code>quadcrawler.stability.tipover_angles</code>. The "
+        "plant's crawlers pivot freely about their axles, so the prediction to compare is "
+        "the pivoting-crawler one (<code>support=\"axle\"</code>: tipping about the downhill "
+        "sprocket centres, and a crawler rolls onto its own edge once its reaction leans "
+        "more than atan(W / 2r) from its patch normal); the rigid-patch prediction is shown "
+        "beside it. See docs/stability.md.</p>"
+        "<table><tr><th>direction</th><th>measured (deg)</th>"
+        "<th>predicted, pivoting crawlers (error)</th><th>predicted, rigid patches</th></tr>"
+        f"{rows}</table><p>Measured and predicted (pivoting crawlers) {verdict}. Sideways, "
+        "this machine is limited by its crawlers rolling onto their edges (33.7 deg), well "
+        "before the 41.3 deg the patch polygon gives.</p>"
+    )
 
 
 def _notes(cases: list[CaseComparison], sensitivity: dict[str, Any]) -> list[str]:

@@ -1,0 +1,460 @@
+"""Hydraulic leg actuators: cylinder linkage, flow limits, pump sharing, valve dynamics.
+
+Each leg is swung by one double-acting cylinder between a pin on the
+platform and a pin on the leg link. Geometry is worked in the leg's plane
+(the plane through the hip normal to the hinge axis ``d_i y_B``), with 2-D
+coordinates from the hip:
+
+- ``u`` along the leg's pointing direction ``d_i x_B`` (outward, away from
+  the platform centre for the shipped machine), ``w`` along ``z_B`` (up);
+- the platform pin ``P`` is fixed in these coordinates;
+- the leg pin ``Q`` is fixed in the link: ``leg_pin = (along, normal)``,
+  ``along`` from the hip along the link, ``normal`` perpendicular to it
+  (upward at ``alpha = 0``); at joint angle alpha it is
+  ``Q(alpha) = Rot(-alpha) leg_pin`` (alpha turns the link downward).
+
+Pin-to-pin length by the triangle law, with ``a = |P|``, ``c = |leg_pin|``
+and ``theta(alpha) = angle(P) - angle(leg_pin) + alpha`` the angle at the hip
+between the two pins:
+
+    L(alpha)^2 = a^2 + c^2 - 2 a c cos(theta)
+    dL/dalpha  = a c sin(theta) / L
+
+The stroke (piston position) is ``x = L - closed_length``, in
+``[0, stroke]``. The linkage must keep ``theta`` within (0, pi) over the
+joint limits, so L grows monotonically with alpha (extending the cylinder
+pushes the crawler down).
+
+Flow: extending fills the cap side (area ``pi bore^2 / 4``), retracting the
+rod side (annulus ``pi (bore^2 - rod^2) / 4``); each valve passes at most
+``max_flow`` either way, so the extend and retract speed limits differ. All
+cylinders draw on one pump of ``pump_flow``: when the demands add up to more,
+every cylinder gets the same fraction of its demand (flow sharing). The valve
+answers its command after a dead time and with a first-order lag.
+
+All quantities inside are SI (m, m^2, m^3/s, s); the machine file gives flows
+in L/min.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = [
+    "LPM",
+    "Cylinder",
+    "CylinderBank",
+    "HydraulicSystem",
+    "cylinder_from_table",
+    "default_cylinder_values",
+    "flow_demand",
+    "hydraulics_from_tables",
+    "pump_flow_rows",
+    "share_pump_flow",
+    "stroke_jacobian",
+    "stroke_length",
+]
+
+LPM = 1e-3 / 60.0
+"""One litre per minute in m^3/s."""
+
+DEFAULT_PUMP_FLOW_LPM = 500.0
+DEFAULT_VALVE_TIME_CONSTANT = 0.05  # s
+DEFAULT_VALVE_DEAD_TIME = 0.02  # s
+_CYLINDER_KEYS = frozenset(
+    {"bore", "rod", "max_flow_lpm", "closed_length", "stroke", "platform_pin", "leg_pin"}
+)
+_HYDRAULICS_KEYS = frozenset(
+    {"pump_flow_lpm", "valve_time_constant", "valve_dead_time", "cylinder"}
+)
+
+
+@dataclass(frozen=True)
+class Cylinder:
+    """One leg cylinder and its linkage (immutable).
+
+    Attributes
+    ----------
+    platform_pin : tuple of float, m
+        (u, w) of the platform pin from the hip, in the leg plane.
+    leg_pin : tuple of float, m
+        (along, normal) of the leg pin from the hip, in the link.
+    closed_length : float, m
+        Pin-to-pin length at zero stroke.
+    stroke : float, m
+        Full stroke; the pin-to-pin length lies in
+        [closed_length, closed_length + stroke].
+    bore, rod : float, m
+        Piston and rod diameters.
+    max_flow : float, m^3/s
+        Largest flow the valve passes, either way.
+    """
+
+    platform_pin: tuple[float, float]
+    leg_pin: tuple[float, float]
+    closed_length: float
+    stroke: float
+    bore: float
+    rod: float
+    max_flow: float
+
+    @property
+    def cap_area(self) -> float:
+        """Piston (cap-side) area, m^2: extending."""
+        return math.pi * self.bore**2 / 4.0
+
+    @property
+    def rod_area(self) -> float:
+        """Annulus (rod-side) area, m^2: retracting."""
+        return math.pi * (self.bore**2 - self.rod**2) / 4.0
+
+    @property
+    def extend_speed(self) -> float:
+        """Largest extension speed, m/s (``max_flow / cap_area``)."""
+        return self.max_flow / self.cap_area
+
+    @property
+    def retract_speed(self) -> float:
+        """Largest retraction speed, m/s (``max_flow / rod_area``), positive."""
+        return self.max_flow / self.rod_area
+
+
+@dataclass(frozen=True, eq=False)
+class HydraulicSystem:
+    """The four leg cylinders, their shared pump and valve dynamics (immutable).
+
+    Attributes
+    ----------
+    cylinders : tuple of Cylinder
+        In leg order.
+    pump_flow : float, m^3/s
+        Flow the pump delivers to all cylinders together.
+    valve_time_constant : float, s
+        First-order lag of each valve.
+    valve_dead_time : float, s
+        Dead time before a valve answers its command.
+
+    Notes
+    -----
+    The per-leg arrays (``a``, ``c``, ``theta0``, ...) are read-only stacks
+    for the vectorised functions below.
+    """
+
+    cylinders: tuple[Cylinder, Cylinder, Cylinder, Cylinder]
+    pump_flow: float
+    valve_time_constant: float
+    valve_dead_time: float
+    a: np.ndarray = field(init=False, repr=False)
+    c: np.ndarray = field(init=False, repr=False)
+    theta0: np.ndarray = field(init=False, repr=False)
+    length_min: np.ndarray = field(init=False, repr=False)
+    length_max: np.ndarray = field(init=False, repr=False)
+    cap_area: np.ndarray = field(init=False, repr=False)
+    rod_area: np.ndarray = field(init=False, repr=False)
+    max_flow: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        put = object.__setattr__
+
+        def ro(x: list[float]) -> np.ndarray:
+            out = np.array(x, dtype=float)
+            out.setflags(write=False)
+            return out
+
+        cyl = self.cylinders
+        put(self, "a", ro([math.hypot(*c.platform_pin) for c in cyl]))
+        put(self, "c", ro([math.hypot(*c.leg_pin) for c in cyl]))
+        put(self, "theta0", ro([
+            math.atan2(c.platform_pin[1], c.platform_pin[0]) - math.atan2(c.leg_pin[1],
+                                                                          c.leg_pin[0])
+            for c in cyl
+        ]))
+        put(self, "length_min", ro([c.closed_length for c in cyl]))
+        put(self, "length_max", ro([c.closed_length + c.stroke for c in cyl]))
+        put(self, "cap_area", ro([c.cap_area for c in cyl]))
+        put(self, "rod_area", ro([c.rod_area for c in cyl]))
+        put(self, "max_flow", ro([c.max_flow for c in cyl]))
+
+
+    @property
+    def extend_speed(self) -> np.ndarray:
+        """Largest extension speeds, m/s, shape (4,)."""
+        return self.max_flow / self.cap_area
+
+    @property
+    def retract_speed(self) -> np.ndarray:
+        """Largest retraction speeds (positive), m/s, shape (4,)."""
+        return self.max_flow / self.rod_area
+
+    @property
+    def valve_bandwidth_hz(self) -> float:
+        """Corner frequency of the valve lag, Hz: ``1 / (2 pi tau)``."""
+        return 1.0 / (2.0 * math.pi * self.valve_time_constant)
+
+
+def stroke_length(hyd: HydraulicSystem, alpha: np.ndarray) -> np.ndarray:
+    """Pin-to-pin cylinder lengths by the triangle law, m.
+
+    Parameters
+    ----------
+    hyd : HydraulicSystem
+    alpha : ndarray, shape (..., 4), rad
+
+    Returns
+    -------
+    ndarray, shape (..., 4), m
+        ``L = sqrt(a^2 + c^2 - 2 a c cos(theta0 + alpha))``; the stroke
+        position is ``L - hyd.length_min``.
+    """
+    theta = hyd.theta0 + np.asarray(alpha, dtype=float)
+    return np.sqrt(hyd.a**2 + hyd.c**2 - 2.0 * hyd.a * hyd.c * np.cos(theta))
+
+
+def stroke_jacobian(hyd: HydraulicSystem, alpha: np.ndarray) -> np.ndarray:
+    """dL/dalpha = a c sin(theta) / L, m/rad, shape (..., 4)."""
+    theta = hyd.theta0 + np.asarray(alpha, dtype=float)
+    length = np.sqrt(hyd.a**2 + hyd.c**2 - 2.0 * hyd.a * hyd.c * np.cos(theta))
+    return hyd.a * hyd.c * np.sin(theta) / length
+
+
+def flow_demand(hyd: HydraulicSystem, speed: np.ndarray) -> np.ndarray:
+    """Signed flow (m^3/s, + extending) a cylinder speed (m/s, + extending) needs."""
+    speed = np.asarray(speed, dtype=float)
+    return np.where(speed >= 0.0, hyd.cap_area * speed, hyd.rod_area * speed)
+
+
+def _speed_of_flow(hyd: HydraulicSystem, flow: np.ndarray) -> np.ndarray:
+    return np.where(flow >= 0.0, flow / hyd.cap_area, flow / hyd.rod_area)
+
+
+def share_pump_flow(hyd: HydraulicSystem, flow: np.ndarray) -> np.ndarray:
+    """Flows the pump can deliver for signed demands ``flow`` (m^3/s, shape (4,)).
+
+    Each demand is first held to its valve's ``max_flow``; if the magnitudes
+    then add up to more than ``pump_flow``, every cylinder gets the same
+    fraction ``pump_flow / sum |q|`` of its demand.
+    """
+    q = np.clip(np.asarray(flow, dtype=float), -hyd.max_flow, hyd.max_flow)
+    total = float(np.sum(np.abs(q)))
+    if total > hyd.pump_flow:
+        q = q * (hyd.pump_flow / total)
+    return q
+
+
+def pump_flow_rows(hyd: HydraulicSystem, jac: np.ndarray) -> np.ndarray:
+    """Linear rows ``G`` with ``G alpha_dot <= pump_flow`` equivalent to sum |q_i| <= pump.
+
+    The flow of cylinder i is ``max(A_cap g_i alpha_dot_i, -A_rod g_i alpha_dot_i)``
+    (``g_i = dL/dalpha > 0``), convex and piecewise linear, so the pump bound
+    is exactly the 16 inequalities over the choices of branch per cylinder.
+
+    Parameters
+    ----------
+    jac : ndarray, shape (4,), m/rad
+        dL/dalpha at the current angles.
+
+    Returns
+    -------
+    ndarray, shape (16, 4), m^3/rad
+    """
+    ext = hyd.cap_area * jac
+    ret = -hyd.rod_area * jac
+    rows = np.empty((16, 4))
+    for k in range(16):
+        for i in range(4):
+            rows[k, i] = ext[i] if (k >> i) & 1 else ret[i]
+    return rows
+
+
+class CylinderBank:
+    """The valves and cylinders of the four legs, stepped in time (mutable state).
+
+    Command: wanted joint rates ``alpha_dot`` (rad/s), turned into valve flow
+    demands through dL/dalpha and the areas. Each valve passes its demand
+    after ``valve_dead_time`` (the demands are held in a queue of whole
+    steps) through a first-order lag of ``valve_time_constant``, held to
+    ``max_flow``; the pump then shares its flow (:func:`share_pump_flow`);
+    a cylinder at a stroke end (or its joint at a limit) that is pushed past
+    it stops. The resulting cylinder speed gives the joint rate.
+
+    Parameters
+    ----------
+    hyd : HydraulicSystem
+    alpha_limits : (ndarray, ndarray), rad
+        Lower and upper joint limits (shape (4,) each); the joint stops at
+        whichever of its joint limit and stroke end comes first.
+    dt : float, s
+        Step the bank is advanced by.
+    """
+
+    def __init__(self, hyd: HydraulicSystem, alpha_limits: tuple[np.ndarray, np.ndarray],
+                 dt: float) -> None:
+        self.hyd = hyd
+        self.dt = float(dt)
+        self.alpha_lower = np.asarray(alpha_limits[0], dtype=float)
+        self.alpha_upper = np.asarray(alpha_limits[1], dtype=float)
+        self.n_delay = max(0, int(round(hyd.valve_dead_time / self.dt)))
+        self._lag = 1.0 - math.exp(-self.dt / hyd.valve_time_constant)
+        self.reset()
+
+    def reset(self) -> None:
+        """Valves closed, queue empty."""
+        self.valve_flow = np.zeros(4)  # m^3/s, the lagged valve output (+ extend)
+        self._queue = np.zeros((self.n_delay + 1, 4))
+        self._head = 0
+        self.flow = np.zeros(4)
+        self.speed = np.zeros(4)
+
+    def step(self, alpha: np.ndarray, alpha_rate_cmd: np.ndarray) -> np.ndarray:
+        """Advance one step from joint angles ``alpha``; return the joint rates, rad/s (4,).
+
+        The flows delivered (m^3/s, + extend) and the cylinder speeds (m/s)
+        of the step are left in ``self.flow`` and ``self.speed``.
+        """
+        hyd = self.hyd
+        g = stroke_jacobian(hyd, alpha)
+        demand = flow_demand(hyd, g * np.asarray(alpha_rate_cmd, dtype=float))
+        self._queue[self._head] = demand
+        self._head = (self._head + 1) % self._queue.shape[0]
+        delayed = self._queue[self._head]  # the oldest: issued n_delay steps ago
+        self.valve_flow += self._lag * (delayed - self.valve_flow)
+        np.clip(self.valve_flow, -hyd.max_flow, hyd.max_flow, out=self.valve_flow)
+        q = share_pump_flow(hyd, self.valve_flow)
+        length = stroke_length(hyd, alpha)
+        stop_ext = ((length >= hyd.length_max - 1e-12) | (alpha >= self.alpha_upper)) & (q > 0.0)
+        stop_ret = ((length <= hyd.length_min + 1e-12) | (alpha <= self.alpha_lower)) & (q < 0.0)
+        q = np.where(stop_ext | stop_ret, 0.0, q)
+        self.flow = q
+        self.speed = _speed_of_flow(hyd, q)
+        return self.speed / g
+
+    def alpha_range(self) -> tuple[np.ndarray, np.ndarray]:
+        """Joint range the strokes and joint limits allow together, rad, (lower, upper)."""
+        lo_s, hi_s = alpha_of_length(self.hyd, self.hyd.length_min), alpha_of_length(
+            self.hyd, self.hyd.length_max)
+        return np.maximum(self.alpha_lower, lo_s), np.minimum(self.alpha_upper, hi_s)
+
+
+def alpha_of_length(hyd: HydraulicSystem, length: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`stroke_length` on theta in [0, pi], rad, shape (4,)."""
+    cos_t = (hyd.a**2 + hyd.c**2 - np.asarray(length, dtype=float) ** 2) / (2.0 * hyd.a * hyd.c)
+    return np.arccos(np.clip(cos_t, -1.0, 1.0)) - hyd.theta0
+
+
+# ---------------------------------------------------------------------------
+# Reading the machine file
+
+
+def default_cylinder_values(link_length: float) -> dict[str, object]:
+    """Shipped cylinder values for a leg of ``link_length`` (m), in file units.
+
+    Bore/rod 220/150 mm, 300 L/min per valve; the pins scale with the link
+    (platform pin (u, w) = (1/3, 5/8) l, leg pin 5/6 l along the link), which
+    for the default 1.2 m link gives L = 1.218 m at alpha = 20 deg and
+    1.774 m at 85 deg; closed length and stroke cover that range with 1 cm
+    to spare at each end.
+    """
+    l = float(link_length)
+    pin_p = (l / 3.0, 0.625 * l)
+    pin_q = (5.0 * l / 6.0, 0.0)
+    a, c = math.hypot(*pin_p), math.hypot(*pin_q)
+    th0 = math.atan2(pin_p[1], pin_p[0])
+
+    def length(alpha_deg: float) -> float:
+        return math.sqrt(a * a + c * c - 2 * a * c * math.cos(th0 + math.radians(alpha_deg)))
+
+    closed = length(20.0) - 0.01 * l / 1.2
+    stroke = length(85.0) + 0.01 * l / 1.2 - closed
+    return {
+        "bore": 0.22, "rod": 0.15, "max_flow_lpm": 300.0, "closed_length": closed,
+        "stroke": stroke, "platform_pin": list(pin_p), "leg_pin": list(pin_q),
+    }
+
+
+def _cylinder_values(t, defaults: dict[str, object]) -> dict[str, object]:
+    """Cylinder values (file units) of one table, falling back to ``defaults``."""
+    t.check_known(_CYLINDER_KEYS)
+    out = {
+        "bore": t.number("bore", defaults["bore"], positive=True),
+        "rod": t.number("rod", defaults["rod"], positive=True),
+        "max_flow_lpm": t.number("max_flow_lpm", defaults["max_flow_lpm"], positive=True),
+        "closed_length": t.number("closed_length", defaults["closed_length"], positive=True),
+        "stroke": t.number("stroke", defaults["stroke"], positive=True),
+        "platform_pin": t.vector("platform_pin", 2, defaults["platform_pin"]).tolist(),
+        "leg_pin": t.vector("leg_pin", 2, defaults["leg_pin"]).tolist(),
+    }
+    if not out["rod"] < out["bore"]:
+        raise t.error("rod", f"must be smaller than the bore {out['bore']:g} m", out["rod"])
+    return out
+
+
+def cylinder_from_table(t, defaults: dict[str, object]) -> Cylinder:
+    """A :class:`Cylinder` from a ``[cylinder]`` table (a ``quadcrawler._validate.Table``)."""
+    v = _cylinder_values(t, defaults)
+    return Cylinder(
+        platform_pin=(float(v["platform_pin"][0]), float(v["platform_pin"][1])),  # type: ignore[index]
+        leg_pin=(float(v["leg_pin"][0]), float(v["leg_pin"][1])),  # type: ignore[index]
+        closed_length=float(v["closed_length"]),  # type: ignore[arg-type]
+        stroke=float(v["stroke"]),  # type: ignore[arg-type]
+        bore=float(v["bore"]),  # type: ignore[arg-type]
+        rod=float(v["rod"]),  # type: ignore[arg-type]
+        max_flow=float(v["max_flow_lpm"]) * LPM,  # type: ignore[arg-type]
+    )
+
+
+def hydraulics_from_tables(top, leg_tables: list, link_lengths: list[float],
+                           alpha_limits: list[tuple[float, float]]) -> HydraulicSystem:
+    """Build and check the hydraulics of a machine file.
+
+    Parameters
+    ----------
+    top : Table
+        The ``[hydraulics]`` table (may be empty: shipped defaults); its
+        ``[hydraulics.cylinder]`` sub-table holds defaults for every leg.
+    leg_tables : list of Table
+        Each leg's ``[leg.cylinder]`` table (may be empty), overriding them.
+    link_lengths : list of float, m
+    alpha_limits : list of (float, float), rad
+    """
+    top.check_known(_HYDRAULICS_KEYS)
+    pump = top.number("pump_flow_lpm", DEFAULT_PUMP_FLOW_LPM, positive=True) * LPM
+    tau = top.number("valve_time_constant", DEFAULT_VALVE_TIME_CONSTANT, positive=True,
+                     high=10.0)
+    dead = top.number("valve_dead_time", DEFAULT_VALVE_DEAD_TIME, nonnegative=True, high=10.0)
+    shared = top.table("cylinder")
+    cylinders = []
+    for i, lt in enumerate(leg_tables):
+        base = _cylinder_values(shared, default_cylinder_values(link_lengths[i]))
+        cyl = cylinder_from_table(lt, base)
+        _check_linkage(cyl, alpha_limits[i], lt if lt.data else shared)
+        cylinders.append(cyl)
+    return HydraulicSystem(tuple(cylinders), pump, tau, dead)  # type: ignore[arg-type]
+
+
+def _check_linkage(cyl: Cylinder, limits: tuple[float, float], t) -> None:
+    a, c = math.hypot(*cyl.platform_pin), math.hypot(*cyl.leg_pin)
+    if a <= 0.0 or c <= 0.0:
+        raise t.error("platform_pin", "pins must not sit on the hip axis", list(cyl.platform_pin))
+    th0 = math.atan2(cyl.platform_pin[1], cyl.platform_pin[0]) - math.atan2(cyl.leg_pin[1],
+                                                                            cyl.leg_pin[0])
+    for alpha in limits:
+        th = (th0 + alpha) % (2.0 * math.pi)
+        if not 0.0 < th < math.pi:
+            raise t.error(
+                "platform_pin",
+                f"the linkage must keep the pin angle at the hip within (0, 180) deg over the "
+                f"joint limits (got {math.degrees(th):.1f} deg at alpha "
+                f"{math.degrees(alpha):.1f} deg): the cylinder must lengthen as alpha grows",
+                list(cyl.platform_pin),
+            )
+    lengths = [math.sqrt(a * a + c * c - 2 * a * c * math.cos(th0 + x)) for x in limits]
+    lo, hi = cyl.closed_length, cyl.closed_length + cyl.stroke
+    if lengths[1] <= lo or lengths[0] >= hi:
+        raise t.error(
+            "closed_length",
+            f"stroke range [{lo:.3f}, {hi:.3f}] m does not overlap the pin-to-pin lengths "
+            f"[{lengths[0]:.3f}, {lengths[1]:.3f}] m over the joint limits", cyl.closed_length,
+        )
