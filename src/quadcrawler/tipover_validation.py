@@ -21,8 +21,8 @@ a free roll hinge it rolls onto its own edge once the reaction through the axle
 leans more than atan(W / 2r) = 33.7 deg (default machine) from the patch normal:
 that, not the machine's 43 deg about its axle line, limits the lateral tilt, and
 the ``"axle"`` prediction caps the angles accordingly. Friction is raised to
-:data:`VALIDATION_FRICTION` so that the machine tips before it slides (with friction 0.8 it would slide sideways from 38.7
-deg, before the 43 deg at which it tips).
+:data:`VALIDATION_FRICTION` so that the machine tips before it slides (with
+friction 0.8 it would slide sideways from 38.7 deg).
 """
 
 from __future__ import annotations
