@@ -9,14 +9,10 @@ import numpy as np
 import pytest
 
 from quadcrawler import State, forward_twist, pack_rates, scenario_from_dict, simulate
+from quadcrawler.constants import GRAVITY
 from quadcrawler.simulate import simulate_reference
-from quadcrawler.slip import (
-    GRAVITY,
-    ForwardModel,
-    center_of_gravity_b,
-    contact_loads,
-    forward_twist_model,
-)
+from quadcrawler.slip import ForwardModel, contact_loads, forward_twist_model
+from quadcrawler.stability import center_of_gravity_b
 
 from conftest import random_state
 from test_simulate import scenario_dict

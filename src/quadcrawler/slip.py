@@ -36,9 +36,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .kinematics import constraint_jacobians, contact_planes, sprocket_positions
+from .constants import GRAVITY
+from .kinematics import constraint_jacobians, contact_planes
 from .machine import Machine
 from .model import TwistSolution, _finite, _lstsq, _report
+from .stability import center_of_gravity_b
 from .state import State
 from .terrain import Terrain
 
@@ -47,14 +49,10 @@ __all__ = [
     "FORWARD_MODELS",
     "GRAVITY",
     "ForwardModel",
-    "center_of_gravity_b",
     "contact_loads",
     "forward_twist_model",
     "row_weights",
 ]
-
-GRAVITY = 9.81
-"""m/s^2."""
 
 FORWARD_MODELS = ("least-squares", "load-weighted", "slip")
 """Names of the forward models (scenario ``[model] forward``)."""
@@ -94,21 +92,6 @@ class ForwardModel:
     def code(self) -> int:
         """Kernel code: 0 least squares, 1 load-weighted, 2 slip."""
         return FORWARD_MODELS.index(self.kind)
-
-
-def center_of_gravity_b(machine: Machine, alpha: np.ndarray, outrigger: np.ndarray) -> np.ndarray:
-    """Centre of gravity of the whole machine in {B}, m, shape (3,).
-
-    Platform at the {B} origin, each link at its midpoint, each crawler at
-    its sprocket centre, the payload where the machine file puts it.
-    """
-    s_b = sprocket_positions(machine, alpha, outrigger)
-    link_mid = 0.5 * (machine.hips_b + s_b)
-    m_link = np.array([leg.link_mass for leg in machine.legs])
-    m_crawler = np.array([leg.crawler_mass for leg in machine.legs])
-    moment = (m_link @ link_mid + m_crawler @ s_b
-              + machine.payload_mass * machine.payload_position_b)
-    return moment / machine.total_mass
 
 
 def contact_loads(machine: Machine, state: State, terrain: Terrain | None = None) -> np.ndarray:

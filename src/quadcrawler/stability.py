@@ -36,6 +36,7 @@ import numpy as np
 from numba import njit
 from scipy.spatial import ConvexHull
 
+from .constants import GRAVITY
 from .kinematics import contact_frames, contact_planes, sprocket_positions
 from .machine import Machine
 from .outputs import atomic_output_dir, check_output_dir, write_json
@@ -78,8 +79,6 @@ __all__ = [
     "tipover_angles",
 ]
 
-GRAVITY = 9.81
-"""Gravitational acceleration, m/s^2 (the value the MuJoCo plant uses)."""
 
 DIRECTIONS = ("forward", "backward", "left", "right")
 """Ground-tilt directions, in the order of every per-direction array."""
