@@ -1,20 +1,41 @@
-"""Compiled single-state kernels (numba) for the simulator's inner loop.
+"""Compiled single-state kernels (numba) for the simulator and the control loop.
 
 Same mathematics as :mod:`quadcrawler.kinematics` and :mod:`quadcrawler.model`
-(the reference), written for one state with scalar loops and exploiting the
-structure of the problem:
+(the reference), written for one state on flat arrays and scalars (no array
+views, no tuples of arrays, no allocation in the inner loop), exploiting the
+structure of the problem (see ``docs/performance.md``):
 
-* Since every C_R_B is orthogonal, ``L^T L = sum_i [[I, -S_i], [S_i, -S_i^2]]``
-  does not depend on the contact frames, and the forward solve is the
-  least-squares fit of a rigid-body twist to the wanted sprocket-centre
-  velocities ``u_i = r_i beta_dot_i x_Ci - J_alpha_i alpha_dot_i`` (in {B}):
-  a 6x6 symmetric positive definite system, solved by Cholesky.
-* In the coordinated-sprocket solve each beta_dot_i appears only in the
-  x_C row of leg i, so those four rows are met exactly and the other five
-  twist components come from the eight (y_C, z_C) rows: a 5x5 system.
+* **Forward solve.** Every C_R_B is orthogonal, so ``L^T L`` does not depend
+  on the contact frames and the forward solve is the least-squares fit of a
+  rigid-body twist to the wanted sprocket-centre velocities
+  ``u_i = r_i beta_dot_i x_Ci - J_alpha_i alpha_dot_i`` (in {B}). Centring on
+  the mean sprocket centre c splits the 6x6 normal equations into
+  ``I_c w = sum (s_i - c) x u_i`` (3x3, ``I_c = sum |s'|^2 I - s' s'^T``, the
+  "inertia" of the four points about c) and ``v = mean(u) - w x c``.
+* **Coordinated sprocket rates.** Each beta_dot_i appears only in the x_C row
+  of leg i, so those rows are met exactly and the other five twist
+  components come from the eight (y_C, z_C) rows: a 5x5 system.
+* **Inverse and posture inverse.** J* is block diagonal with 3x2 blocks
+  ``[a_i, -r_i e_x]`` (``a_i = C_R_B J_alpha_i``); per leg the rates are the
+  closed-form least squares of that block (minimum norm where the leg is
+  vertical and the block has rank 1). For the posture inverse the joint
+  rates are eliminated leg by leg (each full-rank leg leaves one equation
+  along ``n_i ~ e_x x a_i``), the free twist components come from that
+  reduced system (modified Gram-Schmidt on the augmented matrix, backward
+  stable), then the rates leg by leg.
 
-Tests hold these kernels to the reference (to round-off) on random machines
-and states.
+Layouts
+-------
+``P`` (machine), shape (4, :data:`NP`): per leg hip (3, m, {B}), link length,
+direction d, side sigma, outrigger e, sprocket radius, crawler length,
+crawler width, alpha lower, alpha upper (see :func:`machine_params`).
+``geo`` (contact geometry of one state), :data:`GEO_SIZE` floats, leg i at
+``GS * i``: s_b (3), J_alpha (3), C_R_B row-major (9), plane height (1),
+plane normal in {A} (3), |x_B x n| (1).
+``x`` (packed state for the Python-facing wrappers): p (3), R_ab row-major
+(9), alpha (4).
+
+Tests hold these kernels to the reference on random machines and states.
 """
 
 from __future__ import annotations
@@ -22,14 +43,25 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ._terrain_kernels import patch_plane
+from ._terrain_kernels import FLAT, SLOPE, height_normal, patch_plane
+
+_JIT = {"cache": True, "boundscheck": False, "fastmath": False, "error_model": "numpy"}
+# fastmath stays off: reassociation would move results by more than the
+# 1e-12 agreement with the reference that the tests require, for no
+# measurable gain (the kernels are latency-, not throughput-bound).
 
 _PIVOT_RTOL = 1e-13  # Cholesky pivots below this (relative) are treated as zero
+RANK_RTOL = 1e-10  # as quadcrawler.model.RANK_RTOL
 
-WS_FORWARD = 42  # scratch floats of forward_solve
-WS_COORDINATED = 41  # of coordinated_solve
-WS_PROJECT = 84  # of project_to_contact
-WS_SIZE = 84  # enough for each of them (they run one at a time)
+NP = 12  # columns of the machine parameter array P
+P_HIP, P_LEN, P_DIR, P_SIDE, P_OUT, P_RAD = 0, 3, 4, 5, 6, 7
+P_CLEN, P_CWID, P_LO, P_HI = 8, 9, 10, 11
+GS = 20  # floats of contact geometry per leg
+GEO_SIZE = 4 * GS
+G_S, G_J, G_R, G_H, G_N, G_SIN = 0, 3, 6, 15, 16, 19
+
+WS_SIZE = 128  # scratch floats any kernel here needs
+X_SIZE = 16  # packed state p (3), R (9), alpha (4)
 
 CONTACT_WEIGHT = 100.0  # as quadcrawler.slip.CONTACT_WEIGHT
 
@@ -37,7 +69,33 @@ PROJECTION_TOL = 1e-12
 """Contact gap (m) below which the per-step correction does nothing."""
 
 
-@njit(cache=True)
+def machine_params(machine, outrigger=None) -> np.ndarray:
+    """The machine as the kernels' parameter array ``P``, shape (4, NP).
+
+    Parameters
+    ----------
+    machine : Machine
+    outrigger : ndarray, shape (4,), m, optional
+        Outrigger extensions (default: the machine's).
+    """
+    P = np.zeros((4, NP))
+    P[:, 0:3] = machine.hips_b
+    P[:, P_LEN] = machine.link_lengths
+    P[:, P_DIR] = machine.directions
+    P[:, P_SIDE] = machine.sides
+    P[:, P_OUT] = machine.outriggers if outrigger is None else np.asarray(outrigger, float)
+    P[:, P_RAD] = machine.sprocket_radii
+    P[:, P_CLEN] = machine.crawler_lengths
+    P[:, P_CWID] = machine.crawler_widths
+    P[:, P_LO] = machine.alpha_lower
+    P[:, P_HI] = machine.alpha_upper
+    return P
+
+
+# --------------------------------------------------------------------------- geometry
+
+
+@njit(**_JIT)
 def heading(R):
     """Unit horizontal heading (hx, hy): x_B projected on the world x-y plane."""
     hx, hy = R[0, 0], R[1, 0]
@@ -51,18 +109,23 @@ def heading(R):
     return hx / n, hy / n
 
 
-@njit(cache=True)
+@njit(**_JIT)
 def rotation_exp(th, out):
-    """Rodrigues: out = exp(S(th)), a rotation matrix."""
-    a2 = th[0] * th[0] + th[1] * th[1] + th[2] * th[2]
-    if a2 < 1e-12:
-        s = 1.0 - a2 / 6.0
-        c = 0.5 - a2 / 24.0
+    """Rodrigues: out = exp(S(th)), a rotation matrix (series below 0.1 rad)."""
+    _rotation_exp3(th[0], th[1], th[2], out)
+
+
+@njit(**_JIT)
+def _rotation_exp3(x, y, z, out):
+    a2 = x * x + y * y + z * z
+    if a2 < 1e-2:
+        # sin(a)/a and (1 - cos a)/a^2 to O(a^10): below round-off here
+        s = 1.0 - a2 / 6.0 * (1.0 - a2 / 20.0 * (1.0 - a2 / 42.0 * (1.0 - a2 / 72.0)))
+        c = 0.5 * (1.0 - a2 / 12.0 * (1.0 - a2 / 30.0 * (1.0 - a2 / 56.0 * (1.0 - a2 / 90.0))))
     else:
         a = np.sqrt(a2)
         s = np.sin(a) / a
         c = (1.0 - np.cos(a)) / a2
-    x, y, z = th[0], th[1], th[2]
     out[0, 0] = 1.0 - c * (y * y + z * z)
     out[0, 1] = -s * z + c * x * y
     out[0, 2] = s * y + c * x * z
@@ -74,317 +137,685 @@ def rotation_exp(th, out):
     out[2, 2] = 1.0 - c * (x * x + y * y)
 
 
-@njit(cache=True)
-def contact_geometry(mach, alpha, p, R, tkind, tparams, s_b, ja, Rcb, gh, gn):
-    """Sprocket centres s_b (4,3), J_alpha ja (4,3), C_R_B Rcb (4,3,3), and the
-    support plane under each patch: height gh (4,) and unit normal gn (4,3) in {A}.
+@njit(**_JIT)
+def geometry(P, alpha, p, R, tkind, tparams, geo):
+    """Contact geometry of one state into ``geo`` (layout in the module notes).
 
-    ``mach`` = (hips, lengths, dirs, sides, outriggers, radii, crawler lengths,
-    crawler widths).
+    Sprocket centres and J_alpha in {B} (paper eqs. 1-4), the support plane
+    under each patch, and C_R_B (SPEC section 1).
     """
-    hips, lengths, dirs, sides, outr, _, clen, cwid = mach
+    r00, r01, r02 = R[0, 0], R[0, 1], R[0, 2]
+    r10, r11, r12 = R[1, 0], R[1, 1], R[1, 2]
+    r20, r21, r22 = R[2, 0], R[2, 1], R[2, 2]
     hx, hy = heading(R)
     for i in range(4):
+        b = GS * i
+        ln = P[i, P_LEN]
+        dl = P[i, P_DIR] * ln
         ca = np.cos(alpha[i])
         sa = np.sin(alpha[i])
-        s_b[i, 0] = hips[i, 0] + dirs[i] * lengths[i] * ca
-        s_b[i, 1] = hips[i, 1] + sides[i] * outr[i]
-        s_b[i, 2] = hips[i, 2] - lengths[i] * sa
-        ja[i, 0] = -dirs[i] * lengths[i] * sa
-        ja[i, 1] = 0.0
-        ja[i, 2] = -lengths[i] * ca
-        wx = p[0] + R[0, 0] * s_b[i, 0] + R[0, 1] * s_b[i, 1] + R[0, 2] * s_b[i, 2]
-        wy = p[1] + R[1, 0] * s_b[i, 0] + R[1, 1] * s_b[i, 1] + R[1, 2] * s_b[i, 2]
-        h, nx, ny, nz = patch_plane(tkind, tparams, wx, wy, hx, hy, clen[i], cwid[i])
-        gh[i] = h
-        gn[i, 0] = nx
-        gn[i, 1] = ny
-        gn[i, 2] = nz
+        sx = P[i, 0] + dl * ca
+        sy = P[i, 1] + P[i, P_SIDE] * P[i, P_OUT]
+        sz = P[i, 2] - ln * sa
+        geo[b] = sx
+        geo[b + 1] = sy
+        geo[b + 2] = sz
+        geo[b + 3] = -dl * sa
+        geo[b + 4] = 0.0
+        geo[b + 5] = -ln * ca
+        wx = p[0] + r00 * sx + r01 * sy + r02 * sz
+        wy = p[1] + r10 * sx + r11 * sy + r12 * sz
+        if tkind == FLAT:  # inline: patch_plane's sampling branch costs a call here
+            h, nx, ny, nz = tparams[0], 0.0, 0.0, 1.0
+        elif tkind == SLOPE:
+            h, nx, ny, nz = height_normal(tkind, tparams, wx, wy)
+        else:
+            h, nx, ny, nz = patch_plane(tkind, tparams, wx, wy, hx, hy, P[i, P_CLEN],
+                                        P[i, P_CWID])
+        geo[b + G_H] = h
+        geo[b + G_N] = nx
+        geo[b + G_N + 1] = ny
+        geo[b + G_N + 2] = nz
+        if i > 0 and nx == geo[b - GS + G_N] and ny == geo[b - GS + G_N + 1] and (
+                nz == geo[b - GS + G_N + 2]):
+            # same plane orientation as the previous leg (flat or sloped ground): same frame
+            for k in range(9):
+                geo[b + 6 + k] = geo[b - GS + 6 + k]
+            geo[b + G_SIN] = geo[b - GS + G_SIN]
+            continue
         # x_C: x_B projected on the terrain plane (in {A})
-        dot = R[0, 0] * nx + R[1, 0] * ny + R[2, 0] * nz
-        xx = R[0, 0] - dot * nx
-        xy = R[1, 0] - dot * ny
-        xz = R[2, 0] - dot * nz
+        dot = r00 * nx + r10 * ny + r20 * nz
+        xx = r00 - dot * nx
+        xy = r10 - dot * ny
+        xz = r20 - dot * nz
         nrm = np.sqrt(xx * xx + xy * xy + xz * xz)
-        if nrm < 1e-12:
-            # degenerate: x_B along the normal; build x_C from y_B instead
-            dot = R[0, 1] * nx + R[1, 1] * ny + R[2, 1] * nz
-            yx = R[0, 1] - dot * nx
-            yy = R[1, 1] - dot * ny
-            yz = R[2, 1] - dot * nz
+        geo[b + G_SIN] = nrm
+        if nrm <= 1e-12:
+            # degenerate: x_B along the normal; x_C = y_B projected, crossed with n
+            dot = r01 * nx + r11 * ny + r21 * nz
+            yx = r01 - dot * nx
+            yy = r11 - dot * ny
+            yz = r21 - dot * nz
+            yn = np.sqrt(yx * yx + yy * yy + yz * yz)
+            yx /= yn
+            yy /= yn
+            yz /= yn
             xx = yy * nz - yz * ny
             xy = yz * nx - yx * nz
             xz = yx * ny - yy * nx
-            nrm = np.sqrt(xx * xx + xy * xy + xz * xz)
-        xx /= nrm
-        xy /= nrm
-        xz /= nrm
+        else:
+            inv = 1.0 / nrm
+            xx *= inv
+            xy *= inv
+            xz *= inv
         yx = ny * xz - nz * xy
         yy = nz * xx - nx * xz
         yz = nx * xy - ny * xx
         # C_R_B = R_ac^T R_ab: row k is the k-th {C} axis expressed in {B}
-        for j in range(3):
-            Rcb[i, 0, j] = xx * R[0, j] + xy * R[1, j] + xz * R[2, j]
-            Rcb[i, 1, j] = yx * R[0, j] + yy * R[1, j] + yz * R[2, j]
-            Rcb[i, 2, j] = nx * R[0, j] + ny * R[1, j] + nz * R[2, j]
+        geo[b + 6] = xx * r00 + xy * r10 + xz * r20
+        geo[b + 7] = xx * r01 + xy * r11 + xz * r21
+        geo[b + 8] = xx * r02 + xy * r12 + xz * r22
+        geo[b + 9] = yx * r00 + yy * r10 + yz * r20
+        geo[b + 10] = yx * r01 + yy * r11 + yz * r21
+        geo[b + 11] = yx * r02 + yy * r12 + yz * r22
+        geo[b + 12] = nx * r00 + ny * r10 + nz * r20
+        geo[b + 13] = nx * r01 + ny * r11 + nz * r21
+        geo[b + 14] = nx * r02 + ny * r12 + nz * r22
 
 
-@njit(cache=True)
-def contact_gaps(mach, alpha, p, R, tkind, tparams, gaps):
-    """Distance of each sprocket centre from its support plane, minus r: gaps (4,).
-
-    Allocates; not for inner loops."""
-    s_b = np.empty((4, 3))
-    ja = np.empty((4, 3))
-    Rcb = np.empty((4, 3, 3))
-    gh = np.empty(4)
-    gn = np.empty((4, 3))
-    contact_geometry(mach, alpha, p, R, tkind, tparams, s_b, ja, Rcb, gh, gn)
+@njit(**_JIT)
+def gaps_from_geometry(P, p, R, geo, gaps):
+    """Distance of each sprocket centre from its support plane, minus r: gaps (4,)."""
     for i in range(4):
-        sz = p[2] + R[2, 0] * s_b[i, 0] + R[2, 1] * s_b[i, 1] + R[2, 2] * s_b[i, 2]
-        gaps[i] = (sz - gh[i]) * gn[i, 2] - mach[5][i]
+        b = GS * i
+        sz = p[2] + R[2, 0] * geo[b] + R[2, 1] * geo[b + 1] + R[2, 2] * geo[b + 2]
+        gaps[i] = (sz - geo[b + G_H]) * geo[b + G_N + 2] - P[i, P_RAD]
 
 
-@njit(cache=True)
-def project_to_contact(mach, alpha, p, R, lim_lo, lim_hi, tkind, tparams, mode, weight_alpha,
-                       iterations, tol, geo, ws):
-    """Position-level correction: put every sprocket centre at r from its support plane.
-
-    Gauss-Newton on the four gaps g. The correction is the smallest weighted
-    change of the pose (height z, and rotations about the world x and y axes
-    through the {B} origin; x, y and yaw are kept) and, with ``mode`` 2, of the
-    joint angles (weighted ``weight_alpha`` times heavier), that zeroes the
-    linearised gaps; with ``mode`` 1 only the pose moves (least squares). A
-    joint sitting at one of its limits is not moved.
-    p, R and alpha are updated in place. Returns the largest |gap| left (m).
-    ``geo`` = (s_b, ja, Rcb, gh, gn) and ``ws`` (:data:`WS_PROJECT` floats) are
-    scratch space.
-    """
-    s_b, ja, Rcb, gh, gn = geo
-    G = ws[0:28].reshape((4, 7))
-    g = ws[28:32]
-    d = ws[32:39]
-    M = ws[39:55].reshape((4, 4))
-    y = ws[55:59]
-    rhs = ws[59:63]
-    th = ws[63:66]
-    E = ws[66:75].reshape((3, 3))
-    Rn = ws[75:84].reshape((3, 3))
-    radii = mach[5]
-    worst = 0.0
-    for it in range(iterations + 1):
-        contact_geometry(mach, alpha, p, R, tkind, tparams, s_b, ja, Rcb, gh, gn)
-        worst = 0.0
-        for i in range(4):
-            rx = R[0, 0] * s_b[i, 0] + R[0, 1] * s_b[i, 1] + R[0, 2] * s_b[i, 2]
-            ry = R[1, 0] * s_b[i, 0] + R[1, 1] * s_b[i, 1] + R[1, 2] * s_b[i, 2]
-            rz = R[2, 0] * s_b[i, 0] + R[2, 1] * s_b[i, 1] + R[2, 2] * s_b[i, 2]
-            nx, ny, nz = gn[i, 0], gn[i, 1], gn[i, 2]
-            g[i] = (p[2] + rz - gh[i]) * nz - radii[i]
-            worst = max(worst, abs(g[i]))
-            G[i, 0] = nz
-            G[i, 1] = ry * nz - rz * ny  # (r x n)_x
-            G[i, 2] = rz * nx - rx * nz  # (r x n)_y
-            jx = R[0, 0] * ja[i, 0] + R[0, 1] * ja[i, 1] + R[0, 2] * ja[i, 2]
-            jy = R[1, 0] * ja[i, 0] + R[1, 1] * ja[i, 1] + R[1, 2] * ja[i, 2]
-            jz = R[2, 0] * ja[i, 0] + R[2, 1] * ja[i, 1] + R[2, 2] * ja[i, 2]
-            for k in range(4):
-                G[i, 3 + k] = 0.0
-            if lim_lo[i] < alpha[i] < lim_hi[i]:  # a joint at its stop is held rigid
-                G[i, 3 + i] = nx * jx + ny * jy + nz * jz
-        if worst <= tol or it == iterations:
-            break
-        d[:] = 0.0
-        if mode == 2:
-            # d = -W^-2 G^T (G W^-2 G^T)^-1 g, W = diag(1, 1, 1, w, w, w, w)
-            winv2 = 1.0 / (weight_alpha * weight_alpha)
-            for a in range(4):
-                for b in range(4):
-                    acc = 0.0
-                    for k in range(7):
-                        acc += G[a, k] * G[b, k] * (1.0 if k < 3 else winv2)
-                    M[a, b] = acc
-                M[a, a] += 1e-15
-            for a in range(4):
-                rhs[a] = -g[a]
-            _cholesky_solve(M, rhs, 4, y)
-            for k in range(7):
-                acc = 0.0
-                for a in range(4):
-                    acc += G[a, k] * y[a]
-                d[k] = acc * (1.0 if k < 3 else winv2)
-        else:
-            N = M[:3, :3]
-            N[:] = 0.0
-            rhs[:] = 0.0
-            for a in range(3):
-                for i in range(4):
-                    rhs[a] -= G[i, a] * g[i]
-                for b in range(3):
-                    for i in range(4):
-                        N[a, b] += G[i, a] * G[i, b]
-                N[a, a] += 1e-15
-            _cholesky_solve(N, rhs, 3, y)
-            for k in range(3):
-                d[k] = y[k]
-        p[2] += d[0]
-        th[0] = d[1]
-        th[1] = d[2]
-        th[2] = 0.0
-        rotation_exp(th, E)
-        _matmul3(E, R, Rn)  # world-frame rotation about the {B} origin
-        R[:] = Rn
-        for i in range(4):
-            alpha[i] = min(max(alpha[i] + d[3 + i], lim_lo[i]), lim_hi[i])
-    return worst
+# --------------------------------------------------------------------------- linear algebra
 
 
-@njit(cache=True)
-def _cholesky_solve(A, b, n, x):
-    """Solve the SPD n x n system A x = b in place (A, b overwritten).
+@njit(**_JIT)
+def _chol_solve(ws, a, n, b, x):
+    """Solve the SPD n x n system stored row-major at ws[a:], rhs at ws[b:], into ws[x:].
 
-    A pivot below _PIVOT_RTOL times the largest diagonal entry is treated
-    as zero and its unknown set to zero, so no NaN can come out.
+    The matrix is overwritten by its Cholesky factor (reciprocal diagonal). A pivot below
+    _PIVOT_RTOL times the largest diagonal entry is treated as zero and its
+    unknown set to zero, so no NaN can come out. Returns the ratio of the
+    largest to the smallest squared pivot (inf when one was zeroed): the
+    condition number of the matrix, to within a modest factor.
     """
     dmax = 0.0
     for k in range(n):
-        dmax = max(dmax, A[k, k])
+        dmax = max(dmax, ws[a + k * n + k])
     tol = _PIVOT_RTOL * dmax
+    pmin = np.inf
+    pmax = 0.0
     for k in range(n):
+        kk = a + k * n
+        s = ws[kk + k]
         for j in range(k):
-            A[k, k] -= A[k, j] * A[k, j]
-        if A[k, k] <= tol:
-            A[k, k] = 0.0
+            s -= ws[kk + j] * ws[kk + j]
+        if s <= tol:
+            inv = 0.0  # the diagonal keeps 1 / L_kk (0 for a zeroed pivot)
+            pmin = 0.0
         else:
-            A[k, k] = np.sqrt(A[k, k])
+            inv = 1.0 / np.sqrt(s)
+            pmin = min(pmin, s)
+            pmax = max(pmax, s)
+        ws[kk + k] = inv
         for i in range(k + 1, n):
+            ii = a + i * n
+            s = ws[ii + k]
             for j in range(k):
-                A[i, k] -= A[i, j] * A[k, j]
-            A[i, k] = A[i, k] / A[k, k] if A[k, k] > 0.0 else 0.0
+                s -= ws[ii + j] * ws[kk + j]
+            ws[ii + k] = s * inv
     for i in range(n):
-        acc = b[i]
+        ii = a + i * n
+        acc = ws[b + i]
         for j in range(i):
-            acc -= A[i, j] * x[j]
-        x[i] = acc / A[i, i] if A[i, i] > 0.0 else 0.0
+            acc -= ws[ii + j] * ws[x + j]
+        ws[x + i] = acc * ws[ii + i]
     for i in range(n - 1, -1, -1):
-        acc = x[i]
+        acc = ws[x + i]
         for j in range(i + 1, n):
-            acc -= A[j, i] * x[j]
-        x[i] = acc / A[i, i] if A[i, i] > 0.0 else 0.0
+            acc -= ws[a + j * n + i] * ws[x + j]
+        ws[x + i] = acc * ws[a + i * n + i]
+    return pmax / pmin if pmin > 0.0 else np.inf
 
 
-@njit(cache=True)
-def forward_solve(s_b, ja, Rcb, radii, arate, brate, twist, residual, ws):
-    """Forward model: least-squares twist (6,) and no-slip residual (12,).
+@njit(**_JIT)
+def _solve3(a00, a01, a02, a11, a12, a22, b0, b1, b2):
+    """Symmetric positive (semi-)definite 3x3 solve by Cholesky, in scalars.
 
-    ``ws``: scratch space of at least :data:`WS_FORWARD` floats.
+    Returns (x0, x1, x2, pivot ratio) as :func:`_chol_solve`.
     """
-    M = ws[0:36].reshape((6, 6))
-    b = ws[36:42]
-    M[:] = 0.0
-    b[:] = 0.0
-    for i in range(4):
-        sx, sy, sz = s_b[i, 0], s_b[i, 1], s_b[i, 2]
-        rb = radii[i] * brate[i]
-        ux = rb * Rcb[i, 0, 0] - ja[i, 0] * arate[i]
-        uy = rb * Rcb[i, 0, 1] - ja[i, 1] * arate[i]
-        uz = rb * Rcb[i, 0, 2] - ja[i, 2] * arate[i]
-        b[0] += ux
-        b[1] += uy
-        b[2] += uz
-        b[3] += sy * uz - sz * uy
-        b[4] += sz * ux - sx * uz
-        b[5] += sx * uy - sy * ux
-        # upper-right block -S(s), lower-right -S(s)^2 = |s|^2 I - s s^T
-        M[0, 4] += sz
-        M[0, 5] -= sy
-        M[1, 3] -= sz
-        M[1, 5] += sx
-        M[2, 3] += sy
-        M[2, 4] -= sx
-        ss = sx * sx + sy * sy + sz * sz
-        M[3, 3] += ss - sx * sx
-        M[4, 4] += ss - sy * sy
-        M[5, 5] += ss - sz * sz
-        M[3, 4] -= sx * sy
-        M[3, 5] -= sx * sz
-        M[4, 5] -= sy * sz
-    M[0, 0] = 4.0
-    M[1, 1] = 4.0
-    M[2, 2] = 4.0
-    for i in range(6):
-        for j in range(i):
-            M[i, j] = M[j, i]
-    _cholesky_solve(M, b, 6, twist)
-    _residual(s_b, ja, Rcb, radii, arate, brate, twist, residual)
+    tol = _PIVOT_RTOL * max(a00, max(a11, a22))
+    pmin = np.inf
+    pmax = 0.0
+    if a00 > tol:
+        l00 = np.sqrt(a00)
+        pmin = min(pmin, a00)
+        pmax = max(pmax, a00)
+        l10 = a01 / l00
+        l20 = a02 / l00
+    else:
+        l00 = l10 = l20 = 0.0
+        pmin = 0.0
+    d1 = a11 - l10 * l10
+    if d1 > tol:
+        l11 = np.sqrt(d1)
+        pmin = min(pmin, d1)
+        pmax = max(pmax, d1)
+        l21 = (a12 - l20 * l10) / l11
+    else:
+        l11 = l21 = 0.0
+        pmin = 0.0
+    d2 = a22 - l20 * l20 - l21 * l21
+    if d2 > tol:
+        l22 = np.sqrt(d2)
+        pmin = min(pmin, d2)
+        pmax = max(pmax, d2)
+    else:
+        l22 = 0.0
+        pmin = 0.0
+    y0 = b0 / l00 if l00 > 0.0 else 0.0
+    y1 = (b1 - l10 * y0) / l11 if l11 > 0.0 else 0.0
+    y2 = (b2 - l20 * y0 - l21 * y1) / l22 if l22 > 0.0 else 0.0
+    x2 = y2 / l22 if l22 > 0.0 else 0.0
+    x1 = (y1 - l21 * x2) / l11 if l11 > 0.0 else 0.0
+    x0 = (y0 - l10 * x1 - l20 * x2) / l00 if l00 > 0.0 else 0.0
+    return x0, x1, x2, (pmax / pmin if pmin > 0.0 else np.inf)
 
 
-@njit(cache=True)
-def _residual(s_b, ja, Rcb, radii, arate, brate, twist, residual):
+@njit(**_JIT)
+def _residual(P, geo, arate, brate, twist, residual):
+    """No-slip residual L X_dot + J* q_dot (12,), per leg (x_C, y_C, z_C), m/s."""
     v0, v1, v2, w0, w1, w2 = twist[0], twist[1], twist[2], twist[3], twist[4], twist[5]
     for i in range(4):
-        sx, sy, sz = s_b[i, 0], s_b[i, 1], s_b[i, 2]
-        gx = v0 + w1 * sz - w2 * sy + ja[i, 0] * arate[i]
-        gy = v1 + w2 * sx - w0 * sz + ja[i, 1] * arate[i]
-        gz = v2 + w0 * sy - w1 * sx + ja[i, 2] * arate[i]
+        b = GS * i
+        sx, sy, sz = geo[b], geo[b + 1], geo[b + 2]
+        gx = v0 + w1 * sz - w2 * sy + geo[b + 3] * arate[i]
+        gy = v1 + w2 * sx - w0 * sz + geo[b + 4] * arate[i]
+        gz = v2 + w0 * sy - w1 * sx + geo[b + 5] * arate[i]
+        residual[3 * i] = (geo[b + 6] * gx + geo[b + 7] * gy + geo[b + 8] * gz
+                           - P[i, P_RAD] * brate[i])
+        residual[3 * i + 1] = geo[b + 9] * gx + geo[b + 10] * gy + geo[b + 11] * gz
+        residual[3 * i + 2] = geo[b + 12] * gx + geo[b + 13] * gy + geo[b + 14] * gz
+
+
+# --------------------------------------------------------------------------- solves
+
+
+@njit(**_JIT)
+def forward_from_geometry(P, geo, arate, brate, twist, residual):
+    """Forward model (paper eq. 7, least squares): twist (6,) and residual (12,).
+
+    Closed-form structure (module notes): a 3x3 solve for w about the mean
+    sprocket centre, then v. Returns a bound on the condition number of the
+    centred 3x3 system I_c (inf if the sprocket centres are collinear).
+    """
+    cx = 0.0
+    cy = 0.0
+    cz = 0.0
+    for i in range(4):
+        cx += geo[GS * i]
+        cy += geo[GS * i + 1]
+        cz += geo[GS * i + 2]
+    cx *= 0.25
+    cy *= 0.25
+    cz *= 0.25
+    mx = 0.0
+    my = 0.0
+    mz = 0.0
+    bx = 0.0
+    by = 0.0
+    bz = 0.0
+    ixx = 0.0
+    iyy = 0.0
+    izz = 0.0
+    ixy = 0.0
+    ixz = 0.0
+    iyz = 0.0
+    for i in range(4):
+        b = GS * i
+        rb = P[i, P_RAD] * brate[i]
+        ux = rb * geo[b + 6] - geo[b + 3] * arate[i]
+        uy = rb * geo[b + 7] - geo[b + 4] * arate[i]
+        uz = rb * geo[b + 8] - geo[b + 5] * arate[i]
+        mx += ux
+        my += uy
+        mz += uz
+        dx = geo[b] - cx
+        dy = geo[b + 1] - cy
+        dz = geo[b + 2] - cz
+        bx += dy * uz - dz * uy
+        by += dz * ux - dx * uz
+        bz += dx * uy - dy * ux
+        xx = dx * dx
+        yy = dy * dy
+        zz = dz * dz
+        ixx += yy + zz
+        iyy += xx + zz
+        izz += xx + yy
+        ixy -= dx * dy
+        ixz -= dx * dz
+        iyz -= dy * dz
+    # adjugate (one division, no serial square roots); Cholesky where near singular
+    c00 = iyy * izz - iyz * iyz
+    c01 = ixz * iyz - ixy * izz
+    c02 = ixy * iyz - ixz * iyy
+    det = ixx * c00 + ixy * c01 + ixz * c02
+    tr = ixx + iyy + izz
+    if det > 1e-6 * tr * tr * tr:
+        c11 = ixx * izz - ixz * ixz
+        c12 = ixy * ixz - ixx * iyz
+        c22 = ixx * iyy - ixy * ixy
+        inv = 1.0 / det
+        w0 = (c00 * bx + c01 * by + c02 * bz) * inv
+        w1 = (c01 * bx + c11 * by + c12 * bz) * inv
+        w2 = (c02 * bx + c12 * by + c22 * bz) * inv
+        cond = tr * tr * tr * inv  # an upper bound on the condition number of I_c
+    else:
+        w0, w1, w2, cond = _solve3(ixx, ixy, ixz, iyy, iyz, izz, bx, by, bz)
+    twist[0] = 0.25 * mx - (w1 * cz - w2 * cy)
+    twist[1] = 0.25 * my - (w2 * cx - w0 * cz)
+    twist[2] = 0.25 * mz - (w0 * cy - w1 * cx)
+    twist[3] = w0
+    twist[4] = w1
+    twist[5] = w2
+    _residual(P, geo, arate, brate, twist, residual)
+    return cond
+
+
+@njit(**_JIT)
+def weighted_forward_from_geometry(P, geo, arate, brate, weights, track_scale, twist,
+                                   residual, ws):
+    """Weighted least-squares twist (6,) with the sprocket speeds scaled by
+    ``track_scale``, and the unweighted no-slip residual (12,) at the nominal rates."""
+    for a in range(42):
+        ws[a] = 0.0
+    for i in range(4):
+        b = GS * i
+        sx, sy, sz = geo[b], geo[b + 1], geo[b + 2]
         for k in range(3):
-            residual[3 * i + k] = Rcb[i, k, 0] * gx + Rcb[i, k, 1] * gy + Rcb[i, k, 2] * gz
-        residual[3 * i] -= radii[i] * brate[i]
+            o = b + 6 + 3 * k
+            cx, cy, cz = geo[o], geo[o + 1], geo[o + 2]
+            ws[42] = cx
+            ws[43] = cy
+            ws[44] = cz
+            ws[45] = sy * cz - sz * cy
+            ws[46] = sz * cx - sx * cz
+            ws[47] = sx * cy - sy * cx
+            rhs = -(cx * geo[b + 3] + cy * geo[b + 4] + cz * geo[b + 5]) * arate[i]
+            if k == 0:
+                rhs += P[i, P_RAD] * brate[i] * track_scale
+            w = weights[3 * i + k]
+            for a in range(6):
+                ws[36 + a] += w * ws[42 + a] * rhs
+                for c in range(a, 6):
+                    ws[6 * a + c] += w * ws[42 + a] * ws[42 + c]
+    for a in range(6):
+        for c in range(a):
+            ws[6 * a + c] = ws[6 * c + a]
+    _chol_solve(ws, 0, 6, 36, 48)
+    for a in range(6):
+        twist[a] = ws[48 + a]
+    _residual(P, geo, arate, brate, twist, residual)
 
 
-@njit(cache=True)
-def contact_loads(mach, masses, alpha, p, R, s_b, gn, loads, ws):
+@njit(**_JIT)
+def coordinated_from_geometry(P, geo, arate, vx, brate, twist, ws):
+    """Coordinated sprocket rates brate (4,) and the twist (6,) for forward speed vx.
+
+    The eight (y_C, z_C) rows in the five unknowns (vy, vz, wx, wy, wz),
+    by their 5x5 normal equations; then each x_C row gives its beta_dot.
+    Returns the condition number of the normal matrix to within a modest
+    factor. ``ws``: at least 40 floats.
+    """
+    for a in range(30):
+        ws[a] = 0.0
+    for i in range(4):
+        b = GS * i
+        sx, sy, sz = geo[b], geo[b + 1], geo[b + 2]
+        ja0, ja1, ja2 = geo[b + 3], geo[b + 4], geo[b + 5]
+        for k in (1, 2):
+            o = b + 6 + 3 * k
+            cx, cy, cz = geo[o], geo[o + 1], geo[o + 2]
+            r1 = cy
+            r2 = cz
+            r3 = sy * cz - sz * cy
+            r4 = sz * cx - sx * cz
+            r5 = sx * cy - sy * cx
+            rhs = -(cx * vx + (cx * ja0 + cy * ja1 + cz * ja2) * arate[i])
+            ws[25] += r1 * rhs
+            ws[26] += r2 * rhs
+            ws[27] += r3 * rhs
+            ws[28] += r4 * rhs
+            ws[29] += r5 * rhs
+            ws[0] += r1 * r1
+            ws[1] += r1 * r2
+            ws[2] += r1 * r3
+            ws[3] += r1 * r4
+            ws[4] += r1 * r5
+            ws[6] += r2 * r2
+            ws[7] += r2 * r3
+            ws[8] += r2 * r4
+            ws[9] += r2 * r5
+            ws[12] += r3 * r3
+            ws[13] += r3 * r4
+            ws[14] += r3 * r5
+            ws[18] += r4 * r4
+            ws[19] += r4 * r5
+            ws[24] += r5 * r5
+    for a in range(5):
+        for c in range(a):
+            ws[5 * a + c] = ws[5 * c + a]
+    cond = _chol_solve(ws, 0, 5, 25, 30)
+    twist[0] = vx
+    for a in range(5):
+        twist[a + 1] = ws[30 + a]
+    v0, v1, v2, w0, w1, w2 = twist[0], twist[1], twist[2], twist[3], twist[4], twist[5]
+    for i in range(4):
+        b = GS * i
+        sx, sy, sz = geo[b], geo[b + 1], geo[b + 2]
+        gx = v0 + w1 * sz - w2 * sy + geo[b + 3] * arate[i]
+        gy = v1 + w2 * sx - w0 * sz + geo[b + 4] * arate[i]
+        gz = v2 + w0 * sy - w1 * sx + geo[b + 5] * arate[i]
+        brate[i] = (geo[b + 6] * gx + geo[b + 7] * gy + geo[b + 8] * gz) / P[i, P_RAD]
+    return cond
+
+
+@njit(**_JIT)
+def _leg_block(P, geo, i):
+    """The 3x2 block [a, -r e_x] of J* for leg i: (a0, a1, a2, r, sigma_1, sigma_2).
+
+    sigma_1 >= sigma_2 are its singular values, exactly: sigma_1 sigma_2 =
+    |a x r e_x| = r |a_yz| and sigma_1^2 + sigma_2^2 = |a|^2 + r^2.
+    """
+    b = GS * i
+    j0, j1, j2 = geo[b + 3], geo[b + 4], geo[b + 5]
+    a0 = geo[b + 6] * j0 + geo[b + 7] * j1 + geo[b + 8] * j2
+    a1 = geo[b + 9] * j0 + geo[b + 10] * j1 + geo[b + 11] * j2
+    a2 = geo[b + 12] * j0 + geo[b + 13] * j1 + geo[b + 14] * j2
+    r = P[i, P_RAD]
+    t = a0 * a0 + a1 * a1 + a2 * a2 + r * r
+    d = r * np.sqrt(a1 * a1 + a2 * a2)
+    disc = t * t - 4.0 * d * d
+    s1 = np.sqrt(0.5 * (t + np.sqrt(disc if disc > 0.0 else 0.0)))
+    s2 = d / s1 if s1 > 0.0 else 0.0
+    return a0, a1, a2, r, s1, s2
+
+
+@njit(**_JIT)
+def _leg_rates(a0, a1, a2, r, full, y0, y1, y2):
+    """Least-squares (alpha_dot, beta_dot) of [a, -r e_x] q = y; minimum norm if not ``full``."""
+    if full:
+        al = (a1 * y1 + a2 * y2) / (a1 * a1 + a2 * a2)
+        return al, (a0 * al - y0) / r
+    # rank 1: only the e_x component is reachable (a is along e_x)
+    den = a0 * a0 + r * r
+    return y0 * a0 / den, -y0 * r / den
+
+
+@njit(**_JIT)
+def inverse_from_geometry(P, geo, twist, q_dot, residual):
+    """Inverse solve: minimum-norm least-squares q_dot (8,) of J* q_dot = -L X_dot.
+
+    Leg by leg in closed form. Returns (rank of J*, its condition number),
+    both exact (the singular values of each 3x2 block are known in closed
+    form).
+    """
+    smax = 0.0
+    smin = np.inf
+    for i in range(4):
+        _, _, _, _, s1, s2 = _leg_block(P, geo, i)
+        smax = max(smax, s1)
+        smin = min(smin, s2)
+    tol = RANK_RTOL * smax
+    rank = 0
+    v0, v1, v2, w0, w1, w2 = twist[0], twist[1], twist[2], twist[3], twist[4], twist[5]
+    for i in range(4):
+        b = GS * i
+        a0, a1, a2, r, s1, s2 = _leg_block(P, geo, i)
+        full = s2 > tol
+        rank += 2 if full else 1
+        sx, sy, sz = geo[b], geo[b + 1], geo[b + 2]
+        gx = v0 + w1 * sz - w2 * sy
+        gy = v1 + w2 * sx - w0 * sz
+        gz = v2 + w0 * sy - w1 * sx
+        y0 = -(geo[b + 6] * gx + geo[b + 7] * gy + geo[b + 8] * gz)
+        y1 = -(geo[b + 9] * gx + geo[b + 10] * gy + geo[b + 11] * gz)
+        y2 = -(geo[b + 12] * gx + geo[b + 13] * gy + geo[b + 14] * gz)
+        al, be = _leg_rates(a0, a1, a2, r, full, y0, y1, y2)
+        q_dot[2 * i] = al
+        q_dot[2 * i + 1] = be
+        residual[3 * i] = a0 * al - r * be - y0
+        residual[3 * i + 1] = a1 * al - y1
+        residual[3 * i + 2] = a2 * al - y2
+    cond = smax / smin if smin > 0.0 else np.inf
+    return rank, cond
+
+
+@njit(**_JIT)
+def _twist_column(geo, b, j, k):
+    """Row k (in {C}) of the column of L_i for twist component j: C_R_B c_j."""
+    o = b + 6 + 3 * k
+    if j < 3:
+        return geo[o + j]
+    sx, sy, sz = geo[b], geo[b + 1], geo[b + 2]
+    # c = e_m x s
+    if j == 3:
+        cx, cy, cz = 0.0, -sz, sy
+    elif j == 4:
+        cx, cy, cz = sz, 0.0, -sx
+    else:
+        cx, cy, cz = -sy, sx, 0.0
+    return geo[o] * cx + geo[o + 1] * cy + geo[o + 2] * cz
+
+
+@njit(**_JIT)
+def posture_from_geometry(P, geo, task_mask, twist, q_dot, residual, ws):
+    """Posture inverse: task twist components met, free ones and q_dot by least squares.
+
+    ``task_mask`` (6,) int: 1 for a task component, whose value is read from
+    ``twist``; the free components of ``twist`` are overwritten. Solves
+    ``[L_free, J*] [X_free; q_dot] = -L_task X_task`` by eliminating q_dot leg
+    by leg (module notes). Returns (full_rank, condition estimate):
+    ``full_rank`` is 1 when every leg block and the reduced system have full
+    rank (then the answer is the unique least-squares solution, as the
+    reference's); otherwise the answer is finite but not necessarily the
+    minimum-norm one. ``ws``: at least 64 floats.
+    """
+    nf = 0
+    for j in range(6):
+        if task_mask[j] == 0:
+            twist[j] = 0.0
+            nf += 1
+    smax = 0.0
+    for i in range(4):
+        _, _, _, _, s1, _ = _leg_block(P, geo, i)
+        smax = max(smax, s1)
+    tol = RANK_RTOL * smax
+    full_rank = 1
+    sig_lo = np.inf
+    # reduced system: rows at ws[8 * row + col], col nf = rhs; at most 8 rows
+    m = 0
+    v0, v1, v2, w0, w1, w2 = twist[0], twist[1], twist[2], twist[3], twist[4], twist[5]
+    for i in range(4):
+        b = GS * i
+        a0, a1, a2, r, s1, s2 = _leg_block(P, geo, i)
+        sx, sy, sz = geo[b], geo[b + 1], geo[b + 2]
+        gx = v0 + w1 * sz - w2 * sy
+        gy = v1 + w2 * sx - w0 * sz
+        gz = v2 + w0 * sy - w1 * sx
+        y1 = -(geo[b + 9] * gx + geo[b + 10] * gy + geo[b + 11] * gz)
+        y2 = -(geo[b + 12] * gx + geo[b + 13] * gy + geo[b + 14] * gz)
+        sig_lo = min(sig_lo, s2)
+        if s2 > tol:
+            ayz = np.sqrt(a1 * a1 + a2 * a2)
+            n1 = -a2 / ayz
+            n2 = a1 / ayz
+            c = 0
+            for j in range(6):
+                if task_mask[j] == 0:
+                    ws[8 * m + c] = n1 * _twist_column(geo, b, j, 1) + n2 * _twist_column(
+                        geo, b, j, 2)
+                    c += 1
+            ws[8 * m + nf] = n1 * y1 + n2 * y2
+            m += 1
+        else:
+            full_rank = 0
+            for k in (1, 2):
+                c = 0
+                for j in range(6):
+                    if task_mask[j] == 0:
+                        ws[8 * m + c] = _twist_column(geo, b, j, k)
+                        c += 1
+                ws[8 * m + nf] = y1 if k == 1 else y2
+                m += 1
+    # modified Gram-Schmidt on [A | rhs] (m x (nf + 1)); R at ws[64 + 7 * j + k]
+    cnorm = 0.0
+    for c in range(nf):
+        acc = 0.0
+        for row in range(m):
+            acc += ws[8 * row + c] * ws[8 * row + c]
+        cnorm = max(cnorm, np.sqrt(acc))
+    rtol = RANK_RTOL * max(cnorm, smax)
+    dmin = np.inf
+    dmax = 0.0
+    for c in range(nf):
+        acc = 0.0
+        for row in range(m):
+            acc += ws[8 * row + c] * ws[8 * row + c]
+        rcc = np.sqrt(acc)
+        if rcc <= rtol:
+            full_rank = 0
+            ws[64 + 7 * c + c] = 0.0
+            dmin = 0.0
+            for k in range(c + 1, nf + 1):
+                ws[64 + 7 * c + k] = 0.0
+            continue
+        dmin = min(dmin, rcc)
+        dmax = max(dmax, rcc)
+        ws[64 + 7 * c + c] = rcc
+        for row in range(m):
+            ws[8 * row + c] /= rcc
+        for k in range(c + 1, nf + 1):
+            acc = 0.0
+            for row in range(m):
+                acc += ws[8 * row + c] * ws[8 * row + k]
+            ws[64 + 7 * c + k] = acc
+            for row in range(m):
+                ws[8 * row + k] -= acc * ws[8 * row + c]
+    # back substitution into the free twist components (in order)
+    for c in range(nf - 1, -1, -1):
+        rcc = ws[64 + 7 * c + c]
+        if rcc > 0.0:
+            acc = ws[64 + 7 * c + nf]
+            for k in range(c + 1, nf):
+                acc -= ws[64 + 7 * c + k] * ws[120 + k]
+            ws[120 + c] = acc / rcc
+        else:
+            ws[120 + c] = 0.0
+    c = 0
+    for j in range(6):
+        if task_mask[j] == 0:
+            twist[j] = ws[120 + c]
+            c += 1
+    # the rates, leg by leg, for the whole twist
+    v0, v1, v2, w0, w1, w2 = twist[0], twist[1], twist[2], twist[3], twist[4], twist[5]
+    for i in range(4):
+        b = GS * i
+        a0, a1, a2, r, s1, s2 = _leg_block(P, geo, i)
+        sx, sy, sz = geo[b], geo[b + 1], geo[b + 2]
+        gx = v0 + w1 * sz - w2 * sy
+        gy = v1 + w2 * sx - w0 * sz
+        gz = v2 + w0 * sy - w1 * sx
+        y0 = -(geo[b + 6] * gx + geo[b + 7] * gy + geo[b + 8] * gz)
+        y1 = -(geo[b + 9] * gx + geo[b + 10] * gy + geo[b + 11] * gz)
+        y2 = -(geo[b + 12] * gx + geo[b + 13] * gy + geo[b + 14] * gz)
+        al, be = _leg_rates(a0, a1, a2, r, s2 > tol, y0, y1, y2)
+        q_dot[2 * i] = al
+        q_dot[2 * i + 1] = be
+        residual[3 * i] = a0 * al - r * be - y0
+        residual[3 * i + 1] = a1 * al - y1
+        residual[3 * i + 2] = a2 * al - y2
+    lo = min(sig_lo, dmin)
+    hi = max(smax, dmax)
+    est = hi / lo if lo > 0.0 else np.inf
+    if full_rank == 1 and nf > 0:
+        # |R|_F |R^-1|_F >= cond(R) = cond of the reduced system (R^-1 at ws[8 j + k])
+        rf = 0.0
+        rinv = 0.0
+        for c in range(nf - 1, -1, -1):
+            inv = 1.0 / ws[64 + 7 * c + c]
+            for k in range(nf):
+                ws[8 * c + k] = 0.0
+            ws[8 * c + c] = inv
+            for k in range(c + 1, nf):
+                acc = 0.0
+                for j in range(c + 1, k + 1):
+                    acc += ws[64 + 7 * c + j] * ws[8 * j + k]
+                ws[8 * c + k] = -acc * inv
+            for k in range(c, nf):
+                rf += ws[64 + 7 * c + k] * ws[64 + 7 * c + k]
+                rinv += ws[8 * c + k] * ws[8 * c + k]
+        est = max(est, np.sqrt(rf * rinv))
+    return full_rank, est
+
+
+# --------------------------------------------------------------------------- slip models
+
+
+@njit(**_JIT)
+def contact_loads(P, masses, p, R, geo, loads, ws):
     """Normal loads (4,) N from the static balance of the weight (see quadcrawler.slip).
 
     ``masses`` = [link masses (4), crawler masses (4), payload mass, payload
-    position in {B} (3), total mass, gravity]; s_b and gn: this state's
-    contact geometry. Minimum-norm loads of the three balance equations;
-    patches with negative load lift off and the rest are solved again.
+    position in {B} (3), total mass, gravity]. Minimum-norm loads of the
+    three balance equations; patches with negative load lift off and the
+    rest are solved again. ``ws``: at least 40 floats.
     """
-    hips, radii = mach[0], mach[5]
-    cog = ws[0:3]
     for j in range(3):
         acc = masses[8] * masses[9 + j]
         for i in range(4):
-            acc += masses[i] * 0.5 * (hips[i, j] + s_b[i, j]) + masses[4 + i] * s_b[i, j]
-        cog[j] = acc / masses[12]
-    cx = p[0] + R[0, 0] * cog[0] + R[0, 1] * cog[1] + R[0, 2] * cog[2]
-    cy = p[1] + R[1, 0] * cog[0] + R[1, 1] * cog[1] + R[1, 2] * cog[2]
-    rx = ws[3:7]
-    ry = ws[7:11]
+            sj = geo[GS * i + j]
+            acc += masses[i] * 0.5 * (P[i, j] + sj) + masses[4 + i] * sj
+        ws[j] = acc / masses[12]
+    cx = p[0] + R[0, 0] * ws[0] + R[0, 1] * ws[1] + R[0, 2] * ws[2]
+    cy = p[1] + R[1, 0] * ws[0] + R[1, 1] * ws[1] + R[1, 2] * ws[2]
     for i in range(4):
-        ax = p[0] + R[0, 0] * s_b[i, 0] + R[0, 1] * s_b[i, 1] + R[0, 2] * s_b[i, 2]
-        ay = p[1] + R[1, 0] * s_b[i, 0] + R[1, 1] * s_b[i, 1] + R[1, 2] * s_b[i, 2]
-        rx[i] = ax - radii[i] * gn[i, 0] - cx
-        ry[i] = ay - radii[i] * gn[i, 1] - cy
+        b = GS * i
+        ax = p[0] + R[0, 0] * geo[b] + R[0, 1] * geo[b + 1] + R[0, 2] * geo[b + 2]
+        ay = p[1] + R[1, 0] * geo[b] + R[1, 1] * geo[b + 1] + R[1, 2] * geo[b + 2]
+        ws[3 + i] = ax - P[i, P_RAD] * geo[b + G_N] - cx
+        ws[7 + i] = ay - P[i, P_RAD] * geo[b + G_N + 1] - cy
+        ws[11 + i] = 1.0
     weight = masses[12] * masses[13]
-    active = ws[11:15]
-    active[:] = 1.0
-    M = ws[15:24].reshape((3, 3))
-    lam = ws[24:27]
-    rhs = ws[27:30]
     for _ in range(4):
-        M[:] = 0.0
+        for a in range(9):
+            ws[15 + a] = 0.0
         for i in range(4):
-            if active[i] > 0.0:
-                a0, a1, a2 = 1.0, rx[i], ry[i]
-                M[0, 0] += a0 * a0
-                M[0, 1] += a0 * a1
-                M[0, 2] += a0 * a2
-                M[1, 1] += a1 * a1
-                M[1, 2] += a1 * a2
-                M[2, 2] += a2 * a2
-        M[1, 0] = M[0, 1]
-        M[2, 0] = M[0, 2]
-        M[2, 1] = M[1, 2]
-        rhs[0] = weight
-        rhs[1] = 0.0
-        rhs[2] = 0.0
-        _cholesky_solve(M, rhs, 3, lam)
+            if ws[11 + i] > 0.0:
+                a1, a2 = ws[3 + i], ws[7 + i]
+                ws[15] += 1.0
+                ws[16] += a1
+                ws[17] += a2
+                ws[19] += a1 * a1
+                ws[20] += a1 * a2
+                ws[23] += a2 * a2
+        ws[18] = ws[16]
+        ws[21] = ws[17]
+        ws[22] = ws[20]
+        ws[27] = weight
+        ws[28] = 0.0
+        ws[29] = 0.0
+        _chol_solve(ws, 15, 3, 27, 24)
         negative = False
         for i in range(4):
-            if active[i] > 0.0:
-                loads[i] = lam[0] + lam[1] * rx[i] + lam[2] * ry[i]
+            if ws[11 + i] > 0.0:
+                loads[i] = ws[24] + ws[25] * ws[3 + i] + ws[26] * ws[7 + i]
                 if loads[i] < 0.0:
                     negative = True
             else:
@@ -393,90 +824,116 @@ def contact_loads(mach, masses, alpha, p, R, s_b, gn, loads, ws):
             break
         for i in range(4):
             if loads[i] <= 0.0:
-                active[i] = 0.0
+                ws[11 + i] = 0.0
     for i in range(4):
         loads[i] = max(loads[i], 0.0)
 
 
-@njit(cache=True)
-def weighted_forward_solve(s_b, ja, Rcb, radii, arate, brate, weights, track_scale, twist,
-                           residual, ws):
-    """Weighted least-squares twist (6,) with the sprocket speeds scaled by
-    ``track_scale``, and the unweighted no-slip residual (12,) at the nominal rates."""
-    M = ws[0:36].reshape((6, 6))
-    b = ws[36:42]
-    row = ws[42:48]
-    M[:] = 0.0
-    b[:] = 0.0
-    for i in range(4):
-        sx, sy, sz = s_b[i, 0], s_b[i, 1], s_b[i, 2]
-        for k in range(3):
-            cx, cy, cz = Rcb[i, k, 0], Rcb[i, k, 1], Rcb[i, k, 2]
-            row[0] = cx
-            row[1] = cy
-            row[2] = cz
-            row[3] = sy * cz - sz * cy
-            row[4] = sz * cx - sx * cz
-            row[5] = sx * cy - sy * cx
-            rhs = -(cx * ja[i, 0] + cy * ja[i, 1] + cz * ja[i, 2]) * arate[i]
-            if k == 0:
-                rhs += radii[i] * brate[i] * track_scale
-            w = weights[3 * i + k]
-            for a in range(6):
-                b[a] += w * row[a] * rhs
-                for c in range(a, 6):
-                    M[a, c] += w * row[a] * row[c]
-    for a in range(6):
-        for c in range(a):
-            M[a, c] = M[c, a]
-    _cholesky_solve(M, b, 6, twist)
-    _residual(s_b, ja, Rcb, radii, arate, brate, twist, residual)
+# --------------------------------------------------------------------------- contact projection
 
 
-@njit(cache=True)
-def coordinated_solve(s_b, ja, Rcb, radii, arate, vx, brate, twist, ws):
-    """Coordinated sprocket rates brate (4,) and the twist (6,) for forward speed vx.
+@njit(**_JIT)
+def _matmul3(A, B, out):
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
 
-    ``ws``: scratch space of at least :data:`WS_COORDINATED` floats.
+
+@njit(**_JIT)
+def project_to_contact(P, alpha, p, R, tkind, tparams, mode, weight_alpha, iterations, tol,
+                       geo, ws, E, Rn):
+    """Position-level correction: put every sprocket centre at r from its support plane.
+
+    Gauss-Newton on the four gaps g. The correction is the smallest weighted
+    change of the pose (height z, and rotations about the world x and y axes
+    through the {B} origin; x, y and yaw are kept) and, with ``mode`` 2, of the
+    joint angles (weighted ``weight_alpha`` times heavier), that zeroes the
+    linearised gaps; with ``mode`` 1 only the pose moves (least squares). A
+    joint sitting at one of its limits is not moved. p, R and alpha are
+    updated in place; ``geo`` is left holding the final state's geometry.
+    Returns the largest |gap| left (m). ``ws``: at least 80 floats; E, Rn:
+    3x3 scratch.
     """
-    N = ws[0:25].reshape((5, 5))
-    b = ws[25:30]
-    row = ws[30:36]
-    z = ws[36:41]
-    N[:] = 0.0
-    b[:] = 0.0
-    for i in range(4):
-        sx, sy, sz = s_b[i, 0], s_b[i, 1], s_b[i, 2]
-        for k in (1, 2):
-            cx, cy, cz = Rcb[i, k, 0], Rcb[i, k, 1], Rcb[i, k, 2]
-            row[0] = cx
-            row[1] = cy
-            row[2] = cz
-            row[3] = sy * cz - sz * cy
-            row[4] = sz * cx - sx * cz
-            row[5] = sx * cy - sy * cx
-            rhs = -(cx * vx + (cx * ja[i, 0] + cy * ja[i, 1] + cz * ja[i, 2]) * arate[i])
-            for a in range(5):
-                b[a] += row[a + 1] * rhs
-                for c in range(a, 5):
-                    N[a, c] += row[a + 1] * row[c + 1]
-    for a in range(5):
-        for c in range(a):
-            N[a, c] = N[c, a]
-    _cholesky_solve(N, b, 5, z)
-    twist[0] = vx
-    for a in range(5):
-        twist[a + 1] = z[a]
-    v0, v1, v2, w0, w1, w2 = twist[0], twist[1], twist[2], twist[3], twist[4], twist[5]
-    for i in range(4):
-        sx, sy, sz = s_b[i, 0], s_b[i, 1], s_b[i, 2]
-        gx = v0 + w1 * sz - w2 * sy + ja[i, 0] * arate[i]
-        gy = v1 + w2 * sx - w0 * sz + ja[i, 1] * arate[i]
-        gz = v2 + w0 * sy - w1 * sx + ja[i, 2] * arate[i]
-        brate[i] = (Rcb[i, 0, 0] * gx + Rcb[i, 0, 1] * gy + Rcb[i, 0, 2] * gz) / radii[i]
+    # G (4x7) at ws[0:28], g at ws[28:32], d at ws[32:39], M (4x4) at ws[39:55],
+    # y at ws[55:59], rhs at ws[59:63], th at ws[63:66]
+    worst = 0.0
+    for it in range(iterations + 1):
+        geometry(P, alpha, p, R, tkind, tparams, geo)
+        worst = 0.0
+        for i in range(4):
+            b = GS * i
+            sx, sy, sz = geo[b], geo[b + 1], geo[b + 2]
+            rx = R[0, 0] * sx + R[0, 1] * sy + R[0, 2] * sz
+            ry = R[1, 0] * sx + R[1, 1] * sy + R[1, 2] * sz
+            rz = R[2, 0] * sx + R[2, 1] * sy + R[2, 2] * sz
+            nx, ny, nz = geo[b + G_N], geo[b + G_N + 1], geo[b + G_N + 2]
+            gi = (p[2] + rz - geo[b + G_H]) * nz - P[i, P_RAD]
+            ws[28 + i] = gi
+            worst = max(worst, abs(gi))
+            g = 7 * i
+            ws[g] = nz
+            ws[g + 1] = ry * nz - rz * ny  # (r x n)_x
+            ws[g + 2] = rz * nx - rx * nz  # (r x n)_y
+            jx = R[0, 0] * geo[b + 3] + R[0, 1] * geo[b + 4] + R[0, 2] * geo[b + 5]
+            jy = R[1, 0] * geo[b + 3] + R[1, 1] * geo[b + 4] + R[1, 2] * geo[b + 5]
+            jz = R[2, 0] * geo[b + 3] + R[2, 1] * geo[b + 4] + R[2, 2] * geo[b + 5]
+            for k in range(4):
+                ws[g + 3 + k] = 0.0
+            if P[i, P_LO] < alpha[i] < P[i, P_HI]:  # a joint at its stop is held rigid
+                ws[g + 3 + i] = nx * jx + ny * jy + nz * jz
+        if worst <= tol or it == iterations:
+            break
+        for k in range(7):
+            ws[32 + k] = 0.0
+        if mode == 2:
+            # d = -W^-2 G^T (G W^-2 G^T)^-1 g, W = diag(1, 1, 1, w, w, w, w)
+            winv2 = 1.0 / (weight_alpha * weight_alpha)
+            for a in range(4):
+                for c in range(4):
+                    acc = ws[7 * a] * ws[7 * c] + ws[7 * a + 1] * ws[7 * c + 1] + ws[
+                        7 * a + 2] * ws[7 * c + 2]
+                    acc2 = 0.0
+                    for k in range(3, 7):
+                        acc2 += ws[7 * a + k] * ws[7 * c + k]
+                    ws[39 + 4 * a + c] = acc + acc2 * winv2
+                ws[39 + 5 * a] += 1e-15
+                ws[59 + a] = -ws[28 + a]
+            _chol_solve(ws, 39, 4, 59, 55)
+            for k in range(7):
+                acc = 0.0
+                for a in range(4):
+                    acc += ws[7 * a + k] * ws[55 + a]
+                ws[32 + k] = acc * (1.0 if k < 3 else winv2)
+        else:
+            for a in range(3):
+                acc = 0.0
+                for i in range(4):
+                    acc -= ws[7 * i + a] * ws[28 + i]
+                ws[59 + a] = acc
+                for c in range(3):
+                    acc = 0.0
+                    for i in range(4):
+                        acc += ws[7 * i + a] * ws[7 * i + c]
+                    ws[39 + 3 * a + c] = acc
+                ws[39 + 4 * a] += 1e-15
+            _chol_solve(ws, 39, 3, 59, 55)
+            for k in range(3):
+                ws[32 + k] = ws[55 + k]
+        p[2] += ws[32]
+        _rotation_exp3(ws[33], ws[34], 0.0, E)
+        _matmul3(E, R, Rn)  # world-frame rotation about the {B} origin
+        for a in range(3):
+            for c in range(3):
+                R[a, c] = Rn[a, c]
+        for i in range(4):
+            alpha[i] = min(max(alpha[i] + ws[35 + i], P[i, P_LO]), P[i, P_HI])
+    return worst
 
 
-@njit(cache=True)
+# --------------------------------------------------------------------------- simulator
+
+
+@njit(**_JIT)
 def _segment(times, t):
     """Piecewise-linear interpolation weights: (j, w) with value = (1-w) y[j] + w y[j+1].
 
@@ -497,48 +954,47 @@ def _segment(times, t):
     return lo, (t - times[lo]) / (times[lo + 1] - times[lo])
 
 
-@njit(cache=True)
+@njit(**_JIT)
 def _lerp(table, j, w, i):
     if table.shape[0] == 1:
         return table[0, i]
     return (1.0 - w) * table[j, i] + w * table[j + 1, i]
 
 
-@njit(cache=True)
+@njit(**_JIT)
 def _lerp1(values, j, w):
     if values.size == 1:
         return values[0]
     return (1.0 - w) * values[j] + w * values[j + 1]
 
 
-@njit(cache=True)
-def _derivative(t, p, R, alpha, mach, lim_lo, lim_hi, times, arates, brates, fspeed, mode,
-                tkind, tparams, s_b, ja, Rcb, gh, gn, ar, br, twist, residual, ws, geometry,
-                fmodel):
-    """Rates at (t, state): fills ar, br, twist, residual; returns nothing.
+@njit(**_JIT)
+def _derivative(t, p, R, alpha, P, times, arates, brates, fspeed, mode, tkind, tparams, geo,
+                ar, br, twist, residual, ws, geometry_fresh, fcode, slip_ratio, lateral_ratio,
+                masses, loads, weights):
+    """Rates at (t, state): fills ar, br, twist, residual.
 
-    With ``geometry`` False, s_b, ja, Rcb, gh, gn already hold this state's
-    contact geometry."""
-    radii = mach[5]
+    With ``geometry_fresh`` False, ``geo`` already holds this state's contact
+    geometry."""
     j, w = _segment(times, t)
     for i in range(4):
-        ar[i] = _lerp(arates, j, w, i)
-        if alpha[i] >= lim_hi[i] and ar[i] > 0.0:
-            ar[i] = 0.0
-        elif alpha[i] <= lim_lo[i] and ar[i] < 0.0:
-            ar[i] = 0.0
-    if geometry:
-        contact_geometry(mach, alpha, p, R, tkind, tparams, s_b, ja, Rcb, gh, gn)
+        a = _lerp(arates, j, w, i)
+        if alpha[i] >= P[i, P_HI] and a > 0.0:
+            a = 0.0
+        elif alpha[i] <= P[i, P_LO] and a < 0.0:
+            a = 0.0
+        ar[i] = a
+    if geometry_fresh:
+        geometry(P, alpha, p, R, tkind, tparams, geo)
     if mode == 1:
-        coordinated_solve(s_b, ja, Rcb, radii, ar, _lerp1(fspeed, j, w), br, twist, ws)
+        coordinated_from_geometry(P, geo, ar, _lerp1(fspeed, j, w), br, twist, ws)
     else:
         for i in range(4):
             br[i] = _lerp(brates, j, w, i)
-    fcode, slip_ratio, lateral_ratio, masses, loads, weights = fmodel
     if fcode == 0:
-        forward_solve(s_b, ja, Rcb, radii, ar, br, twist, residual, ws)
+        forward_from_geometry(P, geo, ar, br, twist, residual)
     else:
-        contact_loads(mach, masses, alpha, p, R, s_b, gn, loads, ws)
+        contact_loads(P, masses, p, R, geo, loads, ws)
         mean = 0.25 * (loads[0] + loads[1] + loads[2] + loads[3])
         for i in range(4):
             wi = loads[i] / mean if mean > 0.0 else 1.0
@@ -551,54 +1007,50 @@ def _derivative(t, p, R, alpha, mach, lim_lo, lim_hi, times, arates, brates, fsp
                 weights[3 * i + 1] = wi * lateral_ratio
                 weights[3 * i + 2] = wi * CONTACT_WEIGHT
         scale = 1.0 - slip_ratio if fcode == 2 else 1.0
-        weighted_forward_solve(s_b, ja, Rcb, radii, ar, br, weights, scale, twist, residual, ws)
+        weighted_forward_from_geometry(P, geo, ar, br, weights, scale, twist, residual, ws)
 
 
-@njit(cache=True)
-def _matmul3(A, B, out):
-    for i in range(3):
-        for j in range(3):
-            out[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
-
-
-@njit(cache=True)
-def _dexpinv(th, w, out):
+@njit(**_JIT)
+def _dexpinv(th, w0, w1, w2, out, k):
     """Inverse of the SO(3) exponential's differential for R = R0 exp(S(th)) and a
     body-frame angular velocity w (right trivialisation), to fourth order:
-    th_dot = w + th x w / 2 + th x (th x w) / 12."""
-    c0 = th[1] * w[2] - th[2] * w[1]
-    c1 = th[2] * w[0] - th[0] * w[2]
-    c2 = th[0] * w[1] - th[1] * w[0]
+    th_dot = w + th x w / 2 + th x (th x w) / 12; into out[k]."""
+    c0 = th[1] * w2 - th[2] * w1
+    c1 = th[2] * w0 - th[0] * w2
+    c2 = th[0] * w1 - th[1] * w0
     d0 = th[1] * c2 - th[2] * c1
     d1 = th[2] * c0 - th[0] * c2
     d2 = th[0] * c1 - th[1] * c0
-    out[0] = w[0] + 0.5 * c0 + d0 / 12.0
-    out[1] = w[1] + 0.5 * c1 + d1 / 12.0
-    out[2] = w[2] + 0.5 * c2 + d2 / 12.0
+    out[k, 0] = w0 + 0.5 * c0 + d0 / 12.0
+    out[k, 1] = w1 + 0.5 * c1 + d1 / 12.0
+    out[k, 2] = w2 + 0.5 * c2 + d2 / 12.0
 
 
-@njit(cache=True)
-def run_steps(k0, k1, dt, p, R, alpha, beta, mach, lim_lo, lim_hi, times, arates, brates,
-              fspeed, mode, tkind, tparams, projection, weight_alpha, fmodel, out_p, out_R,
-              out_alpha, out_beta, out_twist, out_ar, out_br, out_res, out_gap, out_cmd):
+@njit(**_JIT)
+def run_steps(k0, k1, dt, p, R, alpha, beta, P, times, arates, brates, fspeed, ipar, tparams,
+              fpar, masses, out_p, out_R, out_alpha, out_beta, out_twist, out_ar, out_br,
+              out_res, out_gap, out_cmd):
     """Advance rows k0 -> k1 with RKMK4 (Munthe-Kaas RK4 on SO(3)).
 
+    ``ipar`` = [sprocket mode (1 coordinated), terrain kind, projection
+    (0 none, 1 pose, 2 pose and legs), forward-model code];
+    ``fpar`` = [alpha weight of the projection, slip ratio, lateral ratio].
     Row k of the outputs holds the state at t = k dt and the rates and twist
     evaluated there (the first stage of the next step). p, R, alpha, beta are
     updated in place. After each step (before its row is recorded), with
-    ``projection`` 1 (pose) or 2 (pose and legs), one Gauss-Newton step of
-    :func:`project_to_contact` removes the drift of the contact constraints.
+    a projection, one Gauss-Newton step of :func:`project_to_contact`
+    removes the drift of the contact constraints.
     """
-    radii = mach[5]
-    s_b = np.zeros((4, 3))
-    ja = np.zeros((4, 3))
-    Rcb = np.zeros((4, 3, 3))
-    gh = np.zeros(4)
-    gn = np.zeros((4, 3))
+    mode, tkind, projection, fcode = ipar[0], ipar[1], ipar[2], ipar[3]
+    weight_alpha, slip_ratio, lateral_ratio = fpar[0], fpar[1], fpar[2]
+    geo = np.zeros(GEO_SIZE)
     ar = np.zeros((4, 4))
     br = np.zeros((4, 4))
     tw = np.zeros((4, 6))
     res = np.zeros(12)
+    ar1 = np.zeros(4)
+    br1 = np.zeros(4)
+    tw1 = np.zeros(6)
     kth = np.zeros((4, 3))
     kp = np.zeros((4, 3))
     th = np.zeros(3)
@@ -606,38 +1058,52 @@ def run_steps(k0, k1, dt, p, R, alpha, beta, mach, lim_lo, lim_hi, times, arates
     E = np.zeros((3, 3))
     ps = np.zeros(3)
     als = np.zeros(4)
-    w = np.zeros(3)
     ws = np.zeros(WS_SIZE)
-    geo = (s_b, ja, Rcb, gh, gn)
+    loads = np.zeros(4)
+    weights = np.ones(12)
     n_rows = out_p.shape[0]
     for k in range(k0, k1):
         t = k * dt
         fresh = True
         if projection > 0 and k > 0:
             # the correction of the previous step; it leaves this state's geometry behind
-            project_to_contact(mach, alpha, p, R, lim_lo, lim_hi, tkind, tparams, projection,
-                               weight_alpha, 1, PROJECTION_TOL, geo, ws)
+            project_to_contact(P, alpha, p, R, tkind, tparams, projection, weight_alpha, 1,
+                               PROJECTION_TOL, geo, ws, E, Rs)
             fresh = False
         # stage 1 = outputs of row k
-        _derivative(t, p, R, alpha, mach, lim_lo, lim_hi, times, arates, brates, fspeed, mode,
-                    tkind, tparams, s_b, ja, Rcb, gh, gn, ar[0], br[0], tw[0], res, ws, fresh,
-                    fmodel)
-        out_p[k] = p
-        out_R[k] = R
-        out_alpha[k] = alpha
-        out_beta[k] = beta
-        out_twist[k] = tw[0]
-        out_ar[k] = ar[0]
-        out_br[k] = br[0]
-        out_res[k] = np.sqrt(np.sum(res * res))
+        _derivative(t, p, R, alpha, P, times, arates, brates, fspeed, mode, tkind, tparams,
+                    geo, ar1, br1, tw1, res, ws, fresh, fcode, slip_ratio,
+                    lateral_ratio, masses, loads, weights)
+        for i in range(4):
+            ar[0, i] = ar1[i]
+            br[0, i] = br1[i]
+        for j in range(6):
+            tw[0, j] = tw1[j]
+        for j in range(3):
+            out_p[k, j] = p[j]
+            for c in range(3):
+                out_R[k, j, c] = R[j, c]
+        acc = 0.0
+        for j in range(12):
+            acc += res[j] * res[j]
+        out_res[k] = np.sqrt(acc)
+        for j in range(6):
+            out_twist[k, j] = tw[0, j]
         jc, wc = _segment(times, t)
         for i in range(4):
+            out_alpha[k, i] = alpha[i]
+            out_beta[k, i] = beta[i]
+            out_ar[k, i] = ar[0, i]
+            out_br[k, i] = br[0, i]
             out_cmd[k, i] = _lerp(arates, jc, wc, i)
-            sz = p[2] + R[2, 0] * s_b[i, 0] + R[2, 1] * s_b[i, 1] + R[2, 2] * s_b[i, 2]
-            out_gap[k, i] = (sz - gh[i]) * gn[i, 2] - radii[i]
+            b = GS * i
+            sz = p[2] + R[2, 0] * geo[b] + R[2, 1] * geo[b + 1] + R[2, 2] * geo[b + 2]
+            out_gap[k, i] = (sz - geo[b + G_H]) * geo[b + G_N + 2] - P[i, P_RAD]
         if k == n_rows - 1:
             return
-        th[:] = 0.0
+        th[0] = 0.0
+        th[1] = 0.0
+        th[2] = 0.0
         for stage in range(4):
             if stage > 0:
                 c = 0.5 * dt if stage < 3 else dt
@@ -648,51 +1114,182 @@ def run_steps(k0, k1, dt, p, R, alpha, beta, mach, lim_lo, lim_hi, times, arates
                     als[i] = alpha[i] + c * ar[stage - 1, i]
                 rotation_exp(th, E)
                 _matmul3(R, E, Rs)
-                ts = t + c
-                _derivative(ts, ps, Rs, als, mach, lim_lo, lim_hi, times, arates, brates,
-                            fspeed, mode, tkind, tparams, s_b, ja, Rcb, gh, gn, ar[stage],
-                            br[stage], tw[stage], res, ws, True, fmodel)
+                _derivative(t + c, ps, Rs, als, P, times, arates, brates, fspeed, mode, tkind,
+                            tparams, geo, ar1, br1, tw1, res, ws, True,
+                            fcode, slip_ratio, lateral_ratio, masses, loads, weights)
+                for i in range(4):
+                    ar[stage, i] = ar1[i]
+                    br[stage, i] = br1[i]
+                for j in range(6):
+                    tw[stage, j] = tw1[j]
             else:
-                Rs[:] = R
-            w[0] = tw[stage, 3]
-            w[1] = tw[stage, 4]
-            w[2] = tw[stage, 5]
-            _dexpinv(th, w, kth[stage])
+                for j in range(3):
+                    for c2 in range(3):
+                        Rs[j, c2] = R[j, c2]
+            _dexpinv(th, tw[stage, 3], tw[stage, 4], tw[stage, 5], kth, stage)
             for j in range(3):
                 kp[stage, j] = (Rs[j, 0] * tw[stage, 0] + Rs[j, 1] * tw[stage, 1]
                                 + Rs[j, 2] * tw[stage, 2])
+        h6 = dt / 6.0
         for j in range(3):
-            th[j] = dt / 6.0 * (kth[0, j] + 2.0 * kth[1, j] + 2.0 * kth[2, j] + kth[3, j])
-            p[j] += dt / 6.0 * (kp[0, j] + 2.0 * kp[1, j] + 2.0 * kp[2, j] + kp[3, j])
+            th[j] = h6 * (kth[0, j] + 2.0 * kth[1, j] + 2.0 * kth[2, j] + kth[3, j])
+            p[j] += h6 * (kp[0, j] + 2.0 * kp[1, j] + 2.0 * kp[2, j] + kp[3, j])
         rotation_exp(th, E)
         _matmul3(R, E, Rs)
-        R[:] = Rs
+        for j in range(3):
+            for c2 in range(3):
+                R[j, c2] = Rs[j, c2]
         for i in range(4):
-            alpha[i] += dt / 6.0 * (ar[0, i] + 2.0 * ar[1, i] + 2.0 * ar[2, i] + ar[3, i])
-            beta[i] += dt / 6.0 * (br[0, i] + 2.0 * br[1, i] + 2.0 * br[2, i] + br[3, i])
-            alpha[i] = min(max(alpha[i], lim_lo[i]), lim_hi[i])
+            alpha[i] += h6 * (ar[0, i] + 2.0 * ar[1, i] + 2.0 * ar[2, i] + ar[3, i])
+            beta[i] += h6 * (br[0, i] + 2.0 * br[1, i] + 2.0 * br[2, i] + br[3, i])
+            alpha[i] = min(max(alpha[i], P[i, P_LO]), P[i, P_HI])
 
 
-@njit(cache=True)
-def forward_state(mach, alpha, p, R, tkind, tparams, arate, brate, twist, residual):
-    """Forward model at one state: geometry, then the least-squares twist."""
-    s_b = np.empty((4, 3))
-    ja = np.empty((4, 3))
-    Rcb = np.empty((4, 3, 3))
-    gh = np.empty(4)
-    gn = np.empty((4, 3))
-    ws = np.empty(WS_FORWARD)
-    contact_geometry(mach, alpha, p, R, tkind, tparams, s_b, ja, Rcb, gh, gn)
-    forward_solve(s_b, ja, Rcb, mach[5], arate, brate, twist, residual, ws)
+# --------------------------------------------------------------------------- single-state API
+# Python-facing: few, flat arguments (each array argument costs the dispatcher a
+# type check), scratch allocated inside (cheap next to the dispatch).
 
 
-@njit(cache=True)
-def forward_loop(n, mach, alpha, p, R, tkind, tparams, arate, brate, twist, residual):
+@njit(**_JIT)
+def _unpack_state(x, p, R, alpha):
+    for j in range(3):
+        p[j] = x[j]
+        for c in range(3):
+            R[j, c] = x[3 + 3 * j + c]
+    for i in range(4):
+        alpha[i] = x[12 + i]
+
+
+@njit(**_JIT)
+def forward_state(P, x, q_dot, tkind, tparams, out):
+    """Forward model at one state.
+
+    Parameters
+    ----------
+    P : ndarray, shape (4, NP)
+        :func:`machine_params`.
+    x : ndarray, shape (16,)
+        Packed state: p (3, m, {A}), R_ab row-major (9), alpha (4, rad).
+    q_dot : ndarray, shape (8,), rad/s
+        SPEC order.
+    tkind, tparams : int, ndarray
+        Terrain (:meth:`Terrain.kernel_params`).
+    out : ndarray, shape (18,)
+        Filled with the twist (6; m/s, rad/s, {B}) and the residual (12, m/s).
+
+    Returns
+    -------
+    float
+        Condition number of L^T L, to within a modest factor.
+    """
+    p = np.empty(3)
+    R = np.empty((3, 3))
+    alpha = np.empty(4)
+    ar = np.empty(4)
+    br = np.empty(4)
+    geo = np.empty(GEO_SIZE)
+    _unpack_state(x, p, R, alpha)
+    for i in range(4):
+        ar[i] = q_dot[2 * i]
+        br[i] = q_dot[2 * i + 1]
+    geometry(P, alpha, p, R, tkind, tparams, geo)
+    return forward_from_geometry(P, geo, ar, br, out[0:6], out[6:18])
+
+
+@njit(**_JIT)
+def coordinated_state(P, x, alpha_rate, vx, tkind, tparams, out):
+    """Coordinated sprocket rates at one state, then the forward model with them.
+
+    ``out`` (22,): sprocket rates (4, rad/s), then the forward model's twist
+    (6, {B}) and residual (12, m/s) with those rates (as the simulator uses
+    them). Returns the condition estimate of the coordinated solve.
+    """
+    p = np.empty(3)
+    R = np.empty((3, 3))
+    alpha = np.empty(4)
+    geo = np.empty(GEO_SIZE)
+    ws = np.empty(WS_SIZE)
+    _unpack_state(x, p, R, alpha)
+    geometry(P, alpha, p, R, tkind, tparams, geo)
+    cond = coordinated_from_geometry(P, geo, alpha_rate, vx, out[0:4], out[4:10], ws)
+    forward_from_geometry(P, geo, alpha_rate, out[0:4], out[4:10], out[10:22])
+    return cond
+
+
+@njit(**_JIT)
+def inverse_state(P, x, twist, tkind, tparams, out):
+    """Inverse solve at one state. ``out`` (20,): q_dot (8, rad/s), residual (12, m/s).
+
+    Returns (rank of J*, its condition number)."""
+    p = np.empty(3)
+    R = np.empty((3, 3))
+    alpha = np.empty(4)
+    geo = np.empty(GEO_SIZE)
+    _unpack_state(x, p, R, alpha)
+    geometry(P, alpha, p, R, tkind, tparams, geo)
+    return inverse_from_geometry(P, geo, twist, out[0:8], out[8:20])
+
+
+@njit(**_JIT)
+def posture_state(P, x, task_mask, task_twist, tkind, tparams, out):
+    """Posture inverse at one state.
+
+    Parameters
+    ----------
+    task_mask : ndarray of int64, shape (6,)
+        1 for the twist components prescribed (order vx, vy, vz, wx, wy, wz).
+    task_twist : ndarray, shape (6,)
+        Their wanted values (m/s, rad/s, {B}); the free entries are ignored.
+    out : ndarray, shape (26,)
+        Filled with the full twist (6), q_dot (8, rad/s) and the residual (12, m/s).
+
+    Returns
+    -------
+    (int, float)
+        1 if the system had full rank (then the answer is the reference's
+        unique least-squares solution), and a condition estimate.
+    """
+    p = np.empty(3)
+    R = np.empty((3, 3))
+    alpha = np.empty(4)
+    geo = np.empty(GEO_SIZE)
+    ws = np.empty(WS_SIZE)
+    _unpack_state(x, p, R, alpha)
+    geometry(P, alpha, p, R, tkind, tparams, geo)
+    tw = out[0:6]
+    for j in range(6):
+        tw[j] = task_twist[j]
+    return posture_from_geometry(P, geo, task_mask, tw, out[6:14], out[14:26], ws)
+
+
+@njit(**_JIT)
+def contact_gaps(P, x, tkind, tparams, gaps):
+    """Contact gaps (4,) m at one packed state (see :func:`gaps_from_geometry`)."""
+    p = np.empty(3)
+    R = np.empty((3, 3))
+    alpha = np.empty(4)
+    geo = np.empty(GEO_SIZE)
+    _unpack_state(x, p, R, alpha)
+    geometry(P, alpha, p, R, tkind, tparams, geo)
+    gaps_from_geometry(P, p, R, geo, gaps)
+
+
+@njit(**_JIT)
+def forward_loop(n, P, x, q_dot, tkind, tparams, out):
     """``n`` forward solves at slightly different states (for benchmarks)."""
-    a = alpha.copy()
+    xx = x.copy()
     acc = 0.0
     for k in range(n):
-        a[0] = alpha[0] + 1e-9 * k
-        forward_state(mach, a, p, R, tkind, tparams, arate, brate, twist, residual)
-        acc += twist[2]
+        xx[12] = x[12] + 1e-9 * k
+        forward_state(P, xx, q_dot, tkind, tparams, out)
+        acc += out[2]
     return acc
+
+
+def pack_state(position_a, R_ab, alpha) -> np.ndarray:
+    """The packed state ``x`` (16,) of the single-state kernels."""
+    x = np.empty(X_SIZE)
+    x[0:3] = position_a
+    x[3:12] = np.asarray(R_ab, dtype=float).reshape(9)
+    x[12:16] = alpha
+    return x

@@ -1,7 +1,8 @@
-"""Benchmarks of the model and the simulator (``quadcrawler bench``).
+"""Benchmarks of the model, the simulator and the MuJoCo plant (``quadcrawler bench``).
 
 Speed targets live here, not in timed tests. Every figure is a median over
-``repeat`` timings, after a warm-up that compiles the kernels.
+``repeat`` timings, after a warm-up that compiles the kernels. What each key
+measures is in ``docs/performance.md``.
 """
 
 from __future__ import annotations
@@ -10,18 +11,23 @@ import os
 import platform
 import statistics
 import time
+from concurrent.futures import ProcessPoolExecutor
 from importlib import metadata
 from typing import Any
 
 import numpy as np
 
 from . import _kernels
+from .batch import forward_twist_batch
+from .kinematics import constraint_jacobians
+from .machine import Machine
 from .model import forward_twist
 from .scenario import load_scenario
-from .simulate import _machine_arrays, initial_state, simulate
-from .state import pack_rates
+from .simulate import initial_state, simulate
+from .state import State, pack_rates
+from .terrain import Terrain
 
-__all__ = ["run_benchmarks"]
+__all__ = ["PinocchioForwardModel", "run_benchmarks"]
 
 
 def _cpu_name() -> str:
@@ -37,7 +43,7 @@ def _cpu_name() -> str:
 
 def _versions() -> dict[str, str]:
     out = {"python": platform.python_version()}
-    for pkg in ("quadcrawler", "numpy", "scipy", "numba", "mujoco"):
+    for pkg in ("quadcrawler", "numpy", "scipy", "numba", "mujoco", "pin"):
         try:
             out[pkg] = metadata.version(pkg)
         except metadata.PackageNotFoundError:
@@ -55,64 +61,200 @@ def _median_us(fn, calls: int, repeat: int) -> float:
     return statistics.median(times) * 1e6
 
 
-def run_benchmarks(repeat: int = 7) -> dict[str, Any]:
-    """Time the forward solve (compiled and reference) and the simulator.
+class PinocchioForwardModel:
+    """The forward solve written with a general rigid-body library (Pinocchio).
+
+    The platform is a free-flyer; each leg a revolute joint about y_B at its
+    hip (joint angle ``d_i alpha_i``, so that the sprocket centre sits at
+    ``(d_i l_i cos alpha_i, sigma_i e_i, -l_i sin alpha_i)`` from the hip) and
+    a frame at the sprocket centre. Pinocchio computes the sprocket-frame
+    Jacobians (``computeJointJacobians``, ``getFrameJacobian`` in
+    ``LOCAL_WORLD_ALIGNED``); their linear rows, rotated into the contact
+    frames, are L_i and the alpha column of J*_i, and the twist is the
+    minimum-norm least-squares solution (``numpy.linalg.lstsq``).
+
+    Parameters
+    ----------
+    machine : Machine
+    outrigger : ndarray, shape (4,), m, optional
+    """
+
+    def __init__(self, machine: Machine, outrigger: np.ndarray | None = None) -> None:
+        import pinocchio as pin
+
+        self._pin = pin
+        self.machine = machine
+        e = machine.outriggers if outrigger is None else np.asarray(outrigger, float)
+        model = pin.Model()
+        root = model.addJoint(0, pin.JointModelFreeFlyer(), pin.SE3.Identity(), "platform")
+        self.frames = []
+        for i in range(4):
+            hip = pin.SE3(np.eye(3), np.asarray(machine.hips_b[i], float))
+            jid = model.addJoint(root, pin.JointModelRY(), hip, f"hip{i + 1}")
+            d = machine.directions[i]
+            tip = pin.SE3(np.eye(3), np.array([d * machine.link_lengths[i],
+                                               machine.sides[i] * e[i], 0.0]))
+            fid = model.addFrame(pin.Frame(f"sprocket{i + 1}", jid, tip, pin.FrameType.OP_FRAME))
+            self.frames.append(fid)
+        self.model = model
+        self.data = model.createData()
+        self.outrigger = e
+
+    def configuration(self, state: State) -> np.ndarray:
+        """Pinocchio configuration (free-flyer position, quaternion xyzw, hip angles)."""
+        quat = self._pin.Quaternion(np.asarray(state.R_ab, float)).coeffs()
+        return np.concatenate([state.position_a, quat, self.machine.directions * state.alpha])
+
+    def forward_twist(self, state: State, q_dot: np.ndarray,
+                      terrain: Terrain | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Least-squares twist (6,) in {B} and residual (12,) m/s, as :func:`forward_twist`."""
+        pin = self._pin
+        m, data = self.model, self.data
+        q = self.configuration(state)
+        pin.computeJointJacobians(m, data, q)
+        pin.updateFramePlacements(m, data)
+        R_cb = constraint_jacobians(self.machine, state, terrain).R_cb
+        R_ca = R_cb @ state.R_ab.T
+        L = np.empty((12, 6))
+        rhs = np.empty(12)
+        for i, fid in enumerate(self.frames):
+            J = pin.getFrameJacobian(m, data, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+            rows = R_ca[i] @ J[:3]
+            L[3 * i:3 * i + 3] = rows[:, :6]
+            # alpha column: d(joint)/d(alpha) = d_i; sprocket column (-r, 0, 0)
+            j_alpha = rows[:, 6 + i] * self.machine.directions[i]
+            rhs[3 * i:3 * i + 3] = -j_alpha * q_dot[2 * i]
+            rhs[3 * i] += self.machine.sprocket_radii[i] * q_dot[2 * i + 1]
+        twist = np.linalg.lstsq(L, rhs, rcond=None)[0]
+        return twist, L @ twist - rhs
+
+
+def _mujoco_run(name: str) -> float:
+    """One plant run of a shipped scenario (worker): simulated seconds."""
+    from .mujoco_plant import simulate_mujoco
+
+    scenario = load_scenario(name)
+    kin = simulate(scenario).trajectory
+    res = simulate_mujoco(scenario, alpha_profile=kin.alpha_rate,
+                          sprocket_profile=kin.sprocket_rate)
+    info = res.extra_metrics["mujoco"]
+    return float(scenario.duration + info["settle_time_s"])
+
+
+def mujoco_batch_throughput(runs: int = 4, workers: int | None = None,
+                            scenario: str = "pitch") -> dict[str, Any]:
+    """Many MuJoCo plant runs at once over a process pool.
+
+    Returns simulated seconds per wall second in total
+    (``mujoco_batch_realtime_factor``), the number of runs and workers. The
+    wall time includes the workers' model compilation and kinematic pre-runs
+    (what a design study pays).
+    """
+    workers = (os.cpu_count() or 1) if workers is None else workers
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        simulated = sum(pool.map(_mujoco_run, [scenario] * runs))
+    wall = time.perf_counter() - t0
+    return {"mujoco_batch_realtime_factor": round(simulated / wall, 1),
+            "mujoco_batch_runs": runs, "mujoco_batch_workers": workers,
+            "mujoco_batch_scenario": scenario}
+
+
+def _controller_timing() -> dict[str, Any]:
+    try:
+        from .control import controller_step_timing
+
+        t = controller_step_timing()
+        return {"controller_step_us_median": round(float(t["median_us"]), 2),
+                "controller_step_us_p99": round(float(t["p99_us"]), 2),
+                "controller_step_reason": None}
+    except (ImportError, AttributeError, KeyError, TypeError) as exc:
+        return {"controller_step_us_median": None, "controller_step_us_p99": None,
+                "controller_step_reason": f"quadcrawler.control unavailable: {exc!r}"}
+
+
+def run_benchmarks(repeat: int = 7, *, mujoco: bool = True) -> dict[str, Any]:
+    """Time the model's fast paths, the reference, Pinocchio, the simulators.
 
     Returns
     -------
     dict
-        ``forward_solve_us`` (compiled single-state forward model called
-        from Python, median), ``forward_solve_kernel_us`` (the same inside a
-        compiled loop), ``reference_forward_solve_us`` (plain NumPy/SVD
-        implementation), ``sim_realtime_factor`` (10 s ``pitch`` scenario at
-        its 1 kHz step), ``mujoco_realtime_factor`` (the MuJoCo plant on the
-        same scenario, one core, settling included), with the CPU and the
-        package versions.
+        ``forward_solve_us`` (compiled single-state forward model called from
+        Python, median), ``forward_solve_kernel_us`` (the same inside a
+        compiled loop), ``batch_states_per_s`` (:func:`forward_twist_batch`,
+        one core), ``reference_forward_solve_us`` (plain NumPy/SVD),
+        ``pinocchio_forward_solve_us`` (the same solve on Pinocchio
+        Jacobians), ``sim_realtime_factor`` (10 s ``pitch`` at 1 kHz),
+        ``controller_step_us_median`` / ``_p99``, ``mujoco_realtime_factor``
+        (one plant run, one core) and ``mujoco_batch_realtime_factor`` (a
+        process pool), with the CPU and the package versions.
     """
     scenario = load_scenario("pitch")
     machine = scenario.machine
     state = initial_state(scenario)
     rng = np.random.default_rng(0)
-    arate = rng.normal(0.0, 0.05, 4)
-    brate = rng.normal(0.0, 0.2, 4)
-    q_dot = pack_rates(arate, brate)
+    q_dot = pack_rates(rng.normal(0.0, 0.05, 4), rng.normal(0.0, 0.2, 4))
 
-    mach = _machine_arrays(machine, state.outrigger)
+    P = _kernels.machine_params(machine, state.outrigger)
     tkind, tparams = scenario.terrain.kernel_params()
     tparams = np.ascontiguousarray(tparams, dtype=float)
-    alpha, p, R = state.alpha.copy(), state.position_a.copy(), state.R_ab.copy()
-    twist, residual = np.zeros(6), np.zeros(12)
+    x = _kernels.pack_state(state.position_a, state.R_ab, state.alpha)
+    out = np.zeros(18)
 
     def fast() -> None:
-        _kernels.forward_state(mach, alpha, p, R, tkind, tparams, arate, brate, twist, residual)
+        _kernels.forward_state(P, x, q_dot, tkind, tparams, out)
 
     fast()
-    _kernels.forward_loop(10, mach, alpha, p, R, tkind, tparams, arate, brate, twist, residual)
-    forward_us = _median_us(fast, 2000, repeat)
+    forward_us = _median_us(fast, 5000, repeat)
+    _kernels.forward_loop(10, P, x, q_dot, tkind, tparams, out)
     n_loop = 200_000
     loop_times = []
     for _ in range(repeat):
         t0 = time.perf_counter()
-        _kernels.forward_loop(n_loop, mach, alpha, p, R, tkind, tparams, arate, brate,
-                              twist, residual)
+        _kernels.forward_loop(n_loop, P, x, q_dot, tkind, tparams, out)
         loop_times.append((time.perf_counter() - t0) / n_loop * 1e6)
+
+    n_batch = 200_000
+    pos = np.broadcast_to(state.position_a, (n_batch, 3)).copy()
+    R = np.broadcast_to(state.R_ab, (n_batch, 3, 3)).copy()
+    alpha = state.alpha + rng.uniform(-0.1, 0.1, (n_batch, 4))
+    qd = rng.normal(0.0, 0.1, (n_batch, 8))
+    forward_twist_batch(machine, pos[:10], R[:10], alpha[:10], qd[:10])
+    batch_times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        forward_twist_batch(machine, pos, R, alpha, qd)
+        batch_times.append(time.perf_counter() - t0)
+
     reference_us = _median_us(lambda: forward_twist(machine, state, q_dot), 200, repeat)
-
-    simulate(scenario)  # warm-up
-    rtf = statistics.median(
-        scenario.duration / simulate(scenario).wall_time_s for _ in range(repeat)
-    )
-    from .mujoco_plant import plant_realtime_factor
-
-    mujoco_rtf = statistics.median(plant_realtime_factor(scenario) for _ in range(min(repeat, 3)))
-    return {
+    figures: dict[str, Any] = {
         "cpu": _cpu_name(),
         "cores": os.cpu_count(),
         "versions": _versions(),
         "forward_solve_us": round(forward_us, 3),
         "forward_solve_kernel_us": round(statistics.median(loop_times), 4),
+        "batch_states_per_s": round(n_batch / statistics.median(batch_times)),
         "reference_forward_solve_us": round(reference_us, 2),
-        "sim_realtime_factor": round(rtf, 1),
-        "sim_scenario": f"{scenario.name}: {scenario.duration:g} s at dt = {scenario.dt:g} s",
-        "mujoco_realtime_factor": round(mujoco_rtf, 1),
     }
+    try:
+        pmodel = PinocchioForwardModel(machine, state.outrigger)
+        pmodel.forward_twist(state, q_dot)
+        figures["pinocchio_forward_solve_us"] = round(
+            _median_us(lambda: pmodel.forward_twist(state, q_dot), 200, repeat), 2)
+        figures["pinocchio_reason"] = None
+    except ImportError as exc:
+        figures["pinocchio_forward_solve_us"] = None
+        figures["pinocchio_reason"] = f"pinocchio (PyPI 'pin') not installed: {exc}"
+
+    simulate(scenario)  # warm-up
+    figures["sim_realtime_factor"] = round(statistics.median(
+        scenario.duration / simulate(scenario).wall_time_s for _ in range(repeat)), 1)
+    figures["sim_scenario"] = f"{scenario.name}: {scenario.duration:g} s at dt = {scenario.dt:g} s"
+    figures.update(_controller_timing())
+    if mujoco:
+        from .mujoco_plant import plant_realtime_factor
+
+        figures["mujoco_realtime_factor"] = round(statistics.median(
+            plant_realtime_factor(scenario) for _ in range(min(repeat, 3))), 1)
+        figures.update(mujoco_batch_throughput(runs=4 * (os.cpu_count() or 1)))
+    return figures

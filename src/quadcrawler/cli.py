@@ -75,6 +75,10 @@ def _build_parser() -> argparse.ArgumentParser:
                    help="the scenario it was driven in (machine, terrain, outriggers)")
     i.add_argument("--out", required=True, type=Path, help="output folder (replaced)")
 
+    from .sweep import add_sweep_arguments
+
+    add_sweep_arguments(sub.add_parser("sweep", help="design sweeps on Dask (resumable)"))
+
     sub.add_parser("list", help="list the shipped machines and scenarios")
     return p
 
@@ -113,6 +117,10 @@ def _dispatch(args: argparse.Namespace) -> int:
         return _stability(args)
     if args.verb == "identify":
         return _identify(args)
+    if args.verb == "sweep":
+        from .sweep import run_sweep_command
+
+        return run_sweep_command(args)
     if args.verb == "list":
         return _list()
     raise AssertionError(args.verb)  # pragma: no cover

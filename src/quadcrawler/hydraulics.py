@@ -244,6 +244,10 @@ def share_pump_flow(hyd: HydraulicSystem, flow: np.ndarray) -> np.ndarray:
     return q
 
 
+_BRANCHES = np.array([[(k >> i) & 1 == 1 for i in range(4)] for k in range(16)])
+"""(16, 4): True where row k takes cylinder i's extending branch."""
+
+
 def pump_flow_rows(hyd: HydraulicSystem, jac: np.ndarray) -> np.ndarray:
     """Linear rows ``G`` with ``G alpha_dot <= pump_flow`` equivalent to sum |q_i| <= pump.
 
@@ -262,11 +266,7 @@ def pump_flow_rows(hyd: HydraulicSystem, jac: np.ndarray) -> np.ndarray:
     """
     ext = hyd.cap_area * jac
     ret = -hyd.rod_area * jac
-    rows = np.empty((16, 4))
-    for k in range(16):
-        for i in range(4):
-            rows[k, i] = ext[i] if (k >> i) & 1 else ret[i]
-    return rows
+    return np.where(_BRANCHES, ext, ret)
 
 
 class CylinderBank:
@@ -348,26 +348,36 @@ def alpha_of_length(hyd: HydraulicSystem, length: np.ndarray) -> np.ndarray:
 # Reading the machine file
 
 
-def default_cylinder_values(link_length: float) -> dict[str, object]:
-    """Shipped cylinder values for a leg of ``link_length`` (m), in file units.
+def default_cylinder_values(
+    link_length: float, alpha_limits: tuple[float, float] = (math.radians(20.0),
+                                                             math.radians(85.0)),
+) -> dict[str, object]:
+    """Shipped cylinder values for a leg (``link_length`` m, ``alpha_limits`` rad), file units.
 
-    Bore/rod 220/150 mm, 300 L/min per valve; the pins scale with the link
-    (platform pin (u, w) = (1/3, 5/8) l, leg pin 5/6 l along the link), which
-    for the default 1.2 m link gives L = 1.218 m at alpha = 20 deg and
-    1.774 m at 85 deg; closed length and stroke cover that range with 1 cm
-    to spare at each end.
+    Bore/rod 220/150 mm, 300 L/min per valve. For the default leg (1.2 m,
+    20-85 deg) the platform pin sits at (u, w) = (0.4, 0.75) m from the hip and
+    the leg pin 1.0 m along the link, which gives L = 1.218 m at 20 deg and
+    1.774 m at 85 deg; closed length and stroke cover that range with 1 cm to
+    spare at each end. Other legs get the pins scaled with the link length and
+    the platform pin turned by the shift of the middle of their joint range
+    (so the pin angle at the hip stays within 82-147 deg for a 65 deg range).
     """
     l = float(link_length)
-    pin_p = (l / 3.0, 0.625 * l)
-    pin_q = (5.0 * l / 6.0, 0.0)
-    a, c = math.hypot(*pin_p), math.hypot(*pin_q)
-    th0 = math.atan2(pin_p[1], pin_p[0])
+    lo, hi = float(alpha_limits[0]), float(alpha_limits[1])
+    a = math.hypot(0.4, 0.75) * l / 1.2
+    gamma = math.atan2(0.75, 0.4) + (math.radians(52.5) - 0.5 * (lo + hi))
+    pin_p = (a * math.cos(gamma), a * math.sin(gamma))
+    if abs(lo - math.radians(20.0)) < 1e-12 and abs(hi - math.radians(85.0)) < 1e-12:
+        pin_p = (0.4 * l / 1.2, 0.75 * l / 1.2)
+    pin_q = (l / 1.2, 0.0)
+    c = pin_q[0]
 
-    def length(alpha_deg: float) -> float:
-        return math.sqrt(a * a + c * c - 2 * a * c * math.cos(th0 + math.radians(alpha_deg)))
+    def length(alpha: float) -> float:
+        return math.sqrt(a * a + c * c - 2 * a * c * math.cos(gamma + alpha))
 
-    closed = length(20.0) - 0.01 * l / 1.2
-    stroke = length(85.0) + 0.01 * l / 1.2 - closed
+    spare = 0.01 * l / 1.2
+    closed = length(lo) - spare
+    stroke = length(hi) + spare - closed
     return {
         "bore": 0.22, "rod": 0.15, "max_flow_lpm": 300.0, "closed_length": closed,
         "stroke": stroke, "platform_pin": list(pin_p), "leg_pin": list(pin_q),
@@ -427,7 +437,8 @@ def hydraulics_from_tables(top, leg_tables: list, link_lengths: list[float],
     shared = top.table("cylinder")
     cylinders = []
     for i, lt in enumerate(leg_tables):
-        base = _cylinder_values(shared, default_cylinder_values(link_lengths[i]))
+        base = _cylinder_values(shared, default_cylinder_values(link_lengths[i],
+                                                                alpha_limits[i]))
         cyl = cylinder_from_table(lt, base)
         _check_linkage(cyl, alpha_limits[i], lt if lt.data else shared)
         cylinders.append(cyl)

@@ -135,9 +135,10 @@ class Machine:
     hydraulics : HydraulicSystem or None
         The leg cylinders, pump and valves (:mod:`quadcrawler.hydraulics`):
         the file's ``[hydraulics]`` and ``[leg.cylinder]`` tables, the
-        shipped defaults where absent. None only for a machine built in
-        memory without them (:func:`machine_hydraulics` then gives the
-        defaults).
+        shipped defaults where absent. None for a machine built in memory
+        without them, or whose file has none and whose joint limits the
+        defaults don't fit (:func:`machine_hydraulics` then gives the
+        defaults or says why not).
     source : str
         File the machine was read from (``"<dict>"`` if built in memory).
 
@@ -189,12 +190,20 @@ class Machine:
 
 
 def machine_hydraulics(machine: Machine) -> HydraulicSystem:
-    """The machine's hydraulics, or the shipped defaults for its legs when it has none."""
+    """The machine's hydraulics, or the shipped defaults for its legs when it has none.
+
+    Raises
+    ------
+    InputError
+        When the machine has none and the defaults don't fit its joint limits
+        (the linkage must lengthen monotonically over them): give a
+        ``[hydraulics]`` table.
+    """
     if machine.hydraulics is not None:
         return machine.hydraulics
     return hydraulics_from_tables(
-        Table({}, "<defaults>", "hydraulics"),
-        [Table({}, "<defaults>", f"leg[{i + 1}].cylinder") for i in range(4)],
+        Table({}, machine.source, "hydraulics"),
+        [Table({}, machine.source, f"leg[{i + 1}].cylinder") for i in range(4)],
         [leg.link_length for leg in machine.legs], [leg.alpha_limits for leg in machine.legs],
     )
 
@@ -265,7 +274,7 @@ def machine_from_dict(data: dict[str, Any], *, file: str | Path = "<dict>") -> M
         raise top.error("leg", "expected an array of [[leg]] tables", raw_legs)
     if len(raw_legs) != 4:
         raise top.error("leg", f"expected exactly four [[leg]] tables, got {len(raw_legs)}")
-    leg_tables = [Table(raw, file, f"leg[{i + 1}]") for raw in raw_legs]
+    leg_tables = [Table(raw, file, f"leg[{i + 1}]") for i, raw in enumerate(raw_legs)]
     legs = tuple(
         _read_leg(t, i, crawler_defaults) for i, t in enumerate(leg_tables)
     )
@@ -277,10 +286,17 @@ def machine_from_dict(data: dict[str, Any], *, file: str | Path = "<dict>") -> M
     stab = top.table("stability")
     stab.check_known(_STABILITY_KEYS)
     threshold = stab.number("margin_threshold", _DEFAULT_MARGIN_THRESHOLD, nonnegative=True)
-    hydraulics = hydraulics_from_tables(
-        top.table("hydraulics"), [t.table("cylinder") for t in leg_tables],
-        [leg.link_length for leg in legs], [leg.alpha_limits for leg in legs],
-    )
+    hyd_tables = [t.table("cylinder") for t in leg_tables]
+    given = top.has("hydraulics") or any(t.data for t in hyd_tables)
+    try:
+        hydraulics: HydraulicSystem | None = hydraulics_from_tables(
+            top.table("hydraulics"), hyd_tables,
+            [leg.link_length for leg in legs], [leg.alpha_limits for leg in legs],
+        )
+    except InputError:
+        if given:
+            raise
+        hydraulics = None  # no hydraulics in the file and the defaults don't fit its legs
     return Machine(
         name=name,
         platform_mass=mass,

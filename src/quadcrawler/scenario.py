@@ -23,7 +23,7 @@ MAX_STEPS = 20_000_000
 
 _TOP_KEYS = frozenset(
     {"name", "description", "machine", "duration", "dt", "initial", "terrain", "inputs",
-     "contact", "model"}
+     "contact", "model", "control"}
 )
 _MODEL_KEYS = frozenset({"forward", "slip_ratio", "lateral_ratio"})
 _INITIAL_KEYS = frozenset({"alpha_deg", "rpy_deg", "position", "outrigger", "settle"})
@@ -101,6 +101,9 @@ class Scenario:
     forward_model : ForwardModel
         The forward solution the kinematic simulator uses (default the
         paper's least squares; see :mod:`quadcrawler.slip`).
+    control : dict
+        The raw ``[control]`` table (closed-loop settings), validated by
+        :func:`quadcrawler.control.control_config` when a control run uses it.
     source : str
         File it was read from.
     """
@@ -118,6 +121,7 @@ class Scenario:
     settle: bool = True
     correction: str = "pose_and_legs"
     forward_model: ForwardModel = field(default_factory=ForwardModel)
+    control: dict[str, Any] = field(default_factory=dict)
     source: str = "<dict>"
 
     @property
@@ -224,6 +228,7 @@ def scenario_from_dict(data: dict[str, Any], *, file: str | Path = "<dict>") -> 
         settle=settle,
         correction=correction,
         forward_model=forward_model,
+        control=dict(top.table("control").data),
         source=str(file),
     )
 

@@ -23,13 +23,14 @@ from typing import Any
 import numpy as np
 
 from . import _kernels
+from .constants import GRAVITY
 from .contact import ALPHA_WEIGHT, project_to_contact
 from .kinematics import contact_gaps, sprocket_positions
 from .machine import Machine
 from .model import coordinated_sprocket_rates, forward_twist
 from .rotations import rpy_to_matrix
 from .scenario import Scenario
-from .slip import GRAVITY, forward_twist_model
+from .slip import forward_twist_model
 from .state import State, pack_rates
 from .trajectory import Trajectory
 
@@ -264,17 +265,9 @@ SETTLE_TOL = 1e-9
 _CORRECTION_CODES = {"none": 0, "pose": 1, "pose_and_legs": 2}
 
 
-def _machine_arrays(m: Machine, outrigger: np.ndarray) -> tuple[np.ndarray, ...]:
-    return (
-        np.ascontiguousarray(m.hips_b),
-        np.ascontiguousarray(m.link_lengths),
-        np.ascontiguousarray(m.directions),
-        np.ascontiguousarray(m.sides),
-        np.ascontiguousarray(outrigger, dtype=float),
-        np.ascontiguousarray(m.sprocket_radii),
-        np.ascontiguousarray(m.crawler_lengths),
-        np.ascontiguousarray(m.crawler_widths),
-    )
+def _machine_arrays(m: Machine, outrigger: np.ndarray) -> np.ndarray:
+    """The machine as the kernels' single parameter array P, shape (4, NP)."""
+    return _kernels.machine_params(m, outrigger)
 
 
 def _allocate(n: int) -> dict[str, np.ndarray]:
@@ -293,43 +286,40 @@ def _allocate(n: int) -> dict[str, np.ndarray]:
 
 
 def _kernel_args(scenario: Scenario) -> tuple[Any, ...]:
+    """Arguments of :func:`quadcrawler._kernels.run_steps` after the state: flat arrays."""
     m, inp = scenario.machine, scenario.inputs
     tkind, tparams = scenario.terrain.kernel_params()
+    code, slip_ratio, lateral_ratio, masses = _forward_model_args(scenario)
+    ipar = np.array([1 if inp.sprocket == "coordinated" else 0, int(tkind),
+                     _CORRECTION_CODES[scenario.correction], code], dtype=np.int64)
+    fpar = np.array([ALPHA_WEIGHT, slip_ratio, lateral_ratio])
     return (
         _machine_arrays(m, scenario.initial_outrigger),
-        np.ascontiguousarray(m.alpha_lower),
-        np.ascontiguousarray(m.alpha_upper),
-        np.ascontiguousarray(inp.time),
-        np.ascontiguousarray(inp.alpha_rate),
-        np.ascontiguousarray(inp.sprocket_rate),
-        np.ascontiguousarray(inp.forward_speed),
-        1 if inp.sprocket == "coordinated" else 0,
-        int(tkind),
+        np.ascontiguousarray(inp.time, dtype=float),
+        np.ascontiguousarray(inp.alpha_rate, dtype=float),
+        np.ascontiguousarray(inp.sprocket_rate, dtype=float),
+        np.ascontiguousarray(inp.forward_speed, dtype=float),
+        ipar,
         np.ascontiguousarray(tparams, dtype=float),
-        _CORRECTION_CODES[scenario.correction],
-        ALPHA_WEIGHT,
-        _forward_model_args(scenario),
+        fpar,
+        masses,
     )
 
 
-def _forward_model_args(scenario: Scenario) -> tuple[Any, ...]:
+def _forward_model_args(scenario: Scenario) -> tuple[int, float, float, np.ndarray]:
     m, fm = scenario.machine, scenario.forward_model
     masses = np.concatenate([
         [leg.link_mass for leg in m.legs], [leg.crawler_mass for leg in m.legs],
         [m.payload_mass], m.payload_position_b, [m.total_mass, GRAVITY],
     ])
-    return (fm.code, float(fm.slip_ratio), float(fm.lateral_ratio), masses, np.zeros(4),
-            np.ones(12))
+    return fm.code, float(fm.slip_ratio), float(fm.lateral_ratio), masses
 
 
 def _run_chunk(k0: int, k1: int, dt: float, st: list[np.ndarray], args: tuple, out: dict) -> None:
     p, R, alpha, beta = st
-    mach, lo, hi, times, arates, brates, fspeed, mode, tkind, tparams, proj, weight, fm = args
     _kernels.run_steps(
-        k0, k1, dt, p, R, alpha, beta, mach, lo, hi, times, arates, brates, fspeed, mode,
-        tkind, tparams, proj, weight, fm, out["p"], out["R"], out["alpha"], out["beta"],
-        out["twist"],
-        out["ar"], out["br"], out["res"], out["gap"], out["cmd"],
+        k0, k1, dt, p, R, alpha, beta, *args, out["p"], out["R"], out["alpha"], out["beta"],
+        out["twist"], out["ar"], out["br"], out["res"], out["gap"], out["cmd"],
     )
 
 

@@ -1,0 +1,226 @@
+"""The posture controller: levelling, QP bounds, stroke ends, noise, interlock, command."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+
+from quadcrawler.control import (
+    ControlConfig,
+    add_control_arguments,
+    control_config,
+    controller_step_timing,
+    course_heightmap,
+    run_closed_loop,
+    run_control_command,
+)
+from quadcrawler.controller import Controller, ControllerSettings, SensorNoise
+from quadcrawler.errors import InputError
+from quadcrawler.hydraulics import stroke_jacobian
+from quadcrawler.scenario import load_scenario, scenario_from_dict
+from quadcrawler.simulate import initial_state
+from quadcrawler.state import State
+
+SETTLING_TIME_S = 3.0
+"""The slope test's stated settling time: |roll|, |pitch| < 0.5 deg from then on."""
+
+
+def _scenario(terrain: dict, duration: float, speed: float = 0.0, **initial) -> object:
+    return scenario_from_dict({
+        "machine": "default", "duration": duration, "dt": 0.01,
+        "initial": {"alpha_deg": [60, 60, 60, 60], **initial},
+        "terrain": terrain,
+        "inputs": {"time": [0, 1, duration], "alpha_rate_deg_s": [[0] * 4] * 3,
+                   "sprocket": "coordinated", "forward_speed": [0, speed, speed]},
+    })
+
+
+@pytest.fixture(scope="module")
+def slope_run():
+    sc = load_scenario("slope")  # 6 deg slope: the machine settles 6 deg nose up
+    return sc, run_closed_loop(sc, "kinematic", duration=6.0)
+
+
+def test_levels_a_machine_started_tilted_on_a_slope(slope_run):
+    _, run = slope_run
+    rpy = np.degrees(run.trajectory.rpy)
+    assert abs(rpy[0, 1]) == pytest.approx(6.0, abs=0.05)  # started tilted
+    after = run.trajectory.t >= SETTLING_TIME_S
+    assert np.max(np.abs(rpy[after, :2])) < 0.5
+    assert np.max(np.abs(rpy[-50:, :2])) < 0.05
+    # and it drives uphill at the wanted speed meanwhile
+    assert run.trajectory.twist_b[-1, 0] == pytest.approx(0.2, abs=0.02)
+
+
+def test_command_never_violates_the_qp_bounds(slope_run):
+    sc, run = slope_run
+    hyd = sc.machine.hydraulics
+    assert np.all(run.alpha_rate_cmd <= run.upper + 1e-12)
+    assert np.all(run.alpha_rate_cmd >= run.lower - 1e-12)
+    assert np.max(run.pump_excess) <= 1e-9 * hyd.pump_flow
+    # the bounds themselves keep within each valve's flow and the slew limit
+    from quadcrawler.hydraulics import flow_demand
+
+    g = stroke_jacobian(hyd, run.trajectory.alpha)
+    q = flow_demand(hyd, g * run.alpha_rate_cmd)
+    assert np.all(np.abs(q) <= hyd.max_flow * (1 + 1e-9))
+    s = ControllerSettings()
+    steps = np.abs(np.diff(run.alpha_rate_cmd, axis=0))
+    assert np.max(steps) <= s.max_alpha_accel * s.period * (1 + 1e-9)
+    assert run.status_counts.get("failed", 0) == 0
+
+
+def test_a_step_does_not_drive_a_cylinder_past_its_stroke():
+    sc = _scenario({"kind": "step", "x": 3.5, "height": 0.3, "ramp": 0.3}, 20.0, 0.3)
+    run = run_closed_loop(sc, "kinematic")
+    hyd = sc.machine.hydraulics
+    full = hyd.length_max - hyd.length_min
+    assert np.all(run.stroke >= 0.0) and np.all(run.stroke <= full)
+    # the keep-out band is respected (the damper never drives into it)
+    margin = ControllerSettings().stroke_margin
+    assert np.all(run.stroke >= margin - 1e-6) and np.all(run.stroke <= full - margin + 1e-6)
+    # it climbed the step, and the pitch stayed small
+    assert run.trajectory.position_a[-1, 0] > 5.0
+    assert np.max(np.abs(np.degrees(run.trajectory.rpy[:, 1]))) < 2.0
+
+
+def test_sensor_noise_does_not_make_the_command_chatter():
+    sc = load_scenario("slope")
+    noise = SensorNoise(roll_std=math.radians(0.3), pitch_std=math.radians(0.3),
+                        height_std=0.01)
+    st0 = initial_state(sc)
+    cfg = ControlConfig(noise=noise, seed=11)
+    # start from the settled, levelled pose of a noiseless run
+    base = run_closed_loop(sc, "kinematic", duration=4.0)
+    last = base.trajectory
+    start = State(last.position_a[-1], last.R_ab[-1], last.alpha[-1], outrigger=st0.outrigger)
+    run = run_closed_loop(sc, "kinematic", cfg, duration=4.0, initial_state=start)
+    cmd = run.alpha_rate_cmd - run.alpha_rate_cmd.mean(axis=0)
+    fs = cfg.settings.rate_hz
+    spec = np.abs(np.fft.rfft(cmd, axis=0)) ** 2
+    f = np.fft.rfftfreq(cmd.shape[0], 1.0 / fs)
+    hyd = sc.machine.hydraulics
+    above = f > hyd.valve_bandwidth_hz
+    frac = spec[above].sum() / max(spec.sum(), 1e-30)
+    assert frac < 0.15  # most of the command's power lies within the valve's bandwidth
+    # and what chatter there is stays small against the joint-rate range the valves allow
+    hp = np.std(np.diff(run.alpha_rate_cmd, axis=0))
+    g = stroke_jacobian(hyd, run.trajectory.alpha[0])
+    assert hp < 0.02 * float(np.min(hyd.extend_speed / g))
+    # the attitude still holds within noise
+    assert np.max(np.abs(np.degrees(run.trajectory.rpy[:, :2]))) < 0.5
+
+
+def test_interlock_stops_levels_and_releases():
+    # a 15 deg cross slope: the machine settles tilted 15 deg, static margin 0.81 m,
+    # below a 1.0 m threshold: the interlock holds the machine and levels it; once the
+    # margin is 1.05 m it releases and the machine drives off
+    sc = _scenario({"kind": "slope", "grade_deg": 15.0, "heading_deg": 90.0}, 6.0, 0.3)
+    sc = dataclasses.replace(sc, machine=dataclasses.replace(sc.machine, margin_threshold=1.0))
+    run = run_closed_loop(sc, "kinematic")
+    actions = [e.action for e in run.events]
+    assert actions[:2] == ["stop_and_level", "release"]
+    t_on, t_off = run.events[0].t, run.events[1].t
+    assert run.events[0].margin_m < 1.0 <= 1.05 <= run.events[1].margin_m
+    held = (run.trajectory.t >= t_on) & (run.trajectory.t < t_off)
+    assert np.all(run.interlock[held])
+    assert np.max(np.abs(run.trajectory.twist_b[held, 0])) < 1e-3  # stopped
+    roll = np.degrees(run.trajectory.rpy[:, 0])
+    assert abs(roll[0]) > 14.0 and abs(roll[run.trajectory.t >= t_off][0]) < 10.0  # levelling
+    assert run.trajectory.twist_b[-1, 0] > 0.1  # released: driving again
+
+
+def test_fast_rows_match_the_reference():
+    sc = load_scenario("course")
+    ctrl = Controller(sc.machine, sc.terrain)
+    st0 = initial_state(sc)
+    rng = np.random.default_rng(2)
+    for _ in range(10):
+        st = State(st0.position_a + [rng.uniform(0, 15), rng.uniform(-1, 1), 0],
+                   st0.R_ab, st0.alpha + rng.uniform(-0.3, 0.3, 4), outrigger=st0.outrigger)
+        np.testing.assert_allclose(ctrl._rows(st)[0], ctrl._rows_reference(st)[0], atol=1e-12)
+
+
+def test_course_heightmap_is_reproducible_and_shipped():
+    from quadcrawler._files import resolve
+
+    z, cell, origin = course_heightmap()
+    shipped = np.load(resolve("course", "scenario").parent / "course.npy")
+    np.testing.assert_array_equal(z, shipped)
+    assert cell == 0.1 and origin == (-6.0, -5.0)
+
+
+def test_mujoco_plant_steps_through_the_cylinders():
+    pytest.importorskip("mujoco")
+    from quadcrawler.mujoco_plant import ClosedLoopPlant
+
+    sc = load_scenario("slope")
+    plant = ClosedLoopPlant(sc)
+    r0 = plant.reset()
+    hyd = sc.machine.hydraulics
+    # a huge extend command on the rear legs: the cylinders deliver at most max_flow
+    cmd = np.array([-0.1, -0.1, 5.0, 5.0])
+    for _ in range(30):
+        r = plant.step(cmd, np.zeros(4), 0.01)
+    assert np.all(np.abs(r.flow) <= hyd.max_flow + 1e-12)
+    assert np.sum(np.abs(r.flow)) <= hyd.pump_flow * (1 + 1e-9)
+    assert r.state.alpha[2] > r0.state.alpha[2] + 0.01
+    assert np.all(r.stroke >= 0.0) and np.all(r.stroke <= hyd.length_max - hyd.length_min)
+
+
+def test_mujoco_closed_loop_levels_on_the_slope():
+    pytest.importorskip("mujoco")
+    sc = load_scenario("slope")
+    run = run_closed_loop(sc, "mujoco", duration=4.0)
+    rpy = np.degrees(run.trajectory.rpy)
+    assert abs(rpy[0, 1]) > 5.0
+    assert np.max(np.abs(rpy[run.trajectory.t >= SETTLING_TIME_S, :2])) < 0.5
+
+
+def test_control_command_writes_outputs(tmp_path):
+    parser = argparse.ArgumentParser()
+    add_control_arguments(parser)
+    out = tmp_path / "run"
+    args = parser.parse_args(["slope", "--engine", "kinematic", "--out", str(out),
+                              "--duration", "1.0", "--quiet"])
+    assert run_control_command(args) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    keys = ("roll_rms_deg", "roll_max_deg", "pitch_rms_deg", "pitch_max_deg", "height_rms_m",
+            "time_at_limits_s")
+    for k in keys:
+        assert k in metrics and k in metrics["passive"]
+    assert "min_stability_margin_m" in metrics and "interlock_events" in metrics
+    header = (out / "trajectory.csv").read_text().splitlines()[0].split(",")
+    assert header[:3] == ["t", "x", "y"] and "stroke1" in header and "flow4" in header
+    for png in ("attitude.png", "height.png", "cylinders.png", "margin.png"):
+        assert (out / png).stat().st_size > 1000
+
+
+def test_bad_control_input_names_file_and_key(tmp_path):
+    sc = load_scenario("slope")
+    bad = dataclasses.replace(sc, control={"k_atitude": 1.0})
+    with pytest.raises(InputError) as err:
+        control_config(bad)
+    assert err.value.key == "control.k_atitude" and "did you mean" in str(err.value)
+    bad = dataclasses.replace(sc, control={"rate_hz": -5})
+    with pytest.raises(InputError) as err:
+        control_config(bad)
+    assert err.value.key == "control.rate_hz"
+    parser = argparse.ArgumentParser()
+    add_control_arguments(parser)
+    args = parser.parse_args(["slope", "--engine", "kinematic", "--out", str(tmp_path / "x"),
+                              "--duration", "-1"])
+    with pytest.raises(InputError):
+        run_control_command(args)
+    assert not (tmp_path / "x").exists()
+
+
+def test_controller_step_timing_reports_median_and_p99():
+    t = controller_step_timing(200)
+    assert set(t) >= {"median_us", "p99_us"}
+    assert 0.0 < t["median_us"] <= t["p99_us"] < 20_000.0
