@@ -75,7 +75,10 @@ def _build_parser() -> argparse.ArgumentParser:
                    help="the scenario it was driven in (machine, terrain, outriggers)")
     i.add_argument("--out", required=True, type=Path, help="output folder (replaced)")
 
+    from .control import add_control_arguments
     from .sweep import add_sweep_arguments
+
+    add_control_arguments(sub.add_parser("control", help="closed-loop posture control"))
 
     add_sweep_arguments(sub.add_parser("sweep", help="design sweeps on Dask (resumable)"))
 
@@ -117,6 +120,10 @@ def _dispatch(args: argparse.Namespace) -> int:
         return _stability(args)
     if args.verb == "identify":
         return _identify(args)
+    if args.verb == "control":
+        from .control import run_control_command
+
+        return run_control_command(args)
     if args.verb == "sweep":
         from .sweep import run_sweep_command
 
