@@ -8,6 +8,7 @@ r = 0.3 m, patches 1.2 m x 0.4 m) at alpha = 60 deg, level, on flat ground.
 from __future__ import annotations
 
 import copy
+import itertools
 import json
 import math
 
@@ -463,3 +464,27 @@ def test_random_machines_ungrounded_state_is_flagged():
     r = stability_analysis(m, rest_on_terrain(m, state))
     assert any(f.endswith("_off_ground") for f in r.flags)
     assert np.min(r.polygon.contact_gaps_m) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_force_angle_measure_falls_as_the_centre_of_gravity_rises():
+    """A payload carried higher (same mass, same plan position) lowers the FASM,
+    the NESM and the tip-over angles; the static margin (a plan-view measure) stays."""
+    import dataclasses as dc
+
+    from quadcrawler.stability import (
+        energy_stability_margin,
+        force_angle_stability,
+        static_margin,
+    )
+
+    base = load_machine("default")
+    fasm, nesm, margin = [], [], []
+    for z in (0.0, 0.5, 1.0, 2.0, 4.0):
+        m = dc.replace(base, payload_mass=2000.0, payload_position_b=np.array([0.0, 0.0, z]))
+        state = State.from_rpy(m, np.radians([60] * 4), position_a=[0, 0, 1.739])
+        fasm.append(force_angle_stability(m, state).beta)
+        nesm.append(energy_stability_margin(m, state).nesm_m)
+        margin.append(static_margin(m, state).margin_m)
+    assert all(a > b for a, b in itertools.pairwise(fasm))
+    assert all(a > b for a, b in itertools.pairwise(nesm))
+    np.testing.assert_allclose(margin, margin[0], atol=1e-12)
