@@ -11,7 +11,7 @@ from .errors import InputError
 
 __all__ = ["read_toml", "resolve", "shipped_names"]
 
-_KINDS = {"machine": "machines", "scenario": "scenarios"}
+_KINDS = {"machine": "machines", "scenario": "scenarios", "sweep": "sweeps"}
 
 
 def shipped_names(kind: str) -> tuple[str, ...]:

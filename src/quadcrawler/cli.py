@@ -321,6 +321,7 @@ def _list() -> int:
 
     print("machines: " + ", ".join(shipped_names("machine")))
     print("scenarios: " + ", ".join(shipped_names("scenario")))
+    print("sweeps: " + ", ".join(shipped_names("sweep")))
     return 0
 
 
