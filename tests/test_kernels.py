@@ -130,3 +130,76 @@ def test_pinocchio_forward_solve_matches_ours(machine_and_rng):
         ref = forward_twist(machine, st, q_dot)
         assert rel(twist, ref.twist) < 1e-12
         np.testing.assert_allclose(residual, ref.residual, atol=1e-12 * np.linalg.norm(q_dot))
+
+
+# --------------------------------------------------------------------------- simulator fast paths
+
+
+def test_forward_solve_is_skipped_only_where_the_coordinated_twist_is_least_squares():
+    """The simulator skips the forward solve when the coordinated solution meets all
+    twelve no-slip equations (K._coordinated_is_least_squares); there the skipped twist
+    is the forward model's to round-off, and elsewhere the check refuses."""
+    from quadcrawler.scenario import load_scenario
+    from quadcrawler.simulate import initial_state
+
+    sc = load_scenario("pitch")
+    st = initial_state(sc)
+    P = K.machine_params(sc.machine, st.outrigger)
+    geo = np.zeros(K.GEO_SIZE)
+    ws = np.zeros(K.WS_SIZE)
+    for arate, skipped in ((np.radians([4.0, 4.0, -4.0, -4.0]), True),
+                           (np.radians([5.0, -3.0, 2.0, 4.0]), False)):
+        K.geometry(P, st.alpha, st.position_a, st.R_ab, 0, np.array([0.0]), geo)
+        br, tw, res = np.zeros(4), np.zeros(6), np.zeros(12)
+        K.coordinated_from_geometry(P, geo, arate, 0.0, br, tw, ws)
+        assert K._coordinated_is_least_squares(P, geo, arate, br, tw, res) is skipped
+        tw_ls, res_ls = np.zeros(6), np.zeros(12)
+        K.forward_from_geometry(P, geo, arate, br, tw_ls, res_ls)
+        if skipped:
+            assert np.linalg.norm(tw - tw_ls) <= 1e-13 * np.linalg.norm(tw)
+            assert np.linalg.norm(res) < 1e-15
+
+
+def test_skipping_simulator_matches_the_reference():
+    """Mirrored legs, coordinated sprockets (every stage skips the forward solve)."""
+    import dataclasses
+
+    from quadcrawler.scenario import load_scenario
+    from quadcrawler.simulate import simulate, simulate_reference
+
+    sc = dataclasses.replace(load_scenario("pitch"), duration=2.5, dt=0.01)
+    fast = simulate(sc).trajectory
+    ref = simulate_reference(sc)
+    for name in ("position_a", "R_ab", "twist_b", "alpha", "alpha_rate", "sprocket_rate",
+                 "residual", "beta", "gap"):
+        np.testing.assert_allclose(getattr(fast, name), getattr(ref, name), atol=1e-11,
+                                   err_msg=name)
+
+
+def test_sincos_shift_matches_libm():
+    rng = np.random.default_rng(3)
+    for a, d in zip(rng.uniform(-3.5, 3.5, 2000), rng.uniform(-0.049, 0.049, 2000),
+                    strict=True):
+        c, s = K._sincos_shift(np.cos(a), np.sin(a), d)
+        assert abs(c - np.cos(a + d)) <= 4e-16 and abs(s - np.sin(a + d)) <= 4e-16
+    c, s = K._sincos_shift(1.0, 0.0, 0.2)  # too large a step: the caller uses libm
+    assert np.isnan(c) and np.isnan(s)
+
+
+def test_ldl5_matches_cholesky_including_a_zeroed_pivot():
+    rng = np.random.default_rng(5)
+    for rank in (5, 4):
+        A = rng.normal(size=(8, rank)) @ rng.normal(size=(rank, 5))
+        M = A.T @ A
+        if rank == 4:  # an exactly dependent last column: its pivot is zeroed
+            M[:, 4] = M[:, 3]
+            M[4, :] = M[3, :]
+        b = rng.normal(size=5)
+        ws = np.zeros(64)
+        ws[0:25] = M.ravel()
+        ws[25:30] = b
+        cond_ref = K._chol_solve(ws, 0, 5, 25, 30)
+        up = [M[i, j] for i in range(5) for j in range(i, 5)]
+        *x, cond = K._ldl5(*up, *b)
+        np.testing.assert_allclose(x, ws[30:35], rtol=1e-9, atol=1e-12)
+        assert (np.isinf(cond) and np.isinf(cond_ref)) or np.isclose(cond, cond_ref)

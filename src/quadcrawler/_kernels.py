@@ -31,7 +31,7 @@ direction d, side sigma, outrigger e, sprocket radius, crawler length,
 crawler width, alpha lower, alpha upper (see :func:`machine_params`).
 ``geo`` (contact geometry of one state), :data:`GEO_SIZE` floats, leg i at
 ``GS * i``: s_b (3), J_alpha (3), C_R_B row-major (9), plane height (1),
-plane normal in {A} (3), |x_B x n| (1).
+plane normal in {A} (3), |x_B x n| (1), cos alpha (1), sin alpha (1).
 ``x`` (packed state for the Python-facing wrappers): p (3), R_ab row-major
 (9), alpha (4).
 
@@ -50,15 +50,20 @@ _JIT = {"cache": True, "boundscheck": False, "fastmath": False, "error_model": "
 # 1e-12 agreement with the reference that the tests require, for no
 # measurable gain (the kernels are latency-, not throughput-bound).
 
+_JIT_INLINE = dict(_JIT, inline="always")
+# inlined into the simulator's step loop at the Numba IR level: a call between compiled
+# functions that takes arrays costs atomic reference-count updates (full memory
+# barriers) on the critical path
+
 _PIVOT_RTOL = 1e-13  # Cholesky pivots below this (relative) are treated as zero
 RANK_RTOL = 1e-10  # as quadcrawler.model.RANK_RTOL
 
 NP = 12  # columns of the machine parameter array P
 P_HIP, P_LEN, P_DIR, P_SIDE, P_OUT, P_RAD = 0, 3, 4, 5, 6, 7
 P_CLEN, P_CWID, P_LO, P_HI = 8, 9, 10, 11
-GS = 20  # floats of contact geometry per leg
+GS = 22  # floats of contact geometry per leg
 GEO_SIZE = 4 * GS
-G_S, G_J, G_R, G_H, G_N, G_SIN = 0, 3, 6, 15, 16, 19
+G_S, G_J, G_R, G_H, G_N, G_SIN, G_CA, G_SA = 0, 3, 6, 15, 16, 19, 20, 21
 
 WS_SIZE = 128  # scratch floats any kernel here needs
 X_SIZE = 16  # packed state p (3), R (9), alpha (4)
@@ -109,13 +114,13 @@ def heading(R):
     return hx / n, hy / n
 
 
-@njit(**_JIT)
+@njit(**_JIT_INLINE)
 def rotation_exp(th, out):
     """Rodrigues: out = exp(S(th)), a rotation matrix (series below 0.1 rad)."""
     _rotation_exp3(th[0], th[1], th[2], out)
 
 
-@njit(**_JIT)
+@njit(**_JIT_INLINE)
 def _rotation_exp3(x, y, z, out):
     a2 = x * x + y * y + z * z
     if a2 < 1e-2:
@@ -144,16 +149,31 @@ def geometry(P, alpha, p, R, tkind, tparams, geo):
     Sprocket centres and J_alpha in {B} (paper eqs. 1-4), the support plane
     under each patch, and C_R_B (SPEC section 1).
     """
+    for i in range(4):
+        geo[GS * i + G_CA] = np.cos(alpha[i])
+        geo[GS * i + G_SA] = np.sin(alpha[i])
+    _geometry_sc(P, p, R, tkind, tparams, geo)
+
+
+@njit(**_JIT_INLINE)
+def _geometry_sc(P, p, R, tkind, tparams, geo):
+    """:func:`geometry` with cos and sin of each alpha already in ``geo`` (G_CA, G_SA).
+
+    The simulator carries them through the Runge-Kutta stages by angle
+    addition from one libm evaluation per step (see :func:`_sincos_shift`).
+    """
     r00, r01, r02 = R[0, 0], R[0, 1], R[0, 2]
     r10, r11, r12 = R[1, 0], R[1, 1], R[1, 2]
     r20, r21, r22 = R[2, 0], R[2, 1], R[2, 2]
-    hx, hy = heading(R)
+    hx, hy = 0.0, 0.0
+    if tkind != FLAT and tkind != SLOPE:  # only the sampled patch plane needs the heading
+        hx, hy = heading(R)
     for i in range(4):
         b = GS * i
         ln = P[i, P_LEN]
         dl = P[i, P_DIR] * ln
-        ca = np.cos(alpha[i])
-        sa = np.sin(alpha[i])
+        ca = geo[b + G_CA]
+        sa = geo[b + G_SA]
         sx = P[i, 0] + dl * ca
         sy = P[i, 1] + P[i, P_SIDE] * P[i, P_OUT]
         sz = P[i, 2] - ln * sa
@@ -328,7 +348,7 @@ def _solve3(a00, a01, a02, a11, a12, a22, b0, b1, b2):
     return x0, x1, x2, (pmax / pmin if pmin > 0.0 else np.inf)
 
 
-@njit(**_JIT)
+@njit(**_JIT_INLINE)
 def _residual(P, geo, arate, brate, twist, residual):
     """No-slip residual L X_dot + J* q_dot (12,), per leg (x_C, y_C, z_C), m/s."""
     v0, v1, v2, w0, w1, w2 = twist[0], twist[1], twist[2], twist[3], twist[4], twist[5]
@@ -347,7 +367,7 @@ def _residual(P, geo, arate, brate, twist, residual):
 # --------------------------------------------------------------------------- solves
 
 
-@njit(**_JIT)
+@njit(**_JIT_INLINE)
 def forward_from_geometry(P, geo, arate, brate, twist, residual):
     """Forward model (paper eq. 7, least squares): twist (6,) and residual (12,).
 
@@ -464,21 +484,127 @@ def weighted_forward_from_geometry(P, geo, arate, brate, weights, track_scale, t
     _residual(P, geo, arate, brate, twist, residual)
 
 
-@njit(**_JIT)
+@njit(**_JIT_INLINE)
+def _ldl5(a00, a01, a02, a03, a04, a11, a12, a13, a14, a22, a23, a24, a33, a34, a44,
+          b0, b1, b2, b3, b4):
+    """Symmetric positive (semi-)definite 5x5 solve by LDL^T, in scalars (no square roots).
+
+    Same pivot rule as :func:`_chol_solve` (the LDL^T pivots d_k are the
+    squares of the Cholesky pivots): a pivot at or below _PIVOT_RTOL times
+    the largest diagonal entry is zeroed, with its unknown. Returns
+    (x0, ..., x4, ratio of the largest to the smallest pivot, inf if one was zeroed).
+    """
+    tol = _PIVOT_RTOL * max(max(max(a00, a11), max(a22, a33)), a44)
+    pmin = np.inf
+    pmax = 0.0
+    # column 0
+    d = a00
+    if d <= tol:
+        i0 = 0.0
+        pmin = 0.0
+    else:
+        i0 = 1.0 / d
+        pmin = min(pmin, d)
+        pmax = max(pmax, d)
+    l10 = a01 * i0
+    l20 = a02 * i0
+    l30 = a03 * i0
+    l40 = a04 * i0
+    a11 -= l10 * a01
+    a12 -= l20 * a01
+    a13 -= l30 * a01
+    a14 -= l40 * a01
+    a22 -= l20 * a02
+    a23 -= l30 * a02
+    a24 -= l40 * a02
+    a33 -= l30 * a03
+    a34 -= l40 * a03
+    a44 -= l40 * a04
+    # column 1
+    d = a11
+    if d <= tol:
+        i1 = 0.0
+        pmin = 0.0
+    else:
+        i1 = 1.0 / d
+        pmin = min(pmin, d)
+        pmax = max(pmax, d)
+    l21 = a12 * i1
+    l31 = a13 * i1
+    l41 = a14 * i1
+    a22 -= l21 * a12
+    a23 -= l31 * a12
+    a24 -= l41 * a12
+    a33 -= l31 * a13
+    a34 -= l41 * a13
+    a44 -= l41 * a14
+    # column 2
+    d = a22
+    if d <= tol:
+        i2 = 0.0
+        pmin = 0.0
+    else:
+        i2 = 1.0 / d
+        pmin = min(pmin, d)
+        pmax = max(pmax, d)
+    l32 = a23 * i2
+    l42 = a24 * i2
+    a33 -= l32 * a23
+    a34 -= l42 * a23
+    a44 -= l42 * a24
+    # column 3
+    d = a33
+    if d <= tol:
+        i3 = 0.0
+        pmin = 0.0
+    else:
+        i3 = 1.0 / d
+        pmin = min(pmin, d)
+        pmax = max(pmax, d)
+    l43 = a34 * i3
+    a44 -= l43 * a34
+    # column 4
+    d = a44
+    if d <= tol:
+        i4 = 0.0
+        pmin = 0.0
+    else:
+        i4 = 1.0 / d
+        pmin = min(pmin, d)
+        pmax = max(pmax, d)
+    # L y = b, then x = L^-T D^-1 y (a zeroed pivot has a zero column in L: its x is 0)
+    y1 = b1 - l10 * b0
+    y2 = b2 - l20 * b0 - l21 * y1
+    y3 = b3 - l30 * b0 - l31 * y1 - l32 * y2
+    y4 = b4 - l40 * b0 - l41 * y1 - l42 * y2 - l43 * y3
+    x4 = y4 * i4
+    x3 = y3 * i3 - l43 * x4
+    x2 = y2 * i2 - l32 * x3 - l42 * x4
+    x1 = y1 * i1 - l21 * x2 - l31 * x3 - l41 * x4
+    x0 = b0 * i0 - l10 * x1 - l20 * x2 - l30 * x3 - l40 * x4
+    return x0, x1, x2, x3, x4, (pmax / pmin if pmin > 0.0 else np.inf)
+
+
+@njit(**_JIT_INLINE)
 def coordinated_from_geometry(P, geo, arate, vx, brate, twist, ws):
     """Coordinated sprocket rates brate (4,) and the twist (6,) for forward speed vx.
 
     The eight (y_C, z_C) rows in the five unknowns (vy, vz, wx, wy, wz),
-    by their 5x5 normal equations; then each x_C row gives its beta_dot.
-    Returns the condition number of the normal matrix to within a modest
-    factor. ``ws``: at least 40 floats.
+    by their 5x5 normal equations (accumulated in scalars, solved by
+    :func:`_ldl5`); then each x_C row gives its beta_dot. Returns the
+    condition number of the normal matrix to within a modest factor.
+    ``ws`` is not used (kept for the callers' signature).
     """
-    for a in range(30):
-        ws[a] = 0.0
+    a00 = a01 = a02 = a03 = a04 = 0.0
+    a11 = a12 = a13 = a14 = 0.0
+    a22 = a23 = a24 = 0.0
+    a33 = a34 = a44 = 0.0
+    b0 = b1 = b2 = b3 = b4 = 0.0
     for i in range(4):
         b = GS * i
         sx, sy, sz = geo[b], geo[b + 1], geo[b + 2]
         ja0, ja1, ja2 = geo[b + 3], geo[b + 4], geo[b + 5]
+        ai = arate[i]
         for k in (1, 2):
             o = b + 6 + 3 * k
             cx, cy, cz = geo[o], geo[o + 1], geo[o + 2]
@@ -487,35 +613,36 @@ def coordinated_from_geometry(P, geo, arate, vx, brate, twist, ws):
             r3 = sy * cz - sz * cy
             r4 = sz * cx - sx * cz
             r5 = sx * cy - sy * cx
-            rhs = -(cx * vx + (cx * ja0 + cy * ja1 + cz * ja2) * arate[i])
-            ws[25] += r1 * rhs
-            ws[26] += r2 * rhs
-            ws[27] += r3 * rhs
-            ws[28] += r4 * rhs
-            ws[29] += r5 * rhs
-            ws[0] += r1 * r1
-            ws[1] += r1 * r2
-            ws[2] += r1 * r3
-            ws[3] += r1 * r4
-            ws[4] += r1 * r5
-            ws[6] += r2 * r2
-            ws[7] += r2 * r3
-            ws[8] += r2 * r4
-            ws[9] += r2 * r5
-            ws[12] += r3 * r3
-            ws[13] += r3 * r4
-            ws[14] += r3 * r5
-            ws[18] += r4 * r4
-            ws[19] += r4 * r5
-            ws[24] += r5 * r5
-    for a in range(5):
-        for c in range(a):
-            ws[5 * a + c] = ws[5 * c + a]
-    cond = _chol_solve(ws, 0, 5, 25, 30)
-    twist[0] = vx
-    for a in range(5):
-        twist[a + 1] = ws[30 + a]
-    v0, v1, v2, w0, w1, w2 = twist[0], twist[1], twist[2], twist[3], twist[4], twist[5]
+            rhs = -(cx * vx + (cx * ja0 + cy * ja1 + cz * ja2) * ai)
+            b0 += r1 * rhs
+            b1 += r2 * rhs
+            b2 += r3 * rhs
+            b3 += r4 * rhs
+            b4 += r5 * rhs
+            a00 += r1 * r1
+            a01 += r1 * r2
+            a02 += r1 * r3
+            a03 += r1 * r4
+            a04 += r1 * r5
+            a11 += r2 * r2
+            a12 += r2 * r3
+            a13 += r2 * r4
+            a14 += r2 * r5
+            a22 += r3 * r3
+            a23 += r3 * r4
+            a24 += r3 * r5
+            a33 += r4 * r4
+            a34 += r4 * r5
+            a44 += r5 * r5
+    v1, v2, w0, w1, w2, cond = _ldl5(a00, a01, a02, a03, a04, a11, a12, a13, a14, a22, a23,
+                                     a24, a33, a34, a44, b0, b1, b2, b3, b4)
+    v0 = vx
+    twist[0] = v0
+    twist[1] = v1
+    twist[2] = v2
+    twist[3] = w0
+    twist[4] = w1
+    twist[5] = w2
     for i in range(4):
         b = GS * i
         sx, sy, sz = geo[b], geo[b + 1], geo[b + 2]
@@ -832,7 +959,7 @@ def contact_loads(P, masses, p, R, geo, loads, ws):
 # --------------------------------------------------------------------------- contact projection
 
 
-@njit(**_JIT)
+@njit(**_JIT_INLINE)
 def _matmul3(A, B, out):
     for i in range(3):
         for j in range(3):
@@ -862,14 +989,19 @@ def project_to_contact(P, alpha, p, R, tkind, tparams, mode, weight_alpha, itera
         worst = 0.0
         for i in range(4):
             b = GS * i
+            rz = R[2, 0] * geo[b] + R[2, 1] * geo[b + 1] + R[2, 2] * geo[b + 2]
+            gi = (p[2] + rz - geo[b + G_H]) * geo[b + G_N + 2] - P[i, P_RAD]
+            ws[28 + i] = gi
+            worst = max(worst, abs(gi))
+        if worst <= tol or it == iterations:
+            break
+        for i in range(4):  # the gaps' Jacobian G, only when a correction is made
+            b = GS * i
             sx, sy, sz = geo[b], geo[b + 1], geo[b + 2]
             rx = R[0, 0] * sx + R[0, 1] * sy + R[0, 2] * sz
             ry = R[1, 0] * sx + R[1, 1] * sy + R[1, 2] * sz
             rz = R[2, 0] * sx + R[2, 1] * sy + R[2, 2] * sz
             nx, ny, nz = geo[b + G_N], geo[b + G_N + 1], geo[b + G_N + 2]
-            gi = (p[2] + rz - geo[b + G_H]) * nz - P[i, P_RAD]
-            ws[28 + i] = gi
-            worst = max(worst, abs(gi))
             g = 7 * i
             ws[g] = nz
             ws[g + 1] = ry * nz - rz * ny  # (r x n)_x
@@ -881,8 +1013,6 @@ def project_to_contact(P, alpha, p, R, tkind, tparams, mode, weight_alpha, itera
                 ws[g + 3 + k] = 0.0
             if P[i, P_LO] < alpha[i] < P[i, P_HI]:  # a joint at its stop is held rigid
                 ws[g + 3 + i] = nx * jx + ny * jy + nz * jz
-        if worst <= tol or it == iterations:
-            break
         for k in range(7):
             ws[32 + k] = 0.0
         if mode == 2:
@@ -933,7 +1063,7 @@ def project_to_contact(P, alpha, p, R, tkind, tparams, mode, weight_alpha, itera
 # --------------------------------------------------------------------------- simulator
 
 
-@njit(**_JIT)
+@njit(**_JIT_INLINE)
 def _segment(times, t):
     """Piecewise-linear interpolation weights: (j, w) with value = (1-w) y[j] + w y[j+1].
 
@@ -954,21 +1084,112 @@ def _segment(times, t):
     return lo, (t - times[lo]) / (times[lo + 1] - times[lo])
 
 
-@njit(**_JIT)
+@njit(**_JIT_INLINE)
 def _lerp(table, j, w, i):
     if table.shape[0] == 1:
         return table[0, i]
     return (1.0 - w) * table[j, i] + w * table[j + 1, i]
 
 
-@njit(**_JIT)
+@njit(**_JIT_INLINE)
 def _lerp1(values, j, w):
     if values.size == 1:
         return values[0]
     return (1.0 - w) * values[j] + w * values[j + 1]
 
 
-@njit(**_JIT)
+SKIP_RTOL = 1e-13
+"""Relative bound on |twist_ls - twist_coordinated| below which the forward solve is skipped."""
+
+
+@njit(**_JIT_INLINE)
+def _coordinated_is_least_squares(P, geo, arate, brate, twist, residual):
+    """Whether the coordinated twist is the forward model's least-squares twist.
+
+    Fills ``residual`` (12,) with the no-slip residual e of the coordinated
+    solution (twist, arate, brate) and returns True when the least-squares
+    twist of :func:`forward_from_geometry` for the same rates provably
+    differs from ``twist`` by at most ``SKIP_RTOL |twist|``.
+
+    Proof. Let L be the 12x6 constraint matrix, b = J* q_dot and
+    e = L X_c + b the residual of the coordinated twist X_c. The forward
+    model's twist is X_ls = -M^-1 L^T b with M = L^T L (L has full column
+    rank when the bound below is finite), so X_ls - X_c = -M^-1 L^T e and
+    ``|X_ls - X_c| <= |e| / sigma_min(L) = |e| / sqrt(lambda_min(M))``.
+    Since every C_R_B is orthogonal, M = sum_i [[I, -S_i], [S_i, -S_i^2]]
+    (S_i = S(s_i)). With c the mean sprocket centre and d_i = s_i - c
+    (sum d_i = 0, so the cross terms cancel), M = T^T diag(4 I, I_c) T with
+    T = [[I, -S(c)], [0, I]] and I_c = sum |d_i|^2 I - d_i d_i^T. Hence
+    lambda_min(M) >= min(4, lambda_min(I_c)) / |T^-1|^2 and
+    |T^-1| = |[[I, S(c)], [0, I]]| <= 1 + |c|. For the 3x3 SPD I_c with
+    eigenvalues l1 <= l2 <= l3, l1 = det / (l2 l3) >= 4 det / tr^2. So
+
+        |X_ls - X_c|^2 <= |e|^2 (1 + |c|)^2 / min(4, 4 det(I_c) / tr(I_c)^2),
+
+    and the test below is that bound <= (SKIP_RTOL |X_c|)^2. It holds when
+    the coordinated solve meets all twelve equations to round-off (e.g.
+    mirrored legs on flat or sloped ground), and then X_c is the least-squares
+    twist to well inside the forward solve's own round-off; otherwise the
+    caller runs the forward solve. ``residual`` is e, which differs from the
+    least-squares residual by at most |L| |X_ls - X_c|.
+    """
+    _residual(P, geo, arate, brate, twist, residual)
+    e2 = 0.0
+    for j in range(12):
+        e2 += residual[j] * residual[j]
+    x2 = 0.0
+    for j in range(6):
+        x2 += twist[j] * twist[j]
+    if e2 == 0.0:
+        return True  # X_c meets the equations exactly: it is the least-squares twist
+    cx = 0.25 * (geo[0] + geo[GS] + geo[2 * GS] + geo[3 * GS])
+    cy = 0.25 * (geo[1] + geo[GS + 1] + geo[2 * GS + 1] + geo[3 * GS + 1])
+    cz = 0.25 * (geo[2] + geo[GS + 2] + geo[2 * GS + 2] + geo[3 * GS + 2])
+    ixx = iyy = izz = ixy = ixz = iyz = 0.0
+    for i in range(4):
+        b = GS * i
+        dx = geo[b] - cx
+        dy = geo[b + 1] - cy
+        dz = geo[b + 2] - cz
+        ixx += dy * dy + dz * dz
+        iyy += dx * dx + dz * dz
+        izz += dx * dx + dy * dy
+        ixy -= dx * dy
+        ixz -= dx * dz
+        iyz -= dy * dz
+    det = (ixx * (iyy * izz - iyz * iyz) + ixy * (ixz * iyz - ixy * izz)
+           + ixz * (ixy * iyz - ixz * iyy))
+    tr = ixx + iyy + izz
+    if not det > 0.0:
+        return False
+    lam = min(4.0, 4.0 * det / (tr * tr))
+    c1 = 1.0 + np.sqrt(cx * cx + cy * cy + cz * cz)
+    return e2 * c1 * c1 <= SKIP_RTOL * SKIP_RTOL * x2 * lam
+
+
+_SIN_SERIES_MAX = 0.05  # |d| (rad) below which sin d, cos d - 1 come from their series
+
+
+@njit(**_JIT_INLINE)
+def _sincos_shift(ca, sa, d):
+    """cos and sin of (alpha + d) from ca = cos alpha, sa = sin alpha (angle addition).
+
+    For |d| < _SIN_SERIES_MAX, sin d and cos d - 1 by their Taylor series to
+    d^9 and d^10 (the next terms are below 1e-22 relative); the result is
+    within a few ulp of libm's. Returns (nan, nan) for larger |d| (the caller
+    then evaluates libm).
+    """
+    if not abs(d) < _SIN_SERIES_MAX:
+        return np.nan, np.nan
+    d2 = d * d
+    sd = d * (1.0 - d2 * (1.0 / 6.0) * (1.0 - d2 * (1.0 / 20.0) * (1.0 - d2 * (1.0 / 42.0) * (
+        1.0 - d2 * (1.0 / 72.0)))))
+    cm = -0.5 * d2 * (1.0 - d2 * (1.0 / 12.0) * (1.0 - d2 * (1.0 / 30.0) * (1.0 - d2 * (
+        1.0 / 56.0) * (1.0 - d2 * (1.0 / 90.0)))))
+    return ca + (ca * cm - sa * sd), sa + (sa * cm + ca * sd)
+
+
+@njit(**_JIT_INLINE)
 def _derivative(t, p, R, alpha, P, times, arates, brates, fspeed, mode, tkind, tparams, geo,
                 ar, br, twist, residual, ws, geometry_fresh, fcode, slip_ratio, lateral_ratio,
                 masses, loads, weights):
@@ -988,6 +1209,8 @@ def _derivative(t, p, R, alpha, P, times, arates, brates, fspeed, mode, tkind, t
         geometry(P, alpha, p, R, tkind, tparams, geo)
     if mode == 1:
         coordinated_from_geometry(P, geo, ar, _lerp1(fspeed, j, w), br, twist, ws)
+        if fcode == 0 and _coordinated_is_least_squares(P, geo, ar, br, twist, residual):
+            return  # the forward solve would return this twist (to SKIP_RTOL)
     else:
         for i in range(4):
             br[i] = _lerp(brates, j, w, i)
@@ -1010,7 +1233,7 @@ def _derivative(t, p, R, alpha, P, times, arates, brates, fspeed, mode, tkind, t
         weighted_forward_from_geometry(P, geo, ar, br, weights, scale, twist, residual, ws)
 
 
-@njit(**_JIT)
+@njit(**_JIT_INLINE)
 def _dexpinv(th, w0, w1, w2, out, k):
     """Inverse of the SO(3) exponential's differential for R = R0 exp(S(th)) and a
     body-frame angular velocity w (right trivialisation), to fourth order:
@@ -1061,6 +1284,7 @@ def run_steps(k0, k1, dt, p, R, alpha, beta, P, times, arates, brates, fspeed, i
     ws = np.zeros(WS_SIZE)
     loads = np.zeros(4)
     weights = np.ones(12)
+    cs0 = np.zeros(8)  # cos, sin of alpha at the step's start (from stage 1's geometry)
     n_rows = out_p.shape[0]
     for k in range(k0, k1):
         t = k * dt
@@ -1077,6 +1301,8 @@ def run_steps(k0, k1, dt, p, R, alpha, beta, P, times, arates, brates, fspeed, i
         for i in range(4):
             ar[0, i] = ar1[i]
             br[0, i] = br1[i]
+            cs0[i] = geo[GS * i + G_CA]
+            cs0[4 + i] = geo[GS * i + G_SA]
         for j in range(6):
             tw[0, j] = tw1[j]
         for j in range(3):
@@ -1111,11 +1337,18 @@ def run_steps(k0, k1, dt, p, R, alpha, beta, P, times, arates, brates, fspeed, i
                     th[j] = c * kth[stage - 1, j]
                     ps[j] = p[j] + c * kp[stage - 1, j]
                 for i in range(4):
-                    als[i] = alpha[i] + c * ar[stage - 1, i]
+                    da = c * ar[stage - 1, i]
+                    als[i] = alpha[i] + da
+                    cn, sn = _sincos_shift(cs0[i], cs0[4 + i], da)
+                    if cn != cn:  # a large increment: libm
+                        cn, sn = np.cos(als[i]), np.sin(als[i])
+                    geo[GS * i + G_CA] = cn
+                    geo[GS * i + G_SA] = sn
                 rotation_exp(th, E)
                 _matmul3(R, E, Rs)
+                _geometry_sc(P, ps, Rs, tkind, tparams, geo)
                 _derivative(t + c, ps, Rs, als, P, times, arates, brates, fspeed, mode, tkind,
-                            tparams, geo, ar1, br1, tw1, res, ws, True,
+                            tparams, geo, ar1, br1, tw1, res, ws, False,
                             fcode, slip_ratio, lateral_ratio, masses, loads, weights)
                 for i in range(4):
                     ar[stage, i] = ar1[i]
