@@ -41,6 +41,7 @@ from .controller import (
     ControlCommand,
     Controller,
     ControllerSettings,
+    Degradation,
     InterlockEvent,
     Reference,
     SensorNoise,
@@ -203,6 +204,9 @@ class ControlRun:
     status_counts : dict
     passive : bool
     wall_time_s : float
+    fault_events : tuple of FaultEvent
+        What the fault monitor detected (:mod:`quadcrawler.faults`; empty
+        without a monitor).
     """
 
     trajectory: Trajectory
@@ -221,6 +225,7 @@ class ControlRun:
     status_counts: dict[str, int]
     passive: bool
     wall_time_s: float
+    fault_events: tuple = ()
 
     def table(self) -> np.ndarray:
         """All CSV columns, shape (n, 34 + 16)."""
@@ -248,10 +253,19 @@ class _KinematicEngine:
     """The paper's model stepped with the cylinders' rates (see the module docstring)."""
 
     def __init__(self, scenario: Scenario, inner_dt: float, controller: Controller,
-                 state0: State) -> None:
+                 state0: State, injector: Any = None, terrain: Any = None) -> None:
         self.sc = scenario
         self.m = scenario.machine
+        self.terrain = scenario.terrain if terrain is None else terrain  # the ground itself
         self.ctrl = controller  # for its fast no-slip rows
+        if terrain is not None and terrain is not scenario.terrain:
+            self.ctrl = Controller(self.m, terrain, controller.settings)
+        self.injector = injector
+        # a hole: contact is one-sided (a crawler over it hangs; the machine rests on three)
+        from .faults import Hole
+
+        self.unilateral = injector is not None and any(isinstance(f, Hole)
+                                                       for f in injector.faults)
         self.inner_dt = inner_dt
         self.bank = CylinderBank(machine_hydraulics(self.m), (self.m.alpha_lower,
                                                              self.m.alpha_upper), inner_dt)
@@ -280,20 +294,60 @@ class _KinematicEngine:
                 ) -> None:
         n = max(1, int(round(duration / self.inner_dt)))
         h = self.inner_dt
-        for _ in range(n):
+        inj = self.injector
+        for j in range(n):
             ar = self.bank.step(self.alpha, alpha_rate_cmd)
-            twist, res = self._forward(ar, sprocket_rate)
+            br = sprocket_rate
+            if inj is not None:
+                t = self.t + j * h
+                ar = inj.joint_rates(t, ar, self.bank.flow)
+                br = inj.sprocket_rates(t, sprocket_rate)
+            twist, res = self._forward(ar, br)
             self.p = self.p + self.R @ twist[:3] * h
             self.R = self.R @ _expm_so3(twist[3:] * h)
             self.alpha = np.clip(self.alpha + ar * h, self.m.alpha_lower, self.m.alpha_upper)
-            self.beta = self.beta + sprocket_rate * h
+            self.beta = self.beta + br * h
             self.twist, self.residual, self.ar = twist, res, ar
         self.t += n * h
-        st, _ = project_to_contact(self.m, self.state(), self.sc.terrain, "pose", 1)
+        before = self.state()
+        st, _ = project_to_contact(self.m, before, self.terrain, "pose", 1)
+        if self.unilateral:
+            st = self._rest_on_three(before, st)
         self.p, self.R = st.position_a.copy(), st.R_ab.copy()
 
+    def _rest_on_three(self, before: State, four: State) -> State:
+        """One-sided contact: if the least-squares pose leaves one crawler clearly
+        above the ground, put the pose on the other three instead (one Gauss-Newton
+        step on their gaps, the pose variables of :func:`project_to_contact`), as
+        long as the fourth then stays above ground."""
+        from scipy.spatial.transform import Rotation
+
+        from .kinematics import contact_planes
+
+        g4 = contact_gaps(self.m, four, self.terrain)
+        if np.ptp(g4) < 1e-3:
+            return four
+        s_a, heights, normals = contact_planes(self.m, before, self.terrain)
+        g = (s_a[:, 2] - heights) * normals[:, 2] - self.m.sprocket_radii
+        j = int(np.argmax(g))  # the crawler whose ground fell away the most
+        r_a = s_a - before.position_a
+        rxn = np.cross(r_a, normals)
+        G = np.column_stack([normals[:, 2], rxn[:, 0], rxn[:, 1]])
+        keep = np.arange(4) != j
+        try:
+            d = np.linalg.solve(G[keep], -g[keep])
+        except np.linalg.LinAlgError:
+            return four
+        p = before.position_a.copy()
+        p[2] += d[0]
+        R = Rotation.from_rotvec([d[1], d[2], 0.0]).as_matrix() @ before.R_ab
+        three = State(p, R, before.alpha, before.beta, before.outrigger)
+        if contact_gaps(self.m, three, self.terrain)[j] < 0.0:
+            return four
+        return three
+
     def gaps(self) -> np.ndarray:
-        return contact_gaps(self.m, self.state(), self.sc.terrain)
+        return contact_gaps(self.m, self.state(), self.terrain)
 
 
 def _height(scenario: Scenario, state: State) -> float:
@@ -310,6 +364,8 @@ def run_closed_loop(
     duration: float | None = None,
     plant_settings: Any = None,
     initial_state: State | None = None,
+    faults: tuple = (),
+    monitor: bool = False,
 ) -> ControlRun:
     """Run the controller (or the passive machine) on a scenario.
 
@@ -332,6 +388,14 @@ def run_closed_loop(
     initial_state : State, optional
         Kinematic engine only: start here instead of
         :func:`quadcrawler.simulate.initial_state`.
+    faults : sequence of Fault, optional
+        Faults injected into the plant and the sensors
+        (:class:`quadcrawler.faults.FaultInjector`); a hole is dug into the
+        ground the plant drives on, not into the controller's map.
+    monitor : bool
+        Run the fault detectors (:class:`quadcrawler.faults.FaultMonitor`)
+        and let the controller react to what they find; detections are in
+        ``fault_events``.
 
     Returns
     -------
@@ -351,18 +415,36 @@ def run_closed_loop(
     ctrl = Controller(m, scenario.terrain, s)
     rng = np.random.default_rng(cfg.seed)
     inp = scenario.inputs
+    injector = None
+    ground = scenario.terrain
+    if faults:
+        from .faults import FaultInjector
+
+        injector = FaultInjector(tuple(faults))
+        ground = injector.plant_terrain(scenario.terrain)
+    watch = None
+    if monitor and not passive:
+        from .faults import FaultMonitor
+
+        watch = FaultMonitor(m, scenario.terrain, ctrl)
+    last_ar, last_br = np.zeros(4), np.zeros(4)
 
     plant = None
     kin = None
     if engine == "mujoco":
+        import dataclasses as _dc
+
         from .mujoco_plant import ClosedLoopPlant
 
-        plant = ClosedLoopPlant(scenario, plant_settings)
+        plant_sc = scenario if ground is scenario.terrain else _dc.replace(scenario,
+                                                                          terrain=ground)
+        plant = ClosedLoopPlant(plant_sc, plant_settings)
+        plant.injector = injector
         reading = plant.reset()
         state, gaps = reading.state, reading.gap
     else:
         st0 = _initial(scenario) if initial_state is None else initial_state
-        kin = _KinematicEngine(scenario, cfg.inner_dt, ctrl, st0)
+        kin = _KinematicEngine(scenario, cfg.inner_dt, ctrl, st0, injector, ground)
         state, gaps = kin.state(), kin.gaps()
     h_ref = _height(scenario, state) if cfg.height_ref is None else cfg.height_ref
 
@@ -391,9 +473,16 @@ def run_closed_loop(
             mg = float(stability_margins(m, state, scenario.terrain).static_margin_m)
         else:
             meas = measure(m, state, scenario.terrain, t, gaps, cfg.noise, rng)
+            if injector is not None:
+                meas = injector.measurement(meas)
+            degradation = None
+            if watch is not None:
+                meas = watch.update(meas, last_ar, last_br)
+                degradation = Degradation(watch.stop, tuple(bool(x) for x in watch.frozen))
             ref = Reference(cfg.roll_ref, cfg.pitch_ref, h_ref, v_ref)
             c0 = _time.perf_counter()
-            cmd = ctrl.step(meas, ref)
+            cmd = ctrl.step(meas, ref, degradation)
+            last_ar, last_br = cmd.alpha_rate, cmd.sprocket_rate
             times[k] = (_time.perf_counter() - c0) * 1e6
             status[cmd.status] = status.get(cmd.status, 0) + 1
             ar_cmd, br, mg = cmd.alpha_rate, cmd.sprocket_rate, cmd.static_margin
@@ -440,6 +529,7 @@ def run_closed_loop(
         height_ref=np.full(n, h_ref), static_margin=margin, interlock=lock,
         events=tuple(ctrl.events) if not passive else (), step_time_us=times if not passive
         else np.zeros(0), status_counts=status, passive=passive, wall_time_s=wall,
+        fault_events=tuple(watch.events) if watch is not None else (),
     )
 
 
@@ -510,6 +600,7 @@ def control_metrics(controlled: ControlRun, passive: ControlRun, scenario: Scena
     out["interlock_events"] = [
         {"t_s": e.t, "margin_m": e.margin_m, "action": e.action} for e in controlled.events
     ]
+    out["fault_events"] = [e.as_dict() for e in controlled.fault_events]
     out["passive"] = run_metrics(passive, m)
     out["wall_time_s"] = controlled.wall_time_s + passive.wall_time_s
     return out

@@ -53,6 +53,7 @@ __all__ = [
     "ControlCommand",
     "Controller",
     "ControllerSettings",
+    "Degradation",
     "InterlockEvent",
     "Measurement",
     "Reference",
@@ -245,6 +246,8 @@ class ControlCommand:
     status : str
         ``"ok"``, ``"relaxed_slew"`` (solved without the slew bound) or
         ``"failed"`` (no solution: valves closed, zero command).
+    fault_stop : bool
+        A detected fault stopped the machine (:class:`Degradation`).
     """
 
     alpha_rate: np.ndarray
@@ -259,6 +262,27 @@ class ControlCommand:
     forward_speed_ref: float
     interlock: bool
     status: str
+    fault_stop: bool = False
+
+
+@dataclass(frozen=True)
+class Degradation:
+    """How the controller works around detected faults (:class:`quadcrawler.faults.FaultMonitor`).
+
+    Attributes
+    ----------
+    stop : bool
+        A fault stop: as the interlock does, the wanted forward speed ramps to
+        zero (``max_accel``) and the attitude reference is level, for the rest
+        of the run.
+    frozen_legs : tuple of 4 bool
+        Legs whose cylinder no longer follows its valve: their joint rate is
+        held at zero in the QP (lb = ub = 0), so the posture tasks fall to the
+        other legs.
+    """
+
+    stop: bool = False
+    frozen_legs: tuple[bool, bool, bool, bool] = (False, False, False, False)
 
 
 @dataclass(frozen=True)
@@ -515,13 +539,16 @@ class Controller:
 
     # -- one step ----------------------------------------------------------------
 
-    def step(self, meas: Measurement, ref: Reference) -> ControlCommand:
+    def step(self, meas: Measurement, ref: Reference,
+             degradation: Degradation | None = None) -> ControlCommand:
         """Solve one control step.
 
         Parameters
         ----------
         meas : Measurement
         ref : Reference
+        degradation : Degradation, optional
+            Detected faults to work around (none by default).
 
         Returns
         -------
@@ -544,7 +571,8 @@ class Controller:
         elif self._interlock and margin >= thr + s.margin_release_band:
             self._interlock = False
             self.events.append(InterlockEvent(meas.t, margin, "release"))
-        if self._interlock:
+        fault_stop = degradation is not None and degradation.stop
+        if self._interlock or fault_stop:
             speed_ref, roll_ref, pitch_ref, roll_ff, pitch_ff = 0.0, 0.0, 0.0, 0.0, 0.0
         else:
             scale = 1.0 if s.margin_slow_band <= 0 else min(
@@ -604,6 +632,10 @@ class Controller:
         q = -(M.T @ r)
 
         lb_a, ub_a = self.alpha_rate_bounds(state.alpha, g, length)
+        if degradation is not None and any(degradation.frozen_legs):
+            frozen = np.asarray(degradation.frozen_legs, dtype=bool)
+            lb_a = np.where(frozen, 0.0, lb_a)
+            ub_a = np.where(frozen, 0.0, ub_a)
         da = s.max_alpha_accel * s.period
         lb_s = np.minimum(np.maximum(lb_a, self._prev - da), ub_a)
         ub_s = np.maximum(np.minimum(ub_a, self._prev + da), lb_a)
@@ -635,5 +667,5 @@ class Controller:
             alpha_rate=ar, sprocket_rate=br, twist_b=z[:6].copy(), lower=lb_s.copy(),
             upper=ub_s.copy(), pump_rows=G4, pump_bound=pump, slip_residual=res,
             static_margin=margin, forward_speed_ref=self._speed, interlock=self._interlock,
-            status=status,
+            status=status, fault_stop=fault_stop,
         )

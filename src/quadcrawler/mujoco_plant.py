@@ -1367,6 +1367,7 @@ class ClosedLoopPlant:
         self.h = float(self.model.opt.timestep)
         self.bank = CylinderBank(self.hydraulics, (m.alpha_lower, m.alpha_upper), self.h)
         self._mj = mujoco
+        self.injector = None  # a quadcrawler.faults.FaultInjector, set by the closed loop
         self.reset()
 
     def reset(self) -> PlantReading:
@@ -1417,11 +1418,17 @@ class ClosedLoopPlant:
         mujoco = self._mj
         plant, data, m = self.plant, self.data, self.machine
         n = max(1, int(round(duration / self.h)))
-        self._set_tracks(np.asarray(sprocket_rate_cmd, dtype=float) * m.sprocket_radii)
+        inj = self.injector
+        br = np.asarray(sprocket_rate_cmd, dtype=float)
+        if inj is not None:  # a stopped track: its surface speed 0 for the whole command
+            br = inj.sprocket_rates(float(data.time), br)
+        self._set_tracks(br * m.sprocket_radii)
         cmd = np.asarray(alpha_rate_cmd, dtype=float)
         lo, hi = m.alpha_lower, m.alpha_upper
         for _ in range(n):
             ar = self.bank.step(self.alpha_target, cmd)
+            if inj is not None:  # a stuck or leaking cylinder
+                ar = inj.joint_rates(float(data.time), ar, self.bank.flow)
             self.alpha_target = np.clip(self.alpha_target + ar * self.h, lo, hi)
             data.ctrl[plant.act_pos] = self.alpha_target
             data.ctrl[plant.act_vel] = ar

@@ -58,6 +58,7 @@ from ._validate import Table
 from .errors import InputError, did_you_mean
 
 __all__ = [
+    "FAULT_COLUMNS",
     "METRIC_COLUMNS",
     "PARAMETERS",
     "Case",
@@ -119,13 +120,14 @@ PARAMETERS: dict[str, Parameter] = {
         Parameter("terrain_seed", "int", "seed of the scenario's rough terrain"),
         Parameter("terrain_amplitude", "float", "peak height of the scenario's rough terrain, m"),
         Parameter("engine", "str", "engine: kinematic or mujoco"),
+        Parameter("fault", "str", "a [faults.NAME] of the sweep file, or \"none\" (runs the "
+                  "posture controller with its fault monitor)"),
     )
 }
 """The parameters a sweep may vary, by name."""
 
 _RESERVED = {
     "gain": "controller gains",
-    "fault": "faults",
 }
 
 METRIC_COLUMNS: tuple[tuple[str, str], ...] = (
@@ -149,20 +151,26 @@ METRIC_COLUMNS: tuple[tuple[str, str], ...] = (
 )
 """Metric columns of the results table (name, type), after the parameters."""
 
+FAULT_COLUMNS: tuple[tuple[str, str], ...] = (
+    ("fault_kind", "str"),
+    ("upright", "bool"),
+    ("margin_above_zero", "bool"),
+    ("detected", "bool"),
+    ("detection_delay_s", "float"),
+    ("false_alarms", "int"),
+    ("secondary_detections", "int"),
+    ("n_fault_events", "int"),
+)
+"""Extra columns of a fault campaign (a sweep that varies ``fault``); see
+:func:`quadcrawler.faults.fault_outcome`. In such a sweep ``min_static_margin_m``
+is the margin over the crawlers actually in contact."""
+
 _TOP_KEYS = frozenset(
     {"name", "description", "scenario", "machine", "engine", "run", "grid", "random", "faults"}
 )
 _RUN_KEYS = frozenset({"duration", "trajectory", "margin_stride"})
 _RANDOM_KEYS = frozenset({"seed", "samples"})
 _DISTRIBUTIONS = ("uniform", "loguniform", "integers", "choice")
-_FAULT_KINDS = {
-    "stuck_cylinder": {"leg", "t_start"},
-    "pressure_loss": {"leg", "t_start", "sag_rate_deg_s"},
-    "imu_bias": {"bias_deg", "noise_deg", "seed"},
-    "sensor_dropout": {"sensor", "leg", "t_start", "duration"},
-    "hole": {"leg", "position", "diameter", "depth"},
-    "track_stopped": {"leg", "t_start"},
-}
 
 
 # --------------------------------------------------------------------------- the sweep
@@ -207,6 +215,9 @@ class CaseBase:
         Whether each case returns its trajectory CSV.
     margin_stride : int
         Rows between static-margin samples.
+    faults : tuple of Fault
+        The sweep's ``[faults.NAME]`` (:mod:`quadcrawler.faults`); a sweep that
+        varies ``fault`` runs every case under the posture controller.
     """
 
     scenario: Any
@@ -218,6 +229,7 @@ class CaseBase:
     duration: float | None
     trajectory: bool
     margin_stride: int
+    faults: tuple = ()
 
 
 @dataclass(frozen=True)
@@ -339,9 +351,10 @@ def sweep_from_dict(
     if not isinstance(stride, int) or isinstance(stride, bool) or not 1 <= stride <= 10**9:
         raise run.error("margin_stride", "expected a whole number of rows, at least 1", stride)
 
-    _read_faults(top)
+    faults = _read_faults(top)
     grid, grid_keys = _read_grid(top)
     samples, random_keys = _read_random(top, grid_keys)
+    _check_fault_names(top, faults, grid, samples, base_scenario)
     if not grid and not samples:
         raise top.error("grid", "a sweep needs a [grid] or a [random] table that varies "
                         "at least one parameter")
@@ -360,6 +373,7 @@ def sweep_from_dict(
         duration=duration,
         trajectory=trajectory,
         margin_stride=int(stride),
+        faults=tuple(faults.values()),
     )
     _case_scenario(base, {}, build_terrain=True)  # the base scenario with the sweep's machine
     cases = expand_cases(grid, samples)
@@ -515,35 +529,46 @@ def _distribution(t: Table, param: Parameter) -> Callable[[np.random.Generator],
 
 
 def _read_faults(top: Table) -> dict[str, Any]:
-    """The ``[faults.NAME]`` tables: validated, then refused until the controller exists."""
+    """The ``[faults.NAME]`` tables, validated (:func:`quadcrawler.faults.fault_from_table`)."""
     if not top.has("faults"):
         return {}
+    from .faults import fault_from_table
+
     faults = top.table("faults")
     out = {}
     for name in faults.data:
-        t = faults.table(name)
-        kind = t.string("kind", choices=tuple(_FAULT_KINDS))
-        t.check_known(frozenset(_FAULT_KINDS[kind] | {"kind"}))
-        if t.has("leg"):
-            leg = t.raw("leg")
-            if not isinstance(leg, int) or isinstance(leg, bool) or not 1 <= leg <= 4:
-                raise t.error("leg", "expected a leg number 1..4", leg)
-        for key in ("t_start", "duration", "sag_rate_deg_s", "noise_deg", "diameter", "depth"):
-            if t.has(key):
-                t.number(key, nonnegative=True)
-        if t.has("bias_deg"):
-            t.vector("bias_deg", 3)
-        if t.has("position"):
-            t.vector("position", 2)
-        if t.has("sensor"):
-            t.string("sensor", choices=("imu", "alpha"))
-        out[name] = t.data
-    if out:
-        raise faults.error(
-            next(iter(out)), "fault campaigns are not available yet: they need the posture "
-            "controller (quadcrawler.control); the schema is in docs/sweeps.md",
-        )
+        if name == "none":
+            raise faults.error(name, "'none' names the fault-free case; choose another name")
+        out[name] = fault_from_table(faults.table(name), name)
     return out
+
+
+def _check_fault_names(top: Table, faults: dict[str, Any], grid: dict[str, list[Any]],
+                       samples: list[dict[str, Any]], scenario: Any) -> None:
+    """Every ``fault`` value names a ``[faults.NAME]`` (or is "none"); every fault is used."""
+    names = ("none", *faults)
+    used: set[str] = set()
+    for k, v in enumerate(grid.get("fault", [])):
+        if v not in names:
+            raise top.error(f"grid.fault[{k}]", "names no [faults.NAME] table (known: "
+                            f"{', '.join(names)})" + did_you_mean(v, names), v)
+        used.add(v)
+    for k, sample in enumerate(samples):
+        v = sample.get("fault")
+        if v is None:
+            continue
+        if v not in names:
+            raise top.error(f"random.fault (sample {k})", "names no [faults.NAME] table "
+                            f"(known: {', '.join(names)})" + did_you_mean(v, names), v)
+        used.add(v)
+    from .faults import check_fault_for_scenario
+
+    for name, fault in faults.items():
+        where = Table(top.data["faults"][name], top.file, f"faults.{name}")
+        if name not in used:
+            raise top.error(f"faults.{name}", "is not used: vary 'fault' in [grid] or "
+                            "[random] (a fault campaign runs the posture controller)")
+        check_fault_for_scenario(fault, scenario, where)
 
 
 def expand_cases(
@@ -783,6 +808,10 @@ def run_case(base: CaseBase, case: Case) -> dict[str, Any]:
     try:
         engine = case.params.get("engine", base.engine)
         scenario = _case_scenario(base, case.params)
+        if "fault" in case.params:
+            _run_fault_case(base, case, scenario, engine, record)
+            record["timing"]["case_time_s"] = time.perf_counter() - start
+            return record
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             result = _simulate(scenario, engine)
@@ -824,6 +853,70 @@ def run_case(base: CaseBase, case: Case) -> dict[str, Any]:
         record["row"] = dict.fromkeys(n for n, _ in METRIC_COLUMNS)
     record["timing"]["case_time_s"] = time.perf_counter() - start
     return record
+
+
+def _control(scenario, engine: str, faults: tuple):
+    """One closed-loop run with the fault monitor (a seam the tests may replace)."""
+    from .control import run_closed_loop
+
+    return run_closed_loop(scenario, engine, faults=faults, monitor=True)
+
+
+def _run_fault_case(base: CaseBase, case: Case, scenario, engine: str,
+                    record: dict[str, Any]) -> None:
+    """A fault-campaign case: the posture controller, the fault, the monitor; fills ``record``."""
+    from .control import run_metrics
+    from .faults import FaultInjector, fault_outcome
+
+    name = case.params["fault"]
+    fault = next((f for f in base.faults if f.name == name), None)
+    faults = (fault,) if fault is not None else ()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        run = _control(scenario, engine, faults)
+    ground = FaultInjector(faults).plant_terrain(scenario.terrain)
+    outcome = fault_outcome(fault, run, scenario, ground, base.margin_stride)
+    metrics = run_metrics(run, scenario.machine)
+    texts = sorted({str(w.message) for w in caught})
+    metrics.update(outcome)
+    metrics.update({"engine": engine, "qp_status_counts": dict(run.status_counts),
+                    "interlock_events": [{"t_s": e.t, "margin_m": e.margin_m,
+                                          "action": e.action} for e in run.events],
+                    "warnings": texts, "case_id": case.case_id, "params": case.params})
+    tr = run.trajectory
+    fp = tr.position_a[-1]
+    fr = np.degrees(tr.rpy[-1])
+    margin = outcome["min_contact_margin_m"]
+    record["row"] = {
+        "max_abs_roll_deg": metrics["roll_max_deg"],
+        "max_abs_pitch_deg": metrics["pitch_max_deg"],
+        "max_residual_m_s": metrics["max_residual_m_s"],
+        "max_abs_contact_gap_m": metrics["max_abs_contact_gap_m"],
+        "final_x_m": float(fp[0]), "final_y_m": float(fp[1]), "final_z_m": float(fp[2]),
+        "final_roll_deg": float(fr[0]), "final_pitch_deg": float(fr[1]),
+        "final_yaw_deg": float(fr[2]),
+        "joint_limit_events": None,
+        "time_at_joint_limits_s": metrics["time_at_limits_s"],
+        "max_alpha_correction_deg": None,
+        "min_static_margin_m": margin if math.isfinite(margin) else None,
+        "min_static_margin_t_s": outcome["min_contact_margin_t_s"],
+        "rolled_over": bool(not margin > 0.0),
+        "warnings": len(texts),
+        "fault_kind": outcome["fault_kind"],
+        "upright": outcome["upright"],
+        "margin_above_zero": outcome["margin_above_zero"],
+        "detected": outcome["detected"],
+        "detection_delay_s": outcome["detection_delay_s"],
+        "false_alarms": outcome["false_alarms"],
+        "secondary_detections": outcome["secondary_detections"],
+        "n_fault_events": len(outcome["fault_events"]),
+    }
+    record["metrics"] = metrics
+    record["timing"] = {"wall_time_s": run.wall_time_s}
+    if base.trajectory:
+        with tempfile.TemporaryDirectory() as tmp:
+            run.write_csv(Path(tmp) / "trajectory.csv")
+            record["trajectory_csv"] = (Path(tmp) / "trajectory.csv").read_text()
 
 
 def _error_text(exc: BaseException) -> str:
@@ -979,10 +1072,15 @@ def _read_case(out: Path, cid: str) -> dict[str, Any] | None:
 # --------------------------------------------------------------------------- tables
 
 
+def _is_campaign(sweep: Sweep) -> bool:
+    return "fault" in sweep.parameters
+
+
 def _columns(sweep: Sweep) -> list[tuple[str, str]]:
     params = [(p, PARAMETERS[p].kind) for p in sweep.parameters]
+    extra = FAULT_COLUMNS if _is_campaign(sweep) else ()
     return [("case_id", "str"), ("status", "str"), ("error", "str"), *params,
-            *METRIC_COLUMNS]
+            *METRIC_COLUMNS, *extra]
 
 
 def _rows(sweep: Sweep, records: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
@@ -992,6 +1090,8 @@ def _rows(sweep: Sweep, records: dict[str, dict[str, Any]]) -> list[dict[str, An
         row = {"case_id": case.case_id, "status": rec["status"], "error": rec["error"]}
         row.update({p: case.params.get(p) for p in sweep.parameters})
         row.update({n: rec["row"].get(n) for n, _ in METRIC_COLUMNS})
+        if _is_campaign(sweep):
+            row.update({n: rec["row"].get(n) for n, _ in FAULT_COLUMNS})
         rows.append(row)
     return rows
 
@@ -1051,10 +1151,33 @@ def _summary(sweep: Sweep, rows: list[dict[str, Any]]) -> dict[str, Any]:
         "rolled_over_cases": [r["case_id"] for r in rolled],
         "max_abs_roll_deg": max(roll) if roll else None,
         "min_static_margin_m": min(margin) if margin else None,
-        "faults_tried": None,
-        "faults_survived": None,
-        "faults_detected": None,
-        "faults_note": "fault campaigns need quadcrawler.control (not available yet)",
+        **_fault_summary(sweep, rows),
+    }
+
+
+def _fault_summary(sweep: Sweep, rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """``faults_tried`` (fault cases run), ``faults_survived`` (upright: contact-aware
+    margin > 0 and attitude bounded), ``faults_detected``; null without a campaign."""
+    if not _is_campaign(sweep):
+        return {"faults_tried": None, "faults_survived": None, "faults_detected": None,
+                "faults_note": "not a fault campaign (vary 'fault'; docs/sweeps.md)"}
+    ok = [r for r in rows if r["status"] == "ok"]
+    faulty = [r for r in ok if r["fault"] != "none"]
+    base = [r for r in ok if r["fault"] == "none"]
+    return {
+        "faults_tried": len(faulty),
+        "faults_survived": sum(1 for r in faulty if r["upright"]),
+        "faults_detected": sum(1 for r in faulty if r["detected"]),
+        "baseline_cases": len(base),
+        "baseline_upright": sum(1 for r in base if r["upright"]),
+        "baseline_false_alarms": sum(int(r["false_alarms"] or 0) for r in base),
+        "fault_cases": [
+            {"case_id": r["case_id"], "fault": r["fault"], "kind": r["fault_kind"],
+             "upright": r["upright"], "margin_above_zero": r["margin_above_zero"],
+             "detected": r["detected"], "detection_delay_s": r["detection_delay_s"],
+             "min_static_margin_m": r["min_static_margin_m"]}
+            for r in ok
+        ],
     }
 
 
@@ -1293,7 +1416,7 @@ def _run_cases(client, sweep: Sweep, todo: list[Case], out: Path,
                 exc = future.exception()
                 record = {"case_id": case.case_id, "params": case.params, "status": "failed",
                           "error": _error_text(exc), "metrics": None, "timing": {},
-                          "row": dict.fromkeys(c for c, _ in METRIC_COLUMNS)}
+                          "row": dict.fromkeys(c for c, _ in METRIC_COLUMNS + FAULT_COLUMNS)}
             future.release()
             _write_case(out, record)
             done[case.case_id] = {k: record[k] for k in ("case_id", "params", "status",
@@ -1364,7 +1487,11 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     if not args.quiet:
         s = result.summary or {}
         rate = s.get("rollover_rate")
+        faults = ""
+        if s.get("faults_tried") is not None:
+            faults = (f"; faults tried {s['faults_tried']}, survived {s['faults_survived']}, "
+                      f"detected {s['faults_detected']}")
         print(f"sweep {sweep.name}: {result.n_cases} cases ({result.n_skipped} already done, "
               f"{result.n_run} run, {result.n_failed} failed); rollover rate "
-              f"{'n/a' if rate is None else f'{100 * rate:.1f}%'} -> {args.out}")
+              f"{'n/a' if rate is None else f'{100 * rate:.1f}%'}{faults} -> {args.out}")
     return 0

@@ -1,0 +1,228 @@
+"""Fault campaign (issue 8, item 4): injection, detection, reaction, the sweep, bad tables."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from quadcrawler import faults as F
+from quadcrawler._validate import Table
+from quadcrawler.control import run_closed_loop
+from quadcrawler.controller import Measurement
+from quadcrawler.errors import InputError
+from quadcrawler.scenario import load_scenario
+from quadcrawler.simulate import initial_state
+from quadcrawler.sweep import load_sweep, run_sweep, sweep_from_dict
+
+RUN_S = 14.0
+"""Closed-loop runs on the course: faults at 8 s, the hole reached at about 9.4 s."""
+
+FAULTS = {
+    "stuck": F.StuckCylinder("stuck", 2, 8.0),
+    "leak": F.PressureLoss("leak", 3, 8.0, math.radians(0.5)),
+    "imu": F.ImuBias("imu", (math.radians(1.5), math.radians(-1.0), 0.0), math.radians(0.1),
+                     1, 8.0),
+    "dropout": F.SensorDropout("dropout", "imu", 8.0, 2.0),
+    "hole": F.Hole("hole", 1, (6.5, 1.0), 2.4, 1.0),
+    "track": F.TrackStopped("track", 4, 8.0),
+}
+
+# --------------------------------------------------------------------------- injection
+
+
+def test_cylinder_and_track_faults_act_from_t_start():
+    inj = F.FaultInjector((FAULTS["stuck"], FAULTS["leak"], FAULTS["track"]))
+    ar = np.array([0.1, 0.2, 0.3, 0.4])
+    np.testing.assert_array_equal(inj.joint_rates(7.99, ar), ar)
+    flow = np.ones(4)
+    out = inj.joint_rates(8.0, ar, flow)
+    assert out[1] == 0.0 and flow[1] == 0.0 and flow[0] == 1.0  # stuck: no motion, no flow
+    assert out[2] == pytest.approx(0.3 - math.radians(0.5))  # leak: sags on top of the valve
+    assert out[0] == 0.1 and out[3] == 0.4
+    br = np.full(4, 1.0)
+    np.testing.assert_array_equal(inj.sprocket_rates(7.0, br), br)
+    np.testing.assert_array_equal(inj.sprocket_rates(9.0, br), [1.0, 1.0, 1.0, 0.0])
+
+
+def _meas(t: float, roll: float, state) -> Measurement:
+    return Measurement(t, roll, 0.01, 1.3, state, np.zeros(4))
+
+
+def test_sensor_faults_bias_hold_and_missing():
+    sc = load_scenario("course")
+    st = initial_state(sc)
+    bias = F.FaultInjector((F.ImuBias("b", (0.02, -0.01, 0.0), 0.0, 0, 1.0),))
+    assert bias.measurement(_meas(0.5, 0.1, st)).roll == 0.1
+    m = bias.measurement(_meas(1.0, 0.1, st))
+    assert m.roll == pytest.approx(0.12) and m.pitch == pytest.approx(0.0)
+    hold = F.FaultInjector((F.SensorDropout("d", "imu", 1.0, 0.5),))
+    assert hold.measurement(_meas(1.0, 0.2, st)).roll == 0.2
+    assert hold.measurement(_meas(1.2, 0.3, st)).roll == 0.2  # held
+    assert hold.measurement(_meas(1.6, 0.4, st)).roll == 0.4  # back
+    miss = F.FaultInjector((F.SensorDropout("d", "height", 1.0, 0.5, mode="missing"),))
+    assert math.isnan(miss.measurement(_meas(1.1, 0.2, st)).height)
+    joint = F.FaultInjector((F.SensorDropout("d", "alpha", 1.0, 0.5, leg=3),))
+    a0 = joint.measurement(_meas(1.0, 0.0, st)).state.alpha[2]
+    st2 = type(st)(st.position_a, st.R_ab, st.alpha + 0.1, outrigger=st.outrigger)
+    m = joint.measurement(_meas(1.1, 0.0, st2))
+    assert m.state.alpha[2] == a0 and m.state.alpha[0] == st2.alpha[0]
+
+
+def test_hole_is_dug_into_the_ground_only():
+    sc = load_scenario("course")
+    hole = FAULTS["hole"]
+    ground = F.FaultInjector((hole,)).plant_terrain(sc.terrain)
+    c = np.array(hole.position)
+    assert ground.height(c) == pytest.approx(sc.terrain.height(c) - hole.depth, abs=1e-9)
+    far = c + [0.0, 1.3]  # just outside the rim
+    assert ground.height(far) == pytest.approx(sc.terrain.height(far), abs=1e-12)
+    flat = F.terrain_with_hole(load_scenario("pitch").terrain, F.Hole("h", 1, (0, 0), 1.0,
+                                                                       0.2))
+    assert flat.height(np.zeros(2)) == pytest.approx(-0.2)
+    with pytest.raises(ValueError, match="inside the terrain grid"):
+        F.terrain_with_hole(sc.terrain, F.Hole("h", 1, (100.0, 0.0), 1.0, 0.2))
+
+
+def test_contact_margin_drops_a_hanging_crawler():
+    sc = load_scenario("course")
+    st = initial_state(sc)
+    from quadcrawler.stability import stability_margins
+
+    full = F.contact_static_margin(sc.machine, st, sc.terrain)
+    assert full == pytest.approx(stability_margins(sc.machine, st, sc.terrain).static_margin_m,
+                                 abs=1e-6)
+    lifted = st.alpha.copy()
+    lifted[0] -= 0.2  # front-left crawler off the ground: three-leg polygon, smaller margin
+    st3 = type(st)(st.position_a, st.R_ab, lifted, outrigger=st.outrigger)
+    assert F.contact_static_margin(sc.machine, st3, sc.terrain) < full - 0.3
+
+
+# --------------------------------------------------------------------------- detection
+
+
+@pytest.fixture(scope="module")
+def runs():
+    sc = load_scenario("course")
+    out = {"none": run_closed_loop(sc, "kinematic", duration=RUN_S, monitor=True)}
+    for name, f in FAULTS.items():
+        out[name] = run_closed_loop(sc, "kinematic", duration=RUN_S, faults=(f,), monitor=True)
+    return sc, out
+
+
+def test_no_false_alarm_without_a_fault(runs):
+    _, r = runs
+    assert r["none"].fault_events == ()
+
+
+@pytest.mark.parametrize(("name", "max_delay"), [
+    ("stuck", 1.0), ("leak", 1.0), ("imu", 1.0), ("dropout", 1.0), ("hole", 4.5),
+    ("track", 0.5),
+])
+def test_each_detector_fires_on_its_fault(runs, name, max_delay):
+    sc, r = runs
+    f = FAULTS[name]
+    ground = F.FaultInjector((f,)).plant_terrain(sc.terrain)
+    out = F.fault_outcome(f, r[name], sc, ground)
+    assert out["detected"], out["fault_events"]
+    assert 0.0 <= out["detection_delay_s"] <= max_delay
+    assert out["false_alarms"] == 0
+    assert out["upright"] and out["margin_above_zero"]
+    hit = next(e for e in r[name].fault_events if e.kind == F.DETECTED_AS[f.kind]
+               and e.t == out["detection_t_s"])
+    assert hit.leg == getattr(f, "leg", None)  # the right leg (None: the IMU)
+    assert hit.evidence  # the numbers behind it
+
+
+def test_reactions(runs):
+    _, r = runs
+    stuck = r["stuck"]
+    t_det = next(e.t for e in stuck.fault_events if e.kind == "stuck_cylinder")
+    after = stuck.trajectory.t > t_det + 0.05
+    assert np.all(stuck.alpha_rate_cmd[after, 1] == 0.0)  # excluded from the posture tasks
+    for name in ("stuck", "leak", "track", "hole"):  # a fault stop
+        assert abs(r[name].trajectory.twist_b[-1, 0]) < 0.05, name
+    assert r["none"].trajectory.twist_b[-1, 0] > 0.25
+    # a detected bias is ignored: the platform is levelled on the geometry estimate
+    rpy = np.degrees(r["imu"].trajectory.rpy)
+    assert np.max(np.abs(rpy[-100:, :2])) < 0.3
+    # the dropout is reported, then the sensor's recovery
+    kinds = [e.kind for e in r["dropout"].fault_events]
+    assert kinds == ["sensor_dropout", "sensor_recovered"]
+
+
+# --------------------------------------------------------------------------- the sweep
+
+
+def _campaign(**over):
+    data = {
+        "name": "fc", "scenario": "course", "run": {"duration": 10.0, "margin_stride": 20},
+        "faults": {"track": {"kind": "track_stopped", "leg": 4, "t_start": 8.0}},
+        "grid": {"fault": ["none", "track"]},
+    }
+    data.update(over)
+    return data
+
+
+def test_campaign_through_run_sweep(tmp_path):
+    from distributed import Client, LocalCluster
+
+    sweep = sweep_from_dict(_campaign(), file=tmp_path / "fc.toml")
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                      dashboard_address=None) as cluster, Client(cluster) as c:
+        run = run_sweep(sweep, tmp_path / "out", client=c)
+        assert run.complete and run.n_failed == 0
+        summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+        assert summary["faults_tried"] == 1
+        assert summary["faults_survived"] == 1 and summary["faults_detected"] == 1
+        assert summary["baseline_false_alarms"] == 0
+        lines = (tmp_path / "out" / "results.csv").read_text().splitlines()
+        assert len(lines) == 3 and "detected" in lines[0] and "detection_delay_s" in lines[0]
+        again = run_sweep(sweep, tmp_path / "out", client=c)  # resumable: nothing to do
+        assert again.n_run == 0
+
+
+def test_shipped_campaign_loads():
+    sweep = load_sweep("faults")
+    assert sweep.parameters == ("fault",)
+    assert [c.params["fault"] for c in sweep.cases] == [
+        "none", "stuck_fr", "leak_rl", "imu", "dropout", "hole", "track"]
+    assert {f.kind for f in sweep.base.faults} == set(F.FAULT_KINDS)
+
+
+@pytest.mark.parametrize(("faults", "grid", "key"), [
+    ({"x": {"kind": "stuck", "leg": 1, "t_start": 1.0}}, None, "faults.x.kind"),
+    ({"x": {"kind": "stuck_cylinder", "leg": 5, "t_start": 1.0}}, None, "faults.x.leg"),
+    ({"x": {"kind": "stuck_cylinder", "leg": 1}}, None, "faults.x.t_start"),
+    ({"x": {"kind": "stuck_cylinder", "leg": 1, "t_start": -1.0}}, None, "faults.x.t_start"),
+    ({"x": {"kind": "pressure_loss", "leg": 1, "t_start": 1.0, "sag_rate_deg_s": 0}}, None,
+     "faults.x.sag_rate_deg_s"),
+    ({"x": {"kind": "imu_bias", "bias_deg": [1, 2]}}, None, "faults.x.bias_deg"),
+    ({"x": {"kind": "sensor_dropout", "sensor": "gps", "t_start": 1, "duration": 1}}, None,
+     "faults.x.sensor"),
+    ({"x": {"kind": "sensor_dropout", "sensor": "imu", "leg": 2, "t_start": 1,
+            "duration": 1}}, None, "faults.x.leg"),
+    ({"x": {"kind": "hole", "leg": 1, "position": [99.0, 0.0], "diameter": 1.0,
+            "depth": 0.3}}, None, "faults.x.position"),
+    ({"x": {"kind": "track_stopped", "leg": 1, "t_start": 1, "speed": 2}}, None,
+     "faults.x.speed"),
+    ({"x": {"kind": "track_stopped", "leg": 1, "t_start": 1}}, {"fault": ["none", "y"]},
+     "grid.fault[1]"),
+    ({"x": {"kind": "track_stopped", "leg": 1, "t_start": 1}}, {"link_length": [1.2]},
+     "faults.x"),
+    ({"none": {"kind": "track_stopped", "leg": 1, "t_start": 1}}, None, "faults.none"),
+])
+def test_bad_fault_tables_refused(tmp_path, faults, grid, key):
+    data = _campaign(faults=faults, grid=grid or {"fault": ["none", *faults]})
+    with pytest.raises(InputError) as err:
+        sweep_from_dict(data, file=tmp_path / "fc.toml")
+    assert err.value.key == key, err.value.one_line()
+
+
+def test_fault_table_reader_names_the_key():
+    with pytest.raises(InputError) as err:
+        F.fault_from_table(Table({"kind": "hole", "leg": 1, "position": [0, 0],
+                                  "diameter": -1.0, "depth": 0.2}, "f.toml", "faults.h"), "h")
+    assert err.value.key == "faults.h.diameter" and err.value.file == "f.toml"
