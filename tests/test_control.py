@@ -152,7 +152,8 @@ def test_course_heightmap_is_reproducible_and_shipped():
     z, cell, origin = course_heightmap()
     shipped = np.load(resolve("course", "scenario").parent / "course.npy")
     np.testing.assert_array_equal(z, shipped)
-    assert cell == 0.1 and origin == (-6.0, -5.0)
+    assert cell == 0.1 and origin == (-6.0, -10.0)
+    assert z.shape == (201, 361)  # x -6..30 m, y -10..10 m: the passive machine stays on it
 
 
 def test_mujoco_plant_steps_through_the_cylinders():
@@ -224,3 +225,37 @@ def test_controller_step_timing_reports_median_and_p99():
     t = controller_step_timing(200)
     assert set(t) >= {"median_us", "p99_us"}
     assert 0.0 < t["median_us"] <= t["p99_us"] < 20_000.0
+
+
+@pytest.mark.parametrize("solver", ["daqp", "quadprog"])
+def test_compiled_step_matches_the_reference_step(solver):
+    # the compiled QP build and the direct DAQP call against the plain NumPy step (the
+    # former implementation, kept as Controller._step_reference): same filters, interlock,
+    # bounds and solution, over a sequence with a frozen leg, then a fault stop
+    from quadcrawler.controller import Degradation, Reference, measure
+
+    sc = load_scenario("course")
+    st0 = initial_state(sc)
+    settings = ControllerSettings(solver=solver)
+    fast, ref_ctrl = Controller(sc.machine, sc.terrain, settings), Controller(
+        sc.machine, sc.terrain, settings)
+    rng = np.random.default_rng(4)
+    statuses = set()
+    for k in range(120):
+        st = State(st0.position_a + [rng.uniform(0, 15), rng.uniform(-0.5, 0.5), 0], st0.R_ab,
+                   st0.alpha + rng.uniform(-0.3, 0.3, 4), outrigger=st0.outrigger)
+        meas = measure(sc.machine, st, sc.terrain, 0.01 * k, rng.uniform(0.0, 0.05, 4))
+        ref = Reference(roll=0.01, height=0.9, forward_speed=0.3, pitch_rate=0.01)
+        deg = None if k < 60 else Degradation(stop=k >= 100, frozen_legs=(False, True, False,
+                                                                          False))
+        a, b = fast.step(meas, ref, deg), ref_ctrl._step_reference(meas, ref, deg)
+        assert (a.status, a.interlock, a.fault_stop) == (b.status, b.interlock, b.fault_stop)
+        statuses.add(a.status)
+        for name in ("alpha_rate", "sprocket_rate", "twist_b", "lower", "upper", "pump_rows"):
+            x, y = getattr(a, name), getattr(b, name)
+            np.testing.assert_allclose(x, y, rtol=0, atol=1e-9 * max(1.0, np.max(np.abs(y))))
+        for name in ("pump_bound", "static_margin", "forward_speed_ref"):
+            assert getattr(a, name) == pytest.approx(getattr(b, name), rel=1e-12, abs=1e-12)
+        assert a.slip_residual == pytest.approx(b.slip_residual, rel=1e-9, abs=1e-12)
+    assert "ok" in statuses
+    assert [(e.t, e.action) for e in fast.events] == [(e.t, e.action) for e in ref_ctrl.events]

@@ -226,3 +226,10 @@ def test_fault_table_reader_names_the_key():
         F.fault_from_table(Table({"kind": "hole", "leg": 1, "position": [0, 0],
                                   "diameter": -1.0, "depth": 0.2}, "f.toml", "faults.h"), "h")
     assert err.value.key == "faults.h.diameter" and err.value.file == "f.toml"
+
+
+def test_shipped_mujoco_campaign_loads():
+    sweep = load_sweep("faults_mujoco")
+    assert sweep.base.engine == "mujoco"
+    assert [c.params["fault"] for c in sweep.cases] == [
+        "none", "stuck_fr", "leak_rl", "imu", "dropout", "hole", "track"]

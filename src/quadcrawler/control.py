@@ -795,10 +795,21 @@ COURSE_SEED = 5
 """Seed of the shipped course's rough section."""
 
 
-def course_heightmap(seed: int = COURSE_SEED) -> tuple[np.ndarray, float, tuple[float, float]]:
+COURSE_SLOPE_DEG = 8.0
+"""Cross-slope angle of the shipped course, deg."""
+
+COURSE_RAMP_M = 0.4
+"""Length of the smooth ramp of the shipped course's step, m."""
+
+
+def course_heightmap(seed: int = COURSE_SEED, *, slope_deg: float = COURSE_SLOPE_DEG,
+                     ramp: float = COURSE_RAMP_M
+                     ) -> tuple[np.ndarray, float, tuple[float, float]]:
     """The shipped ``course``: rough ground, a cross slope and a step, along world x.
 
-    Grid: cell 0.1 m, x from -6 to 26 m, y from -5 to 5 m (rows along y).
+    Grid: cell 0.1 m, x from -6 to 30 m, y from -10 to 10 m (rows along y):
+    wide enough that the passive machine, which skids sideways and yaws on
+    the cross slope, stays on the map for the whole run.
     The machine starts at x = 0 on flat ground (z = 0) and drives along +x:
 
     - x in [2.5, 7.5]: rough ground, a seeded random field
@@ -810,7 +821,7 @@ def course_heightmap(seed: int = COURSE_SEED) -> tuple[np.ndarray, float, tuple[
 
     Returns
     -------
-    heights : ndarray, shape (101, 321), m
+    heights : ndarray, shape (201, 361), m
     cell : float, m
     origin : (float, float), m
         World x, y of ``heights[0, 0]``.
@@ -818,8 +829,8 @@ def course_heightmap(seed: int = COURSE_SEED) -> tuple[np.ndarray, float, tuple[
     from .terrain import rough_terrain
 
     cell = 0.1
-    x = np.arange(321) * cell - 6.0
-    y = np.arange(101) * cell - 5.0
+    x = np.arange(361) * cell - 6.0
+    y = np.arange(201) * cell - 10.0
     X, Y = np.meshgrid(x, y)
 
     def smooth(u: np.ndarray) -> np.ndarray:
@@ -829,8 +840,8 @@ def course_heightmap(seed: int = COURSE_SEED) -> tuple[np.ndarray, float, tuple[
     rough = rough_terrain(seed, 0.10, 2.0, (5.0, 9.0), (5.0, 0.0))
     z = rough.height(np.stack([X, Y], axis=-1))
     w = smooth((X - 8.5) / 1.5) * (1.0 - smooth((X - 13.0) / 1.5))
-    z = z + math.tan(math.radians(8.0)) * Y * w
-    z = z + 0.25 * smooth((X - 16.0) / 0.4)
+    z = z + math.tan(math.radians(slope_deg)) * Y * w
+    z = z + 0.25 * smooth((X - 16.0) / ramp)
     return z, cell, (float(x[0]), float(y[0]))
 
 

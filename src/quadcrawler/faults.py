@@ -106,6 +106,13 @@ LEAK_DRIFT_RAD = math.radians(0.2)
 is called a pressure loss: detects sag rates above about 0.2 deg/s. The fault-free
 course leaves a residual under 0.01 deg over the window (kinematic engine)."""
 
+LEAK_PERSIST_S = 0.2
+"""How long the leak condition must hold, s. On the MuJoCo plant the hip servo
+(the oil column's stiffness) deflects with the load, so a joint moves against the
+valve model by up to 0.16-0.19 deg over the window in the fault-free course
+(kinematic engine: under 0.01 deg); a transient deflection crosses
+:data:`LEAK_DRIFT_RAD` only briefly, a leak keeps growing."""
+
 ATTITUDE_FILTER_HZ = 1.0
 """Corner of the first-order low-pass on the IMU-minus-geometry attitude, Hz
 (averages IMU noise of 0.1 deg to about 0.02 deg)."""
@@ -158,6 +165,13 @@ TRACK_YAW_RESIDUAL = math.radians(1.0)
 
 TRACK_PERSIST_S = 0.3
 """How long the residual must last, s."""
+
+TRACK_FILTER_S = 0.25
+"""The odometry-minus-model velocity residuals (of every hypothesis) are averaged
+over this sliding window, s, before the thresholds. Odometry from pose
+differences at 100 Hz carries the plant's contact vibration: on the MuJoCo
+fault-free course a single step's residual reaches 1.3 to 2.9 times the
+thresholds, the 0.25 s mean stays under 0.7 times them."""
 
 TRACK_EXPLAINED_FRACTION = 0.25
 """The hypothesis "track j stands still" must leave at most this fraction of the
@@ -595,6 +609,8 @@ class FaultMonitor:
         self._gap_p = [_Persist(int(round(LOST_CONTACT_PERSIST_S / self.period)))
                        for _ in range(4)]
         self._track_p = _Persist(int(round(TRACK_PERSIST_S / self.period)))
+        self._leak_p = [_Persist(int(round(LEAK_PERSIST_S / self.period))) for _ in range(4)]
+        self._track_win: deque = deque(maxlen=max(1, int(round(TRACK_FILTER_S / self.period))))
         self._k_att = 1.0 - math.exp(-2.0 * math.pi * ATTITUDE_FILTER_HZ * self.period)
         self.events: list[FaultEvent] = []
         self._flagged: set[tuple[str, int | None]] = set()
@@ -722,7 +738,8 @@ class FaultMonitor:
                         self._report(t, "stuck_cylinder", i + 1,
                                      predicted_travel_deg=math.degrees(predicted[i]),
                                      measured_travel_deg=math.degrees(moved[i]))
-                    elif drift[i] < -LEAK_DRIFT_RAD and net[i] < -0.5 * LEAK_DRIFT_RAD:
+                    elif self._leak_p[i].update(bool(drift[i] < -LEAK_DRIFT_RAD
+                                                     and net[i] < -0.5 * LEAK_DRIFT_RAD)):
                         # the joint itself went down, further than the valves moved it
                         self._cylinder_flagged[i] = True
                         self._report(t, "pressure_loss", i + 1,
@@ -734,6 +751,7 @@ class FaultMonitor:
                 self._check_tracks(t, st, self._prev, alpha, sprocket_rate_cmd)
             else:
                 self._track_p.update(False)
+                self._track_win.clear()
         else:
             self.bank.reset()
 
@@ -809,24 +827,27 @@ class FaultMonitor:
         rhs0 = -np.einsum("ijk,k->ij", A[:, :, 6:], ar).reshape(12)
         radii = self.m.sprocket_radii
 
-        def residual(br: np.ndarray) -> float:
+        def residual(br: np.ndarray) -> np.ndarray:
             rhs = rhs0.copy()
             rhs[0::3] += radii * br
             tw = np.linalg.solve(LtL, L.T @ rhs)
             v_pred = (R0 @ tw[:3])[:2]
             w_pred = float((R0 @ tw[3:])[2])
-            ev = float(np.linalg.norm(v_meas - v_pred)) / TRACK_SPEED_RESIDUAL
-            ew = abs(yaw_meas - w_pred) / TRACK_YAW_RESIDUAL
-            return max(ev, ew)
+            return np.array([v_meas[0] - v_pred[0], v_meas[1] - v_pred[1], yaw_meas - w_pred])
 
-        e0 = residual(np.asarray(sprocket_rate_cmd, dtype=float))
-        if not self._track_p.update(e0 > 1.0):
-            return
-        hyp = []
+        rows = [residual(np.asarray(sprocket_rate_cmd, dtype=float))]
         for j in range(4):
             br = np.array(sprocket_rate_cmd, dtype=float)
             br[j] = 0.0
-            hyp.append(residual(br))
+            rows.append(residual(br))
+        self._track_win.append(np.array(rows))
+        mean = np.mean(np.array(self._track_win), axis=0)  # (5, 3): filtered residuals
+        e = np.maximum(np.hypot(mean[:, 0], mean[:, 1]) / TRACK_SPEED_RESIDUAL,
+                       np.abs(mean[:, 2]) / TRACK_YAW_RESIDUAL)
+        e0 = float(e[0])
+        if not self._track_p.update(e0 > 1.0):
+            return
+        hyp = [float(x) for x in e[1:]]
         j = int(np.argmin(hyp))
         if hyp[j] <= TRACK_EXPLAINED_FRACTION * e0:
             self._report(t, "track_stopped", j + 1, residual=e0, explained_residual=hyp[j])

@@ -137,6 +137,15 @@ class PlantSettings:
         bound max|z00 + z11 - z01 - z10| / (4 k^2) meets it.
     hfield_max_cells : int
         Largest refined height field (cells); caps the refinement.
+    hfield_min_cell : float, m
+        The refinement never splits a cell below this size. MuJoCo's
+        height-field collision keeps at most ``mjMAXCONPAIR`` (50) contacts
+        per geom pair; with cells much smaller than a crawler's footprint the
+        contacts under a crawler are cut off, so it sinks into the field and
+        the plant blows up (the passive machine on ``course`` with 5 cm cells
+        sank through the field on the cross slope). So the bound
+        ``hfield_max_error`` holds only where it needs cells no smaller than
+        this; ``max_interpolation_error_m`` reports the bound reached.
     hfield_margin : float, m
         For a height map whose border is not level: width of the border
         band (edge heights held, as :class:`~quadcrawler.terrain.HeightmapTerrain`
@@ -168,6 +177,7 @@ class PlantSettings:
     settle_time: float = 1.0
     hfield_max_error: float = 1e-4
     hfield_max_cells: int = 4_000_000
+    hfield_min_cell: float = 0.0
     hfield_margin: float = 10.0
     ground_extent: float = 80.0
 
@@ -419,6 +429,8 @@ def _add_hfield(spec: Any, terrain: HeightmapTerrain, s: PlantSettings) -> dict[
     k = max(1, int(math.ceil(math.sqrt(w / (4.0 * s.hfield_max_error))))) if w > 0 else 1
     while k > 1 and ((nx - 1) * k + 1) * ((ny - 1) * k + 1) > s.hfield_max_cells:
         k -= 1
+    if s.hfield_min_cell > 0.0:
+        k = max(1, min(k, int(cell / s.hfield_min_cell + 1e-9)))
     ncol, nrow = (nx - 1) * k + 1, (ny - 1) * k + 1
     xs = ox + np.arange(ncol) * (cell / k)
     ys = oy + np.arange(nrow) * (cell / k)
@@ -1325,6 +1337,12 @@ class PlantReading:
     slip: float
 
 
+CLOSED_LOOP_MIN_CELL = 0.1
+"""``hfield_min_cell`` (m) of the closed-loop plant's default settings (see
+:class:`PlantSettings`): with the 5 cm cells the finer bound asks for, the
+passive machine sank through the course's field on the cross slope."""
+
+
 class ClosedLoopPlant:
     """The MuJoCo plant of a scenario, stepped command by command.
 
@@ -1355,7 +1373,8 @@ class ClosedLoopPlant:
         from .simulate import initial_state
 
         self.scenario = scenario
-        self.settings = PlantSettings() if settings is None else settings
+        self.settings = (PlantSettings(hfield_min_cell=CLOSED_LOOP_MIN_CELL) if settings is None
+                         else settings)
         m = scenario.machine
         self.machine = m
         self.hydraulics = machine_hydraulics(m)
