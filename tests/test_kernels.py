@@ -203,3 +203,57 @@ def test_ldl5_matches_cholesky_including_a_zeroed_pivot():
         *x, cond = K._ldl5(*up, *b)
         np.testing.assert_allclose(x, ws[30:35], rtol=1e-9, atol=1e-12)
         assert (np.isinf(cond) and np.isinf(cond_ref)) or np.isclose(cond, cond_ref)
+
+
+def _run_in_chunks(sc, chunk):
+    import importlib
+
+    sim = importlib.import_module("quadcrawler.simulate")  # the module, not the function
+    n = sc.n_steps + 1
+    st0 = sim.initial_state(sc)
+    st = [st0.position_a.copy(), st0.R_ab.copy(), st0.alpha.copy(), st0.beta.copy()]
+    args = sim._kernel_args(sc)
+    out = sim._allocate(n)
+    for k in range(0, n, chunk):
+        sim._run_chunk(k, min(k + chunk, n), sc.dt, st, args, out)
+    return out
+
+
+def test_simulator_does_not_depend_on_its_chunking():
+    """sin/cos of alpha are carried across steps and evaluated exactly at every
+    SINCOS_EXACT_EVERY-th row and at each call's first row: chunks that are multiples of
+    that period give the same run bit for bit, any other chunking agrees to round-off."""
+    import dataclasses
+
+    from quadcrawler.scenario import load_scenario
+    from quadcrawler.simulate import _CHUNK
+
+    assert _CHUNK % K.SINCOS_EXACT_EVERY == 0
+    sc = dataclasses.replace(load_scenario("pitch"), duration=2.5)
+    whole = _run_in_chunks(sc, sc.n_steps + 1)
+    chunked = _run_in_chunks(sc, 2 * K.SINCOS_EXACT_EVERY)
+    odd = _run_in_chunks(sc, 37)
+    assert np.abs(whole["alpha"]).max() > 0.0 and np.ptp(whole["alpha"][:, 0]) > 1e-3
+    for name in whole:
+        np.testing.assert_array_equal(chunked[name], whole[name], err_msg=name)
+        np.testing.assert_allclose(odd[name], whole[name], rtol=0, atol=1e-13, err_msg=name)
+
+
+def test_borrowed_view_shares_the_data_and_leaves_the_owner_alone():
+    import sys
+
+    from numba import njit
+
+    @njit
+    def fill(a):
+        v = K._borrowed(a)
+        for i in range(v.size):
+            v[i] = i + 1.0
+        return v.shape[0]
+
+    a = np.zeros(5)
+    before = sys.getrefcount(a)
+    for _ in range(3):
+        assert fill(a) == 5
+    assert sys.getrefcount(a) == before
+    np.testing.assert_array_equal(a, [1.0, 2.0, 3.0, 4.0, 5.0])

@@ -198,6 +198,14 @@ def test_grid_crossed_with_samples_and_duplicates_merged():
                      Case(case_id({"a": 1, "b": 3}), {"a": 1, "b": 3}))
 
 
+def test_degenerate_uniform_with_negative_zero(tmp_path):
+    """uniform = [0.0, -0.0] is a valid (empty-width) range (found by hypothesis)."""
+    data = sweep_dict(grid={}, random={"seed": 4, "samples": 2,
+                                       "payload": {"uniform": [0.0, -0.0]}})
+    sweep = load_sweep(write_case(tmp_path, data))
+    assert {c.params["payload"] for c in sweep.cases} == {0.0}
+
+
 def test_seeded_random_sampling_by_hand(tmp_path):
     data = sweep_dict(grid={}, random={
         "seed": 11, "samples": 3, "link_length": {"uniform": [1.0, 1.4]},

@@ -42,6 +42,8 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from ._terrain_kernels import FLAT, SLOPE, height_normal, patch_plane
 
@@ -95,6 +97,29 @@ def machine_params(machine, outrigger=None) -> np.ndarray:
     P[:, P_LO] = machine.alpha_lower
     P[:, P_HI] = machine.alpha_upper
     return P
+
+
+@intrinsic
+def _borrowed(typingctx, arr):
+    """The same array without its reference-counted owner (meminfo and parent NULL).
+
+    Reference-count updates of such a view are no-ops (no atomic instructions,
+    which are full memory barriers on x86). The caller must keep the owner
+    alive while the view is used.
+    """
+    def codegen(context, builder, sig, args):
+        src = context.make_array(sig.args[0])(context, builder, value=args[0])
+        dst = context.make_array(sig.return_type)(context, builder)
+        dst.meminfo = cgutils.get_null_value(dst.meminfo.type)
+        dst.parent = cgutils.get_null_value(dst.parent.type)
+        dst.nitems = src.nitems
+        dst.itemsize = src.itemsize
+        dst.data = src.data
+        dst.shape = src.shape
+        dst.strides = src.strides
+        return dst._getvalue()
+
+    return arr(arr), codegen
 
 
 # --------------------------------------------------------------------------- geometry
@@ -165,8 +190,18 @@ def _geometry_sc(P, p, R, tkind, tparams, geo):
     r00, r01, r02 = R[0, 0], R[0, 1], R[0, 2]
     r10, r11, r12 = R[1, 0], R[1, 1], R[1, 2]
     r20, r21, r22 = R[2, 0], R[2, 1], R[2, 2]
+    planar = tkind == FLAT or tkind == SLOPE
     hx, hy = 0.0, 0.0
-    if tkind != FLAT and tkind != SLOPE:  # only the sampled patch plane needs the heading
+    nx, ny, nz = 0.0, 0.0, 1.0
+    c00 = c01 = c02 = c10 = c11 = c12 = c20 = c21 = c22 = nrm = 0.0
+    if planar:
+        # one plane orientation for every leg (the normal of a slope does not depend on
+        # the point): one contact frame, evaluated once
+        if tkind == SLOPE:
+            _, nx, ny, nz = height_normal(tkind, tparams, 0.0, 0.0)
+        c00, c01, c02, c10, c11, c12, c20, c21, c22, nrm = _contact_frame(
+            r00, r01, r02, r10, r11, r12, r20, r21, r22, nx, ny, nz)
+    else:  # only the sampled patch plane needs the heading
         hx, hy = heading(R)
     for i in range(4):
         b = GS * i
@@ -186,61 +221,71 @@ def _geometry_sc(P, p, R, tkind, tparams, geo):
         wx = p[0] + r00 * sx + r01 * sy + r02 * sz
         wy = p[1] + r10 * sx + r11 * sy + r12 * sz
         if tkind == FLAT:  # inline: patch_plane's sampling branch costs a call here
-            h, nx, ny, nz = tparams[0], 0.0, 0.0, 1.0
+            h = tparams[0]
         elif tkind == SLOPE:
-            h, nx, ny, nz = height_normal(tkind, tparams, wx, wy)
+            h, _, _, _ = height_normal(tkind, tparams, wx, wy)
         else:
-            h, nx, ny, nz = patch_plane(tkind, tparams, wx, wy, hx, hy, P[i, P_CLEN],
+            h, mx, my, mz = patch_plane(tkind, tparams, wx, wy, hx, hy, P[i, P_CLEN],
                                         P[i, P_CWID])
+            if i == 0 or mx != nx or my != ny or mz != nz:  # else: the previous leg's frame
+                nx, ny, nz = mx, my, mz
+                c00, c01, c02, c10, c11, c12, c20, c21, c22, nrm = _contact_frame(
+                    r00, r01, r02, r10, r11, r12, r20, r21, r22, nx, ny, nz)
         geo[b + G_H] = h
         geo[b + G_N] = nx
         geo[b + G_N + 1] = ny
         geo[b + G_N + 2] = nz
-        if i > 0 and nx == geo[b - GS + G_N] and ny == geo[b - GS + G_N + 1] and (
-                nz == geo[b - GS + G_N + 2]):
-            # same plane orientation as the previous leg (flat or sloped ground): same frame
-            for k in range(9):
-                geo[b + 6 + k] = geo[b - GS + 6 + k]
-            geo[b + G_SIN] = geo[b - GS + G_SIN]
-            continue
-        # x_C: x_B projected on the terrain plane (in {A})
-        dot = r00 * nx + r10 * ny + r20 * nz
-        xx = r00 - dot * nx
-        xy = r10 - dot * ny
-        xz = r20 - dot * nz
-        nrm = np.sqrt(xx * xx + xy * xy + xz * xz)
         geo[b + G_SIN] = nrm
-        if nrm <= 1e-12:
-            # degenerate: x_B along the normal; x_C = y_B projected, crossed with n
-            dot = r01 * nx + r11 * ny + r21 * nz
-            yx = r01 - dot * nx
-            yy = r11 - dot * ny
-            yz = r21 - dot * nz
-            yn = np.sqrt(yx * yx + yy * yy + yz * yz)
-            yx /= yn
-            yy /= yn
-            yz /= yn
-            xx = yy * nz - yz * ny
-            xy = yz * nx - yx * nz
-            xz = yx * ny - yy * nx
-        else:
-            inv = 1.0 / nrm
-            xx *= inv
-            xy *= inv
-            xz *= inv
-        yx = ny * xz - nz * xy
-        yy = nz * xx - nx * xz
-        yz = nx * xy - ny * xx
-        # C_R_B = R_ac^T R_ab: row k is the k-th {C} axis expressed in {B}
-        geo[b + 6] = xx * r00 + xy * r10 + xz * r20
-        geo[b + 7] = xx * r01 + xy * r11 + xz * r21
-        geo[b + 8] = xx * r02 + xy * r12 + xz * r22
-        geo[b + 9] = yx * r00 + yy * r10 + yz * r20
-        geo[b + 10] = yx * r01 + yy * r11 + yz * r21
-        geo[b + 11] = yx * r02 + yy * r12 + yz * r22
-        geo[b + 12] = nx * r00 + ny * r10 + nz * r20
-        geo[b + 13] = nx * r01 + ny * r11 + nz * r21
-        geo[b + 14] = nx * r02 + ny * r12 + nz * r22
+        geo[b + 6] = c00
+        geo[b + 7] = c01
+        geo[b + 8] = c02
+        geo[b + 9] = c10
+        geo[b + 10] = c11
+        geo[b + 11] = c12
+        geo[b + 12] = c20
+        geo[b + 13] = c21
+        geo[b + 14] = c22
+
+
+@njit(**_JIT_INLINE)
+def _contact_frame(r00, r01, r02, r10, r11, r12, r20, r21, r22, nx, ny, nz):
+    """C_R_B (row-major, 9 scalars) for body attitude R and plane normal n, and |x_B x n|.
+
+    x_C is x_B projected on the plane (in {A}); where x_B is along the normal,
+    y_B projected, crossed with n. Row k of C_R_B = R_ac^T R_ab is the k-th
+    {C} axis expressed in {B}.
+    """
+    dot = r00 * nx + r10 * ny + r20 * nz
+    xx = r00 - dot * nx
+    xy = r10 - dot * ny
+    xz = r20 - dot * nz
+    nrm = np.sqrt(xx * xx + xy * xy + xz * xz)
+    if nrm <= 1e-12:
+        # degenerate: x_B along the normal; x_C = y_B projected, crossed with n
+        dot = r01 * nx + r11 * ny + r21 * nz
+        yx = r01 - dot * nx
+        yy = r11 - dot * ny
+        yz = r21 - dot * nz
+        yn = np.sqrt(yx * yx + yy * yy + yz * yz)
+        yx /= yn
+        yy /= yn
+        yz /= yn
+        xx = yy * nz - yz * ny
+        xy = yz * nx - yx * nz
+        xz = yx * ny - yy * nx
+    else:
+        inv = 1.0 / nrm
+        xx *= inv
+        xy *= inv
+        xz *= inv
+    yx = ny * xz - nz * xy
+    yy = nz * xx - nx * xz
+    yz = nx * xy - ny * xx
+    return (xx * r00 + xy * r10 + xz * r20, xx * r01 + xy * r11 + xz * r21,
+            xx * r02 + xy * r12 + xz * r22, yx * r00 + yy * r10 + yz * r20,
+            yx * r01 + yy * r11 + yz * r21, yx * r02 + yy * r12 + yz * r22,
+            nx * r00 + ny * r10 + nz * r20, nx * r01 + ny * r11 + nz * r21,
+            nx * r02 + ny * r12 + nz * r22, nrm)
 
 
 @njit(**_JIT)
@@ -1167,6 +1212,14 @@ def _coordinated_is_least_squares(P, geo, arate, brate, twist, residual):
     return e2 * c1 * c1 <= SKIP_RTOL * SKIP_RTOL * x2 * lam
 
 
+SINCOS_EXACT_EVERY = 50
+"""Steps between exact (libm) evaluations of cos and sin of alpha in the simulator.
+
+In between they are carried from step to step by angle addition
+(:func:`_sincos_shift`), a few ulp each. Rows with ``k % SINCOS_EXACT_EVERY == 0``
+and the first row of each :func:`run_steps` call are exact; the simulator's chunk
+length is a multiple, so a run does not depend on its chunking."""
+
 _SIN_SERIES_MAX = 0.05  # |d| (rad) below which sin d, cos d - 1 come from their series
 
 
@@ -1266,37 +1319,101 @@ def run_steps(k0, k1, dt, p, R, alpha, beta, P, times, arates, brates, fspeed, i
     """
     mode, tkind, projection, fcode = ipar[0], ipar[1], ipar[2], ipar[3]
     weight_alpha, slip_ratio, lateral_ratio = fpar[0], fpar[1], fpar[2]
-    geo = np.zeros(GEO_SIZE)
-    ar = np.zeros((4, 4))
-    br = np.zeros((4, 4))
-    tw = np.zeros((4, 6))
-    res = np.zeros(12)
-    ar1 = np.zeros(4)
-    br1 = np.zeros(4)
-    tw1 = np.zeros(6)
-    kth = np.zeros((4, 3))
-    kp = np.zeros((4, 3))
-    th = np.zeros(3)
-    Rs = np.zeros((3, 3))
-    E = np.zeros((3, 3))
-    ps = np.zeros(3)
-    als = np.zeros(4)
-    ws = np.zeros(WS_SIZE)
-    loads = np.zeros(4)
-    weights = np.ones(12)
-    cs0 = np.zeros(8)  # cos, sin of alpha at the step's start (from stage 1's geometry)
+    # Every array used in the loop is a borrowed view (no owner): the inlined helpers'
+    # argument bindings then cost no atomic reference-count updates. The arguments are
+    # kept alive by the caller, the scratch by `owners` (used after the loop).
+    owners = np.zeros(GEO_SIZE + 16 + 16 + 24 + 12 + 4 + 4 + 6 + 12 + 12 + 3 + 9 + 9 + 3 + 4
+                      + WS_SIZE + 4 + 12 + 8 + 8)
+    o = 0
+    geo = _borrowed(owners[o:o + GEO_SIZE])
+    o += GEO_SIZE
+    ar = _borrowed(owners[o:o + 16].reshape((4, 4)))
+    o += 16
+    br = _borrowed(owners[o:o + 16].reshape((4, 4)))
+    o += 16
+    tw = _borrowed(owners[o:o + 24].reshape((4, 6)))
+    o += 24
+    res = _borrowed(owners[o:o + 12])
+    o += 12
+    ar1 = _borrowed(owners[o:o + 4])
+    o += 4
+    br1 = _borrowed(owners[o:o + 4])
+    o += 4
+    tw1 = _borrowed(owners[o:o + 6])
+    o += 6
+    kth = _borrowed(owners[o:o + 12].reshape((4, 3)))
+    o += 12
+    kp = _borrowed(owners[o:o + 12].reshape((4, 3)))
+    o += 12
+    th = _borrowed(owners[o:o + 3])
+    o += 3
+    Rs = _borrowed(owners[o:o + 9].reshape((3, 3)))
+    o += 9
+    E = _borrowed(owners[o:o + 9].reshape((3, 3)))
+    o += 9
+    ps = _borrowed(owners[o:o + 3])
+    o += 3
+    als = _borrowed(owners[o:o + 4])
+    o += 4
+    ws = _borrowed(owners[o:o + WS_SIZE])
+    o += WS_SIZE
+    loads = _borrowed(owners[o:o + 4])
+    o += 4
+    weights = _borrowed(owners[o:o + 12])
+    o += 12
+    weights[:] = 1.0
+    cs0 = _borrowed(owners[o:o + 8])  # cos, sin of alpha at the step's start (stage 1)
+    o += 8
+    csn = _borrowed(owners[o:o + 8])  # the same at the next step's start
+    p = _borrowed(p)
+    R = _borrowed(R)
+    alpha = _borrowed(alpha)
+    beta = _borrowed(beta)
+    P = _borrowed(P)
+    times = _borrowed(times)
+    arates = _borrowed(arates)
+    brates = _borrowed(brates)
+    fspeed = _borrowed(fspeed)
+    tparams = _borrowed(tparams)
+    masses = _borrowed(masses)
+    out_p = _borrowed(out_p)
+    out_R = _borrowed(out_R)
+    out_alpha = _borrowed(out_alpha)
+    out_beta = _borrowed(out_beta)
+    out_twist = _borrowed(out_twist)
+    out_ar = _borrowed(out_ar)
+    out_br = _borrowed(out_br)
+    out_res = _borrowed(out_res)
+    out_gap = _borrowed(out_gap)
+    out_cmd = _borrowed(out_cmd)
     n_rows = out_p.shape[0]
     for k in range(k0, k1):
         t = k * dt
-        fresh = True
+        if k > k0 and k % SINCOS_EXACT_EVERY != 0:
+            for i in range(4):  # carried from the previous step by angle addition
+                geo[GS * i + G_CA] = csn[i]
+                geo[GS * i + G_SA] = csn[4 + i]
+        else:  # periodically exact, so the carried values cannot drift
+            for i in range(4):
+                geo[GS * i + G_CA] = np.cos(alpha[i])
+                geo[GS * i + G_SA] = np.sin(alpha[i])
+        _geometry_sc(P, p, R, tkind, tparams, geo)
         if projection > 0 and k > 0:
-            # the correction of the previous step; it leaves this state's geometry behind
-            project_to_contact(P, alpha, p, R, tkind, tparams, projection, weight_alpha, 1,
-                               PROJECTION_TOL, geo, ws, E, Rs)
-            fresh = False
+            # the correction of the previous step: the check of project_to_contact's
+            # first iteration, here; where a gap exceeds the tolerance, the projection
+            # corrects and leaves the corrected state's geometry behind
+            worst = 0.0
+            for i in range(4):
+                b = GS * i
+                rz = R[2, 0] * geo[b] + R[2, 1] * geo[b + 1] + R[2, 2] * geo[b + 2]
+                gi = (p[2] + rz - geo[b + G_H]) * geo[b + G_N + 2] - P[i, P_RAD]
+                worst = max(worst, abs(gi))
+            if worst > PROJECTION_TOL:
+                project_to_contact(P, alpha, p, R, tkind, tparams, projection, weight_alpha,
+                                   1, PROJECTION_TOL, geo, ws, E, Rs)
         # stage 1 = outputs of row k
         _derivative(t, p, R, alpha, P, times, arates, brates, fspeed, mode, tkind, tparams,
-                    geo, ar1, br1, tw1, res, ws, fresh, fcode, slip_ratio,
+                    geo, ar1, br1, tw1, res, ws, False, fcode, slip_ratio,
                     lateral_ratio, masses, loads, weights)
         for i in range(4):
             ar[0, i] = ar1[i]
@@ -1326,7 +1443,7 @@ def run_steps(k0, k1, dt, p, R, alpha, beta, P, times, arates, brates, fspeed, i
             sz = p[2] + R[2, 0] * geo[b] + R[2, 1] * geo[b + 1] + R[2, 2] * geo[b + 2]
             out_gap[k, i] = (sz - geo[b + G_H]) * geo[b + G_N + 2] - P[i, P_RAD]
         if k == n_rows - 1:
-            return
+            break
         th[0] = 0.0
         th[1] = 0.0
         th[2] = 0.0
@@ -1373,9 +1490,16 @@ def run_steps(k0, k1, dt, p, R, alpha, beta, P, times, arates, brates, fspeed, i
             for c2 in range(3):
                 R[j, c2] = Rs[j, c2]
         for i in range(4):
+            a0 = alpha[i]
             alpha[i] += h6 * (ar[0, i] + 2.0 * ar[1, i] + 2.0 * ar[2, i] + ar[3, i])
             beta[i] += h6 * (br[0, i] + 2.0 * br[1, i] + 2.0 * br[2, i] + br[3, i])
             alpha[i] = min(max(alpha[i], P[i, P_LO]), P[i, P_HI])
+            cn, sn = _sincos_shift(cs0[i], cs0[4 + i], alpha[i] - a0)
+            if cn != cn:  # a large increment: libm
+                cn, sn = np.cos(alpha[i]), np.sin(alpha[i])
+            csn[i] = cn
+            csn[4 + i] = sn
+    owners[0] = geo[0]  # keeps the scratch's owner alive to here
 
 
 # --------------------------------------------------------------------------- single-state API

@@ -520,6 +520,7 @@ def _distribution(t: Table, param: Parameter) -> Callable[[np.random.Generator],
     hi = _check_value(t, f"{kind}[1]", param, float(bounds[1]))
     if not lo <= hi:
         raise t.error(kind, "expected [low, high] with low <= high", bounds.tolist())
+    lo, hi = lo + 0.0, hi + 0.0  # -0.0 -> 0.0: numpy refuses uniform(0.0, -0.0)
     if kind == "loguniform":
         if not lo > 0.0:
             raise t.error(kind, "loguniform bounds must be positive", bounds.tolist())
