@@ -177,7 +177,14 @@ def _reproduce(args: argparse.Namespace) -> int:
     summary = reproduce(args.out, progress=not args.quiet)
     if not args.quiet:
         for case, data in summary.get("cases", {}).items():
-            print(f"{case}: verified={data.get('verified')}")
+            if data.get("kind") == "coordinated":
+                print(f"{case}: verified={data.get('verified')}")
+            else:
+                print(f"{case}: reported, no pass threshold (inputs that need slip)")
+        tip = summary.get("tipover_validation", {})
+        if tip:
+            print(f"tip-over angles, plant against prediction: within 1 deg = "
+                  f"{tip.get('agrees_within_1_deg')}")
         print(f"report: {args.out / 'report.html'}")
     return 0
 
