@@ -168,7 +168,7 @@ class SlipStudy:
         rows = []
         for c in self.cases:
             cells = "".join(
-                f"<td>{c.error[m]:.3f} ({100 * c.reduction[m]:+.0f} %)</td>"
+                f"<td>{c.error[m]:.3f} ({-100 * c.reduction[m]:+.0f} %)</td>"
                 if m != "least-squares" else f"<td>{c.error[m]:.3f}</td>"
                 for m in FORWARD_MODELS
             )
@@ -198,7 +198,7 @@ class SlipStudy:
             "and shake the platform, which no kinematic model predicts. Total error: the root "
             "sum of squares of the filtered channel RMSEs over the channels the plant moves "
             "on (filtered RMS above 5 mm/s or 5 mrad/s), each scaled by that RMS; in brackets "
-            "the change against least squares.</p>"
+            "the change of the error against least squares (negative: smaller).</p>"
             "<table><tr><th>run</th><th>channels</th>"
             + "".join(f"<th>{m}</th>" for m in FORWARD_MODELS)
             + "</tr>" + "".join(rows) + "</table>"
