@@ -233,3 +233,26 @@ def test_shipped_mujoco_campaign_loads():
     assert sweep.base.engine == "mujoco"
     assert [c.params["fault"] for c in sweep.cases] == [
         "none", "stuck_fr", "leak_rl", "imu", "dropout", "hole", "track"]
+
+
+def test_controller_gains_are_a_sweep_axis(tmp_path):
+    """k_attitude / k_height vary the posture controller; a zero attitude gain levels nothing."""
+    from distributed import Client, LocalCluster
+
+    data = {"name": "gains", "scenario": "course", "run": {"duration": 30.0,
+                                                            "margin_stride": 50},
+            "grid": {"k_attitude": [0.0, 4.0]}}
+    sweep = sweep_from_dict(data, file=tmp_path / "g.toml")
+    assert sweep.parameters == ("k_attitude",)
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                      dashboard_address=None) as cluster, Client(cluster) as c:
+        run = run_sweep(sweep, tmp_path / "out", client=c)
+    assert run.complete and run.n_failed == 0
+    import csv
+
+    rows = list(csv.DictReader((tmp_path / "out" / "results.csv").open()))
+    roll = {float(r["k_attitude"]): float(r["max_abs_roll_deg"]) for r in rows}
+    assert roll[4.0] < 1.0 < roll[0.0]  # the cross slope tilts an unlevelled machine
+    bad = dict(data, grid={"k_attitude": [-1.0]})
+    with pytest.raises(InputError, match="k_attitude"):
+        sweep_from_dict(bad, file=tmp_path / "b.toml")

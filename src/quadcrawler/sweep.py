@@ -122,13 +122,19 @@ PARAMETERS: dict[str, Parameter] = {
         Parameter("engine", "str", "engine: kinematic or mujoco"),
         Parameter("fault", "str", "a [faults.NAME] of the sweep file, or \"none\" (runs the "
                   "posture controller with its fault monitor)"),
+        Parameter("k_attitude", "float", "posture controller's attitude gain, 1/s (runs the "
+                  "case under the posture controller)"),
+        Parameter("k_height", "float", "posture controller's height gain, 1/s (runs the "
+                  "case under the posture controller)"),
     )
 }
 """The parameters a sweep may vary, by name."""
 
-_RESERVED = {
-    "gain": "controller gains",
-}
+_RESERVED: dict[str, str] = {}
+
+GAIN_PARAMETERS = ("k_attitude", "k_height")
+"""Parameters that set the posture controller's gains (the scenario's ``[control]``
+table); a case that varies one runs under the posture controller, like a fault case."""
 
 METRIC_COLUMNS: tuple[tuple[str, str], ...] = (
     ("max_abs_roll_deg", "float"),
@@ -425,6 +431,8 @@ def _check_value(t: Table, key: str, param: Parameter, value: Any) -> Any:
         raise t.error(key, "must be positive", value)
     if param.name in ("outrigger", "payload", "terrain_amplitude") and x < 0.0:
         raise t.error(key, "must not be negative", value)
+    if param.name in GAIN_PARAMETERS and not 0.0 <= x <= 1e3:
+        raise t.error(key, "must lie within [0, 1000] 1/s", value)
     return x
 
 
@@ -741,8 +749,15 @@ def _case_scenario(base: CaseBase, params: dict[str, Any], *, build_terrain: boo
             raise InputError(f"outside leg {i + 1}'s outrigger_limits [{lo:g}, {hi:g}]",
                              file=base.scenario_file, key=f"initial.outrigger[{i}]",
                              value=float(outrigger[i]))
-    return dataclasses.replace(base.scenario, machine=machine, terrain=_case_terrain(base, params),
-                               initial_outrigger=outrigger)
+    scenario = dataclasses.replace(base.scenario, machine=machine,
+                                   terrain=_case_terrain(base, params),
+                                   initial_outrigger=outrigger)
+    gains = {k: float(params[k]) for k in GAIN_PARAMETERS if k in params}
+    if gains:
+        control = dict(getattr(base.scenario, "control", None) or {})
+        control.update(gains)
+        scenario = dataclasses.replace(scenario, control=control)
+    return scenario
 
 
 def _simulate(scenario, engine: str):
@@ -809,7 +824,7 @@ def run_case(base: CaseBase, case: Case) -> dict[str, Any]:
     try:
         engine = case.params.get("engine", base.engine)
         scenario = _case_scenario(base, case.params)
-        if "fault" in case.params:
+        if "fault" in case.params or any(k in case.params for k in GAIN_PARAMETERS):
             _run_fault_case(base, case, scenario, engine, record)
             record["timing"]["case_time_s"] = time.perf_counter() - start
             return record
@@ -869,7 +884,7 @@ def _run_fault_case(base: CaseBase, case: Case, scenario, engine: str,
     from .control import run_metrics
     from .faults import FaultInjector, fault_outcome
 
-    name = case.params["fault"]
+    name = case.params.get("fault", "none")
     fault = next((f for f in base.faults if f.name == name), None)
     faults = (fault,) if fault is not None else ()
     with warnings.catch_warnings(record=True) as caught:
