@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import json
 import math
 import tomllib
 import warnings
@@ -24,36 +23,13 @@ import quadcrawler as qc
 from quadcrawler import load_machine, load_scenario, machine_from_dict, scenario_from_dict
 from quadcrawler.errors import InputError
 
+from conftest import dump_toml
+
 SHIPPED_SCENARIOS = ("pitch", "roll", "heave", "drive")
 
 
 # --------------------------------------------------------------------------- helpers
 
-
-def _toml_value(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, float):
-        if math.isnan(value):
-            return "nan"
-        if math.isinf(value):
-            return "inf" if value > 0 else "-inf"
-        return repr(value)
-    if isinstance(value, str):
-        return json.dumps(value)
-    if isinstance(value, list | tuple):
-        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
-    if isinstance(value, dict):
-        return "{" + ", ".join(f"{json.dumps(str(k))} = {_toml_value(v)}"
-                               for k, v in value.items()) + "}"
-    raise TypeError(type(value))
-
-
-def dump_toml(data: dict[str, Any]) -> str:
-    """A minimal TOML writer (inline tables; enough for these tests)."""
-    return "".join(f"{json.dumps(str(k))} = {_toml_value(v)}\n" for k, v in data.items())
 
 
 def shipped_text(kind: str, name: str) -> str:

@@ -40,33 +40,10 @@ from quadcrawler.sweep import (
     sweep_from_dict,
 )
 
+from conftest import dump_toml
+
 # --------------------------------------------------------------------------- helpers
 
-
-def _toml_value(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, float):
-        if math.isnan(value):
-            return "nan"
-        if math.isinf(value):
-            return "inf" if value > 0 else "-inf"
-        return repr(value)
-    if isinstance(value, str):
-        return json.dumps(value)
-    if isinstance(value, list | tuple):
-        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
-    if isinstance(value, dict):
-        return "{" + ", ".join(f"{json.dumps(str(k))} = {_toml_value(v)}"
-                               for k, v in value.items()) + "}"
-    raise TypeError(type(value))
-
-
-def dump_toml(data: dict[str, Any]) -> str:
-    """A minimal TOML writer (inline tables; enough for these tests)."""
-    return "".join(f"{json.dumps(str(k))} = {_toml_value(v)}\n" for k, v in data.items())
 
 
 def default_machine_dict() -> dict[str, Any]:
