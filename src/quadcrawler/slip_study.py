@@ -4,8 +4,9 @@ Part of ``quadcrawler reproduce``. The slip model's parameters are
 identified (:func:`quadcrawler.identify.identify_slip`) on one plant run, a
 left skid-steer turn (``turn_fit``), and then judged, with the paper's least
 squares and the load-weighted model, on three other runs that need slip: the
-shipped ``turn`` (to the right, faster), and the ``pitch`` and ``roll`` leg
-motions with constant sprocket speed. Skidding tracks stick and slip in
+shipped ``turn`` (to the right, faster), the same turn on a 15 deg cross slope
+(unequal crawler loads: where load weighting matters), and the ``pitch`` and
+``roll`` leg motions with constant sprocket speed. Skidding tracks stick and slip in
 the plant, which shakes its platform at 5-50 Hz; no kinematic model predicts
 that, so both signals are low-pass filtered at :data:`FILTER_HZ` (zero phase)
 before they are compared. The error of a model on a run is the RMSE of each
@@ -60,6 +61,21 @@ def turn_fit_scenario() -> Scenario:
                               [0, 0, 0, 0]],
         },
     })
+
+
+CROSS_SLOPE_DEG = 15.0
+"""Grade of the cross slope of the uneven-load judged run, deg."""
+
+
+def cross_slope_turn_scenario() -> Scenario:
+    """The shipped ``turn`` on a cross slope (uphill to the left): unequal crawler loads."""
+    from .terrain import SlopeTerrain
+
+    base = load_scenario("turn")
+    return dataclasses.replace(
+        base, name="turn_cross_slope",
+        terrain=SlopeTerrain(np.radians(CROSS_SLOPE_DEG), np.radians(90.0)),
+    )
 
 
 def _measurements(run: SimulationResult) -> Measurements:
@@ -207,9 +223,10 @@ class SlipStudy:
             "<table><tr><th>run</th><th>model</th>"
             + "".join(f"<th>{n}</th>" for n in TWIST_NAMES) + "</tr>"
             + "".join(chan_rows) + "</table>"
-            "<p>What the numbers say: the skid-steer turn is where the models differ most "
+            "<p>What the numbers say: the skid-steer turns are where the models differ most "
             "(the yaw rate is decided by how the tracks share the side slip); the load "
-            "weights change little on level ground, where the loads are equal. In the plant "
+            "weights change nothing on level ground, where the loads are equal, and help on "
+            "the cross slope, where the downhill crawlers carry more. In the plant "
             "the skidding tracks stick and slip, which puts a vibration into vz, wx and wy "
             "that no kinematic model predicts: it sets a floor under every model's error.</p>"
         )
@@ -239,6 +256,7 @@ def slip_study(plant_runs: dict[str, SimulationResult] | None = None, *,
     }
     judged = [
         load_scenario("turn"),
+        cross_slope_turn_scenario(),
         constant_sprocket_scenario(load_scenario("pitch")),
         constant_sprocket_scenario(load_scenario("roll")),
     ]
