@@ -439,12 +439,35 @@ def test_out_is_an_existing_file(tmp_path):
     assert leftovers(out) == []
 
 
-def test_out_parent_missing(tmp_path):
+def test_out_parents_are_created(tmp_path):
+    """A fresh checkout has no runs/ folder: `--out runs/x` creates it."""
     sp = write_case(tmp_path, None, short_scenario_dict())
     out = tmp_path / "no" / "such" / "out"
+    code, _, stderr = run_cli(["simulate", str(sp), "--out", str(out), "--quiet"])
+    assert code == 0, stderr
+    assert (out / "trajectory.csv").is_file()
+
+
+def test_out_parent_is_a_file(tmp_path):
+    sp = write_case(tmp_path, None, short_scenario_dict())
+    (tmp_path / "plain.txt").write_text("x")
+    out = tmp_path / "plain.txt" / "out"
     code, _, stderr = run_cli(["simulate", str(sp), "--out", str(out)])
     assert code == 2
     assert_one_error_line(stderr, str(out))
+
+
+def test_created_parents_are_removed_on_failure(tmp_path, monkeypatch):
+    import quadcrawler.plots
+
+    def broken(*args, **kw):
+        raise RuntimeError("disk full")
+
+    monkeypatch.setattr(quadcrawler.plots, "write_run_plots", broken)
+    sp = write_case(tmp_path, None, short_scenario_dict())
+    out = tmp_path / "no" / "such" / "out"
+    with pytest.raises(RuntimeError):
+        run_cli(["simulate", str(sp), "--out", str(out), "--quiet"])
     assert not (tmp_path / "no").exists()
 
 

@@ -49,12 +49,26 @@ def check_output_dir(path: str | Path) -> Path:
                 "remove it or choose another output folder",
                 file=str(out),
             )
-    parent = out.absolute().parent
-    if not parent.is_dir():
-        raise InputError("parent folder does not exist", file=str(out))
-    if not os.access(parent, os.W_OK):
-        raise InputError("parent folder is not writable", file=str(out))
+    ancestor = out.absolute().parent
+    while not ancestor.exists():  # missing parents are created when the output is written
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise InputError(f"cannot create the folder: {ancestor} is not a folder", file=str(out))
+    if not os.access(ancestor, os.W_OK):
+        raise InputError(f"cannot create the folder: {ancestor} is not writable", file=str(out))
     return out
+
+
+def _make_parents(folder: Path) -> list[Path]:
+    """Create the missing ancestors of ``folder``; return those created, deepest last."""
+    missing = []
+    parent = folder.parent
+    while not parent.exists():
+        missing.append(parent)
+        parent = parent.parent
+    for p in reversed(missing):
+        p.mkdir()
+    return list(reversed(missing))
 
 
 @contextmanager
@@ -67,12 +81,18 @@ def atomic_output_dir(path: str | Path) -> Iterator[Path]:
     ...     (tmp / "metrics.json").write_text("{}")
     """
     out = check_output_dir(path).absolute()
+    created = _make_parents(out)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
     try:
         (tmp / MARKER).write_text("written by quadcrawler; this folder is replaced whole\n")
         yield tmp
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
+        for folder in reversed(created):  # deepest first; only if still empty
+            try:
+                folder.rmdir()
+            except OSError:
+                break
         raise
     old = None
     if out.exists():

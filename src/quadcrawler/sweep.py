@@ -981,10 +981,12 @@ def check_sweep_dir(out: str | Path, sweep: Sweep) -> tuple[Path, dict[str, Any]
         elif any(out.iterdir()):
             raise InputError("exists, is not empty and holds no sweep manifest; remove it or "
                              "choose another output folder", file=str(out))
-    parent = out.absolute().parent
-    if not parent.is_dir():
-        raise InputError("parent folder does not exist", file=str(out))
-    if not os.access(parent if not out.exists() else out, os.W_OK):
+    ancestor = out.absolute() if out.exists() else out.absolute().parent
+    while not ancestor.exists():  # missing parents are created with the folder
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise InputError(f"cannot create the folder: {ancestor} is not a folder", file=str(out))
+    if not os.access(ancestor, os.W_OK):
         raise InputError("folder is not writable", file=str(out))
     return out, manifest
 
@@ -1028,7 +1030,7 @@ def _write_manifest(out: Path, sweep: Sweep, previous: dict[str, Any] | None) ->
             "differ from the finished ones; use a new folder for a clean table",
             SweepCodeWarning, stacklevel=3,
         )
-    out.mkdir(exist_ok=True)
+    out.mkdir(parents=True, exist_ok=True)
     (out / "cases").mkdir(exist_ok=True)
     manifest = {
         "sweep": sweep.name,
