@@ -290,8 +290,13 @@ def _stability(args: argparse.Namespace) -> int:
             machine, State.from_rpy(machine, alpha, rpy, outrigger=outrigger), terrain
         )
     result = stability_analysis(machine, state, terrain)
-    stability_report(machine, state, terrain, out_dir=args.out)
+    data = stability_report(machine, state, terrain, out_dir=args.out)
     print(format_table(result))
+    axle = data.get("tipover_angles_axle_deg")
+    if axle:
+        print("tip-over angles with the crawlers pivoting freely at their axles (what the "
+              "multibody plant shows; docs/stability.md): "
+              + ", ".join(f"{d} {v:.2f} deg" for d, v in axle.items()))
     print(f"-> {args.out}")
     return 0
 
