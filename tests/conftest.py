@@ -86,3 +86,36 @@ def _toml_value(value: Any) -> str:
 def dump_toml(data: dict[str, Any]) -> str:
     """A minimal TOML writer (inline tables; enough for these tests)."""
     return "".join(f"{json.dumps(str(k))} = {_toml_value(v)}\n" for k, v in data.items())
+
+
+# paths into nested TOML data, for the property tests that mutate files
+
+
+def key_paths(node: Any, prefix: tuple = ()) -> list[tuple]:
+    out: list[tuple] = []
+    if isinstance(node, dict):
+        for k, v in node.items():
+            out.append((*prefix, k))
+            out.extend(key_paths(v, (*prefix, k)))
+    elif isinstance(node, list):
+        for i, v in enumerate(node):
+            out.append((*prefix, i))
+            out.extend(key_paths(v, (*prefix, i)))
+    return out
+
+
+def table_paths(node: Any, prefix: tuple = ()) -> list[tuple]:
+    out: list[tuple] = [prefix] if isinstance(node, dict) else []
+    if isinstance(node, dict):
+        for k, v in node.items():
+            out.extend(table_paths(v, (*prefix, k)))
+    elif isinstance(node, list):
+        for i, v in enumerate(node):
+            out.extend(table_paths(v, (*prefix, i)))
+    return out
+
+
+def get_path(node: Any, path: tuple) -> Any:
+    for k in path:
+        node = node[k]
+    return node

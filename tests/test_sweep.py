@@ -40,7 +40,7 @@ from quadcrawler.sweep import (
     sweep_from_dict,
 )
 
-from conftest import dump_toml
+from conftest import dump_toml, get_path, key_paths, table_paths
 
 # --------------------------------------------------------------------------- helpers
 
@@ -525,36 +525,6 @@ BAD_VALUES = st.one_of(
 ).map(copy.deepcopy)
 
 
-def _paths(node: Any, prefix: tuple = ()) -> list[tuple]:
-    out: list[tuple] = []
-    if isinstance(node, dict):
-        for k, v in node.items():
-            out.append((*prefix, k))
-            out.extend(_paths(v, (*prefix, k)))
-    elif isinstance(node, list):
-        for i, v in enumerate(node):
-            out.append((*prefix, i))
-            out.extend(_paths(v, (*prefix, i)))
-    return out
-
-
-def _tables(node: Any, prefix: tuple = ()) -> list[tuple]:
-    out: list[tuple] = [prefix] if isinstance(node, dict) else []
-    if isinstance(node, dict):
-        for k, v in node.items():
-            out.extend(_tables(v, (*prefix, k)))
-    elif isinstance(node, list):
-        for i, v in enumerate(node):
-            out.extend(_tables(v, (*prefix, i)))
-    return out
-
-
-def _get(node: Any, path: tuple) -> Any:
-    for k in path:
-        node = node[k]
-    return node
-
-
 @st.composite
 def mutated(draw, base: dict) -> dict:
     """``base`` with one to three mutations: drop, add an unknown key, replace a value."""
@@ -562,18 +532,18 @@ def mutated(draw, base: dict) -> dict:
     for _ in range(draw(st.integers(1, 3))):
         op = draw(st.sampled_from(["drop", "add", "replace", "replace", "replace"]))
         if op == "add":
-            path = draw(st.sampled_from(_tables(data)))
+            path = draw(st.sampled_from(table_paths(data)))
             key = draw(st.one_of(
                 st.sampled_from(sorted(sw.PARAMETERS) + ["gain", "fault", "seed", "samples",
                                                          "uniform", "choice", "integers"]),
                 st.text(alphabet=_KEY_ALPHABET, min_size=1, max_size=12)))
-            _get(data, path)[key] = draw(BAD_VALUES)
+            get_path(data, path)[key] = draw(BAD_VALUES)
             continue
-        paths = _paths(data)
+        paths = key_paths(data)
         if not paths:
             break
         path = draw(st.sampled_from(paths))
-        parent = _get(data, path[:-1])
+        parent = get_path(data, path[:-1])
         if op == "drop":
             del parent[path[-1]]
         else:
