@@ -290,27 +290,9 @@ def load_sweep(path: str | Path) -> Sweep:
         Naming the file (the sweep file, or the scenario or machine file it
         references), the key and the value of the first problem found.
     """
-    file = _resolve_sweep(path)
+    file = resolve(path, "sweep")
     raw = read_toml(file)
     return sweep_from_dict(raw, file=file, file_bytes=file.read_bytes())
-
-
-def _resolve_sweep(path: str | Path) -> Path:
-    p = Path(path)
-    if p.is_file():
-        return p
-    from importlib import resources
-
-    folder = resources.files("quadcrawler") / "data" / "sweeps"
-    names = sorted(x.name[:-5] for x in folder.iterdir() if x.name.endswith(".toml"))
-    if str(path) in names:
-        return Path(str(folder / f"{path}.toml"))
-    if p.exists():
-        raise InputError("is not a file", file=str(path))
-    raise InputError(
-        f"no such sweep file, and not a shipped sweep name (shipped: {', '.join(names)})",
-        file=str(path),
-    )
 
 
 def sweep_from_dict(
