@@ -124,7 +124,8 @@ def test_interlock_stops_levels_and_releases():
     assert run.events[0].margin_m < 1.0 <= 1.05 <= run.events[1].margin_m
     held = (run.trajectory.t >= t_on) & (run.trajectory.t < t_off)
     assert np.all(run.interlock[held])
-    assert np.max(np.abs(run.trajectory.twist_b[held, 0])) < 1e-3  # stopped
+    # stopped (the controller sees the ground only through its estimated plane)
+    assert np.max(np.abs(run.trajectory.twist_b[held, 0])) < 0.02
     roll = np.degrees(run.trajectory.rpy[:, 0])
     assert abs(roll[0]) > 14.0 and abs(roll[run.trajectory.t >= t_off][0]) < 10.0  # levelling
     assert run.trajectory.twist_b[-1, 0] > 0.1  # released: driving again
@@ -132,14 +133,14 @@ def test_interlock_stops_levels_and_releases():
 
 def test_fast_rows_match_the_reference():
     sc = load_scenario("course")
-    ctrl = Controller(sc.machine, sc.terrain)
+    ctrl = Controller(sc.machine)
     st0 = initial_state(sc)
     rng = np.random.default_rng(2)
     for _ in range(10):
         st = State(st0.position_a + [rng.uniform(0, 15), rng.uniform(-1, 1), 0],
                    st0.R_ab, st0.alpha + rng.uniform(-0.3, 0.3, 4), outrigger=st0.outrigger)
-        np.testing.assert_allclose(ctrl.no_slip_rows(st)[0], ctrl._rows_reference(st)[0],
-                                   atol=1e-12)
+        np.testing.assert_allclose(ctrl.no_slip_rows(st, sc.terrain),
+                                   ctrl._rows_reference(st, sc.terrain)[0], atol=1e-12)
 
 
 COURSE_ATOL_M = 1e-12
@@ -248,20 +249,24 @@ def test_compiled_step_matches_the_reference_step(solver):
     # the compiled QP build and the direct DAQP call against the plain NumPy step (the
     # former implementation, kept as Controller._step_reference): same filters, interlock,
     # bounds and solution, over a sequence with a frozen leg, then a fault stop
-    from quadcrawler.control import Degradation, Reference, measure
+    from quadcrawler.control import Degradation, Reference
+    from quadcrawler.control.estimator import estimate_from
 
     sc = load_scenario("course")
     st0 = initial_state(sc)
     settings = ControllerSettings(solver=solver)
-    fast, ref_ctrl = Controller(sc.machine, sc.terrain, settings), Controller(
-        sc.machine, sc.terrain, settings)
+    fast, ref_ctrl = Controller(sc.machine, settings), Controller(sc.machine, settings)
     rng = np.random.default_rng(4)
     statuses = set()
     for k in range(120):
-        st = State(st0.position_a + [rng.uniform(0, 15), rng.uniform(-0.5, 0.5), 0], st0.R_ab,
-                   st0.alpha + rng.uniform(-0.3, 0.3, 4), outrigger=st0.outrigger)
-        meas = measure(sc.machine, st, sc.terrain, 0.01 * k, rng.uniform(0.0, 0.05, 4))
-        ref = Reference(roll=0.01, height=0.9, forward_speed=0.3, pitch_rate=0.01)
+        n = np.array([rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), 1.0])
+        meas = estimate_from(
+            0.01 * k, rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05),
+            rng.uniform(0.8, 1.0), st0.alpha + rng.uniform(-0.3, 0.3, 4),
+            support_normal_h=n / np.linalg.norm(n), yaw_rate=rng.uniform(-0.05, 0.05),
+            crawler_load=rng.uniform(0.0, 4e4, 4), pressure=rng.uniform(0.0, 2e7, (4, 2)))
+        ref = Reference(roll=0.01, height=0.9, forward_speed=0.3, pitch_rate=0.01,
+                        yaw_rate=0.05)
         deg = None if k < 60 else Degradation(stop=k >= 100, frozen_legs=(False, True, False,
                                                                           False))
         a, b = fast.step(meas, ref, deg), ref_ctrl._step_reference(meas, ref, deg)
@@ -270,7 +275,7 @@ def test_compiled_step_matches_the_reference_step(solver):
         for name in ("alpha_rate", "sprocket_rate", "twist_b", "lower", "upper", "pump_rows"):
             x, y = getattr(a, name), getattr(b, name)
             np.testing.assert_allclose(x, y, rtol=0, atol=1e-9 * max(1.0, np.max(np.abs(y))))
-        for name in ("pump_bound", "static_margin", "forward_speed_ref"):
+        for name in ("pump_bound", "static_margin", "forward_speed_ref", "yaw_rate_ref"):
             assert getattr(a, name) == pytest.approx(getattr(b, name), rel=1e-12, abs=1e-12)
         assert a.slip_residual == pytest.approx(b.slip_residual, rel=1e-9, abs=1e-12)
     assert "ok" in statuses

@@ -516,7 +516,7 @@ def test_a_heavy_payload_inside_the_polygon_is_refused_one_outside_is_a_stabilit
 def test_pump_bound_follows_the_measured_pressures():
     from quadcrawler.contact import initial_state
     from quadcrawler.control.controller import Controller, ControllerSettings, Reference
-    from quadcrawler.control.measurement import measure
+    from quadcrawler.control.estimator import estimate_from
     from quadcrawler.hydraulics import available_pump_share
     from quadcrawler.scenario import load_scenario
 
@@ -529,9 +529,8 @@ def test_pump_bound_follows_the_measured_pressures():
     share = available_pump_share(hyd, high)
     assert share == pytest.approx(c.pump_power / (c.pump_pressure * hyd.pump_flow))
     st0 = initial_state(sc)
-    fast, ref_ctrl = (Controller(sc.machine, sc.terrain, ControllerSettings()) for _ in range(2))
-    meas = dataclasses.replace(measure(sc.machine, st0, sc.terrain, 0.0, np.zeros(4)),
-                               pressures=high)
+    fast, ref_ctrl = (Controller(sc.machine, ControllerSettings()) for _ in range(2))
+    meas = estimate_from(0.0, 0.0, 0.0, 0.9, st0.alpha, pressure=high.T)
     ref = Reference(roll=0.05, height=0.9, forward_speed=0.3)
     a, b = fast.step(meas, ref), ref_ctrl._step_reference(meas, ref)
     assert a.pump_bound == pytest.approx(b.pump_bound, rel=1e-12)

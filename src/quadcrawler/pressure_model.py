@@ -543,9 +543,13 @@ class PressureCylinderBank:
         self.flow = np.zeros(4)
         self.speed = np.zeros(4)
 
-    def set_load(self, alpha: np.ndarray) -> None:
-        """Static load (N) and effective mass (kg) of each leg at ``alpha`` (rad)."""
-        st = static_loads(self.machine, alpha, None, self.hyd)
+    def set_load(self, alpha: np.ndarray, support: np.ndarray | None = None) -> None:
+        """Static load (N) and effective mass (kg) of each leg at ``alpha`` (rad).
+
+        ``support`` (4 bool): the crawlers on the ground (default all four); a
+        crawler off the ground carries nothing, its leg only hangs.
+        """
+        st = static_loads(self.machine, alpha, support, self.hyd)
         self.load = st.cylinder_force
         self.mass = st.effective_mass
 

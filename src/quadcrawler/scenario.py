@@ -33,11 +33,14 @@ _TOP_KEYS = frozenset(
      "contact", "model", "control"}
 )
 _MODEL_KEYS = frozenset({"forward", "slip_ratio", "lateral_ratio"})
+MAX_YAW_RATE_DEG_S = 30.0
+"""Largest yaw rate an input profile may ask for, deg/s."""
+
 _INITIAL_KEYS = frozenset({"alpha_deg", "rpy_deg", "position", "outrigger", "settle"})
 _CONTACT_KEYS = frozenset({"correction"})
 _CORRECTIONS = ("pose_and_legs", "pose", "none")
 _INPUT_KEYS = frozenset(
-    {"time", "alpha_rate_deg_s", "sprocket_rate", "sprocket", "forward_speed"}
+    {"time", "alpha_rate_deg_s", "sprocket_rate", "sprocket", "forward_speed", "yaw_rate_deg_s"}
 )
 
 
@@ -58,6 +61,10 @@ class InputProfile:
         Given sprocket rates (zeros when coordinated).
     forward_speed : ndarray, shape (k,), m/s
         Wanted vx for coordinated sprocket rates (zeros when given).
+    yaw_rate : ndarray, shape (k,), rad/s
+        The operator's wanted yaw rate (coordinated only; zeros when absent):
+        closed-loop runs (``control``, ``sil``) skid-steer to it; the open-loop
+        ``simulate`` drives straight.
     """
 
     time: np.ndarray
@@ -65,6 +72,13 @@ class InputProfile:
     sprocket: str
     sprocket_rate: np.ndarray
     forward_speed: np.ndarray
+    yaw_rate: np.ndarray | None = None
+
+    def yaw_rate_at(self, t: float) -> float:
+        """Wanted yaw rate at ``t``, rad/s (zero when the profile has none)."""
+        if self.yaw_rate is None:
+            return 0.0
+        return float(np.interp(t, self.time, self.yaw_rate))
 
     def alpha_rate_at(self, t: float) -> np.ndarray:
         """Commanded joint rates at time ``t``, rad/s, shape (4,)."""
@@ -259,7 +273,7 @@ def _read_inputs(t: Table) -> InputProfile:
         raise t.error("alpha_rate_deg_s", f"expected {k} rows (one per time)",
                       int(alpha_rate.shape[0]))
     if t.has("sprocket_rate"):
-        if t.has("sprocket") or t.has("forward_speed"):
+        if t.has("sprocket") or t.has("forward_speed") or t.has("yaw_rate_deg_s"):
             raise t.error("sprocket_rate", "give either sprocket_rate or sprocket = "
                           "\"coordinated\" with forward_speed, not both")
         rate = t.matrix("sprocket_rate", 4, low=-MAX_SPROCKET_RATE, high=MAX_SPROCKET_RATE)
@@ -271,4 +285,7 @@ def _read_inputs(t: Table) -> InputProfile:
     mode = t.string("sprocket", choices=("coordinated",))
     speed = (t.vector("forward_speed", k, low=-MAX_FORWARD_SPEED, high=MAX_FORWARD_SPEED)
              if t.has("forward_speed") else np.zeros(k))
-    return InputProfile(time, alpha_rate, mode, np.zeros((k, 4)), speed)
+    yaw = (np.radians(t.vector("yaw_rate_deg_s", k, low=-MAX_YAW_RATE_DEG_S,
+                               high=MAX_YAW_RATE_DEG_S))
+           if t.has("yaw_rate_deg_s") else np.zeros(k))
+    return InputProfile(time, alpha_rate, mode, np.zeros((k, 4)), speed, yaw)

@@ -47,9 +47,11 @@ def _tk():
 __all__ = [
     "FlatTerrain",
     "HeightmapTerrain",
+    "PlaneTerrain",
     "SlopeTerrain",
     "StepTerrain",
     "Terrain",
+    "plane_params",
     "rough_terrain",
     "terrain_from_table",
 ]
@@ -153,6 +155,51 @@ class SlopeTerrain(_KernelTerrain):
         return _tk().SLOPE, np.array(
             [math.tan(self.grade), math.cos(self.heading), math.sin(self.heading), 0.0]
         )
+
+
+@dataclass(frozen=True)
+class PlaneTerrain(_KernelTerrain):
+    """A plane of any inclination, ``z = z0 + gx x + gy y``: a fitted support plane.
+
+    The controller's ground (:class:`quadcrawler.control.Controller`): the
+    estimated plane under the crawlers, in the heading frame {H} of the
+    estimator, built from its upward unit normal by :meth:`from_normal`.
+
+    Parameters
+    ----------
+    gx, gy : float
+        Slopes dz/dx and dz/dy.
+    z0 : float, m
+        Height at x = y = 0.
+    """
+
+    gx: float = 0.0
+    gy: float = 0.0
+    z0: float = 0.0
+    kind: str = "plane"
+
+    @classmethod
+    def from_normal(cls, normal: np.ndarray, z0: float) -> PlaneTerrain:
+        """The plane with upward unit normal ``normal`` (n_z > 0), height ``z0`` at the origin."""
+        n = np.asarray(normal, dtype=float)
+        return cls(float(-n[0] / n[2]), float(-n[1] / n[2]), float(z0))
+
+    def kernel_params(self) -> tuple[int, np.ndarray]:
+        return _tk().SLOPE, plane_params(self.gx, self.gy, self.z0)
+
+
+def plane_params(gx: float, gy: float, z0: float, out: np.ndarray | None = None) -> np.ndarray:
+    """The compiled queries' parameters of the plane ``z = z0 + gx x + gy y`` (kind SLOPE).
+
+    ``out`` (4,) is filled in place when given (no allocation).
+    """
+    out = np.empty(4) if out is None else out
+    t = math.hypot(gx, gy)
+    out[0] = t
+    out[1] = gx / t if t > 0.0 else 1.0
+    out[2] = gy / t if t > 0.0 else 0.0
+    out[3] = z0
+    return out
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 from numba import njit
 
 from .. import _terrain_kernels as _tk
@@ -95,9 +94,14 @@ def rows_kernel(R, p, alpha, e, P, kind, params, A):
 # entries of the scalar parameter array ``sp``
 (SP_KATT, SP_KH, SP_KWARP, SP_KCENTRE, SP_WS, SP_WA, SP_WH, SP_WV, SP_WC, SP_WREG,
  SP_SMARGIN, SP_KDAMP, SP_FF, SP_DA, SP_DV, SP_KFILT, SP_MAXWARP, SP_SLOW,
- SP_RELEASE, SP_THR, SP_PUMP, SP_COLTOL, SP_TIETOL, SP_BIG, SP_N) = range(25)
+ SP_RELEASE, SP_THR, SP_PUMP, SP_COLTOL, SP_TIETOL, SP_BIG, SP_KYAW, SP_KYAWI, SP_WYAW,
+ SP_YAWIMAX, SP_DYAW, SP_DT, SP_N) = range(31)
 # entries of the controller memory ``mem``
-MEM_INIT, MEM_STAGE, MEM_FILT, MEM_PREV, MEM_SPEED, MEM_LOCK, MEM_N = 0, 1, 4, 7, 11, 12, 13
+(MEM_INIT, MEM_STAGE, MEM_FILT, MEM_PREV, MEM_SPEED, MEM_LOCK, MEM_YAW, MEM_YAWI,
+ MEM_N) = 0, 1, 4, 7, 11, 12, 13, 14, 15
+N_OBJ = 17
+"""Objective rows: 8 no-slip (y_C, z_C per leg), roll, pitch, height, speed, 4 stroke
+centring, yaw rate."""
 # rows of the bounds array ``lim`` (shape (4, 4))
 LIM_LB_A, LIM_UB_A, LIM_LB_S, LIM_UB_S = 0, 1, 2, 3
 NO_BOUND = 1e30  # DAQP's "no lower bound" (as qpsolvers passes it)
@@ -129,10 +133,14 @@ def _py_max(a, b):
 
 @njit(cache=True)
 def build_qp(R, p, alpha, e, gaps, roll_m, pitch_m, height_m, ref_roll, ref_pitch,
-              ref_height, ref_speed, ref_roll_rate, ref_pitch_rate, ref_height_rate, stop,
-              frozen, P, mp, lp, tkind, tparams, sp, mem, A, M, r, ryz, H, f, C, bu, bl,
-             lim):
-    """The step up to the solve. Returns (static margin, event: 0, 1 stop, 2 release)."""
+             ref_height, ref_speed, ref_roll_rate, ref_pitch_rate, ref_height_rate,
+             ref_yaw_rate, yaw_m, stop, frozen, P, mp, lp, tkind, tparams, sp, mem, A, M, r,
+             ryz, H, f, C, bu, bl, lim, s_b, s_a, normals, csa, verts, hull_idx, acc):
+    """The step up to the solve. Returns (static margin, event: 0, 1 stop, 2 release).
+
+    ``s_b, s_a, normals`` (4, 3), ``csa`` (2, 4), ``verts`` (16, 3), ``hull_idx`` (16,)
+    and ``acc`` (3,) are work arrays the controller allocates once.
+    """
     # -- filters (critically damped, two first-order stages)
     if mem[MEM_INIT] == 0.0:
         mem[MEM_INIT] = 1.0
@@ -152,11 +160,8 @@ def build_qp(R, p, alpha, e, gaps, roll_m, pitch_m, height_m, ref_roll, ref_pitc
     f_roll, f_pitch, f_height = mem[MEM_FILT], mem[MEM_FILT + 1], mem[MEM_FILT + 2]
 
     # -- sprocket centres, heading, support planes
-    s_b = np.empty((4, 3))
-    s_a = np.empty((4, 3))
-    normals = np.empty((4, 3))
-    ca = np.empty(4)
-    sa = np.empty(4)
+    ca = csa[0]
+    sa = csa[1]
     for i in range(4):
         ca[i] = math.cos(alpha[i])
         sa[i] = math.sin(alpha[i])
@@ -179,9 +184,7 @@ def build_qp(R, p, alpha, e, gaps, roll_m, pitch_m, height_m, ref_roll, ref_pitc
         normals[i, 0], normals[i, 1], normals[i, 2] = nx, ny, nz
 
     # -- stability: margin scaling of the speed, and the interlock
-    verts = np.empty((16, 3))
-    hull_idx = np.empty(16, dtype=np.int64)
-    acc = np.zeros(3)
+    acc[:] = 0.0
     margin = margins_kernel(p, R, s_b, s_a, normals, P, mp, acc, sp[SP_COLTOL], sp[SP_TIETOL],
                             verts, hull_idx)[0]
     thr = sp[SP_THR]
@@ -194,16 +197,29 @@ def build_qp(R, p, alpha, e, gaps, roll_m, pitch_m, height_m, ref_roll, ref_pitc
         event = 2
     if mem[MEM_LOCK] != 0.0 or stop:
         speed_ref, roll_ref, pitch_ref, roll_ff, pitch_ff = 0.0, 0.0, 0.0, 0.0, 0.0
+        yaw_ref = 0.0
     else:
         band = sp[SP_SLOW]
         scale = 1.0 if band <= 0 else _py_min(1.0, _py_max(0.0, (margin - thr) / band))
         speed_ref = ref_speed * scale
+        yaw_ref = ref_yaw_rate * scale
         roll_ref, pitch_ref = ref_roll, ref_pitch
         roll_ff, pitch_ff = ref_roll_rate, ref_pitch_rate
     dv = sp[SP_DV]
     speed = mem[MEM_SPEED]
     speed = _np_min(_np_max(speed_ref, speed - dv), speed + dv)
     mem[MEM_SPEED] = speed
+    # -- yaw rate: the slewed operator's rate, a PI on the measured (gyro) yaw rate
+    dyaw = sp[SP_DYAW]
+    yaw = mem[MEM_YAW]
+    yaw = _np_min(_np_max(yaw_ref, yaw - dyaw), yaw + dyaw)
+    mem[MEM_YAW] = yaw
+    yaw_err = yaw - yaw_m
+    imax = sp[SP_YAWIMAX]
+    yaw_i = mem[MEM_YAWI] + sp[SP_KYAWI] * yaw_err * sp[SP_DT]
+    yaw_i = _np_min(_np_max(yaw_i, -imax), imax)
+    mem[MEM_YAWI] = yaw_i
+    yaw_target = yaw + sp[SP_KYAW] * yaw_err + yaw_i
 
     # -- wanted rates
     k_att = sp[SP_KATT]
@@ -224,6 +240,8 @@ def build_qp(R, p, alpha, e, gaps, roll_m, pitch_m, height_m, ref_roll, ref_pitc
     tp = math.tan(pitch)
     _, n0x, n0y, n0z = _tk.height_normal(tkind, tparams, p[0], p[1])
     vx, vy = -(-n0x / n0z), -(-n0y / n0z)
+    cp = _py_max(math.cos(pitch), 1e-6)
+    wz_target = yaw_target * cp / _py_max(cr, 1e-6)  # w_z of that yaw rate (w_y = 0)
     gmean = ((gaps[0] + gaps[1]) + gaps[2]) + gaps[3]
     gmean = gmean / 4.0
     mw = sp[SP_MAXWARP]
@@ -235,7 +253,7 @@ def build_qp(R, p, alpha, e, gaps, roll_m, pitch_m, height_m, ref_roll, ref_pitc
         for j in range(2):
             for c in range(10):
                 M[2 * i + j, c] = ws * A[i, 1 + j, c]
-        ryz[2 * i] = 0.0
+        ryz[2 * i] = A[i, 1, 5] * wz_target  # the lateral slip of a skid-steer turn
         ryz[2 * i + 1] = _np_min(_np_max(-sp[SP_KWARP] * (gaps[i] - gmean), -mw), mw)
     for c in range(8):
         r[c] = ws * ryz[c]
@@ -248,6 +266,9 @@ def build_qp(R, p, alpha, e, gaps, roll_m, pitch_m, height_m, ref_roll, ref_pitc
     r[10] = wh * height_rate
     M[11, 0] = wv
     r[11] = wv * speed
+    wyw = sp[SP_WYAW]
+    M[16, 4], M[16, 5] = wyw * (sr / cp), wyw * (cr / cp)  # ZYX yaw rate from w_b
+    r[16] = wyw * yaw_target
     ff, kd, smar = sp[SP_FF], sp[SP_KDAMP], sp[SP_SMARGIN]
     da = sp[SP_DA]
     big = sp[SP_BIG]
@@ -304,12 +325,11 @@ def build_qp(R, p, alpha, e, gaps, roll_m, pitch_m, height_m, ref_roll, ref_pitc
 
 
 @njit(cache=True)
-def finish_qp(z, found, relaxed, lim, A, ryz, P, mem, out, pump_rows, C):
+def finish_qp(z, found, relaxed, lim, A, ryz, P, mem, out, pump_rows, C, zz):
     """The step after the solve: fills ``out`` = [alpha_rate, sprocket_rate, twist, lower,
-    upper] (22) and ``pump_rows`` (16, 4); returns the slip residual."""
+    upper] (22) and ``pump_rows`` (16, 4); returns the slip residual. ``zz`` (10,): work."""
     lo = LIM_LB_A if relaxed else LIM_LB_S
     hi = LIM_UB_A if relaxed else LIM_UB_S
-    zz = np.empty(10)
     for c in range(6):
         zz[c] = z[c] if found else 0.0
     for i in range(4):

@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from .._validate import Table
+from ..constants import GRAVITY
 from ..contact import project_to_contact
 from ..hydraulics import CylinderBank, stroke_length
 from ..kinematics import contact_gaps
@@ -43,6 +44,7 @@ from ..machine import machine_hydraulics
 from ..pressure_model import PressureCylinderBank
 from ..rotations import expm_so3
 from ..scenario import Scenario
+from ..sensor_spec import SensorSpec
 from ..state import State
 from ..trajectory import CSV_COLUMNS, EXTRA_COLUMNS, Trajectory
 from .controller import (
@@ -52,6 +54,7 @@ from .controller import (
     Degradation,
     InterlockEvent,
     Reference,
+    no_slip_rows,
 )
 from .measurement import SensorNoise, measure
 
@@ -179,6 +182,35 @@ def control_config(scenario: Scenario) -> ControlConfig:
 
 
 @dataclass(frozen=True, eq=False)
+class EstimateTrace:
+    """The estimator's output at each control step of a run (for scoring and plots).
+
+    Attributes
+    ----------
+    ready : ndarray of bool, shape (n,)
+        The estimate was past its warm-up (status not ``"initialising"``).
+    roll, pitch : ndarray, shape (n,), rad
+    covariance : ndarray, shape (n, 2, 2), rad^2
+        Of (roll, pitch).
+    yaw_rate : ndarray, shape (n,), rad/s
+        Bias-corrected gyro's yaw rate (what the yaw loop reads).
+    height : ndarray, shape (n,), m
+        Vertical height of {B} above the estimated support plane.
+    crawler_load : ndarray, shape (n, 4), N
+    status : tuple of str
+    """
+
+    ready: np.ndarray
+    roll: np.ndarray
+    pitch: np.ndarray
+    covariance: np.ndarray
+    yaw_rate: np.ndarray
+    height: np.ndarray
+    crawler_load: np.ndarray
+    status: tuple[str, ...]
+
+
+@dataclass(frozen=True, eq=False)
 class ControlRun:
     """One closed-loop (or passive) run, one row per control step.
 
@@ -210,6 +242,11 @@ class ControlRun:
         Chamber pressures at each step (None without the pressure model).
     relief_flow : ndarray, shape (n, 4), m^3/s, or None
         Flow through the reliefs at each step.
+    estimate : EstimateTrace or None
+        What the controller believed at each step (None for the passive machine).
+    safe_events : tuple of SafeStateEvent
+    yaw_rate_ref : ndarray, shape (n,), rad/s
+        The operator's yaw rate at each step.
     """
 
     trajectory: Trajectory
@@ -232,6 +269,9 @@ class ControlRun:
     p_cap: np.ndarray | None = None
     p_rod: np.ndarray | None = None
     relief_flow: np.ndarray | None = None
+    estimate: EstimateTrace | None = None
+    safe_events: tuple = ()
+    yaw_rate_ref: np.ndarray | None = None
 
     def table(self) -> np.ndarray:
         """All CSV columns, shape (n, 34 + 16)."""
@@ -250,17 +290,25 @@ class ControlRun:
 
 
 class _KinematicEngine:
-    """The paper's model stepped with the cylinders' rates (see the module docstring)."""
+    """The paper's model stepped with the cylinders' rates (see the module docstring).
+
+    It also gives what the machine's sensors see (:attr:`samples`, one
+    :class:`~quadcrawler.plant.SensorTruth`-like record every ``sample_every``
+    inner steps): the gyro from the attitude's change over the sample period
+    (so it holds the contact correction's rotation too), the specific force
+    from the change of the model's velocity in {A} over it plus gravity, the hip
+    and sprocket angles, strokes and, with the pressure model, the chamber
+    pressures (against the legs' static loads with four crawlers down: the
+    kinematic engine's pressures carry no warp, so its warp feedback reads none).
+    """
 
     def __init__(self, scenario: Scenario, inner_dt: float, controller: Controller,
                  state0: State, injector: Any = None, terrain: Any = None,
-                 hydraulics: str = "pressure") -> None:
+                 hydraulics: str = "pressure", sample_every: int = 0) -> None:
         self.sc = scenario
         self.m = scenario.machine
         self.terrain = scenario.terrain if terrain is None else terrain  # the ground itself
         self.ctrl = controller  # for its fast no-slip rows
-        if terrain is not None and terrain is not scenario.terrain:
-            self.ctrl = Controller(self.m, terrain, controller.settings)
         self.injector = injector
         # a hole: contact is one-sided (a crawler over it hangs; the machine rests on three)
         from .faults.spec import Hole
@@ -284,12 +332,33 @@ class _KinematicEngine:
         self.twist = np.zeros(6)
         self.residual = 0.0
         self.ar = np.zeros(4)
+        self.sample_every = sample_every
+        self.samples: list[Any] = []
+        self._count = 0
+        self._R_s = self.R.copy()  # attitude and velocity at the last sample
+        self._v_s = np.zeros(3)
 
     def state(self) -> State:
         return State(self.p, self.R, self.alpha, self.beta, self.e)
 
+    def _sample(self) -> None:
+        from ..sensor_spec import SensorTruth
+        from .sensors import G_A, log_so3
+
+        dt = self.sample_every * self.inner_dt
+        v_a = self.R @ self.twist[:3]
+        gyro = log_so3(self._R_s.T @ self.R) / dt
+        f_b = self.R.T @ ((v_a - self._v_s) / dt - G_A)
+        self._R_s, self._v_s = self.R.copy(), v_a
+        hyd = self.bank.hyd if self.pressure else machine_hydraulics(self.m)
+        stroke = stroke_length(hyd, self.alpha) - hyd.length_min
+        p = (np.column_stack([self.bank.legs.p_cap, self.bank.legs.p_rod]) if self.pressure
+             else None)
+        self.samples.append(SensorTruth(self.t, gyro, f_b, self.alpha.copy(), self.beta.copy(),
+                                        stroke, p))
+
     def _forward(self, ar: np.ndarray, br: np.ndarray) -> tuple[np.ndarray, float]:
-        A, _ = self.ctrl.no_slip_rows(self.state())
+        A = no_slip_rows(self.m, self.state(), self.terrain, self.ctrl._P)
         L = A[:, :, :6].reshape(12, 6)
         rhs = -np.einsum("ijk,k->ij", A[:, :, 6:], ar).reshape(12)
         rhs[0::3] += self.m.sprocket_radii * br
@@ -301,15 +370,15 @@ class _KinematicEngine:
         n = max(1, int(round(duration / self.inner_dt)))
         h = self.inner_dt
         inj = self.injector
-        if self.pressure:
-            self.bank.set_load(self.alpha)  # the legs' static loads, once per command
-        for j in range(n):
+        if self.pressure:  # the legs' static loads (four crawlers down), once per command
+            self.bank.set_load(self.alpha)
+        for _ in range(n):
             if self.pressure and inj is not None:  # physical faults in the oil
-                inj.hydraulics(self.t + j * h, self.bank.legs)
+                inj.hydraulics(self.t, self.bank.legs)
             ar = self.bank.step(self.alpha, alpha_rate_cmd)
             br = sprocket_rate
             if inj is not None:
-                t = self.t + j * h
+                t = self.t
                 ar = inj.joint_rates(t, ar, self.bank.flow)
                 br = inj.sprocket_rates(t, sprocket_rate)
             twist, res = self._forward(ar, br)
@@ -318,12 +387,16 @@ class _KinematicEngine:
             self.alpha = np.clip(self.alpha + ar * h, self.m.alpha_lower, self.m.alpha_upper)
             self.beta = self.beta + br * h
             self.twist, self.residual, self.ar = twist, res, ar
-        self.t += n * h
+            self.t = self.t + h
+            self._count += 1
+            if self.sample_every and self._count % self.sample_every == 0:
+                self._sample()
         before = self.state()
         st, _ = project_to_contact(self.m, before, self.terrain, "pose", 1)
         if self.unilateral:
             st = self._rest_on_three(before, st)
         self.p, self.R = st.position_a.copy(), st.R_ab.copy()
+
 
     def _rest_on_three(self, before: State, four: State) -> State:
         """One-sided contact: if the least-squares pose leaves one crawler clearly
@@ -365,6 +438,31 @@ def height_above_terrain(scenario: Scenario, state: State) -> float:
     return float(p[2] - scenario.terrain.height(p[:2]))
 
 
+def operator_command(scenario: Scenario, t: float) -> tuple[float, float]:
+    """The operator's forward speed (m/s) and yaw rate (rad/s) at ``t``.
+
+    From the scenario's ``forward_speed`` and ``yaw_rate_deg_s`` series; a
+    scenario with given sprocket rates (the ``turn``) gives the speed and yaw
+    rate those rates would give a machine that does not slip: the mean track
+    speed, and the right tracks' speed minus the left ones' over the track gauge.
+    """
+    inp = scenario.inputs
+    if inp.sprocket != "given":
+        return inp.forward_speed_at(t), inp.yaw_rate_at(t)
+    m = scenario.machine
+    v = inp.sprocket_rate_at(t) * m.sprocket_radii
+    left = m.sides > 0
+    y = m.hips_b[:, 1] + m.sides * m.outriggers
+    gauge = float(np.mean(y[left]) - np.mean(y[~left]))
+    return float(np.mean(v)), float((np.mean(v[~left]) - np.mean(v[left])) / gauge)
+
+
+def skid_steer_rates(machine: Any, speed: float, yaw_rate: float) -> np.ndarray:
+    """Sprocket rates (rad/s) of the passive machine: each track at ``v - yaw_rate y_i``."""
+    y = machine.hips_b[:, 1] + machine.sides * machine.outriggers
+    return (speed - yaw_rate * y) / machine.sprocket_radii
+
+
 def run_closed_loop(
     scenario: Scenario,
     engine: str = "kinematic",
@@ -377,21 +475,31 @@ def run_closed_loop(
     faults: tuple = (),
     monitor: bool = False,
     hydraulics: str | None = None,
+    sensors: SensorSpec | None = None,
 ) -> ControlRun:
     """Run the controller (or the passive machine) on a scenario.
+
+    The controller sees only sensors: each control period the engine gives
+    the true values at the sensor sample times (``sensors.imu_rate_hz``), a
+    seeded :class:`~quadcrawler.control.sensors.SensorModel` turns them into
+    readings, the :class:`~quadcrawler.control.estimator.Estimator` folds
+    them in, and :meth:`Controller.step` reads its
+    :class:`~quadcrawler.control.estimator.Estimate` and the operator's
+    command (:func:`operator_command`). Ground truth is kept for scoring only.
 
     Parameters
     ----------
     scenario : Scenario
-        Machine, terrain, initial pose; the wanted forward speed is the
-        scenario's ``[inputs] forward_speed`` profile (its joint rates are
-        not used).
+        Machine, terrain, initial pose; the operator's forward speed and yaw
+        rate from its ``[inputs]`` (:func:`operator_command`; its joint rates
+        are not used).
     engine : str
         ``"kinematic"`` or ``"mujoco"``.
     config : ControlConfig, optional
         Default: :func:`control_config` of the scenario.
     passive : bool
-        Legs held still (no valve command), tracks at the wanted speed.
+        Legs held still (no valve command), tracks at the operator's speed and
+        yaw rate (:func:`skid_steer_rates`).
     duration : float, s, optional
         Default the scenario's.
     plant_settings : PlantSettings, optional
@@ -402,22 +510,27 @@ def run_closed_loop(
     faults : sequence of Fault, optional
         Faults injected into the plant and the sensors
         (:class:`quadcrawler.faults.FaultInjector`); a hole is dug into the
-        ground the plant drives on, not into the controller's map.
+        ground the plant drives on.
     monitor : bool
         Run the fault detectors (:class:`quadcrawler.faults.FaultMonitor`)
-        and let the controller react to what they find; detections are in
-        ``fault_events``.
+        and let the controller react to what they find (:class:`Degradation`);
+        detections are in ``fault_events``. The monitor still reads the
+        engine's state (docs/control.md says which checks).
     hydraulics : str, optional
         The cylinders of either engine, ``"pressure"`` or ``"flow"``. Default:
         the config's (``[control] hydraulics``), except that a run with faults
         or the monitor and no physical fault of the oil uses ``"flow"`` (its
         faults act on the flow source) and one with a physical fault ``"pressure"``.
+    sensors : SensorSpec, optional
+        The machine's sensors (default ``scenario.machine.sensors``).
 
     Returns
     -------
     ControlRun
     """
     from ..contact import initial_state as _initial
+    from .estimator import Estimator, EstimatorSettings
+    from .sensors import SensorModel
 
     if engine not in ENGINES:
         raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
@@ -425,12 +538,18 @@ def run_closed_loop(
     s = cfg.settings
     m = scenario.machine
     hyd = machine_hydraulics(m)
+    spec = m.sensors if sensors is None else sensors
     T = scenario.duration if duration is None else float(duration)
     period = s.period
     n = int(round(T / period)) + 1
-    ctrl = Controller(m, scenario.terrain, s)
+    per_step = spec.imu_rate_hz * period  # sensor samples per control period
+    if per_step < 1.0 - 1e-9 or abs(per_step - round(per_step)) > 1e-6:
+        raise ValueError(f"the sensor rate {spec.imu_rate_hz:g} Hz must be a whole multiple "
+                         f"of the control rate {s.rate_hz:g} Hz")
+    ctrl = Controller(m, s)
     rng = np.random.default_rng(cfg.seed)
-    inp = scenario.inputs
+    sensor_model = SensorModel(spec, np.random.default_rng([cfg.seed, 7]))
+    estimator = Estimator(m, EstimatorSettings(control_rate_hz=s.rate_hz), spec)
     injector = None
     ground = scenario.terrain
     if faults:
@@ -472,15 +591,23 @@ def run_closed_loop(
                                 drive="oil" if model == "pressure" else "servo")
         plant.injector = injector
         reading = plant.reset()
+        plant.start_sampling(period / round(per_step))
         state, gaps = reading.state, reading.gap
+        source: Any = plant
     else:
         st0 = _initial(scenario) if initial_state is None else initial_state
-        kin = _KinematicEngine(scenario, cfg.inner_dt, ctrl, st0, injector, ground, model)
+        # inner steps: the largest that divides the sensor period and is at most inner_dt
+        every = math.ceil(period / round(per_step) / cfg.inner_dt - 1e-9)
+        inner = period / round(per_step) / every
+        kin = _KinematicEngine(scenario, inner, ctrl, st0, injector, ground, model,
+                               sample_every=every)
         state, gaps = kin.state(), kin.gaps()
-    h_ref = height_above_terrain(scenario, state) if cfg.height_ref is None else cfg.height_ref
+        source = kin
+    h_true = height_above_terrain(scenario, state)
+    h_ref = cfg.height_ref  # None: the estimated height when the estimate is first ready
 
     out = {k: np.zeros((n, 4)) for k in ("alpha", "ar", "br", "beta", "gap", "stroke", "flow",
-                                           "cmd", "lo", "hi")}
+                                           "cmd", "lo", "hi", "load")}
     P = np.zeros((n, 3))
     Rs = np.zeros((n, 3, 3))
     tw = np.zeros((n, 6))
@@ -489,6 +616,13 @@ def run_closed_loop(
     margin = np.zeros(n)
     lock = np.zeros(n, dtype=bool)
     pump_ex = np.zeros(n)
+    yaw_ref_rec = np.zeros(n)
+    e_ready = np.zeros(n, dtype=bool)
+    e_rp = np.zeros((n, 2))
+    e_cov = np.zeros((n, 2, 2))
+    e_yaw = np.zeros(n)
+    e_h = np.zeros(n)
+    e_status: list[str] = []
     oil = None  # the pressure model's state, where the run has one
     if kin is not None and kin.pressure:
         oil = kin.bank.legs
@@ -499,35 +633,71 @@ def run_closed_loop(
     status: dict[str, int] = {}
     from ..stability.fast import stability_margins
 
+    def truth_now(t: float) -> Any:
+        from ..sensor_spec import SensorTruth
+
+        st = source.state() if kin is not None else reading.state
+        stroke = stroke_length(hyd, st.alpha) - hyd.length_min
+        p = None if oil is None else np.column_stack([oil.p_cap, oil.p_rod])
+        return SensorTruth(t, np.zeros(3), st.R_ab.T @ np.array([0.0, 0.0, GRAVITY]),
+                           st.alpha.copy(), st.beta.copy() if kin is not None
+                           else plant.beta.copy(), stroke, p)
+
+    est = None
+    if not passive:  # compile and warm the step before the clock runs
+        from .estimator import estimate_from
+
+        ctrl.step(estimate_from(0.0, 0.0, 0.0, 1.0, state.alpha), Reference(height=1.0))
+        ctrl.reset()
     start = _time.perf_counter()
     for k in range(n):
         t = k * period
-        v_ref = inp.forward_speed_at(t)
+        v_ref, yaw_ref = operator_command(scenario, t)
+        yaw_ref_rec[k] = yaw_ref
+        # the sensor samples of the last period (at t = 0: one of the machine at rest)
+        samples = source.samples if k > 0 else [truth_now(0.0)]
+        for tr in samples:
+            frame = sensor_model.sample(tr.t, tr.gyro_b, tr.specific_force_b, tr.alpha,
+                                        tr.beta, tr.stroke, tr.pressure)
+            if injector is not None:
+                frame = injector.frame(frame)
+            est = estimator.step(frame, t_now=tr.t)
+        source.samples = []
         if passive:
-            br = np.full(4, v_ref) / m.sprocket_radii
+            br = skid_steer_rates(m, v_ref, yaw_ref)
             ar_cmd = np.zeros(4)
             cmd: ControlCommand | None = None
             mg = float(stability_margins(m, state, scenario.terrain).static_margin_m)
         else:
-            meas = measure(m, state, scenario.terrain, t, gaps, cfg.noise, rng)
-            if oil is not None:  # chamber pressure sensors
-                meas = _dc_replace(meas, pressures=np.vstack([oil.p_cap, oil.p_rod]))
-            if injector is not None:
-                meas = injector.measurement(meas)
             degradation = None
-            if watch is not None:
-                meas = watch.update(meas, last_ar, last_br)
+            if watch is not None:  # the monitor reads the engine's state (see docs)
+                meas = measure(m, state, scenario.terrain, t, gaps, cfg.noise, rng)
+                if oil is not None:
+                    meas = _dc_replace(meas, pressures=np.vstack([oil.p_cap, oil.p_rod]))
+                if injector is not None:
+                    meas = injector.measurement(meas)
+                watch.update(meas, last_ar, last_br)
                 degradation = Degradation(watch.stop, tuple(bool(x) for x in watch.frozen))
-            ref = Reference(cfg.roll_ref, cfg.pitch_ref, h_ref, v_ref)
+            if h_ref is None and est.status != "initialising":
+                h_ref = float(est.height / est.support_normal_h[2])
+            ref = Reference(cfg.roll_ref, cfg.pitch_ref, 0.0 if h_ref is None else h_ref,
+                            v_ref, yaw_ref)
             c0 = _time.perf_counter()
-            cmd = ctrl.step(meas, ref, degradation)
-            last_ar, last_br = cmd.alpha_rate, cmd.sprocket_rate
+            cmd = ctrl.step(est, ref, degradation)
             times[k] = (_time.perf_counter() - c0) * 1e6
+            last_ar, last_br = cmd.alpha_rate.copy(), cmd.sprocket_rate.copy()
             status[cmd.status] = status.get(cmd.status, 0) + 1
-            ar_cmd, br, mg = cmd.alpha_rate, cmd.sprocket_rate, cmd.static_margin
+            ar_cmd, br, mg = last_ar, last_br, cmd.static_margin
             out["lo"][k], out["hi"][k] = cmd.lower, cmd.upper
             pump_ex[k] = float(np.max(cmd.pump_rows @ ar_cmd) - cmd.pump_bound)
             lock[k] = cmd.interlock
+            e_ready[k] = est.status != "initialising"
+            e_rp[k] = est.roll, est.pitch
+            e_cov[k] = est.covariance[:2, :2]
+            e_yaw[k] = est.yaw_rate_gyro
+            e_h[k] = est.height / est.support_normal_h[2]
+            out["load"][k] = est.crawler_load
+            e_status.append(est.status)
         # record the row at t (state now, command now)
         P[k], Rs[k], out["alpha"][k] = state.position_a, state.R_ab, state.alpha
         out["gap"][k] = gaps
@@ -565,14 +735,19 @@ def run_closed_loop(
         alpha_rate=out["ar"], sprocket_rate=out["br"], residual=res, beta=out["beta"],
         gap=out["gap"], engine=engine,
     )
+    trace = None if passive else EstimateTrace(
+        ready=e_ready, roll=e_rp[:, 0], pitch=e_rp[:, 1], covariance=e_cov, yaw_rate=e_yaw,
+        height=e_h, crawler_load=out["load"], status=tuple(e_status))
     return ControlRun(
         trajectory=traj, stroke=out["stroke"], flow=out["flow"], alpha_rate_cmd=out["cmd"],
         lower=out["lo"], upper=out["hi"], pump_excess=pump_ex, height=hgt,
-        height_ref=np.full(n, h_ref), static_margin=margin, interlock=lock,
+        height_ref=np.full(n, h_true), static_margin=margin, interlock=lock,
         events=tuple(ctrl.events) if not passive else (), step_time_us=times if not passive
         else np.zeros(0), status_counts=status, passive=passive, wall_time_s=wall,
         fault_events=tuple(watch.events) if watch is not None else (),
         p_cap=None if press is None else press["cap"],
         p_rod=None if press is None else press["rod"],
         relief_flow=None if press is None else press["relief"],
+        estimate=trace, safe_events=tuple(ctrl.safe_events) if not passive else (),
+        yaw_rate_ref=yaw_ref_rec,
     )

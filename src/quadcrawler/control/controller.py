@@ -47,6 +47,7 @@ import numpy as np
 
 from .. import _terrain_kernels as _tk
 from .._kernels import machine_params, mass_params
+from ..constants import GRAVITY
 from ..hydraulics import (
     HydraulicSystem,
     available_pump_share,
@@ -55,10 +56,10 @@ from ..hydraulics import (
     stroke_length,
 )
 from ..machine import Machine, machine_hydraulics
-from ..rotations import cross_rows, roll_pitch
+from ..rotations import cross_rows, roll_pitch, rpy_to_matrix
 from ..stability.support import COLLINEAR_TOL_M, TIE_TOL
 from ..state import State
-from ..terrain import Terrain
+from ..terrain import PlaneTerrain, Terrain, plane_params
 from ._kernels import (
     LIM_LB_A,
     LIM_UB_A,
@@ -74,11 +75,17 @@ from ._kernels import (
     LP_THETA0,
     MEM_LOCK,
     MEM_N,
+    MEM_PREV,
     MEM_SPEED,
+    MEM_YAW,
+    MEM_YAWI,
+    N_OBJ,
     SP_BIG,
     SP_COLTOL,
     SP_DA,
+    SP_DT,
     SP_DV,
+    SP_DYAW,
     SP_FF,
     SP_KATT,
     SP_KCENTRE,
@@ -86,6 +93,8 @@ from ._kernels import (
     SP_KFILT,
     SP_KH,
     SP_KWARP,
+    SP_KYAW,
+    SP_KYAWI,
     SP_MAXWARP,
     SP_N,
     SP_PUMP,
@@ -100,20 +109,31 @@ from ._kernels import (
     SP_WREG,
     SP_WS,
     SP_WV,
+    SP_WYAW,
+    SP_YAWIMAX,
     build_qp,
     finish_qp,
     rows_kernel,
 )
-from .measurement import Measurement
+from .estimator import Estimate
 
 __all__ = [
+    "DIAGONAL_PATTERN",
     "ControlCommand",
     "Controller",
     "ControllerSettings",
     "Degradation",
     "InterlockEvent",
     "Reference",
+    "SafeStateEvent",
+    "controller_inputs",
+    "no_slip_rows",
 ]
+
+DIAGONAL_PATTERN = np.array([1.0, -1.0, -1.0, 1.0])
+"""The warp mode of four crawlers (legs front-left, front-right, rear-left, rear-right):
+one diagonal pressed down while the other lifts. A rigid machine's statics leave
+exactly this share of the crawler loads undetermined."""
 
 QP_SOLVERS = ("daqp", "quadprog", "osqp")
 """Backends the controller may use (DAQP directly, the others through ``qpsolvers``)."""
@@ -162,6 +182,33 @@ class ControllerSettings:
         The interlock releases once the margin is this far above the threshold.
     solver : str
         One of :data:`QP_SOLVERS`.
+    k_yaw : float
+        Proportional gain of the yaw-rate loop (per rad/s of error, on the
+        bias-corrected gyro).
+    k_yaw_i : float, 1/s
+        Its integral gain: skid steering slips, so the tracks must be asked for
+        more turn than the no-slip model predicts; the integral finds how much.
+    yaw_integral_max : float, rad/s
+        Bound on the integral term (anti-windup).
+    max_yaw_accel : float, rad/s^2
+        Slew bound on the wanted yaw rate.
+    w_yaw : float
+        Weight of the yaw-rate task (second tier, as the forward speed).
+    qp_iter_limit : int
+        DAQP's iteration cap (a step never iterates longer; a capped solve is
+        a failed one).
+    max_rejects : int
+        Consecutive rejected samples of the IMU, the hip encoders or the
+        sprocket encoders (:attr:`Estimate.consecutive_rejects`, at the sensor
+        rate) after which the controller latches its safe state.
+    max_qp_failures : int
+        QP failures in a row that latch the safe state.
+    safe_decel : float, m/s^2
+        Deceleration of the tracks in the safe state (valves closed at once).
+    warp_load_gap : float, m
+        Gap the warp feedback reads per quarter of the machine's weight carried
+        in the warp mode (:data:`DIAGONAL_PATTERN`): the crawler loads from the
+        chamber pressures stand in for the contact gaps a machine cannot measure.
     """
 
     rate_hz: float = 100.0
@@ -185,16 +232,30 @@ class ControllerSettings:
     margin_slow_band: float = 0.1
     margin_release_band: float = 0.05
     solver: str = "daqp"
+    k_yaw: float = 1.0
+    k_yaw_i: float = 2.0
+    yaw_integral_max: float = 0.2
+    max_yaw_accel: float = 0.1
+    w_yaw: float = 1e2
+    qp_iter_limit: int = 200
+    max_rejects: int = 20
+    max_qp_failures: int = 2
+    safe_decel: float = 0.5
+    warp_load_gap: float = 0.1
 
     def __post_init__(self) -> None:
         if self.solver not in QP_SOLVERS:
             raise ValueError(f"solver must be one of {QP_SOLVERS}, got {self.solver!r}")
         for name in ("rate_hz", "filter_hz", "max_alpha_accel", "max_accel", "w_slip",
-                     "w_attitude", "w_reg", "stroke_damper_gain"):
+                     "w_attitude", "w_reg", "stroke_damper_gain", "max_yaw_accel",
+                     "safe_decel"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name} must be positive")
         if not 0.0 < self.flow_fraction <= 1.0:
             raise ValueError("flow_fraction must lie in (0, 1]")
+        for name in ("qp_iter_limit", "max_rejects", "max_qp_failures"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be at least 1")
 
     @property
     def period(self) -> float:
@@ -204,15 +265,17 @@ class ControllerSettings:
 
 @dataclass(frozen=True)
 class Reference:
-    """Wanted attitude, height and forward speed at one step.
+    """The operator's command (forward speed, yaw rate) and the wanted posture at one step.
 
     Attributes
     ----------
     roll, pitch : float, rad
     height : float, m
-        Above the terrain under the {B} origin.
+        Of the {B} origin above the estimated support plane, vertically.
     forward_speed : float, m/s
         Along x_B.
+    yaw_rate : float, rad/s
+        ZYX heading rate (+ turns left, towards y_A); the tracks skid-steer.
     roll_rate, pitch_rate, height_rate : float
         Feed-forward of a tracked profile (rad/s, m/s; zero to hold).
     """
@@ -221,14 +284,18 @@ class Reference:
     pitch: float = 0.0
     height: float = 0.0
     forward_speed: float = 0.0
+    yaw_rate: float = 0.0
     roll_rate: float = 0.0
     pitch_rate: float = 0.0
     height_rate: float = 0.0
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(eq=False)
 class ControlCommand:
     """One step's answer.
+
+    :meth:`Controller.step` fills the same object every step (its arrays in
+    place: the step allocates nothing); :meth:`copy` what is to be kept.
 
     Attributes
     ----------
@@ -250,10 +317,17 @@ class ControlCommand:
         The speed asked for after margin scaling and interlock.
     interlock : bool
     status : str
-        ``"ok"``, ``"relaxed_slew"`` (solved without the slew bound) or
-        ``"failed"`` (no solution: valves closed, zero command).
+        ``"ok"``, ``"relaxed_slew"`` (solved without the slew bound),
+        ``"failed"`` (no solution: valves closed, tracks ramping down),
+        ``"initialising"`` (the estimate is not ready: valves closed) or
+        ``"safe_state"`` (latched: valves closed, tracks ramped to zero at
+        ``safe_decel``, until :meth:`Controller.reset`).
     fault_stop : bool
         A detected fault stopped the machine (:class:`Degradation`).
+    yaw_rate_ref : float, rad/s
+        The yaw rate asked for after slew, margin scaling and interlock.
+    qp_iterations : int
+        DAQP's iterations this step (0 with another solver or no solve).
     """
 
     alpha_rate: np.ndarray
@@ -269,6 +343,34 @@ class ControlCommand:
     interlock: bool
     status: str
     fault_stop: bool = False
+    yaw_rate_ref: float = 0.0
+    qp_iterations: int = 0
+
+    def copy(self) -> ControlCommand:
+        """A copy whose arrays are its own."""
+        from dataclasses import replace
+
+        return replace(self, alpha_rate=self.alpha_rate.copy(),
+                       sprocket_rate=self.sprocket_rate.copy(), twist_b=self.twist_b.copy(),
+                       lower=self.lower.copy(), upper=self.upper.copy(),
+                       pump_rows=self.pump_rows.copy())
+
+
+@dataclass(frozen=True)
+class SafeStateEvent:
+    """The controller latched its safe state.
+
+    Attributes
+    ----------
+    t : float, s
+    reason : str
+        ``"sensor_rejects"`` (``max_rejects`` consecutive rejected samples of
+        the IMU, hip or sprocket channel), ``"qp_failed"`` (``max_qp_failures``
+        in a row), ``"non_finite_estimate"`` or ``"non_finite_command"``.
+    """
+
+    t: float
+    reason: str
 
 
 @dataclass(frozen=True)
@@ -317,34 +419,108 @@ class _Filters:
     height: float
 
 
+def no_slip_rows(machine: Machine, state: State, terrain: Terrain,
+                 params: np.ndarray | None = None) -> np.ndarray:
+    """The no-slip rows (x_C, y_C, z_C per leg) of ``state`` on ``terrain``.
+
+    In terms of z = [v_b (3), w_b (3), alpha_dot (4)]: ``A[i, j]`` is
+    ``e_j . (v + w x s_i + J_alpha_i alpha_dot_i)`` with ``e_j`` the j-th axis of
+    {C_i} in {B} (paper eqs. 5 and 12 without the sprocket column); shape
+    (4, 3, 10). Compiled; ``params`` is :func:`quadcrawler._kernels.machine_params`
+    of ``machine`` when the caller has it.
+    """
+    P = machine_params(machine) if params is None else params
+    kind, tparams = terrain.kernel_params()
+    A = np.empty((4, 3, 10))
+    rows_kernel(state.R_ab, state.position_a, state.alpha, state.outrigger, P, int(kind),
+                np.ascontiguousarray(tparams, dtype=float), A)
+    return A
+
+
+def controller_inputs(machine: Machine, est: Estimate, settings: ControllerSettings | None = None
+                      ) -> tuple[State, PlaneTerrain, np.ndarray]:
+    """What the controller makes of an estimate: pose, ground and warp gaps.
+
+    Returns
+    -------
+    state : State
+        In the heading frame {H} of the estimate: {B} at the origin, rotated by
+        the estimated roll and pitch (yaw zero), the measured hip angles.
+    ground : PlaneTerrain
+        The estimated support plane, at the estimated height under {B}.
+    gaps : ndarray, shape (4,), m
+        Warp gaps from the crawler loads (:func:`warp_gaps`).
+    """
+    n = np.asarray(est.support_normal_h, dtype=float)
+    R = rpy_to_matrix(np.array([est.roll, est.pitch, 0.0]))
+    state = State(np.zeros(3), R, np.asarray(est.alpha, dtype=float),
+                  outrigger=machine.outriggers)
+    ground = PlaneTerrain.from_normal(n, -float(est.height) / float(n[2]))
+    s = ControllerSettings() if settings is None else settings
+    return state, ground, warp_gaps(machine, est.crawler_load, s.warp_load_gap)
+
+
+def warp_gaps(machine: Machine, loads: np.ndarray, gap_per_quarter: float,
+              out: np.ndarray | None = None) -> np.ndarray:
+    """The warp share of the crawler loads as contact gaps the warp feedback can use, m.
+
+    ``w = mean(d_i N_i)`` with ``d`` = :data:`DIAGONAL_PATTERN` is the load carried
+    in the warp mode; ``gap_i = -d_i w / (W / 4) * gap_per_quarter``: the
+    overloaded diagonal reads a negative gap (it lifts), the unloaded one a
+    positive gap (it is pressed down), as real gaps would read. Non-finite
+    loads give zero gaps.
+    """
+    out = np.empty(4) if out is None else out
+    quarter = 0.25 * machine.total_mass * GRAVITY
+    w = 0.0
+    for i in range(4):
+        w += DIAGONAL_PATTERN[i] * float(loads[i])
+    w *= 0.25
+    if not math.isfinite(w):
+        w = 0.0
+    for i in range(4):
+        out[i] = -DIAGONAL_PATTERN[i] * w / quarter * gap_per_quarter
+    return out
+
+
+_STATUS_INIT = "initialising"
+_STATUS_SAFE = "safe_state"
+
+
 @dataclass
 class Controller:
-    """The posture controller of one machine on one terrain (mutable: filters, history).
+    """The posture controller of one machine (mutable: filters, history, safe state).
+
+    It reads only an :class:`~quadcrawler.control.estimator.Estimate` (made
+    from sensors) and the operator's :class:`Reference`: no simulator state, no
+    terrain map. The ground is the estimated support plane; the pose is the
+    estimated roll and pitch in the estimate's heading frame; the legs are the
+    hip encoders; the warp feedback reads the crawler loads from the chamber
+    pressures (:func:`warp_gaps`).
 
     Parameters
     ----------
     machine : Machine
-    terrain : Terrain
-        The ground map (contact normals under the crawlers, slope under {B}).
     settings : ControllerSettings, optional
 
     Attributes
     ----------
     events : list of InterlockEvent
+    safe_events : list of SafeStateEvent
     """
 
     machine: Machine
-    terrain: Terrain
     settings: ControllerSettings = field(default_factory=ControllerSettings)
     events: list[InterlockEvent] = field(default_factory=list)
+    safe_events: list[SafeStateEvent] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         import qpsolvers  # noqa: F401  (fail early when missing)
 
         self.hyd: HydraulicSystem = machine_hydraulics(self.machine)
         self._leg_idx = np.arange(4)
-        kind, params = self.terrain.kernel_params()
-        self._tkind, self._tparams = int(kind), np.ascontiguousarray(params, dtype=float)
+        self._tkind = int(_tk.SLOPE)
+        self._tparams = np.zeros(4)
         self._lengths = np.ascontiguousarray(self.machine.crawler_lengths, dtype=float)
         self._widths = np.ascontiguousarray(self.machine.crawler_widths, dtype=float)
         self._heights = np.empty(4)
@@ -382,14 +558,19 @@ class Controller:
         sp[SP_PUMP] = 1.0
         sp[SP_COLTOL], sp[SP_TIETOL] = COLLINEAR_TOL_M, TIE_TOL
         sp[SP_BIG] = 1e3
+        sp[SP_KYAW], sp[SP_KYAWI] = s.k_yaw, s.k_yaw_i
+        sp[SP_WYAW] = math.sqrt(s.w_yaw)
+        sp[SP_YAWIMAX] = s.yaw_integral_max
+        sp[SP_DYAW] = s.max_yaw_accel * s.period
+        sp[SP_DT] = s.period
         self._lp, self._sp = lp, sp
         # the shared packing of the machine for compiled code (quadcrawler._kernels)
         self._P = machine_params(m)
         self._mp = mass_params(m)
         self._mem = np.zeros(MEM_N)
         self._A = np.zeros((4, 3, 10))  # no-slip rows of the last step
-        self._M = np.zeros((16, 10))  # objective rows, scaled by sqrt(weight)
-        self._r = np.zeros(16)
+        self._M = np.zeros((N_OBJ, 10))  # objective rows, scaled by sqrt(weight)
+        self._r = np.zeros(N_OBJ)
         self._ryz = np.zeros(8)
         self._H = np.zeros((10, 10))
         self._f = np.zeros(10)
@@ -399,27 +580,54 @@ class Controller:
         self._lim = np.zeros((4, 4))  # lb_a, ub_a (no slew), lb_s, ub_s
         self._sense = np.zeros(26, dtype=np.intc)
         self._no_frozen = np.zeros(4)
+        self._frozen = np.zeros(4)
+        # work arrays of the compiled step and its inputs
+        self._wk = (np.empty((4, 3)), np.empty((4, 3)), np.empty((4, 3)), np.empty((2, 4)),
+                    np.empty((16, 3)), np.empty(16, dtype=np.int64), np.zeros(3))
+        self._zz = np.empty(10)
+        self._R = np.eye(3)
+        self._p0 = np.zeros(3)
+        self._alpha = np.zeros(4)
+        self._e = np.ascontiguousarray(m.outriggers, dtype=float).copy()
+        self._gaps = np.zeros(4)
+        self._out = np.zeros(22)
+        self._pump_rows = np.zeros((16, 4))
+        self._pump_out = np.zeros((16, 4))
+        self._radii = np.ascontiguousarray(m.sprocket_radii, dtype=float)
+        self._cmd = ControlCommand(
+            alpha_rate=self._out[0:4], sprocket_rate=self._out[4:8], twist_b=self._out[8:14],
+            lower=self._out[14:18], upper=self._out[18:22], pump_rows=self._pump_out,
+            pump_bound=0.0, slip_residual=0.0, static_margin=0.0, forward_speed_ref=0.0,
+            interlock=False, status=_STATUS_INIT)
         self._daqp = None
+        self._daqp_opts = {"iter_limit": int(s.qp_iter_limit)}
         if s.solver == "daqp":
             import daqp
 
             self._daqp = daqp.solve
 
     def reset(self) -> None:
-        """Forget the filters, the previous command and the interlock."""
+        """Forget the filters, the previous command, the interlock and the safe state."""
         self._filters: _Filters | None = None
         self._prev = np.zeros(4)
         self._speed = 0.0
+        self._yaw = 0.0
+        self._yaw_i = 0.0
         self._interlock = False
         self._mem[:] = 0.0
+        self._out[:] = 0.0
         self.events = []
+        self.safe_events = []
+        self.safe = False
+        self._fails = 0
+        self._iterations = 0
 
     # -- the pieces of one step ------------------------------------------------
 
-    def _filter(self, meas: Measurement) -> _Filters:
+    def _filter(self, roll: float, pitch: float, height: float) -> _Filters:
         """Critically damped second-order low-pass (two first-order stages at ``filter_hz``)."""
         s = self.settings
-        x = np.array([meas.roll, meas.pitch, meas.height])
+        x = np.array([roll, pitch, height])
         if self._filters is None:
             self._stage = x.copy()
             self._filters = _Filters(*x)
@@ -454,17 +662,14 @@ class Controller:
         lb = np.maximum(lb, -np.maximum(0.0, k * (alpha - m.alpha_lower - margin_a)))
         return lb, ub
 
-    def no_slip_rows(self, state: State) -> tuple[np.ndarray, None]:
-        """No-slip rows of ``state`` in terms of z = [v, w, alpha_dot], shape (4, 3, 10).
+    def no_slip_rows(self, state: State, terrain: Terrain) -> np.ndarray:
+        """No-slip rows of ``state`` on ``terrain`` in z = [v, w, alpha_dot], shape (4, 3, 10).
 
         Compiled; the same as :meth:`_rows_reference` (the tests hold them together).
         """
-        A = np.empty((4, 3, 10))
-        rows_kernel(state.R_ab, state.position_a, state.alpha, state.outrigger, self._P,
-                    self._tkind, self._tparams, A)
-        return A, None
+        return no_slip_rows(self.machine, state, terrain, self._P)
 
-    def _rows_reference(self, state: State):
+    def _rows_reference(self, state: State, terrain: Terrain):
         """No-slip rows (x_C, y_C, z_C per leg) in terms of z = [v, w, alpha_dot].
 
         Returns ``A`` of shape (4, 3, 10): row ``A[i, j]`` is ``e_j . (v + w x s_i +
@@ -484,7 +689,8 @@ class Controller:
         x_a = R[:, 0]
         hx = x_a[:2] / max(math.hypot(x_a[0], x_a[1]), 1e-12)
         n_a = self._normals
-        _tk.batch_patch_plane(self._tkind, self._tparams, s_a[:, 0].copy(), s_a[:, 1].copy(),
+        kind, params = terrain.kernel_params()
+        _tk.batch_patch_plane(kind, params, s_a[:, 0].copy(), s_a[:, 1].copy(),
                               np.full(4, hx[0]), np.full(4, hx[1]), self._lengths, self._widths,
                               self._heights, n_a)
         xp = x_a[None, :] - (n_a @ x_a)[:, None] * n_a
@@ -508,13 +714,62 @@ class Controller:
 
     # -- one step ----------------------------------------------------------------
 
-    def step(self, meas: Measurement, ref: Reference,
+
+    # -- one step ----------------------------------------------------------------
+
+    def _usable(self, est: Estimate) -> str | None:
+        """Why ``est`` cannot be used (a latch reason), or None."""
+        if not (math.isfinite(est.roll) and math.isfinite(est.pitch)
+                and math.isfinite(est.height) and math.isfinite(est.yaw_rate_gyro)
+                and abs(est.roll) < 1.5 and abs(est.pitch) < 1.5):
+            return "non_finite_estimate"
+        for arr in (est.alpha, est.support_normal_h, est.crawler_load):
+            for v in arr.flat:
+                if not math.isfinite(v):
+                    return "non_finite_estimate"
+        if not est.support_normal_h[2] > 0.1:
+            return "non_finite_estimate"
+        rej = est.consecutive_rejects
+        lim = self.settings.max_rejects
+        if rej[0] >= lim or rej[1] >= lim or rej[3] >= lim:
+            return "sensor_rejects"
+        return None
+
+    def latch(self, t: float, reason: str) -> None:
+        """Latch the safe state now (released only by :meth:`reset`)."""
+        if not self.safe:
+            self.safe = True
+            self.safe_events.append(SafeStateEvent(float(t), reason))
+
+    def _hold(self, status: str, margin: float = 0.0) -> ControlCommand:
+        """Valves closed; tracks ramped down at ``safe_decel`` from the last command."""
+        s, out, r = self.settings, self._out, self._radii
+        dv = s.safe_decel * s.period
+        for i in range(4):
+            v = out[4 + i] * r[i]
+            v = math.copysign(max(abs(v) - dv, 0.0), v) if math.isfinite(v) else 0.0
+            out[4 + i] = v / r[i]
+            out[i] = 0.0
+            self._mem[MEM_PREV + i] = 0.0
+            out[14 + i] = 0.0
+            out[18 + i] = 0.0
+        out[8:14] = 0.0
+        self._mem[MEM_SPEED] = 0.0
+        self._mem[MEM_YAW] = 0.0
+        self._mem[MEM_YAWI] = 0.0
+        c = self._cmd
+        c.pump_bound, c.slip_residual, c.static_margin = 0.0, 0.0, margin
+        c.forward_speed_ref, c.yaw_rate_ref, c.status = 0.0, 0.0, status
+        c.interlock, c.qp_iterations = bool(self._mem[MEM_LOCK]), 0
+        return c
+
+    def step(self, est: Estimate, ref: Reference,
              degradation: Degradation | None = None) -> ControlCommand:
-        """Solve one control step.
+        """Solve one control step from an estimate and the operator's reference.
 
         Parameters
         ----------
-        meas : Measurement
+        est : Estimate
         ref : Reference
         degradation : Degradation, optional
             Detected faults to work around (none by default).
@@ -522,39 +777,64 @@ class Controller:
         Returns
         -------
         ControlCommand
+            The controller's own command object, filled in place (copy to keep).
 
         Notes
         -----
-        The QP is built by one compiled call (:func:`build_qp`) into arrays
-        allocated once, solved by ``daqp.solve`` directly (the call
-        ``qpsolvers`` makes, without its checks and copies) or through
-        ``qpsolvers`` for the other solvers, and finished by :func:`finish_qp`.
+        Until the estimate is ready (``status == "initialising"``) and in the
+        safe state the valves stay closed. A non-finite or out-of-range
+        estimate, ``max_rejects`` consecutive sensor rejects, ``max_qp_failures``
+        failed solves in a row, or a non-finite solution latch the safe state
+        (:class:`SafeStateEvent`). The QP is built by one compiled call
+        (:func:`build_qp`) into arrays allocated once, solved by ``daqp.solve``
+        directly (iterations capped at ``qp_iter_limit``) or through ``qpsolvers``
+        for the other solvers, and finished by :func:`finish_qp`.
         :meth:`_step_reference` is the plain NumPy form of the same step.
         """
-        st = meas.state
+        if self.safe:
+            return self._hold(_STATUS_SAFE)
+        why = self._usable(est)
+        if why is not None:
+            self.latch(est.t, why)
+            return self._hold(_STATUS_SAFE)
+        if est.status == _STATUS_INIT:
+            return self._hold(_STATUS_INIT)
         stop = False
         frozen = self._no_frozen
         if degradation is not None:
             stop = bool(degradation.stop)
             if any(degradation.frozen_legs):
-                frozen = np.array(degradation.frozen_legs, dtype=float)
-        gaps = meas.gaps
-        if not gaps.flags.c_contiguous or gaps.dtype != np.float64:
-            gaps = np.ascontiguousarray(gaps, dtype=float)
+                frozen = self._frozen
+                for i in range(4):
+                    frozen[i] = 1.0 if degradation.frozen_legs[i] else 0.0
+        s = self.settings
+        R = self._R
+        cr, sr = math.cos(est.roll), math.sin(est.roll)
+        cp, sp_ = math.cos(est.pitch), math.sin(est.pitch)
+        R[0, 0], R[0, 1], R[0, 2] = cp, sp_ * sr, sp_ * cr  # R_y(pitch) R_x(roll)
+        R[1, 0], R[1, 1], R[1, 2] = 0.0, cr, -sr
+        R[2, 0], R[2, 1], R[2, 2] = -sp_, cp * sr, cp * cr
+        n = est.support_normal_h
+        nz = float(n[2])
+        height_v = float(est.height) / nz  # vertical height above the plane
+        plane_params(-float(n[0]) / nz, -float(n[1]) / nz, -height_v, self._tparams)
+        self._alpha[:] = est.alpha
+        gaps = warp_gaps(self.machine, est.crawler_load, s.warp_load_gap, self._gaps)
         H, f, C, bu, bl, lim = self._H, self._f, self._C, self._bu, self._bl, self._lim
-        share = available_pump_share(self.hyd, meas.pressures)  # the pump at these pressures
+        share = available_pump_share(self.hyd, est.pressure)  # the pump at these pressures
         self._sp[SP_PUMP] = share
+        wk = self._wk
         margin, event = build_qp(
-            st.R_ab, st.position_a, st.alpha, st.outrigger, gaps, float(meas.roll),
-            float(meas.pitch), float(meas.height), float(ref.roll), float(ref.pitch),
-            float(ref.height), float(ref.forward_speed), float(ref.roll_rate),
-            float(ref.pitch_rate), float(ref.height_rate), stop, frozen, self._P, self._mp,
-            self._lp,
-            self._tkind, self._tparams, self._sp, self._mem, self._A, self._M, self._r,
-            self._ryz, H, f, C, bu, bl, lim)
+            R, self._p0, self._alpha, self._e, gaps, float(est.roll), float(est.pitch),
+            height_v, float(ref.roll), float(ref.pitch), float(ref.height),
+            float(ref.forward_speed), float(ref.roll_rate), float(ref.pitch_rate),
+            float(ref.height_rate), float(ref.yaw_rate), float(est.yaw_rate_gyro), stop,
+            frozen, self._P, self._mp, self._lp, self._tkind, self._tparams, self._sp,
+            self._mem, self._A, self._M, self._r, self._ryz, H, f, C, bu, bl, lim,
+            wk[0], wk[1], wk[2], wk[3], wk[4], wk[5], wk[6])
         if event:
             self.events.append(InterlockEvent(
-                meas.t, margin, "stop_and_level" if event == 1 else "release"))
+                est.t, margin, "stop_and_level" if event == 1 else "release"))
         status = "ok"
         relaxed = False
         z = self._solve()
@@ -563,28 +843,35 @@ class Controller:
             relaxed = True
             z = self._solve()
             status = "relaxed_slew"
-        found = z is not None
-        if not found:
-            z = f  # not read
-            status = "failed"
-        out = np.empty(22)
-        pump_rows = np.empty((16, 4))
-        res = finish_qp(z, found, relaxed, lim, self._A, self._ryz, self._P, self._mem, out,
-                      pump_rows, C)
-        mem = self._mem
-        return ControlCommand(
-            alpha_rate=out[0:4], sprocket_rate=out[4:8], twist_b=out[8:14], lower=out[14:18],
-            upper=out[18:22], pump_rows=pump_rows * self._pump,
-            pump_bound=self._pump * share, slip_residual=res,
-            static_margin=margin, forward_speed_ref=float(mem[MEM_SPEED]),
-            interlock=bool(mem[MEM_LOCK]), status=status, fault_stop=stop,
-        )
+        if z is None:
+            self._fails += 1
+            if self._fails >= s.max_qp_failures:
+                self.latch(est.t, "qp_failed")
+                return self._hold(_STATUS_SAFE, margin)
+            return self._hold("failed", margin)
+        self._fails = 0
+        out = self._out
+        res = finish_qp(z, True, relaxed, lim, self._A, self._ryz, self._P, self._mem, out,
+                        self._pump_rows, C, self._zz)
+        for v in out:
+            if not math.isfinite(v):
+                out[:] = 0.0
+                self.latch(est.t, "non_finite_command")
+                return self._hold(_STATUS_SAFE, margin)
+        np.multiply(self._pump_rows, self._pump, out=self._pump_out)
+        mem, c = self._mem, self._cmd
+        c.pump_bound, c.slip_residual, c.static_margin = self._pump * share, res, margin
+        c.forward_speed_ref, c.yaw_rate_ref = float(mem[MEM_SPEED]), float(mem[MEM_YAW])
+        c.interlock, c.status, c.fault_stop = bool(mem[MEM_LOCK]), status, stop
+        c.qp_iterations = self._iterations
+        return c
 
     def _solve(self) -> np.ndarray | None:
         """Solve the QP in the controller's arrays; None when no solution was found."""
         if self._daqp is not None:
-            x, _, exitflag, _ = self._daqp(self._H, self._f, self._C, self._bu, self._bl,
-                                           self._sense)
+            x, _, exitflag, info = self._daqp(self._H, self._f, self._C, self._bu, self._bl,
+                                              self._sense, **self._daqp_opts)
+            self._iterations = int(info["iterations"])
             return x if exitflag > 0 else None
         import qpsolvers
 
@@ -595,16 +882,19 @@ class Controller:
         P.flat[::11] += s.w_reg
         q = -(M.T @ self._r)
         bu, bl = self._bu, self._bl
+        self._iterations = 0
         return qpsolvers.solve_qp(P, q, self._C, bu[10:].copy(), lb=bl[:10].copy(),
                                   ub=bu[:10].copy(), solver=s.solver)
 
-    def _step_reference(self, meas: Measurement, ref: Reference,
+    def _step_reference(self, est: Estimate, ref: Reference,
                         degradation: Degradation | None = None) -> ControlCommand:
         """Plain NumPy form of :meth:`step` (its own filter and interlock state), for tests.
 
+        Only the solving step (a usable, initialised estimate; no safe state).
+
         Parameters
         ----------
-        meas : Measurement
+        est : Estimate
         ref : Reference
         degradation : Degradation, optional
             Detected faults to work around (none by default).
@@ -618,60 +908,75 @@ class Controller:
         from ..stability.fast import stability_margins
 
         s, m, hyd = self.settings, self.machine, self.hyd
-        state = meas.state
-        f = self._filter(meas)
+        state, ground, gaps_in = controller_inputs(m, est, s)
+        n_est = np.asarray(est.support_normal_h, dtype=float)
+        f = self._filter(est.roll, est.pitch, est.height / n_est[2])
 
         # stability: margin scaling of the speed, and the interlock
-        margin = float(stability_margins(m, state, self.terrain).static_margin_m)
+        margin = float(stability_margins(m, state, ground).static_margin_m)
         thr = m.margin_threshold
         if not self._interlock and margin < thr:
             self._interlock = True
-            self.events.append(InterlockEvent(meas.t, margin, "stop_and_level"))
+            self.events.append(InterlockEvent(est.t, margin, "stop_and_level"))
         elif self._interlock and margin >= thr + s.margin_release_band:
             self._interlock = False
-            self.events.append(InterlockEvent(meas.t, margin, "release"))
+            self.events.append(InterlockEvent(est.t, margin, "release"))
         fault_stop = degradation is not None and degradation.stop
         if self._interlock or fault_stop:
             speed_ref, roll_ref, pitch_ref, roll_ff, pitch_ff = 0.0, 0.0, 0.0, 0.0, 0.0
+            yaw_ref = 0.0
         else:
             scale = 1.0 if s.margin_slow_band <= 0 else min(
                 1.0, max(0.0, (margin - thr) / s.margin_slow_band))
             speed_ref = ref.forward_speed * scale
+            yaw_ref = ref.yaw_rate * scale
             roll_ref, pitch_ref = ref.roll, ref.pitch
             roll_ff, pitch_ff = ref.roll_rate, ref.pitch_rate
         dv = s.max_accel * s.period
         self._speed = float(np.clip(speed_ref, self._speed - dv, self._speed + dv))
+        # yaw rate: slewed, then a PI on the gyro's yaw rate
+        dy = s.max_yaw_accel * s.period
+        self._yaw = float(np.clip(yaw_ref, self._yaw - dy, self._yaw + dy))
+        yaw_err = self._yaw - est.yaw_rate_gyro
+        self._yaw_i = float(np.clip(self._yaw_i + s.k_yaw_i * yaw_err * s.period,
+                                    -s.yaw_integral_max, s.yaw_integral_max))
+        yaw_target = self._yaw + s.k_yaw * yaw_err + self._yaw_i
 
         # wanted rates
         roll_rate = roll_ff - s.k_attitude * (f.roll - roll_ref)
         pitch_rate = pitch_ff - s.k_attitude * (f.pitch - pitch_ref)
         height_rate = ref.height_rate - s.k_height * (f.height - ref.height)
 
-        A, _ = self.no_slip_rows(state)
+        A, _ = self._rows_reference(state, ground)
         R = state.R_ab
         roll, pitch = roll_pitch(R)
         sr, cr = math.sin(roll), math.cos(roll)
         tp = math.tan(pitch)
+        cp = max(math.cos(pitch), 1e-6)
         a_att = np.zeros((2, 10))
         a_att[0, 3:6] = (1.0, sr * tp, cr * tp)  # roll rate from w_b (ZYX)
         a_att[1, 3:6] = (0.0, cr, -sr)  # pitch rate
-        n0 = self.terrain.normal(state.position_a[:2])
+        a_yaw = np.zeros(10)
+        a_yaw[4:6] = (sr / cp, cr / cp)  # yaw rate
+        wz_target = yaw_target * cp / max(cr, 1e-6)
+        n0 = ground.normal(state.position_a[:2])
         grad = -n0[:2] / n0[2]
         a_h = np.zeros(10)
         a_h[0:3] = (np.array([-grad[0], -grad[1], 1.0])) @ R  # d/dt (z - terrain(x, y))
-        gaps = meas.gaps - np.mean(meas.gaps)
+        gaps = gaps_in - np.mean(gaps_in)
         warp = np.clip(-s.k_warp * gaps, -s.max_warp_rate, s.max_warp_rate)
 
         A_yz = A[:, 1:, :].reshape(8, 10)
         r_yz = np.zeros(8)
+        r_yz[0::2] = A[:, 1, 5] * wz_target  # the lateral slip of a skid-steer turn
         r_yz[1::2] = warp
         g = stroke_jacobian(hyd, state.alpha)
         length = stroke_length(hyd, state.alpha)
         mid = 0.5 * (hyd.length_min + hyd.length_max)
 
         # all objective rows at once, each scaled by the square root of its weight
-        M = np.zeros((16, 10))
-        r = np.empty(16)
+        M = np.zeros((N_OBJ, 10))
+        r = np.empty(N_OBJ)
         ws, wa, wh = math.sqrt(s.w_slip), math.sqrt(s.w_attitude), math.sqrt(s.w_height)
         M[:8] = ws * A_yz
         r[:8] = ws * r_yz
@@ -685,7 +990,10 @@ class Controller:
         r[11] = wv * self._speed
         wc = math.sqrt(s.w_centre)
         M[12 + self._leg_idx, 6 + self._leg_idx] = wc * g
-        r[12:] = wc * s.k_centre * (mid - length)  # wanted cylinder speeds, m/s
+        r[12:16] = wc * s.k_centre * (mid - length)  # wanted cylinder speeds, m/s
+        wy = math.sqrt(s.w_yaw)
+        M[16] = wy * a_yaw
+        r[16] = wy * yaw_target
         P = M.T @ M
         P.flat[::11] += s.w_reg
         q = -(M.T @ r)
@@ -700,18 +1008,19 @@ class Controller:
         ub_s = np.maximum(np.minimum(ub_a, self._prev + da), lb_a)
         G4 = pump_flow_rows(hyd, g)
         pump = s.flow_fraction * hyd.pump_flow
-        share = available_pump_share(hyd, meas.pressures)
+        share = available_pump_share(hyd, est.pressure)
         G = self._G
         G[:, 6:] = G4 / pump  # pump rows scaled to a unit bound (as build_qp's): the
         h = np.full(16, share)  # solver's feasibility tolerance is then relative
         lb = np.concatenate([-self._big, lb_s])
         ub = np.concatenate([self._big, ub_s])
         status = "ok"
-        z = qpsolvers.solve_qp(P, q, G, h, lb=lb, ub=ub, solver=s.solver)
+        opts = {"iter_limit": int(s.qp_iter_limit)} if s.solver == "daqp" else {}
+        z = qpsolvers.solve_qp(P, q, G, h, lb=lb, ub=ub, solver=s.solver, **opts)
         if z is None:
             lb[6:], ub[6:] = lb_a, ub_a
             lb_s, ub_s = lb_a, ub_a
-            z = qpsolvers.solve_qp(P, q, G, h, lb=lb, ub=ub, solver=s.solver)
+            z = qpsolvers.solve_qp(P, q, G, h, lb=lb, ub=ub, solver=s.solver, **opts)
             status = "relaxed_slew"
         if z is None:
             z = np.zeros(10)
@@ -727,5 +1036,5 @@ class Controller:
             alpha_rate=ar, sprocket_rate=br, twist_b=z[:6].copy(), lower=lb_s.copy(),
             upper=ub_s.copy(), pump_rows=G4, pump_bound=pump * share, slip_residual=res,
             static_margin=margin, forward_speed_ref=self._speed, interlock=self._interlock,
-            status=status, fault_stop=fault_stop,
+            status=status, fault_stop=fault_stop, yaw_rate_ref=self._yaw,
         )

@@ -80,13 +80,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..constants import GRAVITY
+from ..hydraulics import stroke_jacobian
 from ..kinematics import (
     ContactJacobians,
     alpha_jacobians,
     contact_frames,
     sprocket_positions,
 )
-from ..machine import Machine
+from ..machine import Machine, machine_hydraulics
 from ..model import forward_twist
 from ..rotations import expm_so3, rpy_to_matrix, skew
 from ..sensor_spec import SensorSpec
@@ -94,7 +95,14 @@ from ..state import State, pack_rates
 from .guards import GuardLimits, check_frame, guard_limits
 from .sensors import CHANNELS, SensorFrame
 
-__all__ = ["Estimate", "Estimator", "EstimatorSettings", "roll_pitch_jacobian"]
+__all__ = [
+    "Estimate",
+    "Estimator",
+    "EstimatorSettings",
+    "crawler_loads",
+    "estimate_from",
+    "roll_pitch_jacobian",
+]
 
 E_Z = np.array([0.0, 0.0, 1.0])
 
@@ -175,6 +183,11 @@ class Estimate:
     sprocket_rate : ndarray, shape (4,), rad/s
     contact : tuple of bool
         Per crawler, leg order.
+    pressure : ndarray, shape (4, 2), Pa
+        Last accepted chamber pressures (cap, rod) per cylinder (zeros before any).
+    crawler_load : ndarray, shape (4,), N
+        Ground load on each crawler from its cylinder's force by virtual work
+        (:func:`crawler_loads`; zeros before any pressure sample).
     covariance : ndarray, shape (5, 5)
         Of (roll, pitch, b_gx, b_gy, b_gz): rad^2, rad^2/s, rad^2/s^2.
     accepted : tuple of bool
@@ -211,12 +224,66 @@ class Estimate:
     alpha_rate: np.ndarray
     sprocket_rate: np.ndarray
     contact: tuple[bool, bool, bool, bool]
+    pressure: np.ndarray
+    crawler_load: np.ndarray
     covariance: np.ndarray
     accepted: tuple[bool, ...]
     consecutive_rejects: tuple[int, ...]
     accel_gated: int
     status: str
     model_status: str
+
+
+def estimate_from(
+    t: float, roll: float, pitch: float, height: float, alpha: np.ndarray, *,
+    support_normal_h: np.ndarray | None = None, yaw_rate: float = 0.0,
+    crawler_load: np.ndarray | None = None, pressure: np.ndarray | None = None,
+    consecutive_rejects: tuple[int, ...] = (0, 0, 0, 0, 0), status: str = "ok",
+) -> Estimate:
+    """An :class:`Estimate` made from given values (another estimator's, or a test's).
+
+    Unset fields are those of a machine standing still on level ground: zero
+    rates and biases, covariance of 0.1 deg and 1 mrad/s, four crawlers down.
+    """
+    n = np.array([0.0, 0.0, 1.0]) if support_normal_h is None else np.asarray(
+        support_normal_h, dtype=float)
+    R_hb = rpy_to_matrix(np.array([roll, pitch, 0.0]))
+    cov = np.diag([math.radians(0.1) ** 2] * 2 + [1e-6] * 3)
+    w = np.array([0.0, 0.0, yaw_rate])
+    return Estimate(
+        t=float(t), roll=float(roll), pitch=float(pitch), yaw_rate=float(yaw_rate),
+        yaw_rate_gyro=float(yaw_rate), height=float(height), support_normal_h=n,
+        support_normal_b=R_hb.T @ n, plane_residual=0.0, twist_b=np.zeros(6),
+        angular_velocity_b=w, gyro_bias_b=np.zeros(3), accel_bias_b=np.zeros(3),
+        alpha=np.asarray(alpha, dtype=float), alpha_rate=np.zeros(4), sprocket_rate=np.zeros(4),
+        contact=(True, True, True, True),
+        pressure=np.zeros((4, 2)) if pressure is None else np.asarray(pressure, dtype=float),
+        crawler_load=np.zeros(4) if crawler_load is None else np.asarray(crawler_load, float),
+        covariance=cov, accepted=(True,) * 5, consecutive_rejects=tuple(consecutive_rejects),
+        accel_gated=0, status=status, model_status="ok")
+
+
+def crawler_loads(machine: Machine, alpha: np.ndarray, pressure: np.ndarray) -> np.ndarray:
+    """Ground load on each crawler (N) from its cylinder's chamber pressures.
+
+    The cylinder force ``F = p_A A_A - p_B A_B`` holds the leg; by virtual work on
+    the joint angle (as :func:`quadcrawler.hydraulic_statics.static_loads`),
+    ``N = F (dL/dalpha) / (l cos alpha) + m_crawler g + m_link g / 2``.
+
+    Parameters
+    ----------
+    machine : Machine
+    alpha : ndarray, shape (4,), rad
+    pressure : ndarray, shape (4, 2), Pa
+        Cap and rod chamber pressures per leg.
+    """
+    hyd = machine_hydraulics(machine)
+    force = pressure[:, 0] * hyd.cap_area - pressure[:, 1] * hyd.rod_area
+    lc = machine.link_lengths * np.cos(alpha)
+    lc = np.where(np.abs(lc) < 1e-3, np.copysign(1e-3, lc), lc)
+    m_c = np.array([leg.crawler_mass for leg in machine.legs])
+    m_l = np.array([leg.link_mass for leg in machine.legs])
+    return force * stroke_jacobian(hyd, alpha) / lc + (m_c + 0.5 * m_l) * GRAVITY
 
 
 def roll_pitch_jacobian(R_ab: np.ndarray) -> tuple[float, float, np.ndarray]:
@@ -313,6 +380,8 @@ class Estimator:
         self.beta_rate = np.zeros(4)
         self.t_enc: float | None = None
         self.contact = [True, True, True, True]
+        self.pressure = np.zeros((4, 2))
+        self.load = np.zeros(4)
         self.rejects = [0] * len(CHANNELS)
         self.gated = 0
         self._have = [False, False, False]  # imu, hip, sprocket seen
@@ -460,6 +529,8 @@ class Estimator:
 
     def _contact_update(self, pressure: np.ndarray) -> None:
         st = self.settings
+        self.pressure = pressure.copy()
+        self.load = crawler_loads(self.machine, self.alpha, pressure)
         p_load = pressure[:, 0] - self._area_ratio * pressure[:, 1]
         for i in range(4):
             if p_load[i] > st.contact_on_pressure:
@@ -573,6 +644,7 @@ class Estimator:
             gyro_bias_b=self.b_g.copy(), accel_bias_b=self.b_a.copy(),
             alpha=self.alpha.copy(), alpha_rate=self.alpha_rate.copy(),
             sprocket_rate=self.beta_rate.copy(), contact=tuple(self.contact),  # type: ignore[arg-type]
+            pressure=self.pressure.copy(), crawler_load=self.load.copy(),
             covariance=cov, accepted=tuple(acc), consecutive_rejects=tuple(self.rejects),
             accel_gated=self.gated, status=status, model_status=self._model_status,
         )

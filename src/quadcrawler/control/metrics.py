@@ -73,6 +73,49 @@ def run_metrics(run: ControlRun, machine: Machine) -> dict[str, Any]:
     }
 
 
+def true_yaw_rate(run: ControlRun) -> np.ndarray:
+    """ZYX heading rate of the platform (rad/s) from the true twist, per row."""
+    tr = run.trajectory
+    roll, pitch = tr.rpy[:, 0], tr.rpy[:, 1]
+    w = tr.twist_b[:, 3:]
+    return (np.sin(roll) * w[:, 1] + np.cos(roll) * w[:, 2]) / np.cos(pitch)
+
+
+def estimator_metrics(run: ControlRun) -> dict[str, Any]:
+    """The estimator scored against the truth, and the operator's yaw rate against it.
+
+    Over the rows after the estimator's warm-up: roll and pitch error RMS and
+    max (deg), the fraction of (roll, pitch) NEES inside the two-sided 95 %
+    chi-square band of 2 dof; ``yaw_rate_error_rms_deg_s`` the operator's yaw
+    rate minus the true one over the whole run (and over the turn alone, the
+    rows where the operator asks for one, ``..._turn_...``; None without a turn).
+    """
+    from .estimator_check import NEES_BAND_2DOF
+
+    e = run.estimate
+    if e is None:
+        return {}
+    tr = run.trajectory
+    ok = e.ready
+    d = np.column_stack([e.roll - tr.rpy[:, 0], e.pitch - tr.rpy[:, 1]])[ok]
+    cov = e.covariance[ok]
+    nees = np.einsum("ni,nij,nj->n", d, np.linalg.inv(cov), d)
+    lo, hi = NEES_BAND_2DOF
+    err = np.degrees(run.yaw_rate_ref - true_yaw_rate(run))
+    turn = np.abs(run.yaw_rate_ref) > 1e-6
+    return {
+        "estimator_roll_error_rms_deg": _rms(np.degrees(d[:, 0])),
+        "estimator_pitch_error_rms_deg": _rms(np.degrees(d[:, 1])),
+        "estimator_roll_error_max_deg": float(np.max(np.abs(np.degrees(d[:, 0])))),
+        "estimator_pitch_error_max_deg": float(np.max(np.abs(np.degrees(d[:, 1])))),
+        "estimator_nees_in_band": float(np.mean((nees >= lo) & (nees <= hi))),
+        "estimator_nees_mean": float(np.mean(nees)),
+        "yaw_rate_error_rms_deg_s": _rms(err),
+        "yaw_rate_error_rms_turn_deg_s": _rms(err[turn]) if turn.any() else None,
+        "yaw_total_deg": float(np.degrees(np.trapezoid(true_yaw_rate(run), tr.t))),
+    }
+
+
 def control_metrics(controlled: ControlRun, passive: ControlRun, scenario: Scenario,
                     config: ControlConfig) -> dict[str, Any]:
     """``metrics.json``: the controlled machine's keys, the passive ones under ``passive``."""
@@ -89,6 +132,10 @@ def control_metrics(controlled: ControlRun, passive: ControlRun, scenario: Scena
     st = controlled.step_time_us
     out["controller_step_median_us"] = float(np.median(st)) if st.size else None
     out["controller_step_p99_us"] = float(np.percentile(st, 99)) if st.size else None
+    out["controller_step_max_us"] = float(np.max(st)) if st.size else None
+    out.update(estimator_metrics(controlled))
+    out["safe_state_events"] = len(controlled.safe_events)
+    out["safe_state_log"] = [{"t_s": e.t, "reason": e.reason} for e in controlled.safe_events]
     out["qp_status_counts"] = dict(controlled.status_counts)
     out["max_bound_violation_rad_s"] = float(max(
         np.max(controlled.alpha_rate_cmd - controlled.upper),

@@ -7,14 +7,14 @@ import time as _time
 
 import numpy as np
 
-from ..state import State
+from ..rotations import roll_pitch
 from .closed_loop import height_above_terrain
 from .controller import (
     Controller,
     ControllerSettings,
     Reference,
 )
-from .measurement import measure
+from .estimator import estimate_from
 
 __all__ = ["controller_step_timing"]
 
@@ -28,7 +28,8 @@ def controller_step_timing(repeat: int = 2000, *, solver: str = "daqp") -> dict[
 
     The machine starts settled (tilted) on the 6 deg slope; each timed step
     is a full :meth:`Controller.step` (filters, stability margin, QP build
-    and solve, sprocket rates) at a slightly varied state.
+    and solve, sprocket rates) at a slightly varied estimate. (The course
+    metrics give median, p99 and max over a whole closed-loop run.)
 
     Returns
     -------
@@ -40,15 +41,15 @@ def controller_step_timing(repeat: int = 2000, *, solver: str = "daqp") -> dict[
 
     sc = load_scenario("slope")
     st0 = initial_state(sc)
-    ctrl = Controller(sc.machine, sc.terrain, ControllerSettings(solver=solver))
+    ctrl = Controller(sc.machine, ControllerSettings(solver=solver))
     rng = np.random.default_rng(0)
-    ref = Reference(height=height_above_terrain(sc, st0), forward_speed=0.2)
-    states = []
-    for _ in range(16):
-        a = st0.alpha + np.radians(rng.uniform(-2.0, 2.0, 4))
-        states.append(State(st0.position_a, st0.R_ab, a, outrigger=st0.outrigger))
-    metas = [measure(sc.machine, s, sc.terrain, 0.01 * k, np.zeros(4)) for k, s in
-             enumerate(states)]
+    h0 = height_above_terrain(sc, st0)
+    ref = Reference(height=h0, forward_speed=0.2)
+    roll, pitch = roll_pitch(st0.R_ab)
+    n = sc.terrain.normal(st0.position_a[:2])
+    metas = [estimate_from(0.01 * k, roll, pitch, h0 * n[2],
+                           st0.alpha + np.radians(rng.uniform(-2.0, 2.0, 4)),
+                           support_normal_h=n) for k in range(16)]
     for meas in metas:  # warm up
         ctrl.step(meas, ref)
     times = np.empty(repeat)

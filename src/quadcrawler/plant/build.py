@@ -431,6 +431,10 @@ def _build_spec(
     sensor("base_quat", st.mjSENS_FRAMEQUAT, "platform_origin", site)
     sensor("base_linvel", st.mjSENS_FRAMELINVEL, "platform_origin", site)
     sensor("base_angvel", st.mjSENS_FRAMEANGVEL, "platform_origin", site)
+    # the IMU at the {B} origin, axes along {B}: MuJoCo's gyro (angular velocity in the
+    # site frame) and accelerometer (specific force: +g up at rest)
+    sensor("imu_gyro", st.mjSENS_GYRO, "platform_origin", site)
+    sensor("imu_accel", st.mjSENS_ACCELEROMETER, "platform_origin", site)
     for n in range(1, 5):
         sensor(f"patch_vel{n}", st.mjSENS_FRAMELINVEL, f"patch{n}", site)
         sensor(f"track_x{n}", st.mjSENS_FRAMEXAXIS, f"sprocket{n}", site)

@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ..sensor_spec import SensorTruth
 from ..state import State
 from ..terrain import FlatTerrain
 from .build import build_plant
@@ -20,6 +21,8 @@ if TYPE_CHECKING:
     from ..scenario import Scenario
 
 __all__ = ["ClosedLoopPlant", "PlantReading"]
+
+
 
 
 
@@ -125,6 +128,8 @@ class ClosedLoopPlant:
         self.oil = OilDrive(self.plant, self.hydraulics, self.h) if drive == "oil" else None
         self._mj = mujoco
         self.injector = None  # a quadcrawler.faults.FaultInjector, set by the closed loop
+        self.sample_period = 0.0  # s between sensor samples (0: no samples)
+        self.samples: list[SensorTruth] = []
         self.reset()
 
     def reset(self) -> PlantReading:
@@ -157,6 +162,10 @@ class ClosedLoopPlant:
             contact.reset_stats()
         data.time = 0.0
         self._ar = np.zeros(4)
+        self.beta = np.zeros(4)
+        self._br = np.zeros(4)
+        self._next_sample = 0.0
+        self.samples = []
         mujoco.mj_forward(model, data)
         if self.oil is not None:  # the oil takes over the torques the servos hold now
             self.oil.engage(data, data.qfrc_actuator[plant.hip_dof].copy())
@@ -198,6 +207,7 @@ class ClosedLoopPlant:
         br = np.asarray(sprocket_rate_cmd, dtype=float)
         if inj is not None:  # a stopped track: its surface speed 0 for the whole command
             br = inj.sprocket_rates(float(data.time), br)
+        self._br = br.copy()
         self._set_tracks(br * m.sprocket_radii)
         cmd = np.asarray(alpha_rate_cmd, dtype=float)
         lo, hi = m.alpha_lower, m.alpha_upper
@@ -212,6 +222,7 @@ class ClosedLoopPlant:
             data.ctrl[plant.act_vel] = ar
             self._step()
             self._ar = ar
+            self._after_step()
         mujoco.mj_forward(self.model, data)
         return self.read()
 
@@ -229,10 +240,35 @@ class ClosedLoopPlant:
                 inj.hydraulics(float(data.time), legs)
             oil.apply(data, spool)
             self._step()  # the plant's own step (its track contact included)
+            self._after_step()
         self._ar = data.qvel[plant.hip_dof].copy()
         self.bank.flow = legs.flow_in
         self._mj.mj_forward(self.model, data)
         return self.read()
+
+    def start_sampling(self, period: float) -> None:
+        """Record a :class:`~quadcrawler.sensor_spec.SensorTruth` every ``period`` s from now."""
+        self.sample_period = float(period)
+        self._next_sample = float(self.data.time) + self.sample_period
+        self.samples = []
+
+    def _after_step(self) -> None:
+        """Sprocket angles on; a sensor sample at the plant step nearest each sample time
+        (every ``sample_period``: with a 2 ms step and 5 ms samples, 4 or 6 ms apart)."""
+        self.beta += self._br * self.h
+        if self.sample_period > 0.0 and self.data.time >= self._next_sample - 0.5 * self.h:
+            self._next_sample += self.sample_period
+            from ..hydraulics import stroke_length
+
+            plant, data = self.plant, self.data
+            sl, sens = plant.sensor_slices, data.sensordata
+            alpha = data.qpos[plant.hip_qpos].copy()
+            oil = self.oil
+            p = None if oil is None else np.column_stack([oil.legs.p_cap, oil.legs.p_rod])
+            stroke = stroke_length(self.hydraulics, alpha) - self.hydraulics.length_min
+            self.samples.append(SensorTruth(
+                float(data.time), sens[sl["imu_gyro"]].copy(), sens[sl["imu_accel"]].copy(),
+                alpha, self.beta.copy(), stroke, p))
 
     def read(self) -> PlantReading:
         """The plant's current reading."""

@@ -414,7 +414,7 @@ class FaultMonitor:
         v_meas = (st.position_a - p0)[:2] / h
         yaw_meas = wrap_angle(yaw_of(st.R_ab) - yaw_of(R0)) / h
         ar = np.where(np.isfinite(alpha), alpha - prev["alpha"], 0.0) / h
-        A, _ = self.ctrl.no_slip_rows(prev["state"])
+        A = self.ctrl.no_slip_rows(prev["state"], self.terrain)
         L = A[:, :, :6].reshape(12, 6)
         LtL = L.T @ L
         rhs0 = -np.einsum("ijk,k->ij", A[:, :, 6:], ar).reshape(12)

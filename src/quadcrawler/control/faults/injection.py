@@ -152,6 +152,55 @@ class FaultInjector:
                 out[f.leg - 1] = 0.0
         return out
 
+    def frame(self, frame: Any) -> Any:
+        """The :class:`~quadcrawler.control.sensors.SensorFrame` the faulty sensors give.
+
+        An IMU bias tilts the IMU's axes by the bias (roll about x, then pitch
+        about y), so the attitude the estimator levels to is off by it (its
+        noise, if any, as a random tilt per sample); a ``missing`` sensor reads
+        NaN, a ``stale`` one repeats its last good reading. The ``height``
+        sensor of the older faults has no counterpart (the height is estimated
+        from the legs): it is not injected here.
+        """
+        from ...rotations import rpy_to_matrix
+
+        t = frame.t
+        gyro, accel, alpha = frame.gyro_b, frame.accel_b, frame.alpha
+        for f in self.faults:
+            if isinstance(f, ImuBias) and fault_active(f, t):
+                e = self._rngs[f.name].standard_normal(2) if f.noise else np.zeros(2)
+                Rb = rpy_to_matrix(np.array([f.bias[0] + f.noise * float(e[0]),
+                                             f.bias[1] + f.noise * float(e[1]), 0.0]))
+                gyro, accel = Rb.T @ gyro, Rb.T @ accel
+        for f in self.faults:
+            if not isinstance(f, SensorDropout) or f.sensor == "height":
+                continue
+            key = "frame:" + f.name
+            if fault_active(f, t):
+                if f.mode == "missing":
+                    if f.sensor == "imu":
+                        gyro, accel = np.full(3, math.nan), np.full(3, math.nan)
+                    else:
+                        alpha = np.array(alpha, dtype=float)
+                        alpha[f.leg - 1] = math.nan
+                    continue
+                held = self._held.get(key)
+                if f.sensor == "imu":
+                    if held is None:
+                        held = self._held[key] = (gyro.copy(), accel.copy())
+                    gyro, accel = held
+                else:
+                    i = f.leg - 1
+                    if held is None:
+                        held = self._held[key] = float(alpha[i])
+                    alpha = np.array(alpha, dtype=float)
+                    alpha[i] = held
+            else:
+                self._held.pop(key, None)
+        if gyro is frame.gyro_b and accel is frame.accel_b and alpha is frame.alpha:
+            return frame
+        return replace(frame, gyro_b=gyro, accel_b=accel, alpha=alpha)
+
     def measurement(self, meas: Any) -> Any:
         """The :class:`~quadcrawler.controller.Measurement` the faulty sensors give."""
         from ...state import State

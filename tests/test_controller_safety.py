@@ -1,0 +1,237 @@
+"""The controller on sensors: nothing non-finite reaches a valve, the safe state, a bounded step.
+
+* a hypothesis property over sensor frames (NaN, inf, huge, stale, out of range,
+  jumps) fed through the guards, the estimator and the controller: every
+  command is finite and within its bounds (10 000 examples);
+* the latched safe state: consecutive rejects, QP failures, release by reset;
+* the steady-state step allocates nothing on the Python heap (tracemalloc);
+* the yaw-rate task turns the machine (kinematic engine, skid steer).
+"""
+
+from __future__ import annotations
+
+import math
+import tracemalloc
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from quadcrawler.contact import initial_state
+from quadcrawler.control import Controller, ControllerSettings, Reference
+from quadcrawler.control.estimator import Estimator, EstimatorSettings, estimate_from
+from quadcrawler.control.sensors import SensorFrame
+from quadcrawler.scenario import load_scenario
+
+SC = load_scenario("course")
+M = SC.machine
+ST0 = initial_state(SC)
+G = 9.80665
+
+_bad = st.sampled_from([math.nan, math.inf, -math.inf, 1e300, -1e300, 1e9, -1e9])
+
+
+def _value(good: float) -> st.SearchStrategy[float]:
+    """A good reading most of the time, else something a broken sensor may send."""
+    return st.one_of(st.just(good), st.floats(allow_nan=True, allow_infinity=True,
+                                              width=64), _bad,
+                     st.floats(-1e3, 1e3).map(lambda d, g=good: g + d))
+
+
+def _vector(good: np.ndarray) -> st.SearchStrategy[np.ndarray]:
+    return st.tuples(*[_value(float(v)) for v in good.ravel()]).map(
+        lambda xs, shape=good.shape: np.array(xs, dtype=float).reshape(shape))
+
+
+_frame_parts = st.fixed_dictionaries({
+    "dt": st.one_of(st.just(0.005), st.floats(-1.0, 1.0), _bad),
+    "gyro": _vector(np.zeros(3)),
+    "accel": _vector(np.array([0.0, 0.0, G])),
+    "alpha": _vector(ST0.alpha),
+    "stroke": _vector(np.full(4, 0.2)),
+    "beta": _vector(np.zeros(4)),
+    "pressure": _vector(np.full((4, 2), 5e6)),
+    "valid": st.tuples(*[st.booleans()] * 5),
+})
+
+
+def _frames(n: int) -> st.SearchStrategy[list[dict]]:
+    return st.lists(_frame_parts, min_size=n, max_size=n)
+
+
+CTRL = Controller(M)
+EST0 = Estimator(M, EstimatorSettings())
+for _k in range(80):  # a good start: the estimator levelled and ready
+    EST0.step(SensorFrame(0.005 * (_k + 1), np.zeros(3), np.array([0.0, 0.0, G]), ST0.alpha,
+                          np.full(4, 0.2), np.zeros(4), np.full((4, 2), 5e6)), 0.005 * (_k + 1))
+
+
+def _bounded(cmd) -> None:
+    assert np.all(np.isfinite(cmd.alpha_rate)) and np.all(np.isfinite(cmd.sprocket_rate))
+    assert np.all(np.isfinite(cmd.twist_b))
+    assert np.all(cmd.alpha_rate >= cmd.lower - 1e-9) and np.all(cmd.alpha_rate <= cmd.upper
+                                                                  + 1e-9)
+    # the tracks never asked for more than the machine's top speed
+    assert np.all(np.abs(cmd.sprocket_rate * M.sprocket_radii) <= 2.0)
+
+
+@pytest.mark.slow
+@settings(max_examples=10_000, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@given(_frames(4), st.floats(-0.5, 0.5), st.floats(-0.3, 0.3))
+def test_no_non_finite_or_unbounded_command_whatever_the_sensors_say(parts, speed, yaw):
+    # a good start (the estimator levelled and ready), then four arbitrary frames
+    import copy
+
+    CTRL.reset()
+    EST = copy.deepcopy(EST0)
+    t = EST.t
+    est = EST.step(SensorFrame(t + 0.005, np.zeros(3), np.array([0.0, 0.0, G]), ST0.alpha,
+                               np.full(4, 0.2), np.zeros(4), np.full((4, 2), 5e6)), t + 0.005)
+    t += 0.005
+    assert est.status == "ok"
+    ref = Reference(height=1.0, forward_speed=speed, yaw_rate=yaw)
+    cmd = CTRL.step(est, ref)
+    _bounded(cmd)
+    for p in parts:
+        t += 0.005
+        ts = t - p["dt"] if math.isfinite(p["dt"]) else p["dt"]
+        frame = SensorFrame(ts, p["gyro"], p["accel"], p["alpha"], p["stroke"], p["beta"],
+                            p["pressure"], p["valid"])
+        est = EST.step(frame, t)
+        cmd = CTRL.step(est, ref)
+        _bounded(cmd)
+
+
+def test_consecutive_rejects_latch_the_safe_state_until_reset():
+    s = ControllerSettings(max_rejects=5, safe_decel=0.5)
+    ctrl = Controller(M, s)
+    ref = Reference(height=1.0, forward_speed=0.3)
+    est = estimate_from(0.0, 0.0, 0.0, 1.0, ST0.alpha)
+    for k in range(300):  # up to speed
+        cmd = ctrl.step(estimate_from(0.01 * k, 0.0, 0.0, 1.0, ST0.alpha), ref)
+    assert cmd.status == "ok"
+    v0 = cmd.sprocket_rate * M.sprocket_radii
+    assert np.all(v0 > 0.29)
+    est = estimate_from(3.0, 0.0, 0.0, 1.0, ST0.alpha, consecutive_rejects=(4, 0, 0, 0, 0))
+    assert ctrl.step(est, ref).status == "ok"  # four rejects: not yet
+    est = estimate_from(3.01, 0.0, 0.0, 1.0, ST0.alpha, consecutive_rejects=(5, 0, 0, 0, 0))
+    cmd = ctrl.step(est, ref)
+    assert cmd.status == "safe_state"
+    assert [(e.t, e.reason) for e in ctrl.safe_events] == [(3.01, "sensor_rejects")]
+    speeds = []
+    for k in range(100):  # latched although the sensors are good again
+        cmd = ctrl.step(estimate_from(3.02 + 0.01 * k, 0.0, 0.0, 1.0, ST0.alpha), ref)
+        assert cmd.status == "safe_state"
+        assert np.all(cmd.alpha_rate == 0.0)  # valves closed
+        speeds.append(float(np.max(cmd.sprocket_rate * M.sprocket_radii)))
+    # the tracks ramp down at the stated deceleration, then stand
+    dv = np.diff(np.r_[np.max(v0), speeds])
+    assert np.all(dv <= 1e-12) and np.min(dv) == pytest.approx(-0.5 * 0.01, rel=1e-9)
+    assert speeds[-1] == 0.0 and speeds[int(0.3 / 0.005 / 2)] > 0.0
+    ctrl.reset()
+    assert ctrl.step(estimate_from(5.0, 0.0, 0.0, 1.0, ST0.alpha), ref).status == "ok"
+    assert ctrl.safe_events == []
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf])
+def test_a_non_finite_estimate_latches_and_sends_zero(bad):
+    ctrl = Controller(M)
+    ref = Reference(height=1.0, forward_speed=0.3)
+    for k in range(50):
+        ctrl.step(estimate_from(0.01 * k, 0.0, 0.0, 1.0, ST0.alpha), ref)
+    cmd = ctrl.step(estimate_from(0.5, bad, 0.0, 1.0, ST0.alpha), ref)
+    assert cmd.status == "safe_state" and ctrl.safe_events[0].reason == "non_finite_estimate"
+    assert np.all(cmd.alpha_rate == 0.0) and np.all(np.isfinite(cmd.sprocket_rate))
+
+
+def test_two_qp_failures_in_a_row_latch():
+    ctrl = Controller(M)
+    ref = Reference(height=1.0)
+    est = estimate_from(0.0, 0.0, 0.0, 1.0, ST0.alpha)
+    calls = []
+
+    def fail():
+        calls.append(1)
+        return None
+
+    ctrl.step(est, ref)
+    ctrl._solve = fail  # a solver that finds nothing (as an infeasible or capped solve)
+    assert ctrl.step(est, ref).status == "failed"
+    assert ctrl.step(est, ref).status == "safe_state"
+    assert ctrl.safe_events[0].reason == "qp_failed"
+    assert len(calls) == 4  # each step tries with, then without, the slew bound
+
+
+def test_daqp_iteration_cap_is_passed_and_reported():
+    ctrl = Controller(M, ControllerSettings(qp_iter_limit=1))
+    ref = Reference(height=1.1, forward_speed=0.3, roll=0.1)
+    statuses = {ctrl.step(estimate_from(0.01 * k, 0.05, 0.0, 1.0, ST0.alpha), ref).status
+                for k in range(20)}
+    # one iteration cannot solve these QPs: capped solves are failures, then the latch
+    assert "safe_state" in statuses and ctrl.safe_events[0].reason == "qp_failed"
+    ok = Controller(M)
+    cmd = ok.step(estimate_from(0.0, 0.05, 0.0, 1.0, ST0.alpha), ref)
+    assert cmd.status == "ok" and 1 <= cmd.qp_iterations <= ok.settings.qp_iter_limit
+
+
+def test_steady_state_step_allocates_nothing():
+    ctrl = Controller(M)
+    ref = Reference(height=1.0, forward_speed=0.3, yaw_rate=0.05)
+    rng = np.random.default_rng(3)
+    ests = [estimate_from(0.01 * k, rng.uniform(-0.02, 0.02), rng.uniform(-0.02, 0.02),
+                          rng.uniform(0.95, 1.05), ST0.alpha + rng.uniform(-0.1, 0.1, 4),
+                          crawler_load=rng.uniform(1e4, 4e4, 4),
+                          pressure=rng.uniform(1e6, 1e7, (4, 2))) for k in range(200)]
+    for e in ests[:50]:  # warm-up
+        ctrl.step(e, ref)
+    tracemalloc.start()
+    try:
+        base, _ = tracemalloc.get_traced_memory()
+        tracemalloc.reset_peak()
+        worst = 0
+        for e in ests[50:]:
+            before, _ = tracemalloc.get_traced_memory()
+            tracemalloc.reset_peak()
+            cmd = ctrl.step(e, ref)
+            _, peak = tracemalloc.get_traced_memory()
+            worst = max(worst, peak - before)
+        after, _ = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert cmd.status == "ok"
+    assert after - base <= 0  # nothing kept
+    # what a step holds at its peak: DAQP's returned solution and multipliers (two
+    # 10/26-element arrays and its info dict), freed by the next step; a single extra
+    # (16, 10) float array would add 1.4 kB
+    assert worst < STEP_PEAK_BYTES, worst
+
+
+STEP_PEAK_BYTES = 2500
+"""Bound on the Python-heap peak of one steady-state step, bytes (see the test)."""
+
+
+def test_yaw_rate_task_turns_the_machine_on_the_kinematic_engine():
+    import dataclasses
+
+    from quadcrawler.control import run_closed_loop
+    from quadcrawler.control.metrics import true_yaw_rate
+
+    sc = load_scenario("drive")
+    inp = sc.inputs
+    if inp.sprocket != "coordinated":
+        pytest.skip("drive is not a coordinated scenario")
+    k = inp.time.size
+    yaw = np.radians(np.where(inp.time >= 2.0, 5.0, 0.0))
+    sc = dataclasses.replace(sc, inputs=dataclasses.replace(inp, yaw_rate=yaw))
+    run = run_closed_loop(sc, "kinematic", duration=min(sc.duration, 8.0))
+    w = true_yaw_rate(run)
+    late = run.trajectory.t > 4.5
+    assert k >= 2 and run.safe_events == ()
+    # skid steer slips: the integral of the yaw loop finds the extra turn the tracks need
+    assert np.degrees(np.mean(w[late])) == pytest.approx(5.0, abs=0.3)
+    # and the tracks turn differentially: the left side faster when turning left
+    br = run.trajectory.sprocket_rate[late]
+    left = sc.machine.sides > 0
+    assert np.mean(br[:, left]) > np.mean(br[:, ~left])
