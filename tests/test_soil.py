@@ -103,6 +103,65 @@ def test_gradeability_closed_form_limits():
     assert theta < sand.friction_angle and theta > sand.friction_angle - math.radians(2.0)
 
 
+def _plain_pitch_capacity(soil, load, b, length, r, n_x=4000):
+    """The pitch capacity by brute force: the patch as n_x strips, a dense tilt grid, the
+    sinkage offset by bisection, the hinge moment summed strip by strip."""
+    x = (np.arange(n_x) + 0.5) / n_x * length - 0.5 * length
+    dx = length / n_x
+    tanphi = math.tan(soil.friction_angle)
+    best = 0.0
+    for psi in np.linspace(1e-3, 0.8, 400):
+        lo, hi = -1.0, 2.0
+        for _ in range(50):
+            e = 0.5 * (lo + hi)
+            d = e - x * math.sin(psi)
+            p = soil.modulus(b) * np.maximum(d, 0.0) ** soil.n
+            lo, hi = (e, hi) if np.sum(p) * b * dx < load else (lo, e)
+        t = x * math.cos(psi) + r * math.sin(psi)  # strip ahead of the hinge
+        arm = r * math.cos(psi) - x * math.sin(psi)  # strip below the hinge
+        w = (soil.cohesion + p * tanphi) * (d > 0.0)
+        best = max(best, -np.sum(t * p) * b * dx / (np.sum(w * arm) / np.sum(w)))
+    return best
+
+
+@pytest.mark.parametrize("soil", ["heavy_clay", "dry_sand"])
+def test_pitch_capacity_against_a_plain_strip_sum(soil):
+    """The closed-form integrals of the tilted plate against a strip-by-strip sum over a
+    dense tilt grid: within 0.5 %; and the capacity's tilt satisfies the normal balance."""
+    from quadcrawler.soil import track_pitch_capacity
+
+    s = NAMED_SOILS[soil]
+    cap = track_pitch_capacity(s, 30_000.0, 0.4, 1.2, 0.3)
+    assert cap.force == pytest.approx(_plain_pitch_capacity(s, 30_000.0, 0.4, 1.2, 0.3),
+                                      rel=5e-3)
+    assert 0.0 < cap.tilt < 0.8 and 0.0 < cap.contact_length <= 1.2
+    # Rear-end sinkage z_r, contact l: the normal load is b k z_r^n l / (n + 1).
+    load = 0.4 * s.modulus(0.4) * cap.max_sinkage ** s.n * cap.contact_length / (s.n + 1.0)
+    if cap.contact_length < 1.2:
+        assert load == pytest.approx(30_000.0, rel=1e-6)
+
+
+def test_pitch_limit_governs_only_on_heavy_clay():
+    """n = 0.11: the pressure hardly grows with sinkage, so a hinged track cannot move its
+    pressure back far enough to hold its ground force's moment r F; the pitch limit is
+    below the traction limit there and nowhere else; the downhill (rear) tracks carry
+    more than the uphill ones; the ground forces sum to W sin(theta)."""
+    from quadcrawler.verification.soil import closed_form_gradeability
+
+    m = load_machine("default")
+    w = m.total_mass * GRAVITY
+    for name in NAMED_SOILS:
+        g = closed_form_gradeability(name)
+        assert g.limit == ("pitch" if name == "heavy_clay" else "traction"), (name, g)
+        assert g.theta == min(g.traction, g.pitch)
+        assert sum(g.normal_N) == pytest.approx(w * math.cos(g.theta), rel=1e-9)
+        assert sum(g.force_N) == pytest.approx(w * math.sin(g.theta), rel=1e-9)
+        assert min(g.normal_N[2:]) > max(g.normal_N[:2])
+    clay = closed_form_gradeability("heavy_clay")
+    assert clay.force_N[clay.track] == pytest.approx(clay.capacity_N[clay.track], rel=1e-6)
+    assert clay.traction - clay.pitch > math.radians(5.0)
+
+
 mujoco = pytest.importorskip("mujoco")
 
 
@@ -163,33 +222,16 @@ def test_plant_sinks_as_bekker_on_dry_sand():
 
 
 @pytest.mark.mujoco
-@pytest.mark.parametrize("soil", ["dry_sand", "sandy_loam", "clayey_soil"])
+@pytest.mark.parametrize("soil", ["dry_sand", "sandy_loam", "clayey_soil", "heavy_clay"])
 def test_plant_gradeability_matches_closed_form(soil):
-    """Bisection on the grade with the tracks driven: within 2 deg of A c + W cos tan phi
-    = W sin + R_c."""
-    from quadcrawler.verification.soil import plant_gradeability
+    """Bisection on the grade with the tracks driven: within 2 deg of the closed form, the
+    smaller of the traction limit (A c + W cos tan phi = W sin + R_c) and the pitch limit
+    of the hinged tracks."""
+    from quadcrawler.verification.soil import closed_form_gradeability, plant_gradeability
 
-    m = load_machine("default")
-    theory = math.degrees(gradeability(NAMED_SOILS[soil], m.total_mass * GRAVITY,
-                                       [0.4] * 4, [1.2] * 4))
+    theory = math.degrees(closed_form_gradeability(soil).theta)
     got = plant_gradeability(soil, low=max(0.0, theory - 6.0), high=theory + 6.0)
     assert abs(got - theory) <= 2.0, (soil, got, theory)
-
-
-@pytest.mark.mujoco
-def test_heavy_clay_plant_climbs_less_than_the_closed_form():
-    """Heavy clay (n = 0.11): pressure almost independent of sinkage, so the load moved
-    onto the rear tracks on a grade sinks them deep and the machine stalls well below the
-    closed form, which shares the load equally (a known limit of the closed form, shown in
-    the report). The plant must still climb a moderate grade and stay below the closed
-    form."""
-    from quadcrawler.verification.soil import climbs, plant_gradeability
-
-    m = load_machine("default")
-    theory = math.degrees(gradeability(NAMED_SOILS["heavy_clay"], m.total_mass * GRAVITY,
-                                       [0.4] * 4, [1.2] * 4))
-    assert climbs("heavy_clay", 10.0)[0]
-    assert plant_gradeability("heavy_clay", low=10.0, high=theory + 4.0) < theory
 
 
 @pytest.mark.mujoco

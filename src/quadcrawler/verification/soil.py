@@ -9,8 +9,11 @@ Two checks, both on the MuJoCo plant with the shear-law track contact
 - **gradeability**: the steepest slope the plant climbs with its tracks
   driven (bisection on the grade: it climbs if it travels uphill over the last
   half of the run) against the closed form of
-  :func:`quadcrawler.soil.gradeability` (shear thrust ``A c + W cos(theta)
-  tan(phi)`` against the grade and the compaction resistance).
+  :func:`quadcrawler.soil.hinged_gradeability`: the smaller of the traction
+  limit (shear thrust ``A c + W cos(theta) tan(phi)`` against the grade and the
+  compaction resistance) and the pitch limit (the most loaded track's share of
+  the ground force reaching what its free pitch hinge lets the soil carry,
+  :func:`quadcrawler.soil.track_pitch_capacity`).
 """
 
 from __future__ import annotations
@@ -24,17 +27,23 @@ import numpy as np
 
 from ..constants import GRAVITY
 from ..scenario import Scenario, scenario_from_dict
-from ..soil import NAMED_SOILS, gradeability, static_sinkage
+from ..soil import NAMED_SOILS, HingedGradeability, TrackLayout, hinged_gradeability, static_sinkage
 
 __all__ = [
+    "CLIMB_ALPHA_DEG",
     "CLIMB_SPROCKET_RATE",
     "GRADE_RESOLUTION_DEG",
     "SoilValidation",
     "climbs",
+    "closed_form_gradeability",
     "plant_gradeability",
     "plant_static_sinkage",
+    "track_layout",
     "validate_soils",
 ]
+
+CLIMB_ALPHA_DEG = 60.0
+"""deg: leg angle of the runs on soil (all four legs)."""
 
 CLIMB_SPROCKET_RATE = 0.5
 """rad/s: sprocket rate of the climbing runs (0.15 m/s at r = 0.3 m)."""
@@ -46,6 +55,32 @@ GRADE_RESOLUTION_DEG = 0.25
 """deg: the bisection on the grade stops at this bracket width."""
 
 
+def track_layout(machine: Any, alpha_deg: float = CLIMB_ALPHA_DEG) -> TrackLayout:
+    """The machine's tracks on a slope, all legs at ``alpha_deg``, heading uphill.
+
+    The platform is then parallel to the slope, so the axles' offsets from the
+    centre of gravity in {B} are their offsets along and across the slope
+    (:func:`~quadcrawler.kinematics.sprocket_positions`,
+    :func:`~quadcrawler.kinematics.center_of_gravity_b`).
+    """
+    from ..kinematics import center_of_gravity_b, sprocket_positions
+
+    alpha = np.full(4, math.radians(alpha_deg))
+    s_b = sprocket_positions(machine, alpha)
+    cg_b = center_of_gravity_b(machine, alpha)
+    return TrackLayout(s_b[:, 0] - cg_b[0], s_b[:, 1] - cg_b[1],
+                       float(np.mean(cg_b[2] - s_b[:, 2])), machine.crawler_widths.copy(),
+                       machine.crawler_lengths.copy(), machine.sprocket_radii.copy())
+
+
+def closed_form_gradeability(soil: str, machine: str = "default") -> HingedGradeability:
+    """:func:`~quadcrawler.soil.hinged_gradeability` of ``machine`` on the named soil,
+    in the climbing runs' posture (:data:`CLIMB_ALPHA_DEG`)."""
+    from ..machine import load_machine
+
+    m = load_machine(machine)
+    return hinged_gradeability(NAMED_SOILS[soil], m.total_mass * GRAVITY, track_layout(m))
+
 
 def _scenario(machine: str, soil: str | dict[str, Any], grade_deg: float, rate: float,
               duration: float) -> Scenario:
@@ -56,7 +91,7 @@ def _scenario(machine: str, soil: str | dict[str, Any], grade_deg: float, rate: 
     return scenario_from_dict({
         "name": f"soil_{soil if isinstance(soil, str) else 'custom'}_{grade_deg:g}deg",
         "machine": machine, "duration": duration, "dt": 0.002,
-        "initial": {"alpha_deg": [60.0] * 4},
+        "initial": {"alpha_deg": [CLIMB_ALPHA_DEG] * 4},
         "terrain": terrain,
         "inputs": {"time": [0.0, ramp, duration], "alpha_rate_deg_s": [zero, zero, zero],
                    "sprocket_rate": [zero, [rate] * 4, [rate] * 4]},
@@ -144,10 +179,12 @@ class SoilValidation:
     sinkage_plant_m, sinkage_closed_m : list of float
         Per track (leg order).
     gradeability_plant_deg, gradeability_closed_deg : dict of str to float
-        Per soil.
+        Per soil; the closed form is the smaller of its two limits.
+    closed_forms : dict of str to HingedGradeability
+        Per soil: both limits, which governs, the tracks' loads and capacities.
     stall_sinkage_m : dict of str to list of float
-        Per soil: each track's largest sinkage in the run at the lowest grade
-        the plant failed to climb.
+        Per soil: each track's largest mean sinkage in the run at the lowest
+        grade the plant failed to climb.
     """
 
     sinkage_soil: str
@@ -155,6 +192,7 @@ class SoilValidation:
     sinkage_closed_m: list[float]
     gradeability_plant_deg: dict[str, float] = field(default_factory=dict)
     gradeability_closed_deg: dict[str, float] = field(default_factory=dict)
+    closed_forms: dict[str, HingedGradeability] = field(default_factory=dict)
     stall_sinkage_m: dict[str, list[float]] = field(default_factory=dict)
 
     @property
@@ -177,6 +215,11 @@ class SoilValidation:
             "gradeability_plant_deg": self.gradeability_plant_deg,
             "gradeability_closed_form_deg": self.gradeability_closed_deg,
             "gradeability_errors_deg": self.gradeability_errors_deg,
+            "gradeability_closed_form_limits": {
+                k: {"traction_deg": math.degrees(g.traction), "pitch_deg": math.degrees(g.pitch),
+                    "governing": g.limit, "track": g.track + 1, "normal_N": list(g.normal_N),
+                    "force_N": list(g.force_N), "pitch_capacity_N": list(g.capacity_N)}
+                for k, g in self.closed_forms.items()},
             "stall_sinkage_m": self.stall_sinkage_m,
             "grade_resolution_deg": GRADE_RESOLUTION_DEG,
         }
@@ -184,7 +227,8 @@ class SoilValidation:
     def html(self) -> str:
         """The report section, its text from the numbers."""
         rows = "".join(
-            f"<tr><td>{html.escape(k)}</td><td>{self.gradeability_closed_deg[k]:.2f}</td>"
+            f"<tr><td>{html.escape(k)}</td>{self._limits_cells(k)}"
+            f"<td>{self.gradeability_closed_deg[k]:.2f}</td>"
             f"<td>{self.gradeability_plant_deg[k]:.2f}</td>"
             f"<td>{self.gradeability_errors_deg[k]:+.2f}</td></tr>"
             for k in self.gradeability_plant_deg
@@ -205,26 +249,54 @@ class SoilValidation:
             "<p>Steepest grade climbed with the tracks driven at "
             f"{CLIMB_SPROCKET_RATE:g} rad/s (bisection to {GRADE_RESOLUTION_DEG:g} deg; it "
             "climbs if it travels uphill over the last half of a "
-            f"{CLIMB_DURATION:g} s run) against the closed form A c + W cos(theta) tan(phi) "
-            "= W sin(theta) + R_c (docs/verification.md):</p>"
-            "<table><tr><th>soil</th><th>closed form (deg)</th><th>plant (deg)</th>"
+            f"{CLIMB_DURATION:g} s run) against the closed form, the smaller of two limits "
+            "(docs/verification.md, Soil): traction, A c + W cos(theta) tan(phi) = "
+            "W sin(theta) + R_c; pitch, the grade at which a track's share of the ground "
+            "force reaches what the soil carries under a track on a free pitch hinge r above "
+            "its patch (the ground force's moment about the hinge tilts the track nose-up "
+            "until the pressure's centre has moved back enough):</p>"
+            "<table><tr><th>soil</th><th>traction limit (deg)</th><th>pitch limit (deg)</th>"
+            "<th>closed form (deg)</th><th>plant (deg)</th>"
             f"<th>plant - closed (deg)</th></tr>{rows}</table>"
-            f"<p>The largest difference is {worst:+.2f} deg.</p>" + self._outliers()
+            f"<p>The largest difference is {worst:+.2f} deg.</p>" + self._pitch_notes()
         )
 
-    def _outliers(self) -> str:
-        """Sentences on the soils beyond 2 deg, from the stall runs' sinkage."""
+    def _limits_cells(self, k: str) -> str:
+        g = self.closed_forms.get(k)
+        if g is None:
+            return "<td></td><td></td>"
+        cells = [f"{math.degrees(g.traction):.2f}", f"{math.degrees(g.pitch):.2f}"]
+        j = 0 if g.limit == "traction" else 1
+        cells[j] = f"<b>{cells[j]}</b>"
+        return "".join(f"<td>{c}</td>" for c in cells)
+
+    def _pitch_notes(self) -> str:
+        """Sentences on the soils where the pitch limit governs, and on any soil beyond
+        2 deg, from the closed form's and the stall run's numbers."""
         out = []
-        for k, err in self.gradeability_errors_deg.items():
-            if abs(err) <= 2.0 or k not in self.stall_sinkage_m:
+        for k, g in self.closed_forms.items():
+            err = self.gradeability_errors_deg.get(k)
+            if g.limit != "pitch" and (err is None or abs(err) <= 2.0):
                 continue
-            z = np.array(self.stall_sinkage_m[k]) * 1e3
-            out.append(
-                f"<p>On <b>{html.escape(k)}</b> the plant is {err:+.2f} deg off the closed "
-                f"form. In the run that failed, the front tracks sank {z[:2].max():.1f} mm and "
-                f"the rear tracks {z[2:].max():.1f} mm: the closed form shares the normal load "
-                "equally between the tracks, the plant moves it onto the downhill ones, and "
-                f"with n = {NAMED_SOILS[k].n:g} the sinkage grows as p^(1/n).</p>")
+            i = g.track
+            text = (f"<p>On <b>{html.escape(k)}</b> (n = {NAMED_SOILS[k].n:g}) ")
+            if g.limit == "pitch":
+                text += (
+                    f"the pitch limit governs: at {math.degrees(g.theta):.2f} deg track {i + 1} "
+                    f"carries {g.normal_N[i] / 1e3:.1f} kN (the level share is "
+                    f"{sum(g.normal_N) / 4e3:.1f} kN) and a ground force of "
+                    f"{g.force_N[i] / 1e3:.2f} kN, all its free hinge lets the soil hold; the "
+                    f"traction limit, {math.degrees(g.traction):.2f} deg, is not reached.")
+            else:
+                text += f"the traction limit governs ({math.degrees(g.traction):.2f} deg)."
+            if k in self.stall_sinkage_m:
+                z = np.array(self.stall_sinkage_m[k]) * 1e3
+                text += (f" In the plant's run that failed, the front tracks' mean sinkage "
+                         f"reached {z[:2].max():.1f} mm and the rear tracks' "
+                         f"{z[2:].max():.1f} mm.")
+            if err is not None and abs(err) > 2.0:
+                text += f" The plant is {err:+.2f} deg off the closed form."
+            out.append(text + "</p>")
         return "".join(out)
 
 
@@ -237,18 +309,18 @@ def validate_soils(machine: str = "default", soils: tuple[str, ...] | None = Non
     plant, closed = plant_static_sinkage(sinkage_soil, machine)
     m = load_machine(machine)
     weight = m.total_mass * GRAVITY
-    widths = [lg.crawler_width for lg in m.legs]
-    lengths = [lg.crawler_length for lg in m.legs]
+    layout = track_layout(m)
     from ..plant import simulate_mujoco
 
-    g_plant, g_closed, stall = {}, {}, {}
+    g_plant, g_closed, forms, stall = {}, {}, {}, {}
     for name in soils:
-        theory = math.degrees(gradeability(NAMED_SOILS[name], weight, widths, lengths))
-        g_closed[name] = theory
+        form = hinged_gradeability(NAMED_SOILS[name], weight, layout)
+        theory = math.degrees(form.theta)
+        forms[name], g_closed[name] = form, theory
         g_plant[name], failed = _bisect_grade(name, machine, 0.0, min(60.0, theory + 8.0))
         if math.isfinite(failed):
             sc = _scenario(machine, name, failed, CLIMB_SPROCKET_RATE, CLIMB_DURATION)
             info = simulate_mujoco(sc).extra_metrics["mujoco"]["contact"]
             stall[name] = info["max_sinkage_per_track_m"]
     return SoilValidation(sinkage_soil, plant.tolist(), closed.tolist(), g_plant, g_closed,
-                          stall)
+                          forms, stall)
