@@ -162,6 +162,24 @@ def test_pitch_limit_governs_only_on_heavy_clay():
     assert clay.traction - clay.pitch > math.radians(5.0)
 
 
+def test_soil_report_text_comes_from_the_numbers():
+    """The report's table and its sentence on the pitch limit carry the closed form's and
+    the plant's numbers, not fixed text."""
+    from quadcrawler.verification.soil import SoilValidation, closed_form_gradeability
+
+    g = closed_form_gradeability("heavy_clay")
+    v = SoilValidation("dry_sand", [0.05] * 4, [0.05] * 4, {"heavy_clay": 12.34},
+                       {"heavy_clay": math.degrees(g.theta)}, {"heavy_clay": g},
+                       {"heavy_clay": [0.01, 0.01, 0.4321, 0.4]})
+    text = v.html()
+    assert "12.34" in text and f"{math.degrees(g.theta):.2f}" in text
+    assert f"{math.degrees(g.traction):.2f}" in text and "432.1 mm" in text
+    assert f"{g.force_N[g.track] / 1e3:.2f} kN" in text and "pitch limit governs" in text
+    assert f"{12.34 - math.degrees(g.theta):+.2f} deg off" in text
+    limits = v.as_dict()["gradeability_closed_form_limits"]["heavy_clay"]
+    assert limits["governing"] == "pitch" and limits["track"] == g.track + 1
+
+
 mujoco = pytest.importorskip("mujoco")
 
 

@@ -283,7 +283,7 @@ class SoilValidation:
             if g.limit == "pitch":
                 text += (
                     f"the pitch limit governs: at {math.degrees(g.theta):.2f} deg track {i + 1} "
-                    f"carries {g.normal_N[i] / 1e3:.1f} kN (the level share is "
+                    f"carries {g.normal_N[i] / 1e3:.1f} kN (a quarter of W cos(theta) is "
                     f"{sum(g.normal_N) / 4e3:.1f} kN) and a ground force of "
                     f"{g.force_N[i] / 1e3:.2f} kN, all its free hinge lets the soil hold; the "
                     f"traction limit, {math.degrees(g.traction):.2f} deg, is not reached.")
