@@ -570,3 +570,27 @@ def test_compiled_oil_drive_matches_its_reference(hyd):
         for data in datas:
             data.qpos[plant.hip_qpos] += 0.002 * rate
     np.testing.assert_allclose(drives[0].legs.S, drives[1].legs.S, rtol=1e-9, atol=1e-6)
+
+
+def test_pump_share_falls_to_zero_at_the_pressure_cut_off():
+    # default circuit: cut-off 340 bar, compensator drop 14 bar, laminar 1 bar, margin
+    # 20 bar, 30 kW, 70 L/min. By hand: f(dp) = dp / sqrt(dp + 1 bar)
+    from quadcrawler.hydraulics import available_pump_share
+
+    hyd = load_machine("default").hydraulics
+    c = hyd.circuit
+    assert (c.pump_pressure, c.valve_pressure_drop, c.laminar_pressure) == (
+        340 * BAR, 14 * BAR, 1 * BAR)
+    assert (c.pump_power, hyd.pump_flow) == pytest.approx((30e3, 70e-3 / 60))
+    power = 30e3 / (340e5 * 70e-3 / 60)  # 0.7563: the power limit at the cut-off
+    # 326 bar and below: the full compensator drop is left, the power limit rules
+    assert available_pump_share(hyd, np.full((2, 4), 326 * BAR)) == pytest.approx(power)
+    # 333 bar: 7 bar left, f(7)/f(14) = (7/sqrt 8)/(14/sqrt 15) = 0.684653
+    p = np.zeros((2, 4))
+    p[0, 2] = 333 * BAR  # one chamber near the cut-off decides (the highest)
+    assert available_pump_share(hyd, p) == pytest.approx(0.684653, rel=1e-5)
+    p[0, 2] = 339 * BAR  # 1 bar left: f(1)/f(14) = (1/sqrt 2)/(14/sqrt 15) = 0.195615
+    assert available_pump_share(hyd, p) == pytest.approx(0.195615, rel=1e-5)
+    for bar in (340.0, 350.0):  # at and above the cut-off (a relief at 350): no flow
+        p[0, 2] = bar * BAR
+        assert available_pump_share(hyd, p) == 0.0

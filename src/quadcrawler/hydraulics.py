@@ -649,10 +649,20 @@ def _check_linkage(cyl: Cylinder, limits: tuple[float, float], t) -> None:
 def available_pump_share(hyd: HydraulicSystem, pressures: np.ndarray | None) -> float:
     """Share of the pump's largest flow it can deliver at the measured chamber pressures.
 
-    The load-sensing pump delivers at most ``min(Q_max, P_max / p_S)`` at
-    ``p_S = min(p_load + margin, p_max)``, with ``p_load`` the highest measured
-    chamber pressure (the direction of the next motion is not known: the
-    conservative choice). ``pressures`` None: 1.
+    The load-sensing pump holds ``p_S = min(p_load + margin, p_max)``, with
+    ``p_load`` the highest measured chamber pressure (the direction of the next
+    motion is not known: the conservative choice), and delivers at most
+
+    - ``P_max / p_S`` (power limit), and
+    - near its **pressure cut-off** ``p_max`` only what the compensated valve
+      passes with the drop left, ``f(p_max - p_load) / f(dp_r)``, with the
+      orifice law ``f(dp) = dp / sqrt(dp + p_lam)`` clipped to ``[0, dp_r]``
+      (``dp_r`` the compensator's drop, ``valve_pressure_drop``): 1 while
+      ``p_load <= p_max - dp_r``, falling to 0 as ``p_load`` reaches ``p_max``
+      (the pump destrokes; the same law as the pressure model's meter-in edge,
+      :func:`quadcrawler.pressure_model.reference_step`);
+
+    as a share of ``Q_max``. ``pressures`` None: 1.
 
     Parameters
     ----------
@@ -661,5 +671,13 @@ def available_pump_share(hyd: HydraulicSystem, pressures: np.ndarray | None) -> 
     if pressures is None:
         return 1.0
     c = hyd.circuit
-    p_s = min(float(np.max(pressures)) + c.pump_margin, c.pump_pressure)
-    return float(min(1.0, c.pump_power / (max(p_s, 1.0) * hyd.pump_flow)))
+    p_load = float(np.max(pressures))
+    p_s = min(p_load + c.pump_margin, c.pump_pressure)
+    power = c.pump_power / (max(p_s, 1.0) * hyd.pump_flow)
+    dp = min(max(c.pump_pressure - p_load, 0.0), c.valve_pressure_drop)
+
+    def f(x: float) -> float:
+        return x / math.sqrt(x + c.laminar_pressure)
+
+    cutoff = f(dp) / f(c.valve_pressure_drop)
+    return float(min(1.0, power, cutoff))
