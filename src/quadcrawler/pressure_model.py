@@ -277,12 +277,22 @@ class HydraulicLegs:
         self.n_delay = max(0, int(round(hyd.valve_dead_time / self.dt)))
         self._zero = np.zeros(4)
         self._one = np.ones(4)
+        self.jammed = np.zeros(4, dtype=bool)
+        """Legs whose piston is jammed (:meth:`set_jammed`)."""
         self.reset()
 
     def restore_parameters(self) -> None:
         """Back to the circuit's own parameters (no fault)."""
         self.PL[:] = self._PL0
         self.PG[:] = self._PG0
+        self.jammed[:] = False
+
+    def set_jammed(self, leg: int) -> None:
+        """A jammed piston (a seized rod, a bent cylinder): ``leg``'s piston no longer
+        moves whatever the force; the valve still fills and drains its chambers, so
+        the pressure builds against the jam. The integrating steps give it an
+        infinite mass; a multibody plant locks the joint itself (:attr:`jammed`)."""
+        self.jammed[leg] = True
 
     def set_leak(self, leg: int, flow_at_100_bar: float) -> None:
         """A leak fault: an orifice from ``leg``'s cap chamber to tank (m^3/s at 100 bar)."""
@@ -331,6 +341,11 @@ class HydraulicLegs:
         self.S[:, hk.S_HYST] = 0.0
         self.O[:, hk.O_FORCE] = self.S[:, hk.S_PA] * aa - self.S[:, hk.S_PB] * ab
 
+    def set_pressures(self, p_cap: np.ndarray, p_rod: np.ndarray) -> None:
+        """Chamber pressures (Pa, gauge, shape (4,) each) set, e.g. to measured values."""
+        self.S[:, self._hk.S_PA] = p_cap
+        self.S[:, self._hk.S_PB] = p_rod
+
     def _delayed(self, spool_cmd: np.ndarray) -> np.ndarray:
         self.queue[self.head[0]] = spool_cmd
         self.head[0] = (self.head[0] + 1) % self.queue.shape[0]
@@ -346,8 +361,12 @@ class HydraulicLegs:
         mass : ndarray, shape (4,), kg, effective mass at the piston
         """
         u = self._delayed(np.asarray(spool_cmd, dtype=float))
+        mass = np.asarray(mass, dtype=float)
+        if self.jammed.any():  # a jammed piston stands: no speed, an infinite mass
+            self.S[self.jammed, self._hk.S_V] = 0.0
+            mass = np.where(self.jammed, np.inf, mass)
         self._kernel(self.PL, self.PG, self.S, self.PS, u, np.asarray(load, dtype=float),
-                     np.asarray(mass, dtype=float), self.dt, self.n_sub, True, self.O)
+                     mass, self.dt, self.n_sub, True, self.O)
 
     def step_driven(self, x: np.ndarray, v: np.ndarray, spool_cmd: np.ndarray) -> np.ndarray:
         """Advance by ``dt`` with the pistons' position (m) and speed (m/s) given.

@@ -409,9 +409,11 @@ def run_closed_loop(
         ``fault_events``.
     hydraulics : str, optional
         The cylinders of either engine, ``"pressure"`` or ``"flow"``. Default:
-        the config's (``[control] hydraulics``), except that a run with faults
-        or the monitor and no physical fault of the oil uses ``"flow"`` (its
-        faults act on the flow source) and one with a physical fault ``"pressure"``.
+        the config's (``[control] hydraulics``, ``"pressure"`` unless set), except
+        that a run with a fault that exists only in the oil (a leak orifice, a
+        stuck spool, ...) always uses ``"pressure"``. On the pressure model every
+        fault acts physically (:meth:`quadcrawler.faults.FaultInjector.hydraulics`)
+        and the monitor predicts with it.
 
     Returns
     -------
@@ -438,20 +440,20 @@ def run_closed_loop(
 
         injector = FaultInjector(tuple(faults))
         ground = injector.plant_terrain(scenario.terrain)
-    # the cylinders: the pressure model, or the ideal flow source. A run with physical
-    # faults of the oil uses the pressure model; other fault runs (injected faults or
-    # the monitor) keep the flow source: their faults act on it and the monitor's
-    # tracking check predicts with it
+    # the cylinders: the pressure model (the default, every fault acting physically in
+    # the oil), or the ideal flow source where asked for (physical faults need the oil)
     if hydraulics is not None:
         if hydraulics not in HYDRAULIC_MODELS:
             raise ValueError(f"hydraulics must be one of {HYDRAULIC_MODELS}, got {hydraulics!r}")
         model = hydraulics
-        if model == "flow" and injector is not None and injector.hydraulic:
-            raise ValueError("physical faults of the oil need hydraulics='pressure'")
-    elif injector is not None and injector.hydraulic:
-        model = "pressure"
     else:
-        model = "flow" if faults or monitor else cfg.hydraulics
+        model = cfg.hydraulics
+    if model == "flow" and injector is not None and injector.hydraulic:
+        if hydraulics is not None:
+            raise ValueError("physical faults of the oil need hydraulics='pressure'")
+        model = "pressure"
+    if injector is not None:
+        injector.oil = model == "pressure"
     watch = None
     if monitor and not passive:
         from .faults.detection import FaultMonitor

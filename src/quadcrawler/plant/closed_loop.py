@@ -123,6 +123,10 @@ class ClosedLoopPlant:
         if drive not in ("servo", "oil"):
             raise ValueError(f"drive must be 'servo' or 'oil', got {drive!r}")
         self.oil = OilDrive(self.plant, self.hydraulics, self.h) if drive == "oil" else None
+        self._hip_jnt = np.array([int(np.flatnonzero(self.model.jnt_qposadr == q)[0])
+                                  for q in self.plant.hip_qpos])
+        self._hip_range = self.model.jnt_range[self._hip_jnt].copy()
+        self._locked = np.zeros(4, dtype=bool)
         self._mj = mujoco
         self.injector = None  # a quadcrawler.faults.FaultInjector, set by the closed loop
         self.reset()
@@ -136,6 +140,7 @@ class ClosedLoopPlant:
         if contact is not None:
             contact.reset()
         self.bank.reset()
+        self._lock(np.zeros(4, dtype=bool))
         if self.oil is not None:
             self.oil.release()  # the servos settle the machine
             data.qfrc_applied[:] = 0.0
@@ -227,12 +232,26 @@ class ClosedLoopPlant:
         for _ in range(n):
             if inj is not None:  # physical faults in the oil
                 inj.hydraulics(float(data.time), legs)
+                if np.any(legs.jammed != self._locked):
+                    self._lock(legs.jammed)
             oil.apply(data, spool)
             self._step()  # the plant's own step (its track contact included)
         self._ar = data.qvel[plant.hip_dof].copy()
         self.bank.flow = legs.flow_in
         self._mj.mj_forward(self.model, data)
         return self.read()
+
+    def _lock(self, jammed: np.ndarray) -> None:
+        """Jammed pistons: their hips locked at the angle they have now (the joint's
+        range shrunk to it, a hard limit constraint of the solver); the others free."""
+        model, j = self.model, self._hip_jnt
+        alpha = self.data.qpos[self.plant.hip_qpos]
+        for i in range(4):
+            if jammed[i] and not self._locked[i]:
+                model.jnt_range[j[i]] = (alpha[i], alpha[i])
+            elif not jammed[i] and self._locked[i]:
+                model.jnt_range[j[i]] = self._hip_range[i]
+        self._locked = np.array(jammed, dtype=bool)
 
     def read(self) -> PlantReading:
         """The plant's current reading."""

@@ -44,6 +44,30 @@ valve model by up to 0.16-0.19 deg over the window in the fault-free course
 (kinematic engine: under 0.01 deg); a transient deflection crosses
 :data:`LEAK_DRIFT_RAD` only briefly, a leak keeps growing."""
 
+OIL_LEAK_RAD = math.radians(0.2)
+"""Pressure model: oil missing from a cap chamber over the tracking window, expressed as
+the joint travel it would give (``volume / (A_A dL/dalpha)``, rad), that is called a
+pressure loss (a leak to tank, a relief open). The oil balance of each chamber,
+``(V/beta) dp = Q_valve dt - A dx``, closes on the measured pressures and strokes with
+the valve model's flow; on the fault-free shipped course it stays under 0.005 deg
+(MuJoCo) over the window: the oil column's compression under a changing load is in
+``dp``, so it does not read as a leak. A sag rate of 0.2 deg/s is found."""
+
+OIL_ROD_FRACTION = 0.25
+"""... and only if the rod chamber's balance is at most this fraction of the cap's: a
+leak from the cap leaves the rod side's balance closed, a valve that does not pass
+what it should upsets both."""
+
+OIL_VALVE_RAD = math.radians(0.2)
+"""Pressure model: imbalance of a rod chamber over the window (as joint travel, rad,
+``volume / (A_B dL/dalpha)``) that says the valve did not pass the flow its spool
+command should: a spool stuck closed (the predicted flow missing), one stuck open (a
+flow nobody commanded), a pump that cannot reach the load pressure. Called a stuck
+cylinder (the valve does not follow its command)."""
+
+OIL_PERSIST_S = 0.1
+"""How long an oil-balance condition must hold, s."""
+
 ATTITUDE_FILTER_HZ = 1.0
 """Corner of the first-order low-pass on the IMU-minus-geometry attitude, Hz
 (averages IMU noise of 0.1 deg to about 0.02 deg)."""
@@ -199,6 +223,17 @@ class FaultMonitor:
                        for _ in range(4)]
         self._track_p = _Persist(int(round(TRACK_PERSIST_S / self.period)))
         self._leak_p = [_Persist(int(round(LEAK_PERSIST_S / self.period))) for _ in range(4)]
+        self._oil_p = [_Persist(int(round(OIL_PERSIST_S / self.period))) for _ in range(8)]
+        self._oil_win: deque = deque(maxlen=n_win)
+        # the oil balance: the valves and chambers of the pressure model, driven each
+        # step by the measured strokes from the measured pressures
+        self.oil = None
+        self._oil_blind = False  # a valve found passing the wrong flow: the pump's sharing
+        # among the others is then unknown to the model, their valves no longer judged
+        if self.pressure:
+            from ...pressure_model import HydraulicLegs
+
+            self.oil = HydraulicLegs(self.hyd, self.period)
         self._track_win: deque = deque(maxlen=max(1, int(round(TRACK_FILTER_S / self.period))))
         self._k_att = 1.0 - math.exp(-2.0 * math.pi * ATTITUDE_FILTER_HZ * self.period)
         self.events: list[FaultEvent] = []
@@ -329,14 +364,16 @@ class FaultMonitor:
                         self.solution_status(t, "stuck_cylinder", i + 1,
                                      predicted_travel_deg=math.degrees(predicted[i]),
                                      measured_travel_deg=math.degrees(moved[i]))
-                    elif self._leak_p[i].update(bool(drift[i] < -LEAK_DRIFT_RAD
-                                                     and net[i] < -0.5 * LEAK_DRIFT_RAD)):
+                    elif not self.pressure and self._leak_p[i].update(bool(
+                            drift[i] < -LEAK_DRIFT_RAD and net[i] < -0.5 * LEAK_DRIFT_RAD)):
                         # the joint itself went down, further than the valves moved it
                         self._cylinder_flagged[i] = True
                         self.solution_status(t, "pressure_loss", i + 1,
                                      drift_deg=math.degrees(drift[i]),
                                      net_travel_deg=math.degrees(net[i]),
                                      window_s=TRACKING_WINDOW_S)
+            if self.oil is not None:
+                self._check_oil(t, meas, alpha, alpha_rate_cmd)
             # track slip: odometry against the forward model (on mapped ground only)
             if np.ptp(gaps) < WARP_GAP_M:
                 self._check_tracks(t, st, self._prev, alpha, sprocket_rate_cmd)
@@ -359,7 +396,10 @@ class FaultMonitor:
                              alpha_deg=math.degrees(float(alpha[i])))
 
         self._prev = {"alpha": np.where(np.isfinite(alpha), alpha, geo.alpha),
-                      "p": st.position_a.copy(), "R": st.R_ab.copy(), "state": st}
+                      "p": st.position_a.copy(), "R": st.R_ab.copy(), "state": st,
+                      "ok": np.isfinite(alpha),
+                      "pressures": None if meas.pressures is None
+                      else np.array(meas.pressures, dtype=float)}
         # the reading the controller uses: a bad sensor replaced by the geometry estimate
         roll, pitch, height = meas.roll, meas.pitch, meas.height
         if self.bad_imu or not imu_fresh or not (math.isfinite(roll) and math.isfinite(pitch)):
@@ -373,6 +413,79 @@ class FaultMonitor:
         st2 = State(st.position_a, st.R_ab, np.where(np.isfinite(alpha), alpha, geo.alpha),
                     st.beta, st.outrigger)
         return replace(meas, roll=roll, pitch=pitch, height=height, state=st2)
+
+    def _check_oil(self, t: float, meas: Any, alpha: np.ndarray,
+                   alpha_rate_cmd: np.ndarray) -> None:
+        """The oil balance of each chamber over the last step, from measurements only.
+
+        The valve model (:class:`~quadcrawler.pressure_model.HydraulicLegs`: spool
+        dead time, lag, hysteresis, orifices, pump, counterbalance and relief
+        valves, the monitor's own copy, its spools fed with the commands) starts
+        from the chamber pressures measured at the last step and is driven by the
+        pistons' measured motion (strokes from the hip angles through the linkage);
+        where it ends up differs from the pressures measured now by the oil the
+        valve did not deliver as modelled: ``dV = V / beta (p_model - p_meas)``
+        (m^3, positive: oil missing from the chamber). A leak to tank drains the
+        cap chamber only; a valve that passes the wrong flow upsets both chambers.
+        """
+        from ...hydraulics import stroke_jacobian, stroke_length
+        from ...pressure_model import chamber_volumes, spool_for_rates
+
+        prev = self._prev
+        p0, p1 = prev["pressures"], meas.pressures
+        if p0 is None or p1 is None:
+            self._oil_win.clear()
+            return
+        hyd, oil = self.hyd, self.oil
+        p1 = np.asarray(p1, dtype=float)
+        ok = prev["ok"] & np.isfinite(alpha) & np.all(np.isfinite(p1), axis=0) \
+            & np.all(np.isfinite(p0), axis=0)
+        a0 = prev["alpha"]
+        a1 = np.where(ok, alpha, a0)
+        x0 = stroke_length(hyd, a0) - hyd.length_min
+        x1 = stroke_length(hyd, a1) - hyd.length_min
+        spool = spool_for_rates(hyd, a0, alpha_rate_cmd, p0[0], p0[1])  # what the valve got
+        oil.set_pressures(np.where(ok, p0[0], 0.0), np.where(ok, p0[1], 0.0))
+        oil.step_driven(0.5 * (x0 + x1), (x1 - x0) / self.period, spool)
+        va, vb = chamber_volumes(hyd, x1)
+        beta = hyd.circuit.bulk_modulus
+        g = stroke_jacobian(hyd, a1)
+        to_a = 1.0 / (hyd.cap_area * g)  # a volume as the joint travel it gives, rad/m^3
+        cap = np.where(ok, va / beta * (oil.p_cap - p1[0]) * to_a, 0.0)
+        rod = np.where(ok, vb / beta * (oil.p_rod - p1[1]) / (hyd.rod_area * g), 0.0)
+        # what the model's valve delivered into the cap chamber (its own oil balance)
+        inflow = np.where(ok, (hyd.cap_area * (x1 - x0)
+                               + va / beta * (oil.p_cap - p0[0])) * to_a, 0.0)
+        self._oil_win.append((cap, rod, np.maximum(inflow, 0.0)))
+        if len(self._oil_win) < self._oil_win.maxlen:
+            return
+        cap_sum, rod_sum, in_sum = (np.sum([w[j] for w in self._oil_win], axis=0)
+                                    for j in range(3))
+        for i in range(4):
+            # a leak drains the cap whatever the valve does: more oil missing than the
+            # valve was to deliver, the rod side closed
+            leak = bool(cap_sum[i] - in_sum[i] > OIL_LEAK_RAD
+                        and abs(rod_sum[i]) < OIL_ROD_FRACTION * cap_sum[i])
+            # the valve (or the pump behind it) passed what it should not, or not what it
+            # should: the rod side upset, or the cap short by no more than its inflow
+            valve = bool(abs(rod_sum[i]) > OIL_VALVE_RAD
+                         or (cap_sum[i] > OIL_LEAK_RAD and not leak)) and not self._oil_blind
+            leak_now = self._oil_p[i].update(leak)
+            valve_now = self._oil_p[4 + i].update(valve)
+            if self._cylinder_flagged[i]:
+                continue  # one diagnosis per cylinder
+            evidence = {"cap_oil_missing_deg": math.degrees(cap_sum[i]),
+                        "cap_inflow_deg": math.degrees(in_sum[i]),
+                        "rod_oil_missing_deg": math.degrees(rod_sum[i]),
+                        "window_s": TRACKING_WINDOW_S}
+            if leak_now:
+                self._cylinder_flagged[i] = True
+                self.solution_status(t, "pressure_loss", i + 1, **evidence)
+            elif valve_now:
+                self._cylinder_flagged[i] = True
+                self._oil_blind = True
+                self.solution_status(t, "stuck_cylinder", i + 1, check="oil_balance",
+                                     **evidence)
 
     def _check_stale(self, t: float, sensor: str, leg: int | None, value: tuple,
                      reference: tuple, motion: float) -> None:

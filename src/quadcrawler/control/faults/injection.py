@@ -95,6 +95,11 @@ class FaultInjector:
         self._held: dict[str, Any] = {}
         self._rngs = {f.name: np.random.default_rng(f.seed) for f in self.faults
                       if isinstance(f, ImuBias)}
+        self._leaks: dict[str, float] = {}  # a pressure loss's orifice, sized at its onset
+        self.oil = False
+        """Whether the run's cylinders are the pressure model (set by the closed loop):
+        then a stuck cylinder and a pressure loss act in the oil (:meth:`hydraulics`),
+        otherwise on the ideal flow source (:meth:`joint_rates`)."""
 
     def plant_terrain(self, terrain: Any) -> Any:
         """The ground the plant drives on (the controller keeps its map)."""
@@ -106,8 +111,11 @@ class FaultInjector:
     def joint_rates(self, t: float, alpha_rate: np.ndarray, flow: np.ndarray | None = None
                     ) -> np.ndarray:
         """Joint rates (rad/s, (4,)) the cylinders really give at ``t``; ``flow`` is
-        zeroed in place for a stuck cylinder."""
+        zeroed in place for a stuck cylinder. The ideal flow source only: on the
+        pressure model (:attr:`oil`) these faults act in :meth:`hydraulics`."""
         out = alpha_rate
+        if self.oil:
+            return out
         for f in self.faults:
             if isinstance(f, StuckCylinder | PressureLoss) and fault_active(f, t):
                 out = np.array(out, dtype=float)
@@ -122,7 +130,7 @@ class FaultInjector:
 
     @property
     def hydraulic(self) -> bool:
-        """Whether any fault acts on the pressure model (the run must use it)."""
+        """Whether any fault exists only on the pressure model (the run must use it)."""
         return any(isinstance(f, HYDRAULIC_FAULTS) for f in self.faults)
 
     def hydraulics(self, t: float, legs: Any) -> None:
@@ -130,9 +138,25 @@ class FaultInjector:
 
         ``legs`` is a :class:`quadcrawler.pressure_model.HydraulicLegs`; its
         nominal parameters are restored first, so a fault with a duration ends.
+        The two older cylinder faults act physically here too:
+
+        - a **stuck cylinder** is a jammed piston
+          (:meth:`~quadcrawler.pressure_model.HydraulicLegs.set_jammed`): the leg
+          stands, the valve's flow builds pressure against the jam;
+        - a **pressure loss** is a leak from the cap chamber to tank, an orifice
+          sized at the fault's onset so that the leg, carrying the load it carries
+          then (the cap pressure measured then), sags at ``sag_rate``: the leak
+          flow ``sag_rate dL/dalpha A_A`` at that pressure, growing with the square
+          root of the pressure afterwards (a heavier leg sags faster, an unloaded
+          one barely).
         """
         legs.restore_parameters()
         for f in self.faults:
+            if isinstance(f, StuckCylinder | PressureLoss) and fault_active(f, t):
+                if isinstance(f, StuckCylinder):
+                    legs.set_jammed(f.leg - 1)
+                else:
+                    legs.set_leak(f.leg - 1, self._leak_flow(f, legs))
             if isinstance(f, HYDRAULIC_FAULTS) and fault_active(f, t):
                 if isinstance(f, HydraulicLeak):
                     legs.set_leak(f.leg - 1, f.leak_flow)
@@ -142,6 +166,27 @@ class FaultInjector:
                     legs.set_relief_open(f.leg - 1)
                 else:
                     legs.set_pump_pressure(f.pressure)
+
+    def _leak_flow(self, f: PressureLoss, legs: Any) -> float:
+        """The leak's flow at 100 bar (m^3/s): ``sag_rate`` at the onset's cap pressure."""
+        q100 = self._leaks.get(f.name)
+        if q100 is None:
+            from ...hydraulics import BAR, alpha_of_length, stroke_jacobian
+
+            hyd = legs.hyd
+            c = hyd.circuit
+            i = f.leg - 1
+            length = np.asarray(legs.x + hyd.length_min, dtype=float)
+            g = float(stroke_jacobian(hyd, alpha_of_length(hyd, length))[i])
+            q = f.sag_rate * g * float(hyd.cap_area[i])  # m^3/s at the onset's pressure
+            dp = max(float(legs.p_cap[i]) - c.tank_pressure, 1.0 * BAR)
+
+            def orifice(x: float) -> float:
+                return x / math.sqrt(x + c.laminar_pressure)
+
+            q100 = q * orifice(100.0 * BAR - c.tank_pressure) / orifice(dp)
+            self._leaks[f.name] = q100
+        return q100
 
     def sprocket_rates(self, t: float, sprocket_rate: np.ndarray) -> np.ndarray:
         """Sprocket rates (rad/s, (4,)) the tracks really turn at, at ``t``."""
