@@ -279,6 +279,8 @@ class HydraulicLegs:
         self._one = np.ones(4)
         self.jammed = np.zeros(4, dtype=bool)
         """Legs whose piston is jammed (:meth:`set_jammed`)."""
+        self.unloaded = False
+        """Whether the pump is unloaded (:meth:`set_unloaded`)."""
         self.reset()
 
     def restore_parameters(self) -> None:
@@ -286,6 +288,18 @@ class HydraulicLegs:
         self.PL[:] = self._PL0
         self.PG[:] = self._PG0
         self.jammed[:] = False
+        if self.unloaded:
+            self.PG[self._hk.G_PMAX] = 0.0
+
+    def set_unloaded(self, unloaded: bool = True) -> None:
+        """The pump unloaded (its LS line vented: an emergency stop), or loaded again.
+
+        Unloaded, the supply falls to tank: no valve passes pump flow; a leg is then
+        held by its closed spool or its counterbalance valve (whose pilot pressure
+        goes). Not a fault: it survives :meth:`restore_parameters`.
+        """
+        self.unloaded = bool(unloaded)
+        self.PG[self._hk.G_PMAX] = 0.0 if self.unloaded else self._PG0[self._hk.G_PMAX]
 
     def set_jammed(self, leg: int) -> None:
         """A jammed piston (a seized rod, a bent cylinder): ``leg``'s piston no longer
@@ -310,11 +324,14 @@ class HydraulicLegs:
 
     def set_pump_pressure(self, pressure: float) -> None:
         """A loss of pump pressure: the cut-off falls to ``pressure`` (Pa)."""
-        self.PG[self._hk.G_PMAX] = pressure
+        self.PG[self._hk.G_PMAX] = 0.0 if self.unloaded else pressure
 
     def reset(self) -> None:
-        """Pistons at mid-stroke at rest, chambers at tank pressure, spools centred."""
+        """Pistons at mid-stroke at rest, chambers at tank pressure, spools centred, the
+        pump loaded."""
         hk = self._hk
+        if self.unloaded:
+            self.set_unloaded(False)
         self.S = np.zeros((4, hk.NS))
         self.S[:, hk.S_X] = 0.5 * self.PL[:, hk.L_STROKE]
         self.S[:, hk.S_PA] = self.hyd.circuit.tank_pressure

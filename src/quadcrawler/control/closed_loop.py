@@ -520,6 +520,8 @@ def run_closed_loop(
             if watch is not None:
                 meas = watch.update(meas, last_ar, last_br)
                 degradation = Degradation(watch.stop, tuple(bool(x) for x in watch.frozen))
+                if watch.unload_pump and oil is not None and not oil.unloaded:
+                    oil.set_unloaded(True)  # a valve stuck open: the pump unloaded
             ref = Reference(cfg.roll_ref, cfg.pitch_ref, h_ref, v_ref)
             c0 = _time.perf_counter()
             cmd = ctrl.step(meas, ref, degradation)

@@ -65,6 +65,14 @@ command should: a spool stuck closed (the predicted flow missing), one stuck ope
 flow nobody commanded), a pump that cannot reach the load pressure. Called a stuck
 cylinder (the valve does not follow its command)."""
 
+RUNAWAY_RAD = math.radians(0.3)
+"""A leg diagnosed stuck by its oil balance and then frozen (commanded still) that
+moves further than this from where it was diagnosed (rad) is running away on a valve
+stuck open: the monitor unloads the pump (:attr:`FaultMonitor.unload_pump`), after
+which the leg's counterbalance valve, its pilot pressure gone, holds it. The same
+0.3 deg as :data:`STUCK_MIN_MOTION_RAD`: well above the oil column's give under the
+load changes of a stopped machine."""
+
 OIL_PERSIST_S = 0.1
 """How long an oil-balance condition must hold, s."""
 
@@ -153,7 +161,8 @@ class FaultEvent:
     kind : str
         ``stuck_cylinder``, ``pressure_loss``, ``imu_bias``, ``sensor_dropout``,
         ``sensor_recovered``, ``lost_contact``, ``track_stopped`` or ``track_slip``
-        (slip no single stopped track explains).
+        (slip no single stopped track explains); ``pump_unloaded`` is a reaction
+        (a frozen leg ran away on a valve stuck open), not a detection.
     leg : int or None
         1..4 where the fault belongs to a leg.
     evidence : dict
@@ -228,6 +237,8 @@ class FaultMonitor:
         # the oil balance: the valves and chambers of the pressure model, driven each
         # step by the measured strokes from the measured pressures
         self.oil = None
+        self.unload_pump = False  # the reaction to a valve stuck open (RUNAWAY_RAD)
+        self._held_at: dict[int, float] = {}  # legs frozen by the oil balance: their angle
         self._oil_blind = False  # a valve found passing the wrong flow: the pump's sharing
         # among the others is then unknown to the model, their valves no longer judged
         if self.pressure:
@@ -457,6 +468,12 @@ class FaultMonitor:
         inflow = np.where(ok, (hyd.cap_area * (x1 - x0)
                                + va / beta * (oil.p_cap - p0[0])) * to_a, 0.0)
         self._oil_win.append((cap, rod, np.maximum(inflow, 0.0)))
+        for i, a_held in self._held_at.items():  # a frozen leg that still moves
+            if not self.unload_pump and ok[i] and abs(a1[i] - a_held) > RUNAWAY_RAD:
+                self.unload_pump = True
+                self._unload()
+                self.events.append(FaultEvent(float(t), "pump_unloaded", i + 1, {
+                    "travel_since_frozen_deg": math.degrees(a1[i] - a_held)}))
         if len(self._oil_win) < self._oil_win.maxlen:
             return
         cap_sum, rod_sum, in_sum = (np.sum([w[j] for w in self._oil_win], axis=0)
@@ -484,8 +501,16 @@ class FaultMonitor:
             elif valve_now:
                 self._cylinder_flagged[i] = True
                 self._oil_blind = True
+                self._held_at[i] = float(a1[i])
                 self.solution_status(t, "stuck_cylinder", i + 1, check="oil_balance",
                                      **evidence)
+
+    def _unload(self) -> None:
+        """The monitor's own valve models learn that the pump is unloaded."""
+        self.oil.set_unloaded(True)
+        legs = getattr(self.bank, "legs", None)
+        if legs is not None:
+            legs.set_unloaded(True)
 
     def _check_stale(self, t: float, sensor: str, leg: int | None, value: tuple,
                      reference: tuple, motion: float) -> None:

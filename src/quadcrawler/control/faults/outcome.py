@@ -122,7 +122,7 @@ def fault_outcome(fault: Fault | None, run: Any, scenario: Any, plant_terrain: A
     false_alarms = 0
     secondary = 0
     for e in run.fault_events:
-        if e.kind == "sensor_recovered":
+        if e.kind in ("sensor_recovered", "pump_unloaded"):  # not detections
             continue
         after = onset is not None and e.t >= onset - 1e-9
         good = (want is not None and e.kind == want and (leg is None or e.leg in (None, leg))
