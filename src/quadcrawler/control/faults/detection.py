@@ -58,6 +58,13 @@ OIL_ROD_FRACTION = 0.25
 leak from the cap leaves the rod side's balance closed, a valve that does not pass
 what it should upsets both."""
 
+OIL_UNEXPLAINED_FRACTION = 0.5
+"""... and only if more than this fraction of the cap's shortfall came in steps, or in
+amounts, that a valve (or pump) delivering nothing cannot explain: a pump whose
+pressure is lost leaves the cap short by just the inflow the model expected; a leak
+drains it whatever the valve does (once the controller compensates the sag, part of
+the leak's shortfall coincides with inflow: hence a fraction, not all)."""
+
 OIL_VALVE_RAD = math.radians(0.2)
 """Pressure model: imbalance of a rod chamber over the window (as joint travel, rad,
 ``volume / (A_B dL/dalpha)``) that says the valve did not pass the flow its spool
@@ -467,7 +474,9 @@ class FaultMonitor:
         # what the model's valve delivered into the cap chamber (its own oil balance)
         inflow = np.where(ok, (hyd.cap_area * (x1 - x0)
                                + va / beta * (oil.p_cap - p0[0])) * to_a, 0.0)
-        self._oil_win.append((cap, rod, np.maximum(inflow, 0.0)))
+        # the part of the cap's shortfall this step that a valve delivering nothing explains
+        self._oil_win.append((cap, rod, np.minimum(np.maximum(cap, 0.0),
+                                                   np.maximum(inflow, 0.0))))
         for i, a_held in self._held_at.items():  # a frozen leg that still moves
             if not self.unload_pump and ok[i] and abs(a1[i] - a_held) > RUNAWAY_RAD:
                 self.unload_pump = True
@@ -480,8 +489,9 @@ class FaultMonitor:
                                     for j in range(3))
         for i in range(4):
             # a leak drains the cap whatever the valve does: more oil missing than the
-            # valve was to deliver, the rod side closed
-            leak = bool(cap_sum[i] - in_sum[i] > OIL_LEAK_RAD
+            # valve was to deliver in the same steps, the rod side closed
+            leak = bool(cap_sum[i] > OIL_LEAK_RAD
+                        and cap_sum[i] - in_sum[i] > OIL_UNEXPLAINED_FRACTION * cap_sum[i]
                         and abs(rod_sum[i]) < OIL_ROD_FRACTION * cap_sum[i])
             # the valve (or the pump behind it) passed what it should not, or not what it
             # should: the rod side upset, or the cap short by no more than its inflow
@@ -492,7 +502,7 @@ class FaultMonitor:
             if self._cylinder_flagged[i]:
                 continue  # one diagnosis per cylinder
             evidence = {"cap_oil_missing_deg": math.degrees(cap_sum[i]),
-                        "cap_inflow_deg": math.degrees(in_sum[i]),
+                        "cap_missing_inflow_deg": math.degrees(in_sum[i]),
                         "rod_oil_missing_deg": math.degrees(rod_sum[i]),
                         "window_s": TRACKING_WINDOW_S}
             if leak_now:
