@@ -146,8 +146,9 @@ def test_reactions(runs):
     t_det = next(e.t for e in stuck.fault_events if e.kind == "stuck_cylinder")
     after = stuck.trajectory.t > t_det + 0.05
     assert np.all(stuck.alpha_rate_cmd[after, 1] == 0.0)  # excluded from the posture tasks
-    for name in ("stuck", "leak", "track", "hole"):  # a fault stop
-        assert abs(r[name].trajectory.twist_b[-1, 0]) < 0.05, name
+    for name in ("stuck", "leak", "track", "hole"):  # a fault stop (the mean of the last
+        # 0.5 s: on three crawlers over the hole the pose rocks by a few cm/s on oil)
+        assert abs(np.mean(r[name].trajectory.twist_b[-50:, 0])) < 0.05, name
     assert r["none"].trajectory.twist_b[-1, 0] > 0.25
     # a detected bias is ignored: the platform is levelled on the geometry estimate
     rpy = np.degrees(r["imu"].trajectory.rpy)
@@ -272,3 +273,89 @@ def test_controller_gains_are_a_sweep_axis(tmp_path):
     bad = dict(data, grid={"k_attitude": [-1.0]})
     with pytest.raises(InputError, match="k_attitude"):
         sweep_from_dict(bad, file=tmp_path / "b.toml")
+
+
+# --------------------------------------------------------------------------- in the oil
+
+
+def test_old_cylinder_faults_act_physically_in_the_oil():
+    """On the pressure model a stuck cylinder is a jammed piston (the valve's flow builds
+    pressure against it) and a pressure loss a cap-to-tank orifice sized at its onset:
+    the leg sags at ``sag_rate`` under the load it carries then."""
+    from quadcrawler.hydraulics import BAR, stroke_jacobian, stroke_length
+    from quadcrawler.pressure_model import PressureCylinderBank
+
+    sc = load_scenario("course")
+    m = sc.machine
+    hyd = m.hydraulics
+    alpha = initial_state(sc).alpha
+    bank = PressureCylinderBank(m, hyd, (m.alpha_lower, m.alpha_upper), 0.002, alpha)
+    inj = F.FaultInjector((F.StuckCylinder("s", 2, 1.0),
+                           F.PressureLoss("l", 3, 1.0, math.radians(0.5))))
+    inj.oil = True
+    np.testing.assert_array_equal(inj.joint_rates(2.0, np.ones(4)), np.ones(4))
+    inj.hydraulics(0.5, bank.legs)  # before the onset: nothing
+    assert not bank.legs.jammed.any() and np.all(bank.legs.PL[:, 4] == 0.0)
+    p_hold = bank.legs.p_cap.copy()
+    inj.hydraulics(1.0, bank.legs)
+    assert bank.legs.jammed[1] and not bank.legs.jammed[[0, 2, 3]].any()
+    # the leak at the onset's cap pressure passes sag_rate * dL/dalpha * A_A (by hand)
+    c = hyd.circuit
+    g = stroke_jacobian(hyd, alpha)[2]
+    want = math.radians(0.5) * g * hyd.cap_area[2]
+    k = bank.legs.PL[2, 4]  # the leak orifice coefficient (L_KLEAK)
+    dp = p_hold[2] - c.tank_pressure
+    assert k * dp / math.sqrt(dp + c.laminar_pressure) == pytest.approx(want, rel=1e-9)
+    assert p_hold[2] > 20 * BAR  # the leg carries load: the fault is not vacuous
+    # a jammed leg commanded to extend stands, and its cap pressure climbs
+    a = alpha.copy()
+    for _ in range(100):  # 0.2 s
+        inj.hydraulics(1.5, bank.legs)
+        ar = bank.step(a, np.array([0.0, 0.05, 0.0, 0.0]))
+        a = a + ar * bank.dt
+    assert a[1] == alpha[1]
+    assert bank.legs.p_cap[1] > p_hold[1] + 20 * BAR
+    x = stroke_length(hyd, a) - hyd.length_min
+    assert x[1] == pytest.approx(stroke_length(hyd, alpha)[1] - hyd.length_min, abs=1e-12)
+    # the leaking leg, not commanded, went down at about the sized rate
+    rate = (a[2] - alpha[2]) / 0.2
+    assert rate == pytest.approx(-math.radians(0.5), rel=0.25)
+
+
+@pytest.fixture(scope="module")
+def mujoco_oil_runs():
+    pytest.importorskip("mujoco")
+    sc = load_scenario("course")
+    faults = {f.name: f for f in load_sweep("faults_hydraulic_mujoco").base.faults}
+    out = {"none": run_closed_loop(sc, "mujoco", duration=11.0, monitor=True)}
+    for name in ("spool_closed_fr", "spool_open_fr", "leak_rl"):
+        out[name] = run_closed_loop(sc, "mujoco", duration=11.0, faults=(faults[name],),
+                                    monitor=True)
+    return sc, faults, out
+
+
+@pytest.mark.slow  # four 11 s MuJoCo closed loops on oil (about 20 s)
+def test_mujoco_on_oil_no_false_alarm_and_spools_found(mujoco_oil_runs):
+    """The fault-free run on oil raises nothing (the oil column's give under a changing
+    load is in the measured pressures: before the oil balance, a false pressure loss
+    on leg 2 at 7.88 s); a spool stuck closed, one stuck open and a leak are each found
+    on their leg within 0.6 s; the runaway of the open spool is stopped by unloading
+    the pump, and the machine stays level."""
+    sc, faults, r = mujoco_oil_runs
+    assert r["none"].p_cap is not None  # the pressure model by default
+    assert r["none"].fault_events == ()
+    for name, kind in (("spool_closed_fr", "stuck_cylinder"), ("spool_open_fr",
+                                                               "stuck_cylinder"),
+                       ("leak_rl", "pressure_loss")):
+        f = faults[name]
+        first = r[name].fault_events[0]
+        assert (first.kind, first.leg) == (kind, f.leg), (name, r[name].fault_events)
+        assert 0.0 <= first.t - f.t_start < 0.6, name
+        out = F.fault_outcome(f, r[name], sc, sc.terrain)
+        assert out["false_alarms"] == 0 and out["upright"], name
+    kinds = [e.kind for e in r["spool_open_fr"].fault_events]
+    assert "pump_unloaded" in kinds
+    rpy = np.degrees(r["spool_open_fr"].trajectory.rpy[:, :2])
+    assert np.max(np.abs(rpy)) < 1.0  # without the unload: 6.5 deg and a hanging crawler
+    gaps = r["spool_open_fr"].trajectory.gap[-1]
+    assert np.all(gaps < F.detection.LOST_CONTACT_GAP_M)  # four crawlers still down
