@@ -5,10 +5,14 @@ Six faults (a sweep file's ``[faults.NAME]`` tables, ``docs/sweeps.md``):
 ==================  =============================================================
 kind                injected (both engines unless said)
 ==================  =============================================================
-``stuck_cylinder``  from ``t_start`` the leg's cylinder stops following its valve:
-                    its joint rate is 0 (stroke frozen), its flow 0
-``pressure_loss``   from ``t_start`` the cylinder leaks under load: the joint
-                    creeps downward (alpha decreases, the platform corner sinks) at
+``stuck_cylinder``  from ``t_start`` the leg's piston is jammed: on the pressure
+                    model it stands whatever the force (the valve's flow builds
+                    pressure against it; MuJoCo: the hip locked); on the flow
+                    source its joint rate is 0, its flow 0
+``pressure_loss``   from ``t_start`` the cylinder leaks under load: on the pressure
+                    model an orifice cap to tank sized so that the leg sags at
+                    ``sag_rate`` under the load it carries at the onset (faster
+                    under more load); on the flow source the joint creeps down at
                     ``sag_rate`` on top of what the valve delivers
 ``imu_bias``        from ``t_start`` the roll/pitch measurement gets a bias step
                     ``bias`` and extra white noise of std ``noise`` (own seeded rng)
@@ -23,9 +27,9 @@ kind                injected (both engines unless said)
                     that track's surface speed 0)
 ==================  =============================================================
 
-Physical faults of the pressure model (:mod:`quadcrawler.pressure_model`; the run
-then uses it, ``[control] hydraulics = "pressure"``), set in its parameter
-arrays from ``t_start``:
+Physical faults of the pressure model (:mod:`quadcrawler.pressure_model`, which
+every run uses unless ``[control] hydraulics = "flow"``; these four need it), set
+in its parameter arrays from ``t_start``:
 
 =======================  ========================================================
 ``hydraulic_leak``       an orifice from the leg's cap chamber to tank passing
@@ -40,15 +44,21 @@ arrays from ``t_start``:
 =======================  ========================================================
 
 Detection (:class:`FaultMonitor`) uses only what the controller measures --
-the (faulty) attitude and height readings, the hip angle sensors, the contact
-gaps, the platform pose from odometry, its own commands and its maps -- never
-the injected faults:
+the (faulty) attitude and height readings, the hip angle sensors, the chamber
+pressures, the contact gaps, the platform pose from odometry, its own commands
+and its maps -- never the injected faults:
 
-- **cylinder tracking**: a model of the valves and cylinders
-  (:class:`~quadcrawler.hydraulics.CylinderBank`, fed with the commands) predicts
-  each joint's motion; over a sliding window a joint that the model says moved
-  but that stood still is a *stuck cylinder*, one that drifted down against
-  the model a *pressure loss*;
+- **cylinder tracking**: a model of the valves and cylinders (the pressure
+  model's :class:`~quadcrawler.pressure_model.PressureCylinderBank`, or the flow
+  source's :class:`~quadcrawler.hydraulics.CylinderBank`, fed with the commands)
+  predicts each joint's motion; over a sliding window a joint that the model
+  says moved but that stood still is a *stuck cylinder* (on the flow source one
+  that drifted down against the model a *pressure loss*);
+- **oil balance** (pressure model): per chamber ``(V/beta) dp = Q_valve dt - A dx``
+  on the measured pressures and strokes with the valve model's flow; oil missing
+  from the cap alone is a *pressure loss* (leak, relief open), a valve that does
+  not pass what its command says (stuck closed or open, no pump pressure) a
+  *stuck cylinder*; a frozen leg that still runs away has the pump unloaded;
 - **attitude consistency**: the attitude and height implied by the measured leg
   angles resting on the mapped terrain (a contact projection,
   :func:`~quadcrawler.contact.project_to_contact`) against the IMU: a lasting
