@@ -126,6 +126,10 @@ class ClosedLoopPlant:
         if drive not in ("servo", "oil"):
             raise ValueError(f"drive must be 'servo' or 'oil', got {drive!r}")
         self.oil = OilDrive(self.plant, self.hydraulics, self.h) if drive == "oil" else None
+        self._hip_jnt = np.array([int(np.flatnonzero(self.model.jnt_qposadr == q)[0])
+                                  for q in self.plant.hip_qpos])
+        self._hip_range = self.model.jnt_range[self._hip_jnt].copy()
+        self._locked = np.zeros(4, dtype=bool)
         self._mj = mujoco
         self.injector = None  # a quadcrawler.faults.FaultInjector, set by the closed loop
         self.sample_period = 0.0  # s between sensor samples (0: no samples)
@@ -141,6 +145,7 @@ class ClosedLoopPlant:
         if contact is not None:
             contact.reset()
         self.bank.reset()
+        self._lock(np.zeros(4, dtype=bool))
         if self.oil is not None:
             self.oil.release()  # the servos settle the machine
             data.qfrc_applied[:] = 0.0
@@ -238,6 +243,8 @@ class ClosedLoopPlant:
         for _ in range(n):
             if inj is not None:  # physical faults in the oil
                 inj.hydraulics(float(data.time), legs)
+                if np.any(legs.jammed != self._locked):
+                    self._lock(legs.jammed)
             oil.apply(data, spool)
             self._step()  # the plant's own step (its track contact included)
             self._after_step()
@@ -269,6 +276,18 @@ class ClosedLoopPlant:
             self.samples.append(SensorTruth(
                 float(data.time), sens[sl["imu_gyro"]].copy(), sens[sl["imu_accel"]].copy(),
                 alpha, self.beta.copy(), stroke, p))
+
+    def _lock(self, jammed: np.ndarray) -> None:
+        """Jammed pistons: their hips locked at the angle they have now (the joint's
+        range shrunk to it, a hard limit constraint of the solver); the others free."""
+        model, j = self.model, self._hip_jnt
+        alpha = self.data.qpos[self.plant.hip_qpos]
+        for i in range(4):
+            if jammed[i] and not self._locked[i]:
+                model.jnt_range[j[i]] = (alpha[i], alpha[i])
+            elif not jammed[i] and self._locked[i]:
+                model.jnt_range[j[i]] = self._hip_range[i]
+        self._locked = np.array(jammed, dtype=bool)
 
     def read(self) -> PlantReading:
         """The plant's current reading."""
