@@ -58,7 +58,17 @@ from .controller import (
 )
 from .measurement import SensorNoise, measure
 
-__all__ = ["ENGINES", "ControlConfig", "ControlRun", "control_config", "run_closed_loop"]
+__all__ = [
+    "ENGINES",
+    "ControlConfig",
+    "ControlRun",
+    "EstimateTrace",
+    "KinematicEngine",
+    "control_config",
+    "operator_command",
+    "run_closed_loop",
+    "skid_steer_rates",
+]
 
 ENGINES = ("kinematic", "mujoco")
 
@@ -289,7 +299,7 @@ class ControlRun:
 
 
 
-class _KinematicEngine:
+class KinematicEngine:
     """The paper's model stepped with the cylinders' rates (see the module docstring).
 
     It also gives what the machine's sensors see (:attr:`samples`, one
@@ -601,7 +611,7 @@ def run_closed_loop(
         # inner steps: the largest that divides the sensor period and is at most inner_dt
         every = math.ceil(period / round(per_step) / cfg.inner_dt - 1e-9)
         inner = period / round(per_step) / every
-        kin = _KinematicEngine(scenario, inner, ctrl, st0, injector, ground, model,
+        kin = KinematicEngine(scenario, inner, ctrl, st0, injector, ground, model,
                                sample_every=every)
         state, gaps = kin.state(), kin.gaps()
         source = kin
