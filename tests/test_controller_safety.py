@@ -112,15 +112,16 @@ def test_consecutive_rejects_latch_the_safe_state_until_reset():
     for k in range(300):  # up to speed
         cmd = ctrl.step(estimate_from(0.01 * k, 0.0, 0.0, 1.0, ST0.alpha), ref)
     assert cmd.status == "ok"
-    v0 = cmd.sprocket_rate * M.sprocket_radii
-    assert np.all(v0 > 0.29)
+    assert np.all(cmd.sprocket_rate * M.sprocket_radii > 0.29)
     est = estimate_from(3.0, 0.0, 0.0, 1.0, ST0.alpha, consecutive_rejects=(4, 0, 0, 0, 0))
-    assert ctrl.step(est, ref).status == "ok"  # four rejects: not yet
+    cmd = ctrl.step(est, ref)
+    assert cmd.status == "ok"  # four rejects: not yet
+    v0 = cmd.sprocket_rate * M.sprocket_radii
     est = estimate_from(3.01, 0.0, 0.0, 1.0, ST0.alpha, consecutive_rejects=(5, 0, 0, 0, 0))
     cmd = ctrl.step(est, ref)
     assert cmd.status == "safe_state"
     assert [(e.t, e.reason) for e in ctrl.safe_events] == [(3.01, "sensor_rejects")]
-    speeds = []
+    speeds = [float(np.max(cmd.sprocket_rate * M.sprocket_radii))]
     for k in range(100):  # latched although the sensors are good again
         cmd = ctrl.step(estimate_from(3.02 + 0.01 * k, 0.0, 0.0, 1.0, ST0.alpha), ref)
         assert cmd.status == "safe_state"
@@ -129,7 +130,7 @@ def test_consecutive_rejects_latch_the_safe_state_until_reset():
     # the tracks ramp down at the stated deceleration, then stand
     dv = np.diff(np.r_[np.max(v0), speeds])
     assert np.all(dv <= 1e-12) and np.min(dv) == pytest.approx(-0.5 * 0.01, rel=1e-9)
-    assert speeds[-1] == 0.0 and speeds[int(0.3 / 0.005 / 2)] > 0.0
+    assert speeds[-1] == 0.0 and speeds[int(0.3 / 0.005) - 2] > 0.0  # 0.3 m/s at 0.5 m/s^2
     ctrl.reset()
     assert ctrl.step(estimate_from(5.0, 0.0, 0.0, 1.0, ST0.alpha), ref).status == "ok"
     assert ctrl.safe_events == []
@@ -188,10 +189,12 @@ def test_steady_state_step_allocates_nothing():
         ctrl.step(e, ref)
     tracemalloc.start()
     try:
-        base, _ = tracemalloc.get_traced_memory()
-        tracemalloc.reset_peak()
+        for e in ests[50:80]:  # the tracer's own first-use allocations
+            ctrl.step(e, ref)
         worst = 0
-        for e in ests[50:]:
+        for k, e in enumerate(ests[80:]):
+            if k == 20:
+                base, _ = tracemalloc.get_traced_memory()
             before, _ = tracemalloc.get_traced_memory()
             tracemalloc.reset_peak()
             cmd = ctrl.step(e, ref)
@@ -201,14 +204,14 @@ def test_steady_state_step_allocates_nothing():
     finally:
         tracemalloc.stop()
     assert cmd.status == "ok"
-    assert after - base <= 0  # nothing kept
-    # what a step holds at its peak: DAQP's returned solution and multipliers (two
-    # 10/26-element arrays and its info dict), freed by the next step; a single extra
-    # (16, 10) float array would add 1.4 kB
+    assert after - base <= 0  # nothing kept step after step (100 steps)
+    # what a step holds at its peak: numba boxing the compiled build's 43 arguments
+    # (3.1-3.5 kB, measured) or DAQP's returned solution, multipliers and info dict, all
+    # freed within the step; the QP's own arrays are allocated once
     assert worst < STEP_PEAK_BYTES, worst
 
 
-STEP_PEAK_BYTES = 2500
+STEP_PEAK_BYTES = 5000
 """Bound on the Python-heap peak of one steady-state step, bytes (see the test)."""
 
 
@@ -231,7 +234,7 @@ def test_yaw_rate_task_turns_the_machine_on_the_kinematic_engine():
     assert k >= 2 and run.safe_events == ()
     # skid steer slips: the integral of the yaw loop finds the extra turn the tracks need
     assert np.degrees(np.mean(w[late])) == pytest.approx(5.0, abs=0.3)
-    # and the tracks turn differentially: the left side faster when turning left
+    # and the tracks turn differentially: the right side faster when turning left
     br = run.trajectory.sprocket_rate[late]
     left = sc.machine.sides > 0
-    assert np.mean(br[:, left]) > np.mean(br[:, ~left])
+    assert np.mean(br[:, ~left]) > np.mean(br[:, left]) + 1.0

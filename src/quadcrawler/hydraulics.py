@@ -671,13 +671,11 @@ def available_pump_share(hyd: HydraulicSystem, pressures: np.ndarray | None) -> 
     if pressures is None:
         return 1.0
     c = hyd.circuit
-    p_load = float(np.max(pressures))
+    p_load = float(pressures.max()) if isinstance(pressures, np.ndarray) else float(
+        np.max(pressures))
     p_s = min(p_load + c.pump_margin, c.pump_pressure)
     power = c.pump_power / (max(p_s, 1.0) * hyd.pump_flow)
     dp = min(max(c.pump_pressure - p_load, 0.0), c.valve_pressure_drop)
-
-    def f(x: float) -> float:
-        return x / math.sqrt(x + c.laminar_pressure)
-
-    cutoff = f(dp) / f(c.valve_pressure_drop)
+    dp_r, p_lam = c.valve_pressure_drop, c.laminar_pressure
+    cutoff = (dp / math.sqrt(dp + p_lam)) / (dp_r / math.sqrt(dp_r + p_lam))
     return float(min(1.0, power, cutoff))

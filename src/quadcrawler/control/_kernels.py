@@ -1,6 +1,6 @@
 """Compiled (numba) kernels of one controller step: the QP built in place, the command finished.
 
-One call of :func:`build_qp` does what :meth:`Controller._step_reference` does
+One call of :func:`build_qp` does what :meth:`.reference_step.ReferenceController.step` does
 before the solve (filters, stability margin, interlock, wanted rates, the
 no-slip rows, the whole QP), into arrays the controller allocates once;
 :func:`finish_qp` does what it does after (command held to its bounds,
@@ -55,7 +55,7 @@ def _leg_rows(A, i, R, sb0, sb1, sb2, nx, ny, nz, ja0, ja2):
 
 @njit(cache=True)
 def rows_kernel(R, p, alpha, e, P, kind, params, A):
-    """Compiled :meth:`Controller._rows_reference`: fills A (4, 3, 10) in place.
+    """Compiled :meth:`.reference_step.ReferenceController.rows`: fills A (4, 3, 10) in place.
 
     ``P``: the machine's parameter array (:func:`quadcrawler._kernels.machine_params`).
     """
@@ -81,7 +81,7 @@ def rows_kernel(R, p, alpha, e, P, kind, params, A):
 
 # -- the compiled step ----------------------------------------------------------------
 #
-# One call of :func:`build_qp` does what :meth:`Controller._step_reference` does before
+# One call of :func:`build_qp` does what ReferenceController.step (reference_step.py) does before
 # the solve (filters, stability margin, interlock, wanted rates, the no-slip rows, the
 # whole QP), into arrays the controller allocates once; :func:`finish_qp` does what it does
 # after (command held to its bounds, sprocket rates, residual). The arithmetic follows the
@@ -97,8 +97,8 @@ def rows_kernel(R, p, alpha, e, P, kind, params, A):
  SP_RELEASE, SP_THR, SP_PUMP, SP_COLTOL, SP_TIETOL, SP_BIG, SP_KYAW, SP_KYAWI, SP_WYAW,
  SP_YAWIMAX, SP_DYAW, SP_DT, SP_N) = range(31)
 # entries of the controller memory ``mem``
-(MEM_INIT, MEM_STAGE, MEM_FILT, MEM_PREV, MEM_SPEED, MEM_LOCK, MEM_YAW, MEM_YAWI,
- MEM_N) = 0, 1, 4, 7, 11, 12, 13, 14, 15
+(MEM_INIT, MEM_STAGE, MEM_FILT, MEM_PREV, MEM_SPEED, MEM_LOCK, MEM_YAW, MEM_YAWI, MEM_GAPF,
+ MEM_YAWF, MEM_N) = 0, 1, 4, 7, 11, 12, 13, 14, 15, 19, 20
 N_OBJ = 17
 """Objective rows: 8 no-slip (y_C, z_C per leg), roll, pitch, height, speed, 4 stroke
 centring, yaw rate."""
@@ -131,6 +131,45 @@ def _py_max(a, b):
     return b if b > a else a
 
 
+@njit(cache=True, inline="always")
+def _finite(x):
+    for v in x.flat:
+        if not math.isfinite(v):
+            return False
+    return True
+
+
+@njit(cache=True)
+def warp_kernel(loads, pattern, quarter, gap_per_quarter, out):
+    """:func:`quadcrawler.control.controller.warp_gaps` into ``out`` (4,)."""
+    w = 0.0
+    for i in range(4):
+        w += pattern[i] * loads[i]
+    w *= 0.25
+    if not math.isfinite(w):
+        w = 0.0
+    for i in range(4):
+        out[i] = -pattern[i] * w / quarter * gap_per_quarter
+
+
+@njit(cache=True)
+def max_entry(a):
+    """The largest entry of ``a`` (NaN if any is NaN; no allocation)."""
+    m = -math.inf
+    for v in a.flat:
+        if v != v:
+            return v
+        if v > m:
+            m = v
+    return m
+
+
+@njit(cache=True)
+def all_finite3(a, b, c):
+    """Whether every entry of the three arrays is finite (no allocation)."""
+    return _finite(a) and _finite(b) and _finite(c)
+
+
 @njit(cache=True)
 def build_qp(R, p, alpha, e, gaps, roll_m, pitch_m, height_m, ref_roll, ref_pitch,
              ref_height, ref_speed, ref_roll_rate, ref_pitch_rate, ref_height_rate,
@@ -150,6 +189,9 @@ def build_qp(R, p, alpha, e, gaps, roll_m, pitch_m, height_m, ref_roll, ref_pitc
         mem[MEM_FILT] = roll_m
         mem[MEM_FILT + 1] = pitch_m
         mem[MEM_FILT + 2] = height_m
+        for i in range(4):
+            mem[MEM_GAPF + i] = gaps[i]
+        mem[MEM_YAWF] = yaw_m
     else:
         k = sp[SP_KFILT]
         mem[MEM_STAGE] += k * (roll_m - mem[MEM_STAGE])
@@ -157,7 +199,12 @@ def build_qp(R, p, alpha, e, gaps, roll_m, pitch_m, height_m, ref_roll, ref_pitc
         mem[MEM_STAGE + 2] += k * (height_m - mem[MEM_STAGE + 2])
         for c in range(3):
             mem[MEM_FILT + c] += k * (mem[MEM_STAGE + c] - mem[MEM_FILT + c])
+        # the warp gaps (from pressures) and the gyro's yaw rate: one first-order stage
+        for i in range(4):
+            mem[MEM_GAPF + i] += k * (gaps[i] - mem[MEM_GAPF + i])
+        mem[MEM_YAWF] += k * (yaw_m - mem[MEM_YAWF])
     f_roll, f_pitch, f_height = mem[MEM_FILT], mem[MEM_FILT + 1], mem[MEM_FILT + 2]
+    yaw_m = mem[MEM_YAWF]
 
     # -- sprocket centres, heading, support planes
     ca = csa[0]
@@ -242,7 +289,8 @@ def build_qp(R, p, alpha, e, gaps, roll_m, pitch_m, height_m, ref_roll, ref_pitc
     vx, vy = -(-n0x / n0z), -(-n0y / n0z)
     cp = _py_max(math.cos(pitch), 1e-6)
     wz_target = yaw_target * cp / _py_max(cr, 1e-6)  # w_z of that yaw rate (w_y = 0)
-    gmean = ((gaps[0] + gaps[1]) + gaps[2]) + gaps[3]
+    gf = mem[MEM_GAPF:MEM_GAPF + 4]
+    gmean = ((gf[0] + gf[1]) + gf[2]) + gf[3]
     gmean = gmean / 4.0
     mw = sp[SP_MAXWARP]
 
@@ -254,7 +302,7 @@ def build_qp(R, p, alpha, e, gaps, roll_m, pitch_m, height_m, ref_roll, ref_pitc
             for c in range(10):
                 M[2 * i + j, c] = ws * A[i, 1 + j, c]
         ryz[2 * i] = A[i, 1, 5] * wz_target  # the lateral slip of a skid-steer turn
-        ryz[2 * i + 1] = _np_min(_np_max(-sp[SP_KWARP] * (gaps[i] - gmean), -mw), mw)
+        ryz[2 * i + 1] = _np_min(_np_max(-sp[SP_KWARP] * (gf[i] - gmean), -mw), mw)
     for c in range(8):
         r[c] = ws * ryz[c]
     M[8, 3], M[8, 4], M[8, 5] = wa * 1.0, wa * (sr * tp), wa * (cr * tp)

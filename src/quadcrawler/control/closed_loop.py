@@ -72,6 +72,13 @@ __all__ = [
 
 ENGINES = ("kinematic", "mujoco")
 
+CLOSED_LOOP_ACCEL_STD = 0.3
+"""The estimator's allowance for platform acceleration its odometry misses, m/s^2 per
+axis, under closed-loop control: the legs' slewed joint-rate commands (up to 3 rad/s^2)
+shake the platform faster than the odometry's 0.1 s and 0.2 s windows follow; with the
+open-loop default (0.02) the accelerometer's updates are gated and the gyro bias drifts
+(restarted slope run: 0.34 deg pitch error RMS against 0.10 deg with 0.3)."""
+
 LIMIT_TOL_M = 1e-3
 """A cylinder within this distance (m) of a stroke end counts as at its limit."""
 
@@ -561,7 +568,8 @@ def run_closed_loop(
     ctrl = Controller(m, s)
     rng = np.random.default_rng(cfg.seed)
     sensor_model = SensorModel(spec, np.random.default_rng([cfg.seed, 7]))
-    estimator = Estimator(m, EstimatorSettings(control_rate_hz=s.rate_hz), spec)
+    estimator = Estimator(m, EstimatorSettings(control_rate_hz=s.rate_hz,
+                                               dynamic_accel_std=CLOSED_LOOP_ACCEL_STD), spec)
     injector = None
     ground = scenario.terrain
     if faults:

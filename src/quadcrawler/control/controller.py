@@ -26,7 +26,7 @@ attitude, then height and speed, then stroke centring) come from weights
 decades apart (:class:`ControllerSettings`); the QP is solved by a maintained
 dense solver: DAQP (the default) called directly, quadprog or OSQP through
 ``qpsolvers``. The whole QP is built by one compiled call into arrays allocated
-once per controller (:func:`build_qp`); :meth:`Controller._step_reference` is
+once per controller (:func:`build_qp`); :class:`.reference_step.ReferenceController` is
 the plain NumPy form of the same step, which the tests hold it to.
 
 Stability: each step computes the static stability margin
@@ -40,6 +40,7 @@ attitude reference is forced level, until the margin has recovered by
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -50,16 +51,13 @@ from .._kernels import machine_params, mass_params
 from ..constants import GRAVITY
 from ..hydraulics import (
     HydraulicSystem,
-    available_pump_share,
-    pump_flow_rows,
     stroke_jacobian,
     stroke_length,
 )
 from ..machine import Machine, machine_hydraulics
-from ..rotations import cross_rows, roll_pitch, rpy_to_matrix
 from ..stability.support import COLLINEAR_TOL_M, TIE_TOL
 from ..state import State
-from ..terrain import PlaneTerrain, Terrain, plane_params
+from ..terrain import Terrain, plane_params
 from ._kernels import (
     LIM_LB_A,
     LIM_UB_A,
@@ -111,9 +109,12 @@ from ._kernels import (
     SP_WV,
     SP_WYAW,
     SP_YAWIMAX,
+    all_finite3,
     build_qp,
     finish_qp,
+    max_entry,
     rows_kernel,
+    warp_kernel,
 )
 from .estimator import Estimate
 
@@ -126,7 +127,6 @@ __all__ = [
     "InterlockEvent",
     "Reference",
     "SafeStateEvent",
-    "controller_inputs",
     "no_slip_rows",
 ]
 
@@ -186,8 +186,7 @@ class ControllerSettings:
         Proportional gain of the yaw-rate loop (per rad/s of error, on the
         bias-corrected gyro).
     k_yaw_i : float, 1/s
-        Its integral gain: skid steering slips, so the tracks must be asked for
-        more turn than the no-slip model predicts; the integral finds how much.
+        Its integral gain (skid steering slips: the integral finds the extra turn).
     yaw_integral_max : float, rad/s
         Bound on the integral term (anti-windup).
     max_yaw_accel : float, rad/s^2
@@ -195,20 +194,17 @@ class ControllerSettings:
     w_yaw : float
         Weight of the yaw-rate task (second tier, as the forward speed).
     qp_iter_limit : int
-        DAQP's iteration cap (a step never iterates longer; a capped solve is
-        a failed one).
+        DAQP's iteration cap (a capped solve is a failed one).
     max_rejects : int
-        Consecutive rejected samples of the IMU, the hip encoders or the
-        sprocket encoders (:attr:`Estimate.consecutive_rejects`, at the sensor
-        rate) after which the controller latches its safe state.
+        Consecutive rejected samples of the IMU, hip or sprocket encoders (at the
+        sensor rate) after which the controller latches its safe state.
     max_qp_failures : int
         QP failures in a row that latch the safe state.
     safe_decel : float, m/s^2
         Deceleration of the tracks in the safe state (valves closed at once).
     warp_load_gap : float, m
-        Gap the warp feedback reads per quarter of the machine's weight carried
-        in the warp mode (:data:`DIAGONAL_PATTERN`): the crawler loads from the
-        chamber pressures stand in for the contact gaps a machine cannot measure.
+        Gap the warp feedback reads per quarter of the machine's weight carried in
+        the warp mode (:data:`DIAGONAL_PATTERN`, crawler loads from the pressures).
     """
 
     rate_hz: float = 100.0
@@ -233,8 +229,8 @@ class ControllerSettings:
     margin_release_band: float = 0.05
     solver: str = "daqp"
     k_yaw: float = 1.0
-    k_yaw_i: float = 2.0
-    yaw_integral_max: float = 0.2
+    k_yaw_i: float = 6.0
+    yaw_integral_max: float = 0.4
     max_yaw_accel: float = 0.1
     w_yaw: float = 1e2
     qp_iter_limit: int = 200
@@ -348,9 +344,7 @@ class ControlCommand:
 
     def copy(self) -> ControlCommand:
         """A copy whose arrays are its own."""
-        from dataclasses import replace
-
-        return replace(self, alpha_rate=self.alpha_rate.copy(),
+        return dataclasses.replace(self, alpha_rate=self.alpha_rate.copy(),
                        sprocket_rate=self.sprocket_rate.copy(), twist_b=self.twist_b.copy(),
                        lower=self.lower.copy(), upper=self.upper.copy(),
                        pump_rows=self.pump_rows.copy())
@@ -364,9 +358,8 @@ class SafeStateEvent:
     ----------
     t : float, s
     reason : str
-        ``"sensor_rejects"`` (``max_rejects`` consecutive rejected samples of
-        the IMU, hip or sprocket channel), ``"qp_failed"`` (``max_qp_failures``
-        in a row), ``"non_finite_estimate"`` or ``"non_finite_command"``.
+        ``"sensor_rejects"``, ``"qp_failed"``, ``"non_finite_estimate"`` or
+        ``"non_finite_command"`` (:meth:`Controller.step`).
     """
 
     t: float
@@ -412,13 +405,6 @@ class InterlockEvent:
     action: str
 
 
-@dataclass
-class _Filters:
-    roll: float
-    pitch: float
-    height: float
-
-
 def no_slip_rows(machine: Machine, state: State, terrain: Terrain,
                  params: np.ndarray | None = None) -> np.ndarray:
     """The no-slip rows (x_C, y_C, z_C per leg) of ``state`` on ``terrain``.
@@ -437,29 +423,6 @@ def no_slip_rows(machine: Machine, state: State, terrain: Terrain,
     return A
 
 
-def controller_inputs(machine: Machine, est: Estimate, settings: ControllerSettings | None = None
-                      ) -> tuple[State, PlaneTerrain, np.ndarray]:
-    """What the controller makes of an estimate: pose, ground and warp gaps.
-
-    Returns
-    -------
-    state : State
-        In the heading frame {H} of the estimate: {B} at the origin, rotated by
-        the estimated roll and pitch (yaw zero), the measured hip angles.
-    ground : PlaneTerrain
-        The estimated support plane, at the estimated height under {B}.
-    gaps : ndarray, shape (4,), m
-        Warp gaps from the crawler loads (:func:`warp_gaps`).
-    """
-    n = np.asarray(est.support_normal_h, dtype=float)
-    R = rpy_to_matrix(np.array([est.roll, est.pitch, 0.0]))
-    state = State(np.zeros(3), R, np.asarray(est.alpha, dtype=float),
-                  outrigger=machine.outriggers)
-    ground = PlaneTerrain.from_normal(n, -float(est.height) / float(n[2]))
-    s = ControllerSettings() if settings is None else settings
-    return state, ground, warp_gaps(machine, est.crawler_load, s.warp_load_gap)
-
-
 def warp_gaps(machine: Machine, loads: np.ndarray, gap_per_quarter: float,
               out: np.ndarray | None = None) -> np.ndarray:
     """The warp share of the crawler loads as contact gaps the warp feedback can use, m.
@@ -471,15 +434,8 @@ def warp_gaps(machine: Machine, loads: np.ndarray, gap_per_quarter: float,
     loads give zero gaps.
     """
     out = np.empty(4) if out is None else out
-    quarter = 0.25 * machine.total_mass * GRAVITY
-    w = 0.0
-    for i in range(4):
-        w += DIAGONAL_PATTERN[i] * float(loads[i])
-    w *= 0.25
-    if not math.isfinite(w):
-        w = 0.0
-    for i in range(4):
-        out[i] = -DIAGONAL_PATTERN[i] * w / quarter * gap_per_quarter
+    warp_kernel(np.ascontiguousarray(loads, dtype=float), DIAGONAL_PATTERN,
+                0.25 * machine.total_mass * GRAVITY, float(gap_per_quarter), out)
     return out
 
 
@@ -594,6 +550,10 @@ class Controller:
         self._pump_rows = np.zeros((16, 4))
         self._pump_out = np.zeros((16, 4))
         self._radii = np.ascontiguousarray(m.sprocket_radii, dtype=float)
+        self._quarter = 0.25 * m.total_mass * GRAVITY
+        c = hyd.circuit
+        self._pump_c = (c.pump_margin, c.pump_pressure, c.pump_power / hyd.pump_flow,
+                        c.valve_pressure_drop, c.laminar_pressure)
         self._cmd = ControlCommand(
             alpha_rate=self._out[0:4], sprocket_rate=self._out[4:8], twist_b=self._out[8:14],
             lower=self._out[14:18], upper=self._out[18:22], pump_rows=self._pump_out,
@@ -608,12 +568,7 @@ class Controller:
 
     def reset(self) -> None:
         """Forget the filters, the previous command, the interlock and the safe state."""
-        self._filters: _Filters | None = None
-        self._prev = np.zeros(4)
-        self._speed = 0.0
-        self._yaw = 0.0
-        self._yaw_i = 0.0
-        self._interlock = False
+        self._reference = None
         self._mem[:] = 0.0
         self._out[:] = 0.0
         self.events = []
@@ -623,22 +578,6 @@ class Controller:
         self._iterations = 0
 
     # -- the pieces of one step ------------------------------------------------
-
-    def _filter(self, roll: float, pitch: float, height: float) -> _Filters:
-        """Critically damped second-order low-pass (two first-order stages at ``filter_hz``)."""
-        s = self.settings
-        x = np.array([roll, pitch, height])
-        if self._filters is None:
-            self._stage = x.copy()
-            self._filters = _Filters(*x)
-            return self._filters
-        k = 1.0 - math.exp(-2.0 * math.pi * s.filter_hz * s.period)
-        self._stage += k * (x - self._stage)
-        f = self._filters
-        f.roll += k * (self._stage[0] - f.roll)
-        f.pitch += k * (self._stage[1] - f.pitch)
-        f.height += k * (self._stage[2] - f.height)
-        return f
 
     def alpha_rate_bounds(self, alpha: np.ndarray, g: np.ndarray | None = None,
                           length: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -665,52 +604,9 @@ class Controller:
     def no_slip_rows(self, state: State, terrain: Terrain) -> np.ndarray:
         """No-slip rows of ``state`` on ``terrain`` in z = [v, w, alpha_dot], shape (4, 3, 10).
 
-        Compiled; the same as :meth:`_rows_reference` (the tests hold them together).
+        Compiled; the same as :meth:`.reference_step.ReferenceController.rows` (tested).
         """
         return no_slip_rows(self.machine, state, terrain, self._P)
-
-    def _rows_reference(self, state: State, terrain: Terrain):
-        """No-slip rows (x_C, y_C, z_C per leg) in terms of z = [v, w, alpha_dot].
-
-        Returns ``A`` of shape (4, 3, 10): row ``A[i, j]`` is ``e_j . (v + w x s_i +
-        J_alpha_i alpha_dot_i)`` with ``e_j`` the j-th axis of {C_i} in {B}
-        (paper eqs. 5 and 12 without the sprocket column).
-        """
-        m = self.machine
-        R = state.R_ab
-        alpha = state.alpha
-        l, d = m.link_lengths, m.directions
-        ca, sa = np.cos(alpha), np.sin(alpha)
-        s_b = m.hips_b.copy()
-        s_b[:, 0] += d * l * ca
-        s_b[:, 1] += m.sides * state.outrigger
-        s_b[:, 2] -= l * sa
-        s_a = state.position_a + s_b @ R.T
-        x_a = R[:, 0]
-        hx = x_a[:2] / max(math.hypot(x_a[0], x_a[1]), 1e-12)
-        n_a = self._normals
-        kind, params = terrain.kernel_params()
-        _tk.batch_patch_plane(kind, params, s_a[:, 0].copy(), s_a[:, 1].copy(),
-                              np.full(4, hx[0]), np.full(4, hx[1]), self._lengths, self._widths,
-                              self._heights, n_a)
-        xp = x_a[None, :] - (n_a @ x_a)[:, None] * n_a
-        xp /= np.sqrt(np.einsum("ij,ij->i", xp, xp))[:, None]
-        yp = cross_rows(n_a, xp)
-        E = np.empty((4, 3, 3))  # axes x_C, y_C, z_C of each leg, in {B}
-        E[:, 0] = xp @ R
-        E[:, 1] = yp @ R
-        E[:, 2] = n_a @ R
-        A = np.zeros((4, 3, 10))
-        A[:, :, 0:3] = E
-        sx, sy, sz = s_b[:, 0:1], s_b[:, 1:2], s_b[:, 2:3]
-        ex, ey, ez = E[:, :, 0], E[:, :, 1], E[:, :, 2]
-        A[:, :, 3] = sy * ez - sz * ey  # e . (w x s) = w . (s x e)
-        A[:, :, 4] = sz * ex - sx * ez
-        A[:, :, 5] = sx * ey - sy * ex
-        # J_alpha = (-d l sin alpha, 0, -l cos alpha)
-        ja = (-d * l * sa)[:, None] * ex + (-l * ca)[:, None] * ez
-        A[self._leg_idx, :, 6 + self._leg_idx] = ja
-        return A, s_b
 
     # -- one step ----------------------------------------------------------------
 
@@ -723,17 +619,27 @@ class Controller:
                 and math.isfinite(est.height) and math.isfinite(est.yaw_rate_gyro)
                 and abs(est.roll) < 1.5 and abs(est.pitch) < 1.5):
             return "non_finite_estimate"
-        for arr in (est.alpha, est.support_normal_h, est.crawler_load):
-            for v in arr.flat:
-                if not math.isfinite(v):
-                    return "non_finite_estimate"
-        if not est.support_normal_h[2] > 0.1:
+        if not all_finite3(est.alpha, est.support_normal_h, est.crawler_load):
+            return "non_finite_estimate"
+        if not float(est.support_normal_h[2]) > 0.1:
             return "non_finite_estimate"
         rej = est.consecutive_rejects
         lim = self.settings.max_rejects
         if rej[0] >= lim or rej[1] >= lim or rej[3] >= lim:
             return "sensor_rejects"
         return None
+
+    def _pump_share(self, p_load: float) -> float:
+        """:func:`quadcrawler.hydraulics.available_pump_share` at the highest pressure
+        ``p_load`` (Pa), from constants kept by the controller (no allocation)."""
+        margin, p_max, power_per_flow, dp_r, p_lam = self._pump_c
+        if not math.isfinite(p_load):
+            return 0.0
+        p_s = min(p_load + margin, p_max)
+        power = power_per_flow / max(p_s, 1.0)
+        dp = min(max(p_max - p_load, 0.0), dp_r)
+        cutoff = (dp / math.sqrt(dp + p_lam)) / (dp_r / math.sqrt(dp_r + p_lam))
+        return min(1.0, power, cutoff)
 
     def latch(self, t: float, reason: str) -> None:
         """Latch the safe state now (released only by :meth:`reset`)."""
@@ -749,14 +655,9 @@ class Controller:
             v = out[4 + i] * r[i]
             v = math.copysign(max(abs(v) - dv, 0.0), v) if math.isfinite(v) else 0.0
             out[4 + i] = v / r[i]
-            out[i] = 0.0
-            self._mem[MEM_PREV + i] = 0.0
-            out[14 + i] = 0.0
-            out[18 + i] = 0.0
+            out[i] = out[14 + i] = out[18 + i] = self._mem[MEM_PREV + i] = 0.0
         out[8:14] = 0.0
-        self._mem[MEM_SPEED] = 0.0
-        self._mem[MEM_YAW] = 0.0
-        self._mem[MEM_YAWI] = 0.0
+        self._mem[MEM_SPEED] = self._mem[MEM_YAW] = self._mem[MEM_YAWI] = 0.0
         c = self._cmd
         c.pump_bound, c.slip_residual, c.static_margin = 0.0, 0.0, margin
         c.forward_speed_ref, c.yaw_rate_ref, c.status = 0.0, 0.0, status
@@ -789,7 +690,7 @@ class Controller:
         (:func:`build_qp`) into arrays allocated once, solved by ``daqp.solve``
         directly (iterations capped at ``qp_iter_limit``) or through ``qpsolvers``
         for the other solvers, and finished by :func:`finish_qp`.
-        :meth:`_step_reference` is the plain NumPy form of the same step.
+        :class:`.reference_step.ReferenceController` is the plain NumPy form of it.
         """
         if self.safe:
             return self._hold(_STATUS_SAFE)
@@ -819,9 +720,10 @@ class Controller:
         height_v = float(est.height) / nz  # vertical height above the plane
         plane_params(-float(n[0]) / nz, -float(n[1]) / nz, -height_v, self._tparams)
         self._alpha[:] = est.alpha
-        gaps = warp_gaps(self.machine, est.crawler_load, s.warp_load_gap, self._gaps)
+        gaps = self._gaps
+        warp_kernel(est.crawler_load, DIAGONAL_PATTERN, self._quarter, s.warp_load_gap, gaps)
         H, f, C, bu, bl, lim = self._H, self._f, self._C, self._bu, self._bl, self._lim
-        share = available_pump_share(self.hyd, est.pressure)  # the pump at these pressures
+        share = self._pump_share(max_entry(est.pressure))  # the pump at these pressures
         self._sp[SP_PUMP] = share
         wk = self._wk
         margin, event = build_qp(
@@ -888,153 +790,10 @@ class Controller:
 
     def _step_reference(self, est: Estimate, ref: Reference,
                         degradation: Degradation | None = None) -> ControlCommand:
-        """Plain NumPy form of :meth:`step` (its own filter and interlock state), for tests.
+        """The plain NumPy form of :meth:`step` (:class:`.reference_step.ReferenceController`,
+        its own filter and interlock state, made on first use), for tests."""
+        from .reference_step import ReferenceController
 
-        Only the solving step (a usable, initialised estimate; no safe state).
-
-        Parameters
-        ----------
-        est : Estimate
-        ref : Reference
-        degradation : Degradation, optional
-            Detected faults to work around (none by default).
-
-        Returns
-        -------
-        ControlCommand
-        """
-        import qpsolvers
-
-        from ..stability.fast import stability_margins
-
-        s, m, hyd = self.settings, self.machine, self.hyd
-        state, ground, gaps_in = controller_inputs(m, est, s)
-        n_est = np.asarray(est.support_normal_h, dtype=float)
-        f = self._filter(est.roll, est.pitch, est.height / n_est[2])
-
-        # stability: margin scaling of the speed, and the interlock
-        margin = float(stability_margins(m, state, ground).static_margin_m)
-        thr = m.margin_threshold
-        if not self._interlock and margin < thr:
-            self._interlock = True
-            self.events.append(InterlockEvent(est.t, margin, "stop_and_level"))
-        elif self._interlock and margin >= thr + s.margin_release_band:
-            self._interlock = False
-            self.events.append(InterlockEvent(est.t, margin, "release"))
-        fault_stop = degradation is not None and degradation.stop
-        if self._interlock or fault_stop:
-            speed_ref, roll_ref, pitch_ref, roll_ff, pitch_ff = 0.0, 0.0, 0.0, 0.0, 0.0
-            yaw_ref = 0.0
-        else:
-            scale = 1.0 if s.margin_slow_band <= 0 else min(
-                1.0, max(0.0, (margin - thr) / s.margin_slow_band))
-            speed_ref = ref.forward_speed * scale
-            yaw_ref = ref.yaw_rate * scale
-            roll_ref, pitch_ref = ref.roll, ref.pitch
-            roll_ff, pitch_ff = ref.roll_rate, ref.pitch_rate
-        dv = s.max_accel * s.period
-        self._speed = float(np.clip(speed_ref, self._speed - dv, self._speed + dv))
-        # yaw rate: slewed, then a PI on the gyro's yaw rate
-        dy = s.max_yaw_accel * s.period
-        self._yaw = float(np.clip(yaw_ref, self._yaw - dy, self._yaw + dy))
-        yaw_err = self._yaw - est.yaw_rate_gyro
-        self._yaw_i = float(np.clip(self._yaw_i + s.k_yaw_i * yaw_err * s.period,
-                                    -s.yaw_integral_max, s.yaw_integral_max))
-        yaw_target = self._yaw + s.k_yaw * yaw_err + self._yaw_i
-
-        # wanted rates
-        roll_rate = roll_ff - s.k_attitude * (f.roll - roll_ref)
-        pitch_rate = pitch_ff - s.k_attitude * (f.pitch - pitch_ref)
-        height_rate = ref.height_rate - s.k_height * (f.height - ref.height)
-
-        A, _ = self._rows_reference(state, ground)
-        R = state.R_ab
-        roll, pitch = roll_pitch(R)
-        sr, cr = math.sin(roll), math.cos(roll)
-        tp = math.tan(pitch)
-        cp = max(math.cos(pitch), 1e-6)
-        a_att = np.zeros((2, 10))
-        a_att[0, 3:6] = (1.0, sr * tp, cr * tp)  # roll rate from w_b (ZYX)
-        a_att[1, 3:6] = (0.0, cr, -sr)  # pitch rate
-        a_yaw = np.zeros(10)
-        a_yaw[4:6] = (sr / cp, cr / cp)  # yaw rate
-        wz_target = yaw_target * cp / max(cr, 1e-6)
-        n0 = ground.normal(state.position_a[:2])
-        grad = -n0[:2] / n0[2]
-        a_h = np.zeros(10)
-        a_h[0:3] = (np.array([-grad[0], -grad[1], 1.0])) @ R  # d/dt (z - terrain(x, y))
-        gaps = gaps_in - np.mean(gaps_in)
-        warp = np.clip(-s.k_warp * gaps, -s.max_warp_rate, s.max_warp_rate)
-
-        A_yz = A[:, 1:, :].reshape(8, 10)
-        r_yz = np.zeros(8)
-        r_yz[0::2] = A[:, 1, 5] * wz_target  # the lateral slip of a skid-steer turn
-        r_yz[1::2] = warp
-        g = stroke_jacobian(hyd, state.alpha)
-        length = stroke_length(hyd, state.alpha)
-        mid = 0.5 * (hyd.length_min + hyd.length_max)
-
-        # all objective rows at once, each scaled by the square root of its weight
-        M = np.zeros((N_OBJ, 10))
-        r = np.empty(N_OBJ)
-        ws, wa, wh = math.sqrt(s.w_slip), math.sqrt(s.w_attitude), math.sqrt(s.w_height)
-        M[:8] = ws * A_yz
-        r[:8] = ws * r_yz
-        M[8:10] = wa * a_att
-        r[8] = wa * roll_rate
-        r[9] = wa * pitch_rate
-        M[10] = wh * a_h
-        r[10] = wh * height_rate
-        wv = math.sqrt(s.w_speed)
-        M[11, 0] = wv
-        r[11] = wv * self._speed
-        wc = math.sqrt(s.w_centre)
-        M[12 + self._leg_idx, 6 + self._leg_idx] = wc * g
-        r[12:16] = wc * s.k_centre * (mid - length)  # wanted cylinder speeds, m/s
-        wy = math.sqrt(s.w_yaw)
-        M[16] = wy * a_yaw
-        r[16] = wy * yaw_target
-        P = M.T @ M
-        P.flat[::11] += s.w_reg
-        q = -(M.T @ r)
-
-        lb_a, ub_a = self.alpha_rate_bounds(state.alpha, g, length)
-        if degradation is not None and any(degradation.frozen_legs):
-            frozen = np.asarray(degradation.frozen_legs, dtype=bool)
-            lb_a = np.where(frozen, 0.0, lb_a)
-            ub_a = np.where(frozen, 0.0, ub_a)
-        da = s.max_alpha_accel * s.period
-        lb_s = np.minimum(np.maximum(lb_a, self._prev - da), ub_a)
-        ub_s = np.maximum(np.minimum(ub_a, self._prev + da), lb_a)
-        G4 = pump_flow_rows(hyd, g)
-        pump = s.flow_fraction * hyd.pump_flow
-        share = available_pump_share(hyd, est.pressure)
-        G = self._G
-        G[:, 6:] = G4 / pump  # pump rows scaled to a unit bound (as build_qp's): the
-        h = np.full(16, share)  # solver's feasibility tolerance is then relative
-        lb = np.concatenate([-self._big, lb_s])
-        ub = np.concatenate([self._big, ub_s])
-        status = "ok"
-        opts = {"iter_limit": int(s.qp_iter_limit)} if s.solver == "daqp" else {}
-        z = qpsolvers.solve_qp(P, q, G, h, lb=lb, ub=ub, solver=s.solver, **opts)
-        if z is None:
-            lb[6:], ub[6:] = lb_a, ub_a
-            lb_s, ub_s = lb_a, ub_a
-            z = qpsolvers.solve_qp(P, q, G, h, lb=lb, ub=ub, solver=s.solver, **opts)
-            status = "relaxed_slew"
-        if z is None:
-            z = np.zeros(10)
-            status = "failed"
-        # the command sent is the solution held to its bounds (solver round-off)
-        ar = np.minimum(np.maximum(z[6:], lb_s), ub_s)
-        z = np.concatenate([z[:6], ar])
-        E_x = A[:, 0, :]  # x_C rows: r beta_dot = x_C . (v + w x s + J alpha_dot)
-        br = (E_x @ z) / m.sprocket_radii
-        res = float(np.linalg.norm(A_yz @ z - r_yz))
-        self._prev = ar.copy()
-        return ControlCommand(
-            alpha_rate=ar, sprocket_rate=br, twist_b=z[:6].copy(), lower=lb_s.copy(),
-            upper=ub_s.copy(), pump_rows=G4, pump_bound=pump * share, slip_residual=res,
-            static_margin=margin, forward_speed_ref=self._speed, interlock=self._interlock,
-            status=status, fault_stop=fault_stop, yaw_rate_ref=self._yaw,
-        )
+        if getattr(self, "_reference", None) is None:
+            self._reference = ReferenceController(self.machine, self.settings)
+        return self._reference.step(est, ref, degradation)

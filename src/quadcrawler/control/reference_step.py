@@ -1,0 +1,312 @@
+"""The plain NumPy form of the controller step: :class:`ReferenceController`, for tests.
+
+:meth:`quadcrawler.control.Controller.step` builds its QP in one compiled call
+(:mod:`._kernels`); this is the same step written out in NumPy (the former
+implementation), with its own filter, slew and interlock state. The tests hold
+the compiled step, and :func:`~quadcrawler.control.controller.no_slip_rows`, to it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import _terrain_kernels as _tk
+from ..hydraulics import available_pump_share, pump_flow_rows, stroke_jacobian, stroke_length
+from ..machine import Machine, machine_hydraulics
+from ..rotations import cross_rows, roll_pitch, rpy_to_matrix
+from ..state import State
+from ..terrain import PlaneTerrain, Terrain
+from .controller import (
+    N_OBJ,
+    ControlCommand,
+    Controller,
+    ControllerSettings,
+    Degradation,
+    InterlockEvent,
+    Reference,
+    warp_gaps,
+)
+from .estimator import Estimate
+
+__all__ = ["ReferenceController", "controller_inputs"]
+
+
+@dataclass
+class _Filters:
+    roll: float
+    pitch: float
+    height: float
+
+
+def controller_inputs(machine: Machine, est: Estimate, settings: ControllerSettings | None = None
+                      ) -> tuple[State, PlaneTerrain, np.ndarray]:
+    """What the controller makes of an estimate: pose, ground and warp gaps.
+
+    Returns
+    -------
+    state : State
+        In the heading frame {H} of the estimate: {B} at the origin, rotated by
+        the estimated roll and pitch (yaw zero), the measured hip angles.
+    ground : PlaneTerrain
+        The estimated support plane, at the estimated height under {B}.
+    gaps : ndarray, shape (4,), m
+        Warp gaps from the crawler loads (:func:`warp_gaps`).
+    """
+    n = np.asarray(est.support_normal_h, dtype=float)
+    R = rpy_to_matrix(np.array([est.roll, est.pitch, 0.0]))
+    state = State(np.zeros(3), R, np.asarray(est.alpha, dtype=float),
+                  outrigger=machine.outriggers)
+    ground = PlaneTerrain.from_normal(n, -float(est.height) / float(n[2]))
+    s = ControllerSettings() if settings is None else settings
+    return state, ground, warp_gaps(machine, est.crawler_load, s.warp_load_gap)
+
+
+class ReferenceController:
+    """The controller step in plain NumPy (see the module docstring).
+
+    Parameters
+    ----------
+    machine : Machine
+    settings : ControllerSettings, optional
+    """
+
+    def __init__(self, machine: Machine, settings: ControllerSettings | None = None) -> None:
+        self.machine = machine
+        self.settings = ControllerSettings() if settings is None else settings
+        self.hyd = machine_hydraulics(machine)
+        self.events: list[InterlockEvent] = []
+        self._leg_idx = np.arange(4)
+        self._lengths = np.ascontiguousarray(machine.crawler_lengths, dtype=float)
+        self._widths = np.ascontiguousarray(machine.crawler_widths, dtype=float)
+        self._heights = np.empty(4)
+        self._normals = np.empty((4, 3))
+        self._G = np.zeros((16, 10))
+        self._big = np.full(6, 1e3)
+        self._filters: _Filters | None = None
+        self._prev = np.zeros(4)
+        self._speed = 0.0
+        self._yaw = 0.0
+        self._yaw_i = 0.0
+        self._interlock = False
+
+    def _filter(self, roll: float, pitch: float, height: float, gaps: np.ndarray,
+                yaw_rate: float) -> _Filters:
+        """Critically damped second-order low-pass (two first-order stages at ``filter_hz``)
+        of roll, pitch and height; one stage on the warp gaps and the gyro's yaw rate."""
+        s = self.settings
+        x = np.array([roll, pitch, height])
+        if self._filters is None:
+            self._stage = x.copy()
+            self._filters = _Filters(*x)
+            self._gaps = np.array(gaps, dtype=float)
+            self._yaw_rate = float(yaw_rate)
+            return self._filters
+        k = 1.0 - math.exp(-2.0 * math.pi * s.filter_hz * s.period)
+        self._stage += k * (x - self._stage)
+        f = self._filters
+        f.roll += k * (self._stage[0] - f.roll)
+        f.pitch += k * (self._stage[1] - f.pitch)
+        f.height += k * (self._stage[2] - f.height)
+        self._gaps += k * (gaps - self._gaps)
+        self._yaw_rate += k * (yaw_rate - self._yaw_rate)
+        return f
+
+    def rows(self, state: State, terrain: Terrain) -> tuple[np.ndarray, np.ndarray]:
+        """No-slip rows (x_C, y_C, z_C per leg) in terms of z = [v, w, alpha_dot].
+
+        Returns ``A`` of shape (4, 3, 10): row ``A[i, j]`` is ``e_j . (v + w x s_i +
+        J_alpha_i alpha_dot_i)`` with ``e_j`` the j-th axis of {C_i} in {B}
+        (paper eqs. 5 and 12 without the sprocket column).
+        """
+        m = self.machine
+        R = state.R_ab
+        alpha = state.alpha
+        l, d = m.link_lengths, m.directions
+        ca, sa = np.cos(alpha), np.sin(alpha)
+        s_b = m.hips_b.copy()
+        s_b[:, 0] += d * l * ca
+        s_b[:, 1] += m.sides * state.outrigger
+        s_b[:, 2] -= l * sa
+        s_a = state.position_a + s_b @ R.T
+        x_a = R[:, 0]
+        hx = x_a[:2] / max(math.hypot(x_a[0], x_a[1]), 1e-12)
+        n_a = self._normals
+        kind, params = terrain.kernel_params()
+        _tk.batch_patch_plane(kind, params, s_a[:, 0].copy(), s_a[:, 1].copy(),
+                              np.full(4, hx[0]), np.full(4, hx[1]), self._lengths, self._widths,
+                              self._heights, n_a)
+        xp = x_a[None, :] - (n_a @ x_a)[:, None] * n_a
+        xp /= np.sqrt(np.einsum("ij,ij->i", xp, xp))[:, None]
+        yp = cross_rows(n_a, xp)
+        E = np.empty((4, 3, 3))  # axes x_C, y_C, z_C of each leg, in {B}
+        E[:, 0] = xp @ R
+        E[:, 1] = yp @ R
+        E[:, 2] = n_a @ R
+        A = np.zeros((4, 3, 10))
+        A[:, :, 0:3] = E
+        sx, sy, sz = s_b[:, 0:1], s_b[:, 1:2], s_b[:, 2:3]
+        ex, ey, ez = E[:, :, 0], E[:, :, 1], E[:, :, 2]
+        A[:, :, 3] = sy * ez - sz * ey  # e . (w x s) = w . (s x e)
+        A[:, :, 4] = sz * ex - sx * ez
+        A[:, :, 5] = sx * ey - sy * ex
+        # J_alpha = (-d l sin alpha, 0, -l cos alpha)
+        ja = (-d * l * sa)[:, None] * ex + (-l * ca)[:, None] * ez
+        A[self._leg_idx, :, 6 + self._leg_idx] = ja
+        return A, s_b
+
+    def step(self, est: Estimate, ref: Reference,
+             degradation: Degradation | None = None) -> ControlCommand:
+        """Plain NumPy form of :meth:`Controller.step` (its own filter and interlock state).
+
+        Only the solving step (a usable, initialised estimate; no safe state).
+
+        Parameters
+        ----------
+        est : Estimate
+        ref : Reference
+        degradation : Degradation, optional
+            Detected faults to work around (none by default).
+
+        Returns
+        -------
+        ControlCommand
+        """
+        import qpsolvers
+
+        from ..stability.fast import stability_margins
+
+        s, m, hyd = self.settings, self.machine, self.hyd
+        state, ground, gaps_in = controller_inputs(m, est, s)
+        n_est = np.asarray(est.support_normal_h, dtype=float)
+        f = self._filter(est.roll, est.pitch, est.height / n_est[2], gaps_in,
+                         est.yaw_rate_gyro)
+
+        # stability: margin scaling of the speed, and the interlock
+        margin = float(stability_margins(m, state, ground).static_margin_m)
+        thr = m.margin_threshold
+        if not self._interlock and margin < thr:
+            self._interlock = True
+            self.events.append(InterlockEvent(est.t, margin, "stop_and_level"))
+        elif self._interlock and margin >= thr + s.margin_release_band:
+            self._interlock = False
+            self.events.append(InterlockEvent(est.t, margin, "release"))
+        fault_stop = degradation is not None and degradation.stop
+        if self._interlock or fault_stop:
+            speed_ref, roll_ref, pitch_ref, roll_ff, pitch_ff = 0.0, 0.0, 0.0, 0.0, 0.0
+            yaw_ref = 0.0
+        else:
+            scale = 1.0 if s.margin_slow_band <= 0 else min(
+                1.0, max(0.0, (margin - thr) / s.margin_slow_band))
+            speed_ref = ref.forward_speed * scale
+            yaw_ref = ref.yaw_rate * scale
+            roll_ref, pitch_ref = ref.roll, ref.pitch
+            roll_ff, pitch_ff = ref.roll_rate, ref.pitch_rate
+        dv = s.max_accel * s.period
+        self._speed = float(np.clip(speed_ref, self._speed - dv, self._speed + dv))
+        # yaw rate: slewed, then a PI on the gyro's yaw rate
+        dy = s.max_yaw_accel * s.period
+        self._yaw = float(np.clip(yaw_ref, self._yaw - dy, self._yaw + dy))
+        yaw_err = self._yaw - self._yaw_rate
+        self._yaw_i = float(np.clip(self._yaw_i + s.k_yaw_i * yaw_err * s.period,
+                                    -s.yaw_integral_max, s.yaw_integral_max))
+        yaw_target = self._yaw + s.k_yaw * yaw_err + self._yaw_i
+
+        # wanted rates
+        roll_rate = roll_ff - s.k_attitude * (f.roll - roll_ref)
+        pitch_rate = pitch_ff - s.k_attitude * (f.pitch - pitch_ref)
+        height_rate = ref.height_rate - s.k_height * (f.height - ref.height)
+
+        A, _ = self.rows(state, ground)
+        R = state.R_ab
+        roll, pitch = roll_pitch(R)
+        sr, cr = math.sin(roll), math.cos(roll)
+        tp = math.tan(pitch)
+        cp = max(math.cos(pitch), 1e-6)
+        a_att = np.zeros((2, 10))
+        a_att[0, 3:6] = (1.0, sr * tp, cr * tp)  # roll rate from w_b (ZYX)
+        a_att[1, 3:6] = (0.0, cr, -sr)  # pitch rate
+        a_yaw = np.zeros(10)
+        a_yaw[4:6] = (sr / cp, cr / cp)  # yaw rate
+        wz_target = yaw_target * cp / max(cr, 1e-6)
+        n0 = ground.normal(state.position_a[:2])
+        grad = -n0[:2] / n0[2]
+        a_h = np.zeros(10)
+        a_h[0:3] = (np.array([-grad[0], -grad[1], 1.0])) @ R  # d/dt (z - terrain(x, y))
+        gaps = self._gaps - np.mean(self._gaps)
+        warp = np.clip(-s.k_warp * gaps, -s.max_warp_rate, s.max_warp_rate)
+
+        A_yz = A[:, 1:, :].reshape(8, 10)
+        r_yz = np.zeros(8)
+        r_yz[0::2] = A[:, 1, 5] * wz_target  # the lateral slip of a skid-steer turn
+        r_yz[1::2] = warp
+        g = stroke_jacobian(hyd, state.alpha)
+        length = stroke_length(hyd, state.alpha)
+        mid = 0.5 * (hyd.length_min + hyd.length_max)
+
+        # all objective rows at once, each scaled by the square root of its weight
+        M = np.zeros((N_OBJ, 10))
+        r = np.empty(N_OBJ)
+        ws, wa, wh = math.sqrt(s.w_slip), math.sqrt(s.w_attitude), math.sqrt(s.w_height)
+        M[:8] = ws * A_yz
+        r[:8] = ws * r_yz
+        M[8:10] = wa * a_att
+        r[8] = wa * roll_rate
+        r[9] = wa * pitch_rate
+        M[10] = wh * a_h
+        r[10] = wh * height_rate
+        wv = math.sqrt(s.w_speed)
+        M[11, 0] = wv
+        r[11] = wv * self._speed
+        wc = math.sqrt(s.w_centre)
+        M[12 + self._leg_idx, 6 + self._leg_idx] = wc * g
+        r[12:16] = wc * s.k_centre * (mid - length)  # wanted cylinder speeds, m/s
+        wy = math.sqrt(s.w_yaw)
+        M[16] = wy * a_yaw
+        r[16] = wy * yaw_target
+        P = M.T @ M
+        P.flat[::11] += s.w_reg
+        q = -(M.T @ r)
+
+        lb_a, ub_a = Controller.alpha_rate_bounds(self, state.alpha, g, length)
+        if degradation is not None and any(degradation.frozen_legs):
+            frozen = np.asarray(degradation.frozen_legs, dtype=bool)
+            lb_a = np.where(frozen, 0.0, lb_a)
+            ub_a = np.where(frozen, 0.0, ub_a)
+        da = s.max_alpha_accel * s.period
+        lb_s = np.minimum(np.maximum(lb_a, self._prev - da), ub_a)
+        ub_s = np.maximum(np.minimum(ub_a, self._prev + da), lb_a)
+        G4 = pump_flow_rows(hyd, g)
+        pump = s.flow_fraction * hyd.pump_flow
+        share = available_pump_share(hyd, est.pressure)
+        G = self._G
+        G[:, 6:] = G4 / pump  # pump rows scaled to a unit bound (as build_qp's): the
+        h = np.full(16, share)  # solver's feasibility tolerance is then relative
+        lb = np.concatenate([-self._big, lb_s])
+        ub = np.concatenate([self._big, ub_s])
+        status = "ok"
+        opts = {"iter_limit": int(s.qp_iter_limit)} if s.solver == "daqp" else {}
+        z = qpsolvers.solve_qp(P, q, G, h, lb=lb, ub=ub, solver=s.solver, **opts)
+        if z is None:
+            lb[6:], ub[6:] = lb_a, ub_a
+            lb_s, ub_s = lb_a, ub_a
+            z = qpsolvers.solve_qp(P, q, G, h, lb=lb, ub=ub, solver=s.solver, **opts)
+            status = "relaxed_slew"
+        if z is None:
+            z = np.zeros(10)
+            status = "failed"
+        # the command sent is the solution held to its bounds (solver round-off)
+        ar = np.minimum(np.maximum(z[6:], lb_s), ub_s)
+        z = np.concatenate([z[:6], ar])
+        E_x = A[:, 0, :]  # x_C rows: r beta_dot = x_C . (v + w x s + J alpha_dot)
+        br = (E_x @ z) / m.sprocket_radii
+        res = float(np.linalg.norm(A_yz @ z - r_yz))
+        self._prev = ar.copy()
+        return ControlCommand(
+            alpha_rate=ar, sprocket_rate=br, twist_b=z[:6].copy(), lower=lb_s.copy(),
+            upper=ub_s.copy(), pump_rows=G4, pump_bound=pump * share, slip_residual=res,
+            static_margin=margin, forward_speed_ref=self._speed, interlock=self._interlock,
+            status=status, fault_stop=fault_stop, yaw_rate_ref=self._yaw,
+        )
