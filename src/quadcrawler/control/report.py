@@ -24,7 +24,7 @@ __all__ = ["run_control", "write_control_outputs"]
 
 def plot_control(controlled: ControlRun, passive: ControlRun, folder: Path,
                  title: str = "", threshold: float | None = None) -> list[Path]:
-    """attitude.png, height.png, cylinders.png, margin.png into ``folder``."""
+    """attitude.png, height.png, cylinders.png, margin.png (and estimator.png) into ``folder``."""
     from ..viz.plots import pyplot
 
     plt = pyplot()
@@ -95,7 +95,46 @@ def plot_control(controlled: ControlRun, passive: ControlRun, folder: Path,
     paths.append(folder / "margin.png")
     fig.savefig(paths[-1], dpi=110)
     plt.close(fig)
+    if controlled.estimate is not None:
+        paths.append(plot_estimator(controlled, folder, title))
     return paths
+
+
+def plot_estimator(run: ControlRun, folder: Path, title: str = "") -> Path:
+    """estimator.png: the estimated roll and pitch against the truth, their errors with
+    the estimator's own 2-sigma band, and the operator's yaw rate against the true one."""
+    from ..viz.plots import pyplot
+    from .metrics import true_yaw_rate
+
+    plt = pyplot()
+    tr, e = run.trajectory, run.estimate
+    ok = e.ready
+    t = tr.t
+    fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
+    for ax, k, est, name in ((axes[0], 0, e.roll, "roll"), (axes[1], 1, e.pitch, "pitch")):
+        err = np.degrees(np.where(ok, est - tr.rpy[:, k], np.nan))
+        sd = np.degrees(np.sqrt(e.covariance[:, k, k]))
+        ax.fill_between(t, -2 * sd, 2 * sd, where=ok, color="C0", alpha=0.2,
+                        label="estimator's 2 sigma")
+        ax.plot(t, err, lw=1.0, color="C0", label=f"{name} error (estimate - truth)")
+        ax.set_ylabel(f"{name} error [deg]")
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="upper right", fontsize=8)
+    ax = axes[2]
+    ax.plot(t, np.degrees(run.yaw_rate_ref), "--", color="0.3", lw=1.2, label="operator")
+    ax.plot(t, np.degrees(true_yaw_rate(run)), lw=1.0, label="truth")
+    ax.plot(t, np.degrees(np.where(ok, e.yaw_rate, np.nan)), lw=0.8, alpha=0.7,
+            label="gyro (bias-corrected)")
+    ax.set_ylabel("yaw rate [deg/s]")
+    ax.set_xlabel("t [s]")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="upper left", fontsize=8)
+    fig.suptitle(f"Estimator on sensors, scored against the truth: {title}")
+    fig.tight_layout()
+    path = folder / "estimator.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def write_control_outputs(folder: Path, controlled: ControlRun, passive: ControlRun,

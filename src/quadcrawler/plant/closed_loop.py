@@ -170,6 +170,8 @@ class ClosedLoopPlant:
         self.beta = np.zeros(4)
         self._br = np.zeros(4)
         self._next_sample = 0.0
+        self._imu_sum = np.zeros(6)
+        self._imu_n = 0
         self.samples = []
         mujoco.mj_forward(model, data)
         if self.oil is not None:  # the oil takes over the torques the servos hold now
@@ -257,25 +259,39 @@ class ClosedLoopPlant:
         """Record a :class:`~quadcrawler.sensor_spec.SensorTruth` every ``period`` s from now."""
         self.sample_period = float(period)
         self._next_sample = float(self.data.time) + self.sample_period
+        self._imu_sum[:] = 0.0
+        self._imu_n = 0
         self.samples = []
 
     def _after_step(self) -> None:
         """Sprocket angles on; a sensor sample at the plant step nearest each sample time
-        (every ``sample_period``: with a 2 ms step and 5 ms samples, 4 or 6 ms apart)."""
+        (every ``sample_period``: with a 2 ms step and 5 ms samples, 4 or 6 ms apart).
+
+        The IMU's gyro and accelerometer readings are the means of MuJoCo's sensors over
+        the plant steps since the last sample (a MEMS IMU integrates delta angles and
+        delta velocities internally: instantaneous values would alias the plant's
+        contact vibration into the attitude)."""
         self.beta += self._br * self.h
-        if self.sample_period > 0.0 and self.data.time >= self._next_sample - 0.5 * self.h:
+        if self.sample_period <= 0.0:
+            return
+        plant, data = self.plant, self.data
+        sl, sens = plant.sensor_slices, data.sensordata
+        self._imu_sum[:3] += sens[sl["imu_gyro"]]
+        self._imu_sum[3:] += sens[sl["imu_accel"]]
+        self._imu_n += 1
+        if data.time >= self._next_sample - 0.5 * self.h:
             self._next_sample += self.sample_period
             from ..hydraulics import stroke_length
 
-            plant, data = self.plant, self.data
-            sl, sens = plant.sensor_slices, data.sensordata
+            mean = self._imu_sum / self._imu_n
+            self._imu_sum[:] = 0.0
+            self._imu_n = 0
             alpha = data.qpos[plant.hip_qpos].copy()
             oil = self.oil
             p = None if oil is None else np.column_stack([oil.legs.p_cap, oil.legs.p_rod])
             stroke = stroke_length(self.hydraulics, alpha) - self.hydraulics.length_min
-            self.samples.append(SensorTruth(
-                float(data.time), sens[sl["imu_gyro"]].copy(), sens[sl["imu_accel"]].copy(),
-                alpha, self.beta.copy(), stroke, p))
+            self.samples.append(SensorTruth(float(data.time), mean[:3], mean[3:], alpha,
+                                            self.beta.copy(), stroke, p))
 
     def _lock(self, jammed: np.ndarray) -> None:
         """Jammed pistons: their hips locked at the angle they have now (the joint's
