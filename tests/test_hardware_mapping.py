@@ -105,13 +105,17 @@ def test_frames_are_frozen_with_shapes():
         cmd.safe = True
     with pytest.raises(ValueError):
         ActuatorCommand(np.ones(3), np.zeros(4))
-    frame = SensorFrame.empty()
-    assert not frame.valid and frame.status == "NO_FEEDBACK" and frame.pressure.shape == (4, 2)
+    from quadcrawler.control.sensors import SensorFrame as ControlFrame
+    from quadcrawler.hardware import empty_frame
+
+    assert SensorFrame is ControlFrame  # one sensor-frame type: the estimator reads the bus's
+    frame = empty_frame()
+    assert not any(frame.valid) and frame.pressure.shape == (4, 2)
 
 
 def test_fake_plant_integrates_the_inverse_mapping():
     plant = FakeHydraulicPlant.for_machine(MACHINE, valve=PARAMS)
-    a0 = plant.read().hip_angle.copy()
+    a0 = plant.read().alpha.copy()
     spool = np.array([30.0, -30.0, 0.0, 5.0])  # the last two inside the deadband
     plant.write(ActuatorCommand(spool, np.array([1.0, 1.0, -1.0, 0.0])))
     for _ in range(10):
@@ -120,15 +124,15 @@ def test_fake_plant_integrates_the_inverse_mapping():
     a = a0.copy()  # the plain explicit Euler steps the plant documents
     for _ in range(10):
         a = a + joint_rate_from_spool(PARAMS, HYD, a, spool) * 0.001
-    np.testing.assert_allclose(f.hip_angle, a, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(f.alpha, a, rtol=0, atol=1e-12)
     rate = joint_rate_from_spool(PARAMS, HYD, a0, spool)
-    np.testing.assert_allclose(f.hip_angle - a0, rate * 0.01, rtol=0.02)  # nearly constant
-    assert f.hip_angle[2] == a0[2] and f.hip_angle[3] == a0[3]
-    assert f.hip_angle[0] > a0[0] and f.stroke[0] > FakeHydraulicPlant.for_machine(
+    np.testing.assert_allclose(f.alpha - a0, rate * 0.01, rtol=0.02)  # nearly constant
+    assert f.alpha[2] == a0[2] and f.alpha[3] == a0[3]
+    assert f.alpha[0] > a0[0] and f.stroke[0] > FakeHydraulicPlant.for_machine(
         MACHINE).read().stroke[0]
     np.testing.assert_allclose(f.accel_b, [0, 0, 9.81])
-    assert np.all((f.sprocket_angle >= 0) & (f.sprocket_angle < 2 * np.pi))
-    assert f.timestamp == pytest.approx(0.01)
+    assert np.all((f.beta >= 0) & (f.beta < 2 * np.pi))
+    assert f.t == pytest.approx(0.01)
 
 
 def test_valve_table_from_a_toml_file(tmp_path):

@@ -158,7 +158,7 @@ def test_a_faulty_feedback_frame_is_detected_and_survived(buses, kind, detected)
     run.step(120)
     assert detected(run), kind
     assert run.node.latched is None and run.ecu.state == "RUN"
-    assert run.hw.endpoint.sensor_frame().valid
+    assert run.hw.endpoint.feedback().usable and all(run.hw.endpoint.sensor_frame().valid)
     np.testing.assert_allclose(run.plant.alpha, np.radians(60.0), atol=1e-3)  # posture held
     assert np.all(run.ecu.drive == pytest.approx(1.0, abs=0.01))
 
@@ -207,7 +207,8 @@ class _FailingImu(FakeHydraulicPlant):
 
     def read(self):
         frame = super().read()
-        return dataclasses.replace(frame, valid=self.time < 0.5)
+        ok = bool(self.time < 0.5)
+        return dataclasses.replace(frame, valid=(ok, True, True, True, True))
 
 
 def test_sensors_flagged_invalid_make_a_controlled_stop_without_calling_the_controller(buses):
@@ -216,7 +217,7 @@ def test_sensors_flagged_invalid_make_a_controlled_stop_without_calling_the_cont
     run.ecu.plant = run.plant = plant
     calls = []
     inner = run.node.controller
-    run.node.controller = lambda f, op: calls.append(f.valid) or inner(f, op)
+    run.node.controller = lambda f, op: calls.append(f.valid[0]) or inner(f, op)
     run.step(100)
     assert all(calls) and len(calls) < 60
     assert run.node.stopping and run.node.latched is None
@@ -245,7 +246,7 @@ def test_a_non_finite_command_never_reaches_the_bus(buses):
     calls = []
 
     def nan_after_30(frame, op):
-        calls.append(frame.timestamp)
+        calls.append(frame.t)
         if len(calls) < 30:
             return inner(frame, op)
         return SimpleNamespace(spool_percent=np.full(4, np.nan), drive_rad_s=np.zeros(4))

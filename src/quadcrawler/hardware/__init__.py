@@ -4,12 +4,17 @@ Offered here (python-can and cantools load only when a bus or the database is us
 so importing this package loads neither):
 
 * the ros2_control-style interface: :class:`SensorFrame`, :class:`ActuatorCommand`,
-  :class:`HardwareInterface`, :class:`SimulatedHardware`, and the in-memory
+  :class:`HardwareInterface`, :class:`SimulatedHardware` (``SensorFrame`` is
+  :class:`quadcrawler.control.sensors.SensorFrame`), and the in-memory
   :class:`FakeHydraulicPlant` (``interface.py``);
 * the actuator mapping, joint rate -> cylinder speed -> flow -> spool % and back,
   :class:`ValveParams` (``actuators.py``);
 * the CAN database built in Python and shipped as ``data/can/quadcrawler.dbc``
   (``dbc.py``), frame encoding with counters and checksums (``codec.py``);
+* the kinematic engine and the MuJoCo plant behind the interface,
+  :class:`EngineHardware` (``engines.py``), and the posture controller for the
+  node, :class:`PostureController` (estimator + controller + valve mapping,
+  ``posture.py``);
 * the controller side :class:`~quadcrawler.hardware.can_bus.CanHardware`
   (``can_bus.py``), the ECU emulator (``ecu.py``), the controller node and a
   scripted operator (``node.py``), the fixed-rate loop (``loop.py``), a run of
@@ -31,12 +36,14 @@ from .can_bus import CanHardware, ControllerEndpoint, OperatorInput, open_bus
 from .codec import FrameCodec, load_database
 from .dbc import build_database, write_dbc
 from .ecu import EcuEmulator, EcuSettings, FeedbackFault
+from .engines import EngineHardware, TruthTrace
 from .interface import (
     ActuatorCommand,
     FakeHydraulicPlant,
     HardwareInterface,
     SensorFrame,
     SimulatedHardware,
+    empty_frame,
 )
 from .loop import LoopStats, paused_gc, run_fixed_rate
 from .node import (
@@ -47,8 +54,9 @@ from .node import (
     ScriptedOperator,
     run_controller,
 )
+from .posture import PostureController
 from .replay import ReplayResult, read_log, replay_log, write_replay
-from .sil import BusRun, run_bus, run_fake_sil
+from .sil import BusRun, EngineRun, run_bus, run_engine_sil, run_fake_sil, scenario_operator
 
 __all__ = [
     "ActuatorCommand",
@@ -60,6 +68,8 @@ __all__ = [
     "ControllerSettings",
     "EcuEmulator",
     "EcuSettings",
+    "EngineHardware",
+    "EngineRun",
     "FakeHydraulicPlant",
     "FeedbackFault",
     "FrameCodec",
@@ -67,12 +77,15 @@ __all__ = [
     "HoldPostureController",
     "LoopStats",
     "OperatorInput",
+    "PostureController",
     "ReplayResult",
     "ScriptedOperator",
     "SensorFrame",
     "SimulatedHardware",
+    "TruthTrace",
     "ValveParams",
     "build_database",
+    "empty_frame",
     "flow_from_spool",
     "joint_rate_from_spool",
     "load_database",
@@ -82,8 +95,10 @@ __all__ = [
     "replay_log",
     "run_bus",
     "run_controller",
+    "run_engine_sil",
     "run_fake_sil",
     "run_fixed_rate",
+    "scenario_operator",
     "spool_from_flow",
     "spool_from_joint_rate",
     "write_dbc",

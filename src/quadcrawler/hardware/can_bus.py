@@ -7,14 +7,18 @@ cannot be opened into one :class:`~quadcrawler.errors.InputError`.
 :class:`ControllerEndpoint` holds everything the controller side knows of the
 bus without touching it (so a replay can feed it recorded frames): it
 decodes feedback and operator frames, checks their checksums and alive
-counters, tracks the freshness of every message in controller cycles, builds
-the :class:`~quadcrawler.hardware.interface.SensorFrame`, and encodes an
+counters, tracks the freshness of every message in controller cycles, unwraps
+the sprocket angles (sent wrapped to [0, 2 pi): the estimator differences
+them), builds the :class:`BusFeedback` (the
+:class:`~quadcrawler.control.sensors.SensorFrame` the estimator reads, with
+the ECU's state and what is wrong beside it), and encodes an
 :class:`~quadcrawler.hardware.interface.ActuatorCommand` into the two
 command frames. :class:`CanHardware` puts it on a bus.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -24,15 +28,22 @@ import numpy as np
 from ..errors import InputError
 from .codec import AliveMonitor, FrameCodec
 from .dbc import ECU_STATES, FEEDBACK_MESSAGES
-from .interface import ActuatorCommand, HardwareInterface, SensorFrame
+from .interface import ActuatorCommand, HardwareInterface, SensorFrame, empty_frame
 
 if TYPE_CHECKING:  # annotations only: python-can and cantools load when a bus is used
     import can
     from cantools.database.can import Database
 
-__all__ = ["CanHardware", "ControllerEndpoint", "OperatorInput", "open_bus"]
+__all__ = ["BusFeedback", "CanHardware", "ControllerEndpoint", "OperatorInput", "open_bus"]
 
 _BURST_END = "ECU_STATUS"
+_CHANNEL_MESSAGES = (("ImuValid", ("IMU_GYRO", "IMU_ACCEL")), ("HipValid", ("HIP_ENC",)),
+                     ("StrokeValid", ("STROKE",)), ("SprocketValid", ("SPROCKET_ENC",)),
+                     ("PressureValid", ("PRESSURE_CAP", "PRESSURE_ROD")))
+"""Per channel of :data:`~quadcrawler.control.sensors.CHANNELS`: its ``ECU_STATUS`` flag and
+the feedback messages that carry it."""
+_ESSENTIAL = (0, 1, 3)
+"""Channels the estimate rests on (IMU, hip, sprocket): without one the node stops."""
 
 
 def open_bus(interface: str, channel: str, **config: Any) -> can.BusABC:
@@ -77,6 +88,33 @@ class OperatorInput:
     fresh: bool = False
 
 
+@dataclass(frozen=True, eq=False)
+class BusFeedback:
+    """The latest feedback of the bus: the sensor frame, the ECU's state, what is wrong.
+
+    Attributes
+    ----------
+    frame : SensorFrame
+        The readings (:class:`quadcrawler.control.sensors.SensorFrame`; ``t`` the
+        ECU's clock, ``beta`` unwrapped). A channel is valid when the ECU flags
+        it valid and each of its messages was received and is fresh.
+    ecu_state : str
+        ``ECU_STATUS.EcuState`` (``"RUN"``, ``"SAFE_CMD_TIMEOUT"``, ...), or
+        ``"NO_FEEDBACK"`` before the first ``ECU_STATUS``.
+    flags : tuple of str
+        What is wrong (``"hip_enc_stale"``, ``"imu_invalid"``, ``"stroke_missing"``, ...).
+    """
+
+    frame: SensorFrame
+    ecu_state: str
+    flags: tuple[str, ...]
+
+    @property
+    def usable(self) -> bool:
+        """An ``ECU_STATUS`` came and the IMU, hip and sprocket channels are valid."""
+        return self.ecu_state != "NO_FEEDBACK" and all(self.frame.valid[c] for c in _ESSENTIAL)
+
+
 class ControllerEndpoint:
     """What the controller side knows of the bus, fed one frame at a time (no bus inside).
 
@@ -99,6 +137,9 @@ class ControllerEndpoint:
         self.frames_received = 0
         self.checksum_errors = 0
         self.unknown_frames = 0
+        self._beta_raw: np.ndarray | None = None
+        self.beta = np.zeros(4)
+        """Unwrapped sprocket angles, rad (continuous from the first ``SPROCKET_ENC``)."""
         self._command_ids = {self.codec.frame_ids[n] for n in ("VALVE_CMD", "DRIVE_CMD")}
 
     def is_command(self, frame: can.Message) -> bool:
@@ -121,7 +162,20 @@ class ControllerEndpoint:
             return False
         self.values[d.name] = d.values
         self.fresh_cycle[d.name] = self.cycle
+        if d.name == "SPROCKET_ENC":
+            self._unwrap(d.values)
         return d.name == _BURST_END
+
+    def _unwrap(self, values: dict[str, float]) -> None:
+        """Sprocket angles sent wrapped to [0, 2 pi): add each change taken in (-pi, pi]
+        (a sprocket turns far less than half a turn per frame)."""
+        raw = np.array([values[f"Sprocket{i}"] for i in range(1, 5)])
+        if self._beta_raw is None:
+            self.beta = raw.copy()
+        else:
+            step = raw - self._beta_raw
+            self.beta = self.beta + (step - 2.0 * math.pi * np.round(step / (2.0 * math.pi)))
+        self._beta_raw = raw
 
     def end_cycle(self) -> None:
         """Mark the end of one controller cycle (freshness is counted in cycles)."""
@@ -132,33 +186,39 @@ class ControllerEndpoint:
         return [n for n in FEEDBACK_MESSAGES
                 if self.cycle - self.fresh_cycle.get(n, -10**9) > self.stale_cycles]
 
-    def sensor_frame(self) -> SensorFrame:
-        """The latest feedback as a :class:`SensorFrame` (held values where a frame was lost)."""
+    def feedback(self) -> BusFeedback:
+        """The latest feedback (held values where a frame was lost; see :class:`BusFeedback`)."""
         v = self.values
         if _BURST_END not in v:
-            return SensorFrame.empty()
+            return BusFeedback(empty_frame(), "NO_FEEDBACK", ("no_feedback",))
 
         def four(name: str, prefix: str) -> list[float]:
             m = v.get(name)
-            return [m[f"{prefix}{i}"] for i in range(1, 5)] if m else [np.nan] * 4
+            return [m[f"{prefix}{i}"] for i in range(1, 5)] if m else [0.0] * 4
 
         def three(name: str, prefix: str) -> list[float]:
             m = v.get(name)
-            return [m[f"{prefix}{a}"] for a in "XYZ"] if m else [np.nan] * 3
+            return [m[f"{prefix}{a}"] for a in "XYZ"] if m else [0.0] * 3
 
         status = v[_BURST_END]
-        stale = self.stale()
-        flags = tuple(f"{n.lower()}_stale" for n in stale)
-        names = ("ImuValid", "HipValid", "StrokeValid", "SprocketValid", "PressureValid")
-        flags += tuple(f"{n[:-5].lower()}_invalid" for n in names if status[n] < 0.5)
+        stale = set(self.stale())
         missing = [n for n in FEEDBACK_MESSAGES if n not in v]
+        flags = tuple(f"{n.lower()}_stale" for n in FEEDBACK_MESSAGES if n in stale)
+        flags += tuple(f"{flag[:-5].lower()}_invalid" for flag, _ in _CHANNEL_MESSAGES
+                       if status[flag] < 0.5)
         flags += tuple(f"{n.lower()}_missing" for n in missing)
+        valid = tuple(status[flag] >= 0.5 and not any(n in stale or n not in v for n in names)
+                      for flag, names in _CHANNEL_MESSAGES)
         pressure = np.column_stack([four("PRESSURE_CAP", "PCap"), four("PRESSURE_ROD", "PRod")])
-        return SensorFrame(status["EcuTime"], three("IMU_GYRO", "Gyro"),
-                           three("IMU_ACCEL", "Accel"), four("HIP_ENC", "Hip"),
-                           four("STROKE", "Stroke"), four("SPROCKET_ENC", "Sprocket"), pressure,
-                           valid=not flags, status=ECU_STATES.get(int(status["EcuState"]), "?"),
-                           flags=flags)
+        frame = SensorFrame(float(status["EcuTime"]), np.array(three("IMU_GYRO", "Gyro")),
+                            np.array(three("IMU_ACCEL", "Accel")),
+                            np.array(four("HIP_ENC", "Hip")), np.array(four("STROKE", "Stroke")),
+                            self.beta.copy(), pressure, valid)  # type: ignore[arg-type]
+        return BusFeedback(frame, ECU_STATES.get(int(status["EcuState"]), "?"), flags)
+
+    def sensor_frame(self) -> SensorFrame:
+        """The latest feedback's :class:`SensorFrame` (:meth:`feedback` ``.frame``)."""
+        return self.feedback().frame
 
     def operator(self) -> OperatorInput:
         """The latest operator command; not fresh when older than ``stale_cycles``."""

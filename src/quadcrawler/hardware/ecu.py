@@ -209,22 +209,23 @@ class EcuEmulator:
 
     # -- feedback -------------------------------------------------------------------------
     def _feedback_values(self) -> dict[str, dict[str, float]]:
-        f = self.plant.read()
+        f = self.plant.read()  # a quadcrawler.control.sensors.SensorFrame
         v: dict[str, dict[str, float]] = {
             "IMU_GYRO": dict(zip(("GyroX", "GyroY", "GyroZ"), f.gyro_b.tolist(), strict=True)),
             "IMU_ACCEL": dict(zip(("AccelX", "AccelY", "AccelZ"), f.accel_b.tolist(), strict=True)),
         }
-        for name, prefix, arr in (("HIP_ENC", "Hip", f.hip_angle), ("STROKE", "Stroke", f.stroke),
-                                  ("SPROCKET_ENC", "Sprocket", f.sprocket_angle),
+        beta = np.mod(np.asarray(f.beta, dtype=float), 2.0 * np.pi)  # the encoder wraps
+        for name, prefix, arr in (("HIP_ENC", "Hip", f.alpha), ("STROKE", "Stroke", f.stroke),
+                                  ("SPROCKET_ENC", "Sprocket", beta),
                                   ("PRESSURE_CAP", "PCap", f.pressure[:, 0]),
                                   ("PRESSURE_ROD", "PRod", f.pressure[:, 1])):
             v[name] = {f"{prefix}{i + 1}": float(x) for i, x in enumerate(arr)}
-        valid = 1.0 if f.valid else 0.0
+        ok = [1.0 if x else 0.0 for x in f.valid]
         v["ECU_STATUS"] = {"EcuTime": self.time % 16777.0, "EcuState": _STATE_CODE[self.state],
                            "CmdChecksumErrors": min(self.checksum_errors, 255),
                            "ValvesClosed": float(not np.any(self.spool)),
-                           "ImuValid": valid, "HipValid": valid, "StrokeValid": valid,
-                           "SprocketValid": valid, "PressureValid": valid}
+                           "ImuValid": ok[0], "HipValid": ok[1], "StrokeValid": ok[2],
+                           "SprocketValid": ok[3], "PressureValid": ok[4]}
         return v
 
     def _frames(self) -> list:

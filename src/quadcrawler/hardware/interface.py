@@ -1,8 +1,9 @@
 """The hardware interface (ros2_control style) and an in-memory machine behind it.
 
 A controller talks to a machine only through :meth:`HardwareInterface.read`
-(a timestamped :class:`SensorFrame`) and :meth:`HardwareInterface.write`
-(an :class:`ActuatorCommand`), so the same controller runs against a
+(a timestamped :class:`~quadcrawler.control.sensors.SensorFrame`, the one
+sensor-frame type of the package: the estimator reads the same object) and
+:meth:`HardwareInterface.write` (an :class:`ActuatorCommand`), so the same controller runs against a
 simulator, a mock or the CAN bus (:class:`~quadcrawler.hardware.can_bus.CanHardware`).
 A :class:`SimulatedHardware` also advances its own time (:meth:`advance`);
 the ECU emulator steps one behind the bus.
@@ -25,6 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..constants import GRAVITY
+from ..control.sensors import SensorFrame
 from ..hydraulics import HydraulicSystem, stroke_length
 from .actuators import ValveParams, joint_rate_from_spool
 
@@ -34,6 +36,7 @@ __all__ = [
     "HardwareInterface",
     "SensorFrame",
     "SimulatedHardware",
+    "empty_frame",
 ]
 
 
@@ -43,58 +46,11 @@ def _frozen(x: np.ndarray | list[float], shape: tuple[int, ...]) -> np.ndarray:
     return out
 
 
-@dataclass(frozen=True, eq=False)
-class SensorFrame:
-    """One timestamped set of sensor values (immutable).
-
-    Attributes
-    ----------
-    timestamp : float, s
-        Time the values were taken, on the machine's (ECU's) clock.
-    gyro_b : ndarray, shape (3,), rad/s, in {B}
-        IMU angular rate.
-    accel_b : ndarray, shape (3,), m/s^2, in {B}
-        IMU specific force (``(0, 0, g)`` at rest and level).
-    hip_angle : ndarray, shape (4,), rad
-        Hip encoder angles ``alpha_i``, leg order.
-    stroke : ndarray, shape (4,), m
-        Cylinder strokes (piston positions, 0 at the closed length).
-    sprocket_angle : ndarray, shape (4,), rad
-        Sprocket encoder angles ``beta_i``, wrapped to [0, 2 pi).
-    pressure : ndarray, shape (4, 2), Pa
-        Chamber pressures per leg, columns (cap side, rod side).
-    valid : bool
-        All sensor groups valid and fresh.
-    status : str
-        The machine side's state (``"RUN"``, ``"SAFE_CMD_TIMEOUT"``, ...), or
-        ``"NO_FEEDBACK"`` before the first frame.
-    flags : tuple of str
-        What is wrong when not ``valid`` (``"hip_stale"``, ...).
-    """
-
-    timestamp: float
-    gyro_b: np.ndarray
-    accel_b: np.ndarray
-    hip_angle: np.ndarray
-    stroke: np.ndarray
-    sprocket_angle: np.ndarray
-    pressure: np.ndarray
-    valid: bool = True
-    status: str = "RUN"
-    flags: tuple[str, ...] = ()
-
-    def __post_init__(self) -> None:
-        put = object.__setattr__
-        for name, shape in (("gyro_b", (3,)), ("accel_b", (3,)), ("hip_angle", (4,)),
-                            ("stroke", (4,)), ("sprocket_angle", (4,)), ("pressure", (4, 2))):
-            put(self, name, _frozen(getattr(self, name), shape))
-
-    @classmethod
-    def empty(cls) -> SensorFrame:
-        """A frame with zeros, not valid, status ``"NO_FEEDBACK"``."""
-        z = np.zeros(4)
-        return cls(0.0, np.zeros(3), np.zeros(3), z, z, z, np.zeros((4, 2)), valid=False,
-                   status="NO_FEEDBACK", flags=("no_feedback",))
+def empty_frame() -> SensorFrame:
+    """A :class:`SensorFrame` of zeros with every channel not valid (before any feedback)."""
+    z = np.zeros(4)
+    return SensorFrame(0.0, np.zeros(3), np.zeros(3), z, z.copy(), z.copy(), np.zeros((4, 2)),
+                       (False, False, False, False, False))
 
 
 @dataclass(frozen=True, eq=False)

@@ -11,14 +11,19 @@ the safe state (valves closed, ``SafeStop`` set, drives ramped to zero at
   ``stale_cycles`` (10) cycles = 100 ms at 100 Hz (after the first feedback);
 - ``checksum_limit`` (3) frames of one message in a row failed their checksum;
 - ``alive_limit`` (3) frames of one message in a row repeated their alive counter;
-- the bus failed under it (``bus_error``, set by :func:`run_controller`).
+- the bus failed under it (``bus_error``, set by :func:`run_controller`);
+- the controller itself answered with its safe state (``ActuatorCommand.safe``).
 
-The latch holds until the node is made anew. When the operator's deadman is
-released, its frames are stale, or the sensor frame is not valid (a message
-never received, a sensor group flagged invalid by the ECU), the node makes a
-controlled stop: valves closed and drives ramped to zero at
-``stop_deceleration``, without latching; the controller is called only with a
-valid frame.
+The latch holds until the node is made anew; a controller with a ``latch(reason)``
+method (:class:`~quadcrawler.hardware.posture.PostureController`) is latched with
+it. When the operator's deadman is released, its frames are stale, or the
+feedback is not usable (no ``ECU_STATUS`` yet, or the IMU, hip or sprocket
+channel not valid: a message never received or stale, a group flagged invalid by
+the ECU), the node makes a controlled stop: valves closed and drives ramped to
+zero at ``stop_deceleration``, without latching; the controller is asked for a
+command only with usable feedback. A controller with an ``observe(frame)``
+method is handed every new feedback cycle's frame whatever the node does
+(the estimator keeps up through a stop).
 Drive commands are always slew-limited to ``stop_deceleration``.
 
 :func:`run_controller` runs a node on a :class:`CanHardware` at 100 Hz: each
@@ -102,7 +107,7 @@ class HoldPostureController:
                    valve or ValveParams.for_hydraulics(hyd))
 
     def __call__(self, frame: SensorFrame, op: OperatorInput) -> ActuatorCommand:
-        alpha = frame.hip_angle
+        alpha = frame.alpha
         if self.target is None:
             self.target = alpha.copy()
         rate = self.gain * (self.target - alpha)
@@ -117,8 +122,9 @@ class ControllerNode:
     Parameters
     ----------
     controller : callable
-        ``controller(frame, operator) -> ActuatorCommand``; called only with a
-        valid frame while not latched.
+        ``controller(frame, operator) -> ActuatorCommand``; called only with
+        usable feedback while not latched. Optional methods: ``observe(frame)``
+        (every new feedback cycle) and ``latch(reason)`` (the node latched).
     settings : ControllerSettings, optional
     """
 
@@ -134,10 +140,13 @@ class ControllerNode:
         self.stopping = False
 
     def latch(self, cycle: int, reason: str) -> None:
-        """Enter the safe state (once; the first reason is kept)."""
+        """Enter the safe state (once; the first reason is kept), and latch the controller's."""
         if self.latched is None:
             self.latched = reason
             self.events.append((cycle, f"latched: {reason}"))
+            latch = getattr(self.controller, "latch", None)
+            if latch is not None:
+                latch(reason)
 
     def _supervise(self, ep: ControllerEndpoint, burst: bool) -> None:
         s = self.settings
@@ -165,29 +174,36 @@ class ControllerNode:
     def cycle(self, ep: ControllerEndpoint, burst: bool) -> ActuatorCommand:
         """The command of one cycle; ``burst``: a feedback cycle completed in it."""
         self._supervise(ep, burst)
-        frame = ep.sensor_frame()
+        fb = ep.feedback()
+        observe = getattr(self.controller, "observe", None)
+        if burst and observe is not None and fb.ecu_state != "NO_FEEDBACK":
+            observe(fb.frame)
         if self.latched is not None or not self.had_feedback:
             cmd = ActuatorCommand.stop(self._ramp(np.zeros(4)), safe=self.latched is not None)
         else:
             op = ep.operator()
-            stop = not (op.fresh and op.deadman and frame.valid)
+            stop = not (op.fresh and op.deadman and fb.usable)
             if stop != self.stopping:
                 why = ("deadman released" if op.fresh and not op.deadman else
                        "operator stale" if not op.fresh else
-                       "sensors not valid: " + ", ".join(frame.flags))
+                       "sensors not valid: " + ", ".join(fb.flags))
                 self.events.append((ep.cycle, f"controlled stop ({why})" if stop
                                     else "drive enabled"))
                 self.stopping = stop
             if stop:
                 cmd = ActuatorCommand.stop(self._ramp(np.zeros(4)), safe=False)
             else:
-                wanted = self.controller(frame, op)
-                if np.all(np.isfinite(wanted.spool_percent)) and np.all(
-                        np.isfinite(wanted.drive_rad_s)):
-                    cmd = ActuatorCommand(wanted.spool_percent, self._ramp(wanted.drive_rad_s))
-                else:  # nothing non-finite reaches a valve: latch and stop instead
+                wanted = self.controller(fb.frame, op)
+                if not (np.all(np.isfinite(wanted.spool_percent)) and np.all(
+                        np.isfinite(wanted.drive_rad_s))):
+                    # nothing non-finite reaches a valve: latch and stop instead
                     self.latch(ep.cycle, "non-finite command from the controller")
                     cmd = ActuatorCommand.stop(self._ramp(np.zeros(4)), safe=True)
+                elif getattr(wanted, "safe", False):
+                    self.latch(ep.cycle, "controller safe state")
+                    cmd = ActuatorCommand.stop(self._ramp(np.zeros(4)), safe=True)
+                else:
+                    cmd = ActuatorCommand(wanted.spool_percent, self._ramp(wanted.drive_rad_s))
         ep.end_cycle()
         return cmd
 

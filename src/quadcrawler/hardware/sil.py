@@ -6,10 +6,26 @@ python-can's ``Logger`` (BLF or ASC, by the file suffix) through a
 ``Notifier``, and runs the machine side (the ECU and the scripted operator,
 one fixed-rate 100 Hz loop: operator frame first, then the eight feedback
 frames) and the controller node in two threads, with the garbage collector
-paused and a short thread switch interval. It stands in for
-``quadcrawler sil`` until the kinematic engine and the MuJoCo plant implement
-the hardware interface; the plant behind the ECU is any
-:class:`~quadcrawler.hardware.interface.SimulatedHardware`.
+paused and a short thread switch interval; the plant behind the ECU is any
+:class:`~quadcrawler.hardware.interface.SimulatedHardware` (``quadcrawler sil``
+without a scenario: the fake plant, :func:`run_fake_sil`).
+
+:func:`run_engine_sil` (``quadcrawler sil SCENARIO --engine kinematic|mujoco``)
+puts a scenario's engine (:class:`~quadcrawler.hardware.engines.EngineHardware`)
+behind the ECU and the posture controller
+(:class:`~quadcrawler.hardware.posture.PostureController`) on the node. By
+default it runs the two sides in **lockstep** on the simulated clock: each
+10 ms the operator station sends its frame, the ECU takes the commands waiting
+on its bus, steps the plant and sends its feedback, then the controller node
+takes the feedback from its own bus object and sends its commands; they share
+nothing but CAN frames, but neither waits on the wall clock, so an engine
+slower than real time (the MuJoCo plant) still runs the course. The node's
+latency (ECU_STATUS sent -> last command frame sent, wall clock) and its
+deadline misses (latency over half a period, the real-time node's budget)
+are measured as in real time; the plant's own wall time per cycle is
+reported beside them (``ecu_cycle_p99_ms``: above 10 ms the engine could not
+run in real time). ``clock="realtime"`` runs :func:`run_bus` instead (two
+threads on the monotonic clock).
 """
 
 from __future__ import annotations
@@ -42,7 +58,8 @@ from .node import (
 if TYPE_CHECKING:  # annotations only
     import can
 
-__all__ = ["BusRun", "run_bus", "run_controller_side", "run_fake_sil"]
+__all__ = ["BusRun", "EngineRun", "run_bus", "run_controller_side", "run_engine_sil",
+           "run_fake_sil", "scenario_operator"]
 
 
 @dataclass
@@ -284,3 +301,221 @@ def run_controller_side(controller: Controller, duration: float, *, interface: s
     m["log_errors"] = 0 if forward is None else forward.errors
     m["log_error"] = None if forward is None else forward.first_error
     return run, m
+
+
+def scenario_operator(scenario, duration: float, period: float = 0.01,
+                      deadman_release: float | None = None) -> ScriptedOperator:
+    """The scenario's operator series (:func:`~quadcrawler.control.closed_loop.operator_command`)
+    sampled every ``period`` s, deadman held (released from ``deadman_release`` s)."""
+    from ..control.closed_loop import operator_command
+
+    t = np.arange(int(round(duration / period)) + 1) * period
+    vw = np.array([operator_command(scenario, float(x)) for x in t]).reshape(-1, 2)
+    held = np.ones(t.size, dtype=bool) if deadman_release is None else t < deadman_release
+    return ScriptedOperator(t, vw[:, 0], vw[:, 1], held)
+
+
+@dataclass
+class EngineRun:
+    """The result of :func:`run_engine_sil`: both sides, the plant and its truth, the figures."""
+
+    metrics: dict
+    ecu: EcuEmulator
+    node: ControllerNode
+    plant: SimulatedHardware
+    controller: object
+    log_path: Path | None
+
+
+@contextmanager
+def _logged(log_bus, log_path: Path | None) -> Iterator[_Forward | None]:
+    """Log every frame seen by ``log_bus`` to ``log_path`` (BLF/ASC) inside the block."""
+    import can
+
+    if log_path is None:
+        yield None
+        return
+    logger = can.Logger(str(log_path))
+    forward = _Forward(logger)
+    notifier = can.Notifier(log_bus, [forward], timeout=0.05)
+    try:
+        yield forward
+    finally:
+        try:
+            notifier.stop()
+            while (frame := log_bus.recv(timeout=0.05)) is not None:
+                forward(frame)
+        finally:
+            logger.stop()
+
+
+def run_engine_sil(scenario, engine: str = "kinematic", *, duration: float | None = None,
+                   log_path: str | Path | None = None, interface: str = "virtual",
+                   channel: str | None = None, clock: str = "lockstep",
+                   controller_silent_after: float | None = None,
+                   deadman_release: float | None = None, plant_settings=None,
+                   hydraulics: str | None = None) -> EngineRun:
+    """A scenario's engine behind the ECU, the posture controller on the node, over one bus.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    engine : str
+        ``"kinematic"`` or ``"mujoco"``.
+    duration : float, s, optional
+        Default the scenario's.
+    log_path : str or Path, optional
+        ``.blf`` or ``.asc`` bus log.
+    interface, channel : str
+        python-can interface and channel (default ``virtual``, a fresh channel).
+    clock : str
+        ``"lockstep"`` (simulated clock, see the module docstring) or ``"realtime"``.
+    controller_silent_after : float, s, optional
+        The controller node stops sending after this long (its application hangs).
+    deadman_release : float, s, optional
+        The operator releases the deadman at this time.
+    plant_settings : PlantSettings, optional
+    hydraulics : str, optional
+        The engine's cylinders, ``"pressure"`` or ``"flow"``.
+
+    Returns
+    -------
+    EngineRun
+        ``metrics``: the truth-scored roll and pitch (whole run), the node's
+        counts and latencies, the ECU's, the safe-state events.
+    """
+    import time
+
+    from ..control.closed_loop import control_config
+    from .engines import EngineHardware
+    from .posture import PostureController
+
+    if clock not in ("lockstep", "realtime"):
+        raise ValueError(f"clock must be 'lockstep' or 'realtime', got {clock!r}")
+    period = 0.01
+    T = float(scenario.duration if duration is None else duration)
+    n = int(round(T / period))
+    cfg = control_config(scenario)
+    wall0 = time.perf_counter()
+    plant = EngineHardware(scenario, engine, seed=cfg.seed, hydraulics=hydraulics,
+                           plant_settings=plant_settings, trace_cycles=n + 10)
+    ctrl = PostureController(scenario, valve=plant.valve, period=period)
+    operator = scenario_operator(scenario, T, period, deadman_release)
+    log = None if log_path is None else Path(log_path)
+    setup_s = time.perf_counter() - wall0
+    if clock == "realtime":
+        run = run_bus(plant, ctrl, T, operator=operator, interface=interface, channel=channel,
+                      log_path=log, controller_silent_after=controller_silent_after)
+        m = run.metrics()
+        m["clock"] = "realtime"
+        node, ecu = run.node, run.ecu
+    else:
+        node, ecu, m = _lockstep(plant, ctrl, operator, n, period, interface, channel, log,
+                                 controller_silent_after)
+    wall = time.perf_counter() - wall0
+    m = _engine_metrics(m, scenario, engine, plant, ctrl, node, T, wall, setup_s)
+    return EngineRun(m, ecu, node, plant, ctrl, log)
+
+
+def _lockstep(plant, ctrl, operator, n, period, interface, channel, log, silent_after):
+    import time
+
+    channel = channel or f"quadcrawler-{uuid.uuid4().hex[:8]}"
+    buses = [open_bus(interface, channel) for _ in range(4)]
+    ecu_bus, op_bus, ctl_bus, log_bus = buses
+    latency = np.empty(n)
+    work = np.empty(n)
+    ecu_wall = np.empty(n)
+    n_lat = misses = cycles = no_feedback = 0
+    error = None
+    try:
+        with _logged(log_bus, log) as forward:
+            ecu = EcuEmulator(plant, ecu_bus, trace_cycles=n + 10)
+            op_codec = FrameCodec()
+            node = ControllerNode(ctrl)
+            hw = CanHardware(ctl_bus)
+            ep = hw.endpoint
+            with paused_gc():
+                for k in range(n):
+                    t = k * period
+                    c0 = time.perf_counter()
+                    op_bus.send(op_codec.encode("OPERATOR_CMD", operator.values(t)))
+                    ok = ecu.cycle(t)
+                    ecu_wall[k] = time.perf_counter() - c0
+                    if not ok:
+                        break
+                    if silent_after is not None and t >= silent_after:
+                        continue
+                    try:
+                        arrival = hw.wait_feedback(time.monotonic() + period)
+                        cmd = node.cycle(ep, arrival is not None)
+                        hw.write(cmd)
+                    except can_error() as exc:
+                        why = " ".join(str(exc).split())
+                        error = f"CAN bus error on the controller side: {why}"
+                        node.latch(ep.cycle, "bus_error")
+                        break
+                    sent = time.monotonic()
+                    cycles += 1
+                    if arrival is None:
+                        no_feedback += 1
+                        continue
+                    lat = time.time() - hw.feedback_stamp
+                    latency[n_lat] = lat if 0.0 <= lat < 10.0 else sent - arrival
+                    work[n_lat] = sent - arrival
+                    misses += latency[n_lat] > 0.5 * period
+                    n_lat += 1
+        m = ControllerRun(cycles, int(misses), hw.frames_sent, ep.frames_received,
+                          ep.checksum_errors, ep.alive.lost, ep.alive.repeats, no_feedback, 0.0,
+                          0.0, latency[:n_lat].copy(), work[:n_lat].copy(), node.latched,
+                          list(node.events), error).metrics()
+        m.pop("rate_hz")
+        m.pop("max_feedback_gap_ms")
+        m["clock"] = "lockstep"
+        m["ecu"] = {"state": ecu.state, "cycles": ecu.k, "frames_sent": ecu.frames_sent,
+                    "frames_received": ecu.frames_received,
+                    "checksum_errors": ecu.checksum_errors, "error": ecu.error}
+        k_done = max(ecu.k, 1)
+        m["ecu_cycle_median_ms"] = 1e3 * float(np.median(ecu_wall[:k_done]))
+        m["ecu_cycle_p99_ms"] = 1e3 * float(np.percentile(ecu_wall[:k_done], 99))
+        m["log"] = None if log is None else str(log)
+        m["log_errors"] = 0 if forward is None else forward.errors
+        m["log_error"] = None if forward is None else forward.first_error
+    finally:
+        for b in buses:
+            b.shutdown()
+    return node, ecu, m
+
+
+def can_error() -> type[Exception]:
+    """python-can's ``CanError`` (loaded when a bus is used)."""
+    import can
+
+    return can.CanError
+
+
+def _engine_metrics(m: dict, scenario, engine: str, plant, ctrl, node, T: float, wall: float,
+                    setup_s: float) -> dict:
+    """The course targets (truth-scored roll and pitch) and the bus figures, JSON-ready."""
+    truth = plant.truth_metrics()
+    targets = {"roll_pitch_rms_deg": 0.5, "roll_pitch_max_deg": 2.0, "latency_p99_ms": 5.0,
+               "deadline_misses": 0, "checksum_errors": 0}
+    ok = all(v is not None for v in truth.values()) and (
+        max(truth["roll_rms_deg"], truth["pitch_rms_deg"]) <= targets["roll_pitch_rms_deg"]
+        and max(truth["roll_max_deg"], truth["pitch_max_deg"]) <= targets["roll_pitch_max_deg"])
+    safe = [{"t_s": e.t, "reason": e.reason} for e in ctrl.safe_events]
+    node_events = [f"cycle {c}: {t}" for c, t in node.events]
+    out = {"scenario": scenario.name, "machine": scenario.machine.name, "engine": engine,
+           "bus": "virtual" if m.get("log") is None else m.get("bus", "virtual"),
+           "duration_s": T, **truth, "attitude_targets_met": bool(ok)}
+    out.update(m)
+    out["checksum_errors_total"] = m["checksum_errors"] + m["ecu"]["checksum_errors"]
+    out["safe_state_events"] = len(safe) + (node.latched is not None and not safe)
+    out["safe_state_log"] = safe
+    out["node_events"] = node_events
+    out["controller_status_counts"] = dict(ctrl.status_counts)
+    out["targets"] = targets
+    out["wall_time_s"] = wall
+    out["setup_time_s"] = setup_s
+    out["realtime_factor"] = T / max(wall - setup_s, 1e-9)
+    return out

@@ -1,0 +1,236 @@
+"""The two engines behind the hardware interface: the kinematic engine and the MuJoCo plant.
+
+:class:`EngineHardware` wraps a :class:`~quadcrawler.control.closed_loop.KinematicEngine`
+or a :class:`~quadcrawler.plant.closed_loop.ClosedLoopPlant` as a
+:class:`~quadcrawler.hardware.interface.SimulatedHardware`, so the ECU
+emulator steps either the same way:
+
+- :meth:`~EngineHardware.write` takes an
+  :class:`~quadcrawler.hardware.interface.ActuatorCommand` and maps it back
+  (the plant side of :mod:`~quadcrawler.hardware.actuators`): spool percent ->
+  flow -> cylinder speed -> joint-rate command at the true hip angles
+  (:func:`~quadcrawler.hardware.actuators.joint_rate_from_spool`), drive
+  rad/s -> sprocket-rate command; the engine's own cylinders (the pressure
+  model by default) then deliver what the oil gives;
+- :meth:`~EngineHardware.advance` steps the engine for ``dt``;
+- :meth:`~EngineHardware.read` returns the readings of a seeded
+  :class:`~quadcrawler.control.sensors.SensorModel` at the engine's sensor
+  samples (``machine.sensors.imu_rate_hz``, 200 Hz): every sample is drawn
+  (so the noise and bias processes are those of the direct closed loop), and
+  the frame of one period carries the **mean** gyro and accelerometer reading
+  of its samples (the IMU's decimation filter: the integral of the rate over
+  the period is kept, and the white noise falls by the square root of the
+  samples averaged) and the last sample's encoders, strokes and pressures.
+
+Ground truth is recorded once per :meth:`~EngineHardware.advance` for scoring
+only (:attr:`~EngineHardware.truth`, :meth:`~EngineHardware.truth_metrics`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..constants import GRAVITY
+from ..hydraulics import stroke_length
+from .actuators import ValveParams, joint_rate_from_spool
+from .interface import ActuatorCommand, SensorFrame, SimulatedHardware
+
+__all__ = ["ENGINES", "EngineHardware", "TruthTrace"]
+
+ENGINES = ("kinematic", "mujoco")
+
+
+@dataclass(frozen=True, eq=False)
+class TruthTrace:
+    """The engine's true state after each advance (scoring only).
+
+    Attributes
+    ----------
+    t : ndarray, shape (n,), s
+    rpy : ndarray, shape (n, 3), rad
+        ZYX roll, pitch, yaw of {B} in {A}.
+    position_a : ndarray, shape (n, 3), m, in {A}
+    alpha : ndarray, shape (n, 4), rad
+    sprocket_rate : ndarray, shape (n, 4), rad/s
+        The rates the tracks ran at over the last advance.
+    alpha_rate_cmd : ndarray, shape (n, 4), rad/s
+        The joint-rate commands the spools were mapped back to.
+    """
+
+    t: np.ndarray
+    rpy: np.ndarray
+    position_a: np.ndarray
+    alpha: np.ndarray
+    sprocket_rate: np.ndarray
+    alpha_rate_cmd: np.ndarray
+
+
+class EngineHardware(SimulatedHardware):
+    """A scenario's kinematic engine or MuJoCo plant as a :class:`SimulatedHardware`.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Machine, terrain, initial pose.
+    engine : str
+        ``"kinematic"`` or ``"mujoco"``.
+    seed : int
+        Seed of the sensor model (``numpy.random.default_rng([seed, 7])``, as the
+        direct closed loop seeds its sensors).
+    valve : ValveParams, optional
+        The plant's valves (default ``ValveParams.for_hydraulics`` of the machine).
+    hydraulics : str, optional
+        ``"pressure"`` or ``"flow"`` (default: the scenario's ``[control] hydraulics``).
+    plant_settings : PlantSettings, optional
+        MuJoCo plant settings.
+    trace_cycles : int
+        Rows preallocated for :attr:`truth`.
+    """
+
+    def __init__(self, scenario: Any, engine: str = "kinematic", *, seed: int = 0,
+                 valve: ValveParams | None = None, hydraulics: str | None = None,
+                 plant_settings: Any = None, trace_cycles: int = 10_000) -> None:
+        from ..control.closed_loop import KinematicEngine, control_config
+        from ..control.controller import Controller
+        from ..control.sensors import SensorModel
+        from ..machine import machine_hydraulics
+
+        if engine not in ENGINES:
+            raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
+        m = scenario.machine
+        cfg = control_config(scenario)
+        model = cfg.hydraulics if hydraulics is None else hydraulics
+        self.engine = engine
+        self.machine = m
+        self.hydraulics = machine_hydraulics(m)
+        self.valve = valve or ValveParams.for_hydraulics(self.hydraulics)
+        spec = m.sensors
+        self.spec = spec
+        self.sensors = SensorModel(spec, np.random.default_rng([seed, 7]))
+        self.time = 0.0
+        self._ar_cmd = np.zeros(4)
+        self._br_cmd = np.zeros(4)
+        self.beta_rate = np.zeros(4)
+        """Sprocket rates over the last advance, rad/s (what the ECU's trace records)."""
+        self._plant: Any = None
+        self._kin: Any = None
+        if engine == "mujoco":
+            from ..plant.closed_loop import ClosedLoopPlant
+
+            self._plant = ClosedLoopPlant(scenario, plant_settings,
+                                          drive="oil" if model == "pressure" else "servo")
+            self._reading = self._plant.reset()
+            self._plant.start_sampling(spec.dt)
+            self._source: Any = self._plant
+        else:
+            from ..contact import initial_state
+
+            every = math.ceil(spec.dt / cfg.inner_dt - 1e-9)  # inner steps per sensor sample
+            # the engine takes a controller only for its compiled no-slip rows
+            self._kin = KinematicEngine(scenario, spec.dt / every, Controller(m, cfg.settings),
+                                        initial_state(scenario), None, None, model,
+                                        sample_every=every)
+            self._source = self._kin
+        self._oil = (self._kin.bank.legs if self._kin is not None and self._kin.pressure else
+                     self._plant.oil.legs if self._plant is not None and self._plant.oil
+                     is not None else None)
+        self._frame = self._frame_from([self._truth_at_rest()])
+        n = trace_cycles
+        self._n = 0
+        self._t = np.full(n, np.nan)
+        self._rpy = np.zeros((n, 3))
+        self._p = np.zeros((n, 3))
+        self._alpha = np.zeros((n, 4))
+        self._rate = np.zeros((n, 4))
+        self._cmd = np.zeros((n, 4))
+
+    # -- truth ---------------------------------------------------------------------
+    def state(self) -> Any:
+        """The engine's true :class:`~quadcrawler.state.State` (scoring only)."""
+        return self._kin.state() if self._kin is not None else self._reading.state
+
+    def _truth_at_rest(self) -> Any:
+        from ..sensor_spec import SensorTruth
+
+        st = self.state()
+        hyd = self.hydraulics
+        beta = st.beta if self._kin is not None else self._plant.beta
+        p = None if self._oil is None else np.column_stack([self._oil.p_cap, self._oil.p_rod])
+        return SensorTruth(self.time, np.zeros(3), st.R_ab.T @ np.array([0.0, 0.0, GRAVITY]),
+                           st.alpha.copy(), np.array(beta, dtype=float).copy(),
+                           stroke_length(hyd, st.alpha) - hyd.length_min, p)
+
+    @property
+    def truth(self) -> TruthTrace:
+        """The true state after each advance so far."""
+        n = self._n
+        return TruthTrace(self._t[:n].copy(), self._rpy[:n].copy(), self._p[:n].copy(),
+                          self._alpha[:n].copy(), self._rate[:n].copy(), self._cmd[:n].copy())
+
+    def truth_metrics(self, after: float = 0.0) -> dict[str, float | None]:
+        """Truth-scored roll and pitch RMS and max (deg) over the rows at ``t >= after``."""
+        tr = self.truth
+        keep = tr.t >= after
+        if not keep.any():
+            return {"roll_rms_deg": None, "roll_max_deg": None, "pitch_rms_deg": None,
+                    "pitch_max_deg": None}
+        rpy = np.degrees(tr.rpy[keep])
+        return {"roll_rms_deg": float(np.sqrt(np.mean(rpy[:, 0] ** 2))),
+                "roll_max_deg": float(np.max(np.abs(rpy[:, 0]))),
+                "pitch_rms_deg": float(np.sqrt(np.mean(rpy[:, 1] ** 2))),
+                "pitch_max_deg": float(np.max(np.abs(rpy[:, 1])))}
+
+    # -- the hardware interface ------------------------------------------------------
+    def write(self, command: ActuatorCommand) -> None:
+        """Spools back to joint-rate commands at the true hip angles; drives as they are."""
+        alpha = self.state().alpha
+        self._ar_cmd = joint_rate_from_spool(self.valve, self.hydraulics, alpha,
+                                             command.spool_percent)
+        self._br_cmd = np.array(command.drive_rad_s, dtype=float)
+
+    def advance(self, dt: float) -> None:
+        """Step the engine ``dt`` s with the last written command."""
+        from ..rotations import matrix_to_rpy
+
+        if self._kin is not None:
+            self._kin.advance(self._ar_cmd, self._br_cmd, dt)
+            self.time = float(self._kin.t)
+        else:
+            self._reading = self._plant.step(self._ar_cmd, self._br_cmd, dt)
+            self.time = float(self._reading.t)
+        self.beta_rate = self._br_cmd.copy()
+        samples = self._source.samples
+        self._source.samples = []
+        if samples:
+            self._frame = self._frame_from(samples)
+        j = self._n
+        if j < self._t.size:
+            st = self.state()
+            self._t[j] = self.time
+            self._rpy[j] = matrix_to_rpy(st.R_ab)
+            self._p[j] = st.position_a
+            self._alpha[j] = st.alpha
+            self._rate[j] = self.beta_rate
+            self._cmd[j] = self._ar_cmd
+            self._n += 1
+
+    def _frame_from(self, samples: list) -> SensorFrame:
+        """The readings of each sample; the IMU averaged over them, the rest the last one's."""
+        frames = [self.sensors.sample(tr.t, tr.gyro_b, tr.specific_force_b, tr.alpha, tr.beta,
+                                      tr.stroke, tr.pressure) for tr in samples]
+        last = frames[-1]
+        if len(frames) == 1:
+            return last
+        gyro = np.mean([f.gyro_b for f in frames], axis=0)
+        accel = np.mean([f.accel_b for f in frames], axis=0)
+        imu_ok = all(f.valid[0] for f in frames)
+        return SensorFrame(last.t, gyro, accel, last.alpha, last.stroke, last.beta,
+                           last.pressure, (imu_ok, *last.valid[1:]))  # type: ignore[arg-type]
+
+    def read(self) -> SensorFrame:
+        """The latest period's readings (:class:`~quadcrawler.control.sensors.SensorFrame`)."""
+        return self._frame
