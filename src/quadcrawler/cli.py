@@ -147,29 +147,43 @@ def _build_parser() -> argparse.ArgumentParser:
     rp = sub.add_parser("replay", help="replay a logged bus run; compare the command frames")
     rp.add_argument("log", type=Path, help="bus log of a run (.blf or .asc)")
     rp.add_argument("--out", required=True, type=Path, help="output folder (replaced)")
+    rp.add_argument("--scenario", default=None,
+                    help="the scenario of a 'sil SCENARIO' run (its posture controller); "
+                    "absent: the stand-in controller of a fake-plant run")
     rp.add_argument("--machine", default="default",
                     help="machine the run's controller was made for (default: default)")
     rp.add_argument("--dbc", type=Path, default=None,
                     help="CAN database of the run (default: the shipped one)")
     rp.set_defaults(func=_replay)
 
-    sl = sub.add_parser("sil", help="both sides of the CAN bus with the fake plant (the "
-                        "posture controller and the engines come later; docs/hardware.md)")
+    sl = sub.add_parser("sil", help="both sides of the CAN bus: a scenario's engine behind the "
+                        "ECU emulator, the posture controller on the node (docs/hardware.md)")
+    sl.add_argument("scenario", nargs="?", default=None,
+                    help="scenario file or shipped name (course, slope, ...); absent: the "
+                    "fake plant with the stand-in controller")
+    sl.add_argument("--engine", choices=("kinematic", "mujoco"), default="mujoco",
+                    help="plant behind the ECU for a scenario (default mujoco)")
+    sl.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep",
+                    help="a scenario's run: both sides stepped in turn on the simulated clock "
+                    "(default), or two threads on the wall clock")
     sl.add_argument("--plant", choices=("fake",), default="fake",
-                    help="plant behind the ECU emulator (only the fake plant for now)")
+                    help="plant behind the ECU without a scenario (the fake plant)")
     sl.add_argument("--bus", default="virtual", help="python-can interface (default virtual)")
     sl.add_argument("--channel", default=None,
                     help="python-can channel (default: a fresh virtual channel)")
-    sl.add_argument("--duration", type=float, default=10.0, help="run length, s (default 10)")
+    sl.add_argument("--duration", type=float, default=None,
+                    help="run length, s (default: the scenario's; 10 for the fake plant)")
     sl.add_argument("--log-format", choices=("blf", "asc"), default="blf")
     sl.add_argument("--out", required=True, type=Path, help="output folder (replaced)")
     sl.set_defaults(func=_sil)
 
-    ct = sub.add_parser("controller", help="the controller node alone on a CAN bus (the "
-                        "stand-in controller until the posture controller is wired; "
-                        "docs/hardware.md)")
+    ct = sub.add_parser("controller", help="the controller node alone on a CAN bus "
+                        "(docs/hardware.md)")
     ct.add_argument("--bus", required=True, help="python-can interface (socketcan, virtual, ...)")
     ct.add_argument("--channel", required=True, help="python-can channel (can0, ...)")
+    ct.add_argument("--scenario", default=None,
+                    help="run the posture controller of this scenario (its machine and "
+                    "[control] table); absent: the stand-in controller of --machine")
     ct.add_argument("--machine", default="default", help="machine (default: default)")
     ct.add_argument("--duration", type=float, default=10.0, help="run length, s (default 10)")
     ct.add_argument("--log-format", choices=("blf", "asc"), default="blf")
@@ -503,18 +517,28 @@ def _dbc(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bus_controller(scenario_name: str | None, machine_name: str):
+    """The controller a bus command runs: the scenario's posture controller, or the stand-in."""
+    if scenario_name is not None:
+        from .hardware.posture import PostureController
+        from .scenario import load_scenario
+
+        return PostureController(load_scenario(scenario_name))
+    from .hardware.node import HoldPostureController
+    from .machine import load_machine
+
+    return HoldPostureController.for_machine(load_machine(machine_name))
+
+
 def _replay(args: argparse.Namespace) -> int:
     from .hardware.codec import load_database
-    from .hardware.node import HoldPostureController
     from .hardware.replay import read_log, replay_log, write_replay
-    from .machine import load_machine
     from .viz.outputs import atomic_output_dir, check_output_dir
 
     check_output_dir(args.out)
     db = load_database(args.dbc)  # a malformed DBC or log: exit 2 before any work
     read_log(args.log)
-    machine = load_machine(args.machine)
-    result = replay_log(args.log, HoldPostureController.for_machine(machine), db=db)
+    result = replay_log(args.log, _bus_controller(args.scenario, args.machine), db=db)
     with atomic_output_dir(args.out) as tmp:
         write_replay(result, tmp, title=f"{args.log.name}: replayed commands")
     print(f"{args.log.name}: {result.frames} frames, {result.cycles} cycles, commands "
@@ -525,11 +549,10 @@ def _replay(args: argparse.Namespace) -> int:
 
 def _sil(args: argparse.Namespace) -> int:
     from .hardware.can_bus import open_bus
-    from .hardware.sil import run_fake_sil
     from .viz.outputs import atomic_output_dir, check_output_dir, write_json
 
     check_output_dir(args.out)
-    if not 0.1 <= args.duration <= 3600.0:
+    if args.duration is not None and not 0.1 <= args.duration <= 3600.0:
         raise InputError("must be from 0.1 to 3600 s", file="<argument>", key="--duration",
                          value=args.duration)
     if args.channel is None and args.bus != "virtual":
@@ -537,8 +560,13 @@ def _sil(args: argparse.Namespace) -> int:
                          key="--channel")
     if args.channel is not None:  # an unknown interface or a missing channel: exit 2 now
         open_bus(args.bus, args.channel).shutdown()
+    if args.scenario is not None:
+        return _sil_engine(args)
+    from .hardware.sil import run_fake_sil
+
     with atomic_output_dir(args.out) as tmp:
-        run = run_fake_sil(args.duration, tmp / f"bus.{args.log_format}", interface=args.bus,
+        run = run_fake_sil(10.0 if args.duration is None else args.duration,
+                           tmp / f"bus.{args.log_format}", interface=args.bus,
                            channel=args.channel)
         metrics = run.metrics()
         write_json(tmp / "metrics.json", metrics)
@@ -552,22 +580,45 @@ def _sil(args: argparse.Namespace) -> int:
     return 0
 
 
+def _sil_engine(args: argparse.Namespace) -> int:
+    from .hardware.sil import run_engine_sil
+    from .scenario import load_scenario
+    from .viz.outputs import atomic_output_dir, write_json
+
+    scenario = load_scenario(args.scenario)
+    with atomic_output_dir(args.out) as tmp:
+        run = run_engine_sil(scenario, args.engine, duration=args.duration,
+                             log_path=tmp / f"bus.{args.log_format}", interface=args.bus,
+                             channel=args.channel, clock=args.clock)
+        m = run.metrics
+        m["log"] = str(args.out / f"bus.{args.log_format}")
+        m["replay_command"] = (f"quadcrawler replay {m['log']} --scenario {args.scenario} "
+                               "--out DIR")
+        write_json(tmp / "metrics.json", m)
+    lat = m["latency_p99_ms"]
+    print(f"sil {scenario.name} ({args.engine}, {args.bus}, {m['clock']}): "
+          f"{m['cycles']} cycles, roll rms/max {m['roll_rms_deg']:.3f}/{m['roll_max_deg']:.3f}"
+          f" deg, pitch rms/max {m['pitch_rms_deg']:.3f}/{m['pitch_max_deg']:.3f} deg, "
+          f"deadline misses {m['deadline_misses']}, latency p99 "
+          f"{'n/a' if lat is None else f'{lat:.3f} ms'}, frames sent {m['frames_sent']}, "
+          f"received {m['frames_received']}, checksum errors {m['checksum_errors_total']}, "
+          f"safe-state events {m['safe_state_events']} -> {args.out}")
+    return 0
+
+
 def _controller(args: argparse.Namespace) -> int:
     from .hardware.can_bus import open_bus
-    from .hardware.node import HoldPostureController
     from .hardware.sil import run_controller_side
-    from .machine import load_machine
     from .viz.outputs import atomic_output_dir, check_output_dir, write_json
 
     check_output_dir(args.out)
     if not 0.1 <= args.duration <= 86400.0:
         raise InputError("must be from 0.1 to 86400 s", file="<argument>", key="--duration",
                          value=args.duration)
-    machine = load_machine(args.machine)
+    controller = _bus_controller(args.scenario, args.machine)
     open_bus(args.bus, args.channel).shutdown()  # an unknown interface or channel: exit 2 now
     with atomic_output_dir(args.out) as tmp:
-        _, metrics = run_controller_side(HoldPostureController.for_machine(machine),
-                                         args.duration, interface=args.bus,
+        _, metrics = run_controller_side(controller, args.duration, interface=args.bus,
                                          channel=args.channel,
                                          log_path=tmp / f"bus.{args.log_format}")
         write_json(tmp / "metrics.json", metrics)
