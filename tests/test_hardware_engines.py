@@ -1,0 +1,136 @@
+"""The engines behind the bus and the posture controller on it (python-can virtual, lockstep).
+
+Both sides run with their own bus objects and share nothing but frames
+(:func:`quadcrawler.hardware.sil.run_engine_sil`, simulated clock): the
+kinematic engine behind the ECU, the estimator and the posture controller on
+the node. The attitude is scored on the engine's true state.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from quadcrawler import load_machine
+from quadcrawler.control.closed_loop import run_closed_loop
+from quadcrawler.hardware import ActuatorCommand, EngineHardware, spool_from_joint_rate
+from quadcrawler.hardware.can_bus import ControllerEndpoint
+from quadcrawler.hardware.codec import FrameCodec
+from quadcrawler.hardware.posture import PostureController
+from quadcrawler.hardware.replay import replay_log
+from quadcrawler.hardware.sil import run_engine_sil
+from quadcrawler.scenario import load_scenario
+
+MACHINE = load_machine("default")
+SLOPE = load_scenario("slope")
+T_SLOPE = 8.0
+SETTLED = 5.0  # s: the slope scenario starts 6 deg nose up and levels in the first seconds
+
+
+@pytest.fixture(scope="module")
+def slope_run(tmp_path_factory):
+    log = tmp_path_factory.mktemp("sil") / "bus.blf"
+    return run_engine_sil(SLOPE, "kinematic", duration=T_SLOPE, log_path=log)
+
+
+@pytest.mark.slow  # 8 s simulated on the bus, 8 s direct
+def test_kinematic_engine_behind_the_bus_levels_the_machine_like_the_direct_loop(slope_run):
+    m = slope_run.metrics
+    assert m["cycles"] == m["ecu"]["cycles"] == round(T_SLOPE / 0.01)
+    assert m["checksum_errors_total"] == 0 and m["lost_frames"] == 0
+    assert m["latched"] is None and m["safe_state_events"] == 0 and m["ecu"]["state"] == "RUN"
+    assert m["frames_sent"] == 2 * m["cycles"] and m["frames_received"] == 9 * m["cycles"]
+    counts = m["controller_status_counts"]
+    assert counts.get("ok", 0) >= 0.9 * m["cycles"] and "failed" not in counts
+    bus = slope_run.plant.truth_metrics(after=SETTLED)
+    direct = run_closed_loop(SLOPE, "kinematic", duration=T_SLOPE)
+    rpy = np.degrees(direct.trajectory.rpy[direct.trajectory.t >= SETTLED])
+    ref = {"roll_rms_deg": math.sqrt(np.mean(rpy[:, 0] ** 2)),
+           "pitch_rms_deg": math.sqrt(np.mean(rpy[:, 1] ** 2)),
+           "roll_max_deg": np.max(np.abs(rpy[:, 0])), "pitch_max_deg": np.max(np.abs(rpy[:, 1]))}
+    for key in ("roll_rms_deg", "pitch_rms_deg"):  # the course targets, met by both
+        assert bus[key] <= 0.5 and ref[key] <= 0.5, (key, bus, ref)
+    for key in ("roll_max_deg", "pitch_max_deg"):
+        assert bus[key] <= 2.0 and ref[key] <= 2.0, (key, bus, ref)
+    # the levelling itself: 6 deg nose up at the start, level once settled
+    tr = slope_run.plant.truth
+    assert abs(np.degrees(tr.rpy[0, 1])) > 4.0
+    # it drove up the slope as far as the direct loop (the operator's 0.2 m/s from 2 s)
+    travelled = np.linalg.norm(tr.position_a[-1, :2] - tr.position_a[0, :2])
+    direct_travel = np.linalg.norm(direct.trajectory.position_a[-1, :2]
+                                   - direct.trajectory.position_a[0, :2])
+    assert travelled == pytest.approx(direct_travel, rel=0.1) and travelled > 0.8
+
+
+@pytest.mark.slow
+def test_the_logged_engine_run_replays_bit_for_bit(slope_run):
+    replay = replay_log(slope_run.log_path, PostureController(SLOPE))
+    assert replay.commands_identical, replay.first_mismatch
+    assert replay.cycles == slope_run.metrics["cycles"]
+    # the commands moved the legs (not a run of closed valves)
+    assert np.max(np.abs(replay.spool_percent)) > 10.0
+
+
+@pytest.mark.slow  # 3 s simulated
+def test_controller_node_stopping_mid_run_closes_the_valves_and_stops_the_tracks():
+    course = load_scenario("course")
+    run = run_engine_sil(course, "kinematic", duration=3.5, controller_silent_after=2.5)
+    ecu = run.ecu
+    t, state = ecu.trace_t[:ecu.k], ecu.trace_state[:ecu.k]
+    t_last = ecu.last_command_at
+    assert t_last == pytest.approx(2.49, abs=0.011)
+    safe = np.flatnonzero((t > t_last) & (state != 1))
+    t_safe = t[safe[0]]
+    assert 0.19 < t_safe - t_last <= 0.25  # the 200 ms watchdog, to the cycle (lockstep)
+    assert ecu.state == "SAFE_CMD_TIMEOUT"
+    assert np.all(ecu.trace_spool[safe[0]:ecu.k] == 0.0)  # valves closed from then on
+    tr = run.plant.truth
+    k_safe = np.flatnonzero(tr.t > t_safe)[0]
+    assert np.all(tr.alpha_rate_cmd[k_safe:] == 0.0)  # the plant's joint-rate command is 0
+    rate = np.abs(tr.sprocket_rate)
+    assert np.max(rate[k_safe - 1]) > 0.5  # it was driving
+    assert np.all(np.diff(rate[k_safe - 1:], axis=0) <= 1e-12)  # only ever ramping down
+    stopped = tr.t[np.flatnonzero(np.all(rate == 0.0, axis=1) & (tr.t > t_safe))[0]]
+    assert stopped - t_safe <= 0.25 + 0.011  # 1 rad/s at 4 rad/s^2, one cycle
+    # the legs held (within the oil column's give under the shifting load: the pressure
+    # model's valves close with their lag), and the machine stayed upright
+    assert np.ptp(tr.alpha[k_safe:], axis=0).max() < 1e-2
+    assert np.max(np.abs(np.degrees(tr.rpy[:, :2]))) < 3.0
+
+
+def test_the_controller_side_unwraps_the_sprocket_angles():
+    codec, ep = FrameCodec(), ControllerEndpoint()
+    true = np.array([6.0, 0.2, 3.0, 6.2])[None, :] + np.outer(np.arange(30), [0.05, -0.05,
+                                                                               0.15, 0.0])
+    for row in true:
+        wrapped = np.mod(row, 2 * np.pi)
+        ep.accept(codec.encode("SPROCKET_ENC", {f"Sprocket{i + 1}": float(x)
+                                                for i, x in enumerate(wrapped)}))
+        np.testing.assert_allclose(ep.beta, row, atol=1e-3)  # the signal's resolution
+
+
+def test_engine_maps_spools_back_to_the_joint_rates_the_controller_asked_for():
+    hw = EngineHardware(SLOPE, "kinematic")
+    frame = hw.read()
+    assert frame.valid == (True, True, True, True, True)  # the pressure model: every channel
+    alpha = hw.state().alpha
+    wanted = np.array([0.02, -0.03, 0.0, 0.05])
+    spool = spool_from_joint_rate(hw.valve, hw.hydraulics, alpha, wanted)
+    hw.write(ActuatorCommand(spool, np.full(4, 0.5)))
+    hw.advance(0.01)
+    np.testing.assert_allclose(hw.truth.alpha_rate_cmd[0], wanted, rtol=1e-9, atol=1e-12)
+    np.testing.assert_array_equal(hw.truth.sprocket_rate[0], np.full(4, 0.5))
+    f = hw.read()
+    assert f.t == pytest.approx(0.01) and np.all(np.isfinite(f.gyro_b))
+    # the IMU frame of one period averages its two 200 Hz samples: the noise falls
+    gyro = []
+    for _ in range(200):
+        hw.write(ActuatorCommand.stop(safe=False))
+        hw.advance(0.01)
+        gyro.append(hw.read().gyro_b)
+    spec = MACHINE.sensors
+    white = spec.gyro_noise_density * math.sqrt(spec.imu_rate_hz)
+    # differences of means of two samples: sqrt(2) * white / sqrt(2) (white * sqrt(2) without)
+    assert 0.8 * white < np.std(np.diff(np.array(gyro)[100:, 0])) < 1.2 * white
