@@ -581,9 +581,9 @@ def _sil(args: argparse.Namespace) -> int:
 
 
 def _sil_engine(args: argparse.Namespace) -> int:
-    from .hardware.sil import run_engine_sil
+    from .hardware.sil import run_engine_sil, write_engine_run
     from .scenario import load_scenario
-    from .viz.outputs import atomic_output_dir, write_json
+    from .viz.outputs import atomic_output_dir
 
     scenario = load_scenario(args.scenario)
     with atomic_output_dir(args.out) as tmp:
@@ -594,7 +594,7 @@ def _sil_engine(args: argparse.Namespace) -> int:
         m["log"] = str(args.out / f"bus.{args.log_format}")
         m["replay_command"] = (f"quadcrawler replay {m['log']} --scenario {args.scenario} "
                                "--out DIR")
-        write_json(tmp / "metrics.json", m)
+        write_engine_run(run, tmp)
     lat = m["latency_p99_ms"]
     print(f"sil {scenario.name} ({args.engine}, {args.bus}, {m['clock']}): "
           f"{m['cycles']} cycles, roll rms/max {m['roll_rms_deg']:.3f}/{m['roll_max_deg']:.3f}"

@@ -88,6 +88,8 @@ class PostureController:
         self.height_ref: float | None = cfg.height_ref
         self.status_counts: dict[str, int] = {}
         self.t = 0.0
+        self.estimates: list[tuple[float, float, float, bool]] = []
+        """``(t, roll, pitch, ready)`` of every estimate (s, rad; for scoring and plots)."""
 
     @property
     def safe_events(self) -> list:
@@ -97,7 +99,8 @@ class PostureController:
     def observe(self, frame: SensorFrame) -> None:
         """Fold one feedback cycle's readings into the estimator (its clock: ``frame.t``)."""
         self.t = float(frame.t)
-        self.estimate = self.estimator.step(frame, t_now=self.t)
+        est = self.estimate = self.estimator.step(frame, t_now=self.t)
+        self.estimates.append((self.t, est.roll, est.pitch, est.status != "initialising"))
 
     def latch(self, reason: str) -> None:
         """Latch the controller's safe state (the node's watchdog latched)."""

@@ -59,7 +59,7 @@ if TYPE_CHECKING:  # annotations only
     import can
 
 __all__ = ["BusRun", "EngineRun", "run_bus", "run_controller_side", "run_engine_sil",
-           "run_fake_sil", "scenario_operator"]
+           "run_fake_sil", "scenario_operator", "write_engine_run"]
 
 
 @dataclass
@@ -487,6 +487,58 @@ def _lockstep(plant, ctrl, operator, n, period, interface, channel, log, silent_
     return node, ecu, m
 
 
+def _estimator_error(truth, estimates: list) -> dict:
+    """The node's roll and pitch estimates against the engine's truth (deg).
+
+    The estimate folded in after ECU cycle ``k`` is of the plant after that
+    cycle's advance, the truth row ``k``; rows before the estimate was ready
+    are left out.
+    """
+    n = min(len(estimates), truth.t.size)
+    if n == 0:
+        return {}
+    e = np.array(estimates[:n], dtype=float).reshape(n, 4)
+    ok = e[:, 3] > 0.5
+    if not ok.any():
+        return {}
+    d = np.degrees(e[ok, 1:3] - truth.rpy[:n][ok, :2])
+    return {"estimator_roll_error_rms_deg": float(np.sqrt(np.mean(d[:, 0] ** 2))),
+            "estimator_pitch_error_rms_deg": float(np.sqrt(np.mean(d[:, 1] ** 2))),
+            "estimator_roll_error_max_deg": float(np.max(np.abs(d[:, 0]))),
+            "estimator_pitch_error_max_deg": float(np.max(np.abs(d[:, 1])))}
+
+
+def write_engine_run(run: EngineRun, out: Path) -> None:
+    """``metrics.json``, ``truth.csv`` (the engine's true pose and the node's estimate per
+    cycle) and ``attitude.png`` into folder ``out``."""
+    from ..viz.outputs import write_json
+    from ..viz.plots import pyplot
+
+    write_json(out / "metrics.json", run.metrics)
+    tr = run.plant.truth
+    n = tr.t.size
+    est = np.full((n, 2), np.nan)
+    e = run.controller.estimates[:n]
+    if e:
+        arr = np.array(e, dtype=float).reshape(len(e), 4)
+        est[:len(e)] = np.where(arr[:, 3:4] > 0.5, arr[:, 1:3], np.nan)
+    table = np.column_stack([tr.t, np.degrees(tr.rpy), tr.position_a, np.degrees(est)])
+    np.savetxt(out / "truth.csv", table, delimiter=",", comments="", fmt="%.8g",
+               header="t,roll_deg,pitch_deg,yaw_deg,x,y,z,roll_est_deg,pitch_est_deg")
+    plt = pyplot()
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    for ax, j, name in ((axes[0], 0, "roll"), (axes[1], 1, "pitch")):
+        ax.plot(tr.t, np.degrees(tr.rpy[:, j]), label=f"{name} (truth)")
+        ax.plot(tr.t, np.degrees(est[:, j]), label=f"{name} (node's estimate)", lw=0.8)
+        ax.set_ylabel(f"{name}, deg")
+        ax.legend(loc="upper right", fontsize=8)
+    axes[1].set_xlabel("t, s")
+    axes[0].set_title(f"{run.metrics['scenario']} on the bus ({run.metrics['engine']})")
+    fig.tight_layout()
+    fig.savefig(out / "attitude.png", dpi=100)
+    plt.close(fig)
+
+
 def can_error() -> type[Exception]:
     """python-can's ``CanError`` (loaded when a bus is used)."""
     import can
@@ -514,6 +566,7 @@ def _engine_metrics(m: dict, scenario, engine: str, plant, ctrl, node, T: float,
     out["safe_state_log"] = safe
     out["node_events"] = node_events
     out["controller_status_counts"] = dict(ctrl.status_counts)
+    out.update(_estimator_error(plant.truth, ctrl.estimates))
     out["targets"] = targets
     out["wall_time_s"] = wall
     out["setup_time_s"] = setup_s
