@@ -134,3 +134,27 @@ def test_engine_maps_spools_back_to_the_joint_rates_the_controller_asked_for():
     white = spec.gyro_noise_density * math.sqrt(spec.imu_rate_hz)
     # differences of means of two samples: sqrt(2) * white / sqrt(2) (white * sqrt(2) without)
     assert 0.8 * white < np.std(np.diff(np.array(gyro)[100:, 0])) < 1.2 * white
+
+
+def test_cli_sil_scenario_then_replay_with_its_controller(tmp_path, capsys):
+    import json
+
+    from quadcrawler.cli import main
+
+    out = tmp_path / "sil"
+    assert main(["sil", "slope", "--engine", "kinematic", "--duration", "1", "--out",
+                 str(out)]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    for key in ("roll_rms_deg", "roll_max_deg", "pitch_rms_deg", "pitch_max_deg",
+                "deadline_misses", "latency_p99_ms", "frames_sent", "frames_received",
+                "checksum_errors", "safe_state_events"):
+        assert key in m, key
+    assert m["engine"] == "kinematic" and m["cycles"] == 100 and m["clock"] == "lockstep"
+    assert (out / "bus.blf").is_file() and (out / "truth.csv").is_file()
+    assert main(["replay", str(out / "bus.blf"), "--scenario", "slope", "--out",
+                 str(tmp_path / "rp")]) == 0
+    assert json.loads((tmp_path / "rp" / "metrics.json").read_text())["commands_identical"]
+    capsys.readouterr()
+    assert main(["sil", "nosuchscenario", "--out", str(tmp_path / "bad")]) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
+    assert not (tmp_path / "bad").exists()
