@@ -64,6 +64,7 @@ __all__ = [
     "ControlRun",
     "EstimateTrace",
     "KinematicEngine",
+    "closed_loop_estimator_settings",
     "control_config",
     "operator_command",
     "run_closed_loop",
@@ -76,8 +77,27 @@ CLOSED_LOOP_ACCEL_STD = 0.3
 """The estimator's allowance for platform acceleration its odometry misses, m/s^2 per
 axis, under closed-loop control: the legs' slewed joint-rate commands (up to 3 rad/s^2)
 shake the platform faster than the odometry's 0.1 s and 0.2 s windows follow; with the
-open-loop default (0.02) the accelerometer's updates are gated and the gyro bias drifts
-(restarted slope run: 0.34 deg pitch error RMS against 0.10 deg with 0.3)."""
+open-loop default (0.02) the gyro bias drifts (restarted slope run, kinematic engine:
+0.34 deg pitch error RMS against 0.10 deg with 0.3)."""
+
+CLOSED_LOOP_GATE_NIS = math.inf
+"""The estimator's accelerometer gate under closed-loop control: none. The platform's
+leg-driven accelerations make the innovations heavy-tailed, and the chi-square gate
+(16.27) refused the updates that carried the tilt: on the MuJoCo course (50 s, seeds
+0, 1, 2) the estimate drifted to 1.3 deg off with it and stayed within 0.05-0.10 deg RMS
+without it (a gate of 100 gave 0.14 deg). Readings beyond the IMU's range are still
+refused by the guard."""
+
+
+def closed_loop_estimator_settings(rate_hz: float):
+    """The :class:`~quadcrawler.control.estimator.EstimatorSettings` of a machine under
+    closed-loop control at ``rate_hz`` (:data:`CLOSED_LOOP_ACCEL_STD`,
+    :data:`CLOSED_LOOP_GATE_NIS`): used by :func:`run_closed_loop` and the bus's
+    controller node alike."""
+    from .estimator import EstimatorSettings
+
+    return EstimatorSettings(control_rate_hz=rate_hz, dynamic_accel_std=CLOSED_LOOP_ACCEL_STD,
+                             gate_nis=CLOSED_LOOP_GATE_NIS)
 
 LIMIT_TOL_M = 1e-3
 """A cylinder within this distance (m) of a stroke end counts as at its limit."""
@@ -548,7 +568,7 @@ def run_closed_loop(
     ControlRun
     """
     from ..contact import initial_state as _initial
-    from .estimator import Estimator, EstimatorSettings
+    from .estimator import Estimator
     from .sensors import SensorModel
 
     if engine not in ENGINES:
@@ -568,8 +588,7 @@ def run_closed_loop(
     ctrl = Controller(m, s)
     rng = np.random.default_rng(cfg.seed)
     sensor_model = SensorModel(spec, np.random.default_rng([cfg.seed, 7]))
-    estimator = Estimator(m, EstimatorSettings(control_rate_hz=s.rate_hz,
-                                               dynamic_accel_std=CLOSED_LOOP_ACCEL_STD), spec)
+    estimator = Estimator(m, closed_loop_estimator_settings(s.rate_hz), spec)
     injector = None
     ground = scenario.terrain
     if faults:

@@ -63,9 +63,9 @@ class PostureController:
 
     def __init__(self, scenario: Any, valve: ValveParams | None = None,
                  period: float = 0.01) -> None:
-        from ..control.closed_loop import control_config
+        from ..control.closed_loop import closed_loop_estimator_settings, control_config
         from ..control.controller import Controller, Reference
-        from ..control.estimator import Estimator, EstimatorSettings, estimate_from
+        from ..control.estimator import Estimator, estimate_from
         from ..machine import machine_hydraulics
 
         m = scenario.machine
@@ -77,7 +77,7 @@ class PostureController:
         self.valve = valve or ValveParams.for_hydraulics(self.hydraulics)
         self.controller = Controller(m, settings)
         spec = dataclasses.replace(m.sensors, imu_rate_hz=1.0 / period)
-        self.estimator = Estimator(m, EstimatorSettings(control_rate_hz=settings.rate_hz), spec)
+        self.estimator = Estimator(m, closed_loop_estimator_settings(settings.rate_hz), spec)
         self._reference = Reference
         # compile and warm the step before the bus runs (as the direct closed loop does)
         self.controller.step(estimate_from(0.0, 0.0, 0.0, 1.0, 0.5 * (m.alpha_lower
