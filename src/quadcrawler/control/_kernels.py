@@ -140,16 +140,15 @@ def _finite(x):
 
 
 @njit(cache=True)
-def warp_kernel(loads, pattern, quarter, gap_per_quarter, out):
+def warp_kernel(loads, low_share, quarter, gap_per_quarter, out):
     """:func:`quadcrawler.control.controller.warp_gaps` into ``out`` (4,)."""
-    w = 0.0
+    low = low_share * quarter
     for i in range(4):
-        w += pattern[i] * loads[i]
-    w *= 0.25
-    if not math.isfinite(w):
-        w = 0.0
-    for i in range(4):
-        out[i] = -pattern[i] * w / quarter * gap_per_quarter
+        v = loads[i]
+        deficit = low - v if v < low else 0.0
+        if not math.isfinite(deficit):
+            deficit = 0.0
+        out[i] = deficit / quarter * gap_per_quarter
 
 
 @njit(cache=True)

@@ -119,7 +119,7 @@ from ._kernels import (
 from .estimator import Estimate
 
 __all__ = [
-    "DIAGONAL_PATTERN",
+    "LOW_LOAD_SHARE",
     "ControlCommand",
     "Controller",
     "ControllerSettings",
@@ -130,10 +130,9 @@ __all__ = [
     "no_slip_rows",
 ]
 
-DIAGONAL_PATTERN = np.array([1.0, -1.0, -1.0, 1.0])
-"""The warp mode of four crawlers (legs front-left, front-right, rear-left, rear-right):
-one diagonal pressed down while the other lifts. A rigid machine's statics leave
-exactly this share of the crawler loads undetermined."""
+LOW_LOAD_SHARE = 0.25
+"""A crawler carrying less than this share of a quarter of the machine's weight is
+treated as losing its contact by the warp feedback (:func:`warp_gaps`)."""
 
 QP_SOLVERS = ("daqp", "quadprog", "osqp")
 """Backends the controller may use (DAQP directly, the others through ``qpsolvers``)."""
@@ -203,8 +202,8 @@ class ControllerSettings:
     safe_decel : float, m/s^2
         Deceleration of the tracks in the safe state (valves closed at once).
     warp_load_gap : float, m
-        Gap the warp feedback reads per quarter of the machine's weight carried in
-        the warp mode (:data:`DIAGONAL_PATTERN`, crawler loads from the pressures).
+        Gap the warp feedback reads per quarter of the machine's weight a crawler
+        lacks below :data:`LOW_LOAD_SHARE` (crawler loads from the pressures).
     """
 
     rate_hz: float = 100.0
@@ -425,16 +424,18 @@ def no_slip_rows(machine: Machine, state: State, terrain: Terrain,
 
 def warp_gaps(machine: Machine, loads: np.ndarray, gap_per_quarter: float,
               out: np.ndarray | None = None) -> np.ndarray:
-    """The warp share of the crawler loads as contact gaps the warp feedback can use, m.
+    """Contact gaps the warp feedback can use, from the crawler loads, m.
 
-    ``w = mean(d_i N_i)`` with ``d`` = :data:`DIAGONAL_PATTERN` is the load carried
-    in the warp mode; ``gap_i = -d_i w / (W / 4) * gap_per_quarter``: the
-    overloaded diagonal reads a negative gap (it lifts), the unloaded one a
-    positive gap (it is pressed down), as real gaps would read. Non-finite
-    loads give zero gaps.
+    A crawler carrying less than :data:`LOW_LOAD_SHARE` of a quarter of the
+    machine's weight reads a gap ``(low - N_i) / (W / 4) * gap_per_quarter``
+    (an unloaded crawler as a hanging one: the warp feedback presses it down);
+    one carrying more reads none. One-sided on purpose: a skid-steer turn or a
+    slope moves load between the diagonals for real, and equalising it would
+    wind the legs into the warp mode until a crawler lifts. Non-finite loads
+    read no gap.
     """
     out = np.empty(4) if out is None else out
-    warp_kernel(np.ascontiguousarray(loads, dtype=float), DIAGONAL_PATTERN,
+    warp_kernel(np.ascontiguousarray(loads, dtype=float), LOW_LOAD_SHARE,
                 0.25 * machine.total_mass * GRAVITY, float(gap_per_quarter), out)
     return out
 
@@ -721,7 +722,7 @@ class Controller:
         plane_params(-float(n[0]) / nz, -float(n[1]) / nz, -height_v, self._tparams)
         self._alpha[:] = est.alpha
         gaps = self._gaps
-        warp_kernel(est.crawler_load, DIAGONAL_PATTERN, self._quarter, s.warp_load_gap, gaps)
+        warp_kernel(est.crawler_load, LOW_LOAD_SHARE, self._quarter, s.warp_load_gap, gaps)
         H, f, C, bu, bl, lim = self._H, self._f, self._C, self._bu, self._bl, self._lim
         share = self._pump_share(max_entry(est.pressure))  # the pump at these pressures
         self._sp[SP_PUMP] = share
