@@ -29,7 +29,6 @@ from __future__ import annotations
 import math
 import time as _time
 from dataclasses import dataclass, field
-from dataclasses import replace as _dc_replace
 from pathlib import Path
 from typing import Any
 
@@ -56,7 +55,7 @@ from .controller import (
     Reference,
     no_slip_rows,
 )
-from .measurement import SensorNoise, measure
+from .measurement import SensorNoise
 
 __all__ = [
     "ENGINES",
@@ -531,8 +530,9 @@ def run_closed_loop(
     monitor : bool
         Run the fault detectors (:class:`quadcrawler.faults.FaultMonitor`)
         and let the controller react to what they find (:class:`Degradation`);
-        detections are in ``fault_events``. The monitor still reads the
-        engine's state (docs/control.md says which checks).
+        detections are in ``fault_events``. The monitor reads what the
+        controller reads (the step's sensor samples, the estimate) and the
+        commands it sent.
     hydraulics : str, optional
         The cylinders of either engine, ``"pressure"`` or ``"flow"``. Default:
         the config's (``[control] hydraulics``, ``"pressure"`` unless set), except
@@ -566,7 +566,6 @@ def run_closed_loop(
         raise ValueError(f"the sensor rate {spec.imu_rate_hz:g} Hz must be a whole multiple "
                          f"of the control rate {s.rate_hz:g} Hz")
     ctrl = Controller(m, s)
-    rng = np.random.default_rng(cfg.seed)
     sensor_model = SensorModel(spec, np.random.default_rng([cfg.seed, 7]))
     estimator = Estimator(m, EstimatorSettings(control_rate_hz=s.rate_hz,
                                                dynamic_accel_std=CLOSED_LOOP_ACCEL_STD), spec)
@@ -595,7 +594,7 @@ def run_closed_loop(
     if monitor and not passive:
         from .faults.detection import FaultMonitor
 
-        watch = FaultMonitor(m, scenario.terrain, ctrl, hydraulics=model)
+        watch = FaultMonitor(m, s, hydraulics=model)
     last_ar, last_br = np.zeros(4), np.zeros(4)
 
     plant = None
@@ -676,11 +675,13 @@ def run_closed_loop(
         yaw_ref_rec[k] = yaw_ref
         # the sensor samples of the last period (at t = 0: one of the machine at rest)
         samples = source.samples if k > 0 else [truth_now(0.0)]
+        frames = []
         for tr in samples:
             frame = sensor_model.sample(tr.t, tr.gyro_b, tr.specific_force_b, tr.alpha,
                                         tr.beta, tr.stroke, tr.pressure)
             if injector is not None:
                 frame = injector.frame(frame)
+            frames.append(frame)
             est = estimator.step(frame, t_now=tr.t)
         source.samples = []
         if passive:
@@ -690,13 +691,8 @@ def run_closed_loop(
             mg = float(stability_margins(m, state, scenario.terrain).static_margin_m)
         else:
             degradation = None
-            if watch is not None:  # the monitor reads the engine's state (see docs)
-                meas = measure(m, state, scenario.terrain, t, gaps, cfg.noise, rng)
-                if oil is not None:
-                    meas = _dc_replace(meas, pressures=np.vstack([oil.p_cap, oil.p_rod]))
-                if injector is not None:
-                    meas = injector.measurement(meas)
-                watch.update(meas, last_ar, last_br)
+            if watch is not None:  # the monitor reads the step's samples and the estimate
+                watch.update(frames, est, last_ar, last_br)
                 degradation = Degradation(watch.stop, tuple(bool(x) for x in watch.frozen))
                 if watch.unload_pump and oil is not None and not oil.unloaded:
                     oil.set_unloaded(True)  # a valve stuck open: the pump unloaded

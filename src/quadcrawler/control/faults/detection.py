@@ -1,4 +1,12 @@
-"""Fault detection from measurements only: :class:`FaultMonitor` and its events.
+"""Fault detection from the machine's own signals: :class:`FaultMonitor` and its events.
+
+The monitor reads, once per control step, what a machine has: the sensor
+samples of the step (:class:`~quadcrawler.control.sensors.SensorFrame`: IMU,
+hip encoders, strokes, sprocket encoders, chamber pressures), the estimator's
+:class:`~quadcrawler.control.estimator.Estimate` (attitude, gyro bias, support
+plane, no-slip twist, contact flags and crawler loads from the pressures, the
+guards' rejects) and the commands the controller sent. It never reads the
+engine's state, the terrain map or the injected faults.
 
 Each threshold below comes with its reason.
 """
@@ -7,12 +15,13 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, field, replace
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from ...rotations import rot_z, wrap_angle, yaw_of
+from ...rotations import expm_so3, rpy_to_matrix, wrap_angle
 from .spec import STOP_KINDS
 
 __all__ = ["FaultEvent", "FaultMonitor"]
@@ -83,69 +92,83 @@ load changes of a stopped machine."""
 OIL_PERSIST_S = 0.1
 """How long an oil-balance condition must hold, s."""
 
-ATTITUDE_FILTER_HZ = 1.0
-"""Corner of the first-order low-pass on the IMU-minus-geometry attitude, Hz
-(averages IMU noise of 0.1 deg to about 0.02 deg)."""
+TILT_LEAK_S = 3.0
+"""Time constant of the monitor's gyro attitude, s: each control step it is pulled
+toward the estimate's roll and pitch by ``period / TILT_LEAK_S`` of their difference,
+so the residual holds the accelerometer's corrections of the last few seconds (an IMU
+bias step, which the filter follows within seconds) while the gyro's residual bias
+(after the estimator's warm-up, a few 0.01 deg/s) adds at most
+``bias * TILT_LEAK_S`` (0.1 deg)."""
 
-BIAS_THRESHOLD_RAD = math.radians(0.5)
-"""Filtered IMU-minus-geometry disagreement (roll or pitch, rad) called a bias.
-The fault-free kinematic runs stay under 0.01 deg; contact compliance on the
-MuJoCo plant is a few tenths of a degree."""
+TILT_THRESHOLD_RAD = math.radians(0.5)
+"""Residual (roll or pitch, rad) between the estimate's attitude and the gyro's own
+(:data:`TILT_LEAK_S`) that is called an IMU bias: the gravity direction the
+accelerometer gives turned by this much while the gyro did not turn (an IMU tilted on
+its mount, a biased accelerometer). The estimator's attitude error on the fault-free
+course is 0.1 deg RMS; platform acceleration the odometry misses moves the estimate
+(and so the residual) by a few tenths of a degree at most."""
 
-BIAS_PERSIST_S = 0.5
-"""How long the disagreement must last, s."""
+TILT_PERSIST_S = 0.3
+"""How long the residual must stay above :data:`TILT_THRESHOLD_RAD`, s."""
 
-CONTACT_GAP_M = 0.03
-"""The geometry estimate assumes four crawlers down: it is trusted only while
-every contact gap is under this, m."""
+STALE_SAMPLES = 20
+"""Bit-identical consecutive readings (0.1 s at 200 Hz) before a sensor is called
+stale. A live MEMS IMU's readings carry white noise (the spec's noise densities): two
+equal samples in a row are already improbable; a frozen device repeats forever. A hip
+encoder repeats legitimately while its leg stands, so it is called stale only if its
+cylinder's stroke sensor moved meanwhile (:data:`STALE_MOTION_RAD`)."""
 
-STALE_SAMPLES = 10
-"""Bit-identical consecutive readings (0.1 s at 100 Hz) before a sensor may be
-called stale."""
+STALE_MOTION_RAD = math.radians(0.1)
+"""Joint travel (rad), from the stroke sensor through the linkage, while a hip encoder
+repeated its reading, that calls the encoder stale: 18 encoder counts (16 bits per
+turn), 40 times the stroke sensor's noise (as an angle)."""
 
-STALE_MOTION_RAD = math.radians(0.02)
-"""... and only if the geometry attitude moved more than this meanwhile (rad): a
-machine standing still legitimately reads the same attitude."""
+MISSING_REJECTS = 4
+"""Consecutive samples (20 ms at 200 Hz, two control periods) that the estimator's
+guards rejected (or that read NaN) before a sensor is reported missing: a single
+outlier is the guard's business, not a fault."""
 
-STALE_MOTION_M = 0.002
-"""The same for the height reading, m."""
+CONTACT_PERSIST_S = 0.1
+"""How long a crawler's contact flag (the estimator's, from the load pressure) must
+stay off before it has lost contact, s. The flag's own hysteresis (8 / 4 bar load
+pressure, where a standing leg carries 40 to 90 bar on the course) keeps it on in the
+fault-free runs."""
 
-LOST_CONTACT_GAP_M = 0.03
-"""Contact gap (m) above which a crawler has lost its support. The warp feedback
-keeps the gaps of the fault-free course under 1 mm."""
+HANG_M = 0.05
+"""Distance (m) of a fully extended leg's sprocket centre below the plane through the
+other three (from the hip encoders, in {B}) that says its crawler hangs in a hole:
+a leg at its extension limit that still cannot reach the ground the other three stand
+on. The ground's own warp under the four crawlers of the course stays under 2 cm; and
+where the pressures see no warp (the kinematic engine's static loads) this is the only
+sign of a crawler hanging."""
 
-WARP_GAP_M = 0.01
-"""Spread of the four contact gaps (max - min, m) above which the crawlers no
-longer rest on the mapped ground as a rigid machine can: the geometry estimate
-and the forward model are then not trusted (fault-free course: under 1 mm).
-A leg at its extension limit whose gap is still this far above the mean gap
-cannot reach the ground (lost support; the kinematic engine's least-squares
-contact spreads a hole over the four gaps, so a lone gap seldom reaches
-:data:`LOST_CONTACT_GAP_M` there)."""
-
-LOST_CONTACT_PERSIST_S = 0.1
-"""How long the gap must stay above :data:`LOST_CONTACT_GAP_M`, s."""
+EXTENSION_MARGIN_RAD = math.radians(0.5)
+"""A leg within this of its extension limit (the joint limit or the stroke's keep-out
+band) counts as fully extended, rad."""
 
 TRACK_SPEED_RESIDUAL = 0.03
-"""Horizontal speed residual (m/s) between odometry and the forward model that
-calls for a track check: 10 % of the course speed."""
+"""Track surface speed (m/s, ``r (beta_dot_cmd - beta_dot_enc)``) by which a sprocket
+encoder falls short of its command, averaged over :data:`TRACK_FILTER_S`, that calls for
+a track check: 10 % of the course speed, 15 encoder counts per window at 0.3 m/s."""
 
 TRACK_YAW_RESIDUAL = math.radians(1.0)
-"""Yaw-rate residual (rad/s) that calls for a track check."""
+"""Yaw rate (rad/s) by which the commanded track rates' no-slip prediction must miss the
+gyro for a stopped track to be confirmed (a stopped rear track at 0.3 m/s turns the
+machine by about 4 deg/s); and the gyro-against-encoders residual above which an
+unexplained slip is reported."""
 
 TRACK_PERSIST_S = 0.3
-"""How long the residual must last, s."""
+"""How long the track residuals must last, s."""
 
 TRACK_FILTER_S = 0.25
-"""The odometry-minus-model velocity residuals (of every hypothesis) are averaged
-over this sliding window, s, before the thresholds. Odometry from pose
-differences at 100 Hz carries the plant's contact vibration: on the MuJoCo
-fault-free course a single step's residual reaches 1.3 to 2.9 times the
-thresholds, the 0.25 s mean stays under 0.7 times them."""
+"""The track residuals are averaged over this sliding window, s (the gyro's noise and
+the plant's contact vibration average out; the encoder rates are differenced over the
+estimator's 0.1 s window)."""
 
 TRACK_EXPLAINED_FRACTION = 0.25
-"""The hypothesis "track j stands still" must leave at most this fraction of the
-no-fault residual for leg j to be named."""
+"""The measured track rates must leave at most this fraction of the commanded rates'
+yaw residual for the stop to be confirmed: the gyro agrees with the encoders, so the
+track stopped (not its encoder)."""
 
 UPRIGHT_ATTITUDE_DEG = 20.0
 """A run counts as upright only if |roll| and |pitch| stayed under this, deg (the
@@ -153,6 +176,10 @@ default crawler itself rolls onto its edge at 33.7 deg; docs/stability.md)."""
 
 MODEL_SUBSTEPS = 5
 """Substeps per control period of the monitor's valve model (2 ms at 100 Hz)."""
+
+LOST_CONTACT_GAP_M = 0.03
+"""Scoring only (:func:`~quadcrawler.control.faults.contact_static_margin`): a crawler
+whose true contact gap exceeds this (m) does not support the machine."""
 
 
 # --------------------------------------------------------------------------- detection
@@ -168,8 +195,9 @@ class FaultEvent:
     kind : str
         ``stuck_cylinder``, ``pressure_loss``, ``imu_bias``, ``sensor_dropout``,
         ``sensor_recovered``, ``lost_contact``, ``track_stopped`` or ``track_slip``
-        (slip no single stopped track explains); ``pump_unloaded`` is a reaction
-        (a frozen leg ran away on a valve stuck open), not a detection.
+        (the gyro's yaw rate disagrees with the track encoders, no stopped track
+        explains it); ``pump_unloaded`` is a reaction (a frozen leg ran away on a
+        valve stuck open), not a detection.
     leg : int or None
         1..4 where the fault belongs to a leg.
     evidence : dict
@@ -197,32 +225,50 @@ class _Persist:
         return self.count >= self.need
 
 
+def _roll_pitch(R: np.ndarray) -> np.ndarray:
+    """ZYX roll and pitch (rad) of a rotation matrix."""
+    return np.array([math.atan2(R[2, 1], R[2, 2]), -math.asin(max(-1.0, min(1.0, R[2, 0])))])
+
+
 class FaultMonitor:
-    """Fault detectors on the controller's measurements and commands (see the module doc).
+    """Fault detectors on the machine's sensors, its estimate and its commands.
 
     Parameters
     ----------
     machine : Machine
-    terrain : Terrain
-        The controller's map (without any unmapped hole).
-    controller : Controller
-        For its no-slip rows (the forward model) and its rate.
+    settings : ControllerSettings
+        For the control period and the stroke's keep-out band.
+    hydraulics : str
+        The cylinder model the monitor predicts with: ``"pressure"`` (the
+        pressure model: cylinder tracking and the oil balance) or ``"flow"``.
 
     Attributes
     ----------
     events : list of FaultEvent
+    stop : bool
+        A detection that calls for a fault stop (:data:`~.spec.STOP_KINDS`).
+    frozen : ndarray of bool, shape (4,)
+        Legs diagnosed stuck (their joint rates to be held at zero).
+    unload_pump : bool
+        A frozen leg ran away on a valve stuck open: unload the pump.
+    residuals : dict
+        The latest residual of each detector (``tilt_rad``, ``track``,
+        ``below_plane_m``), for diagnostics.
+
+    Notes
+    -----
+    One :meth:`update` per control step, after the estimator has folded in the
+    step's samples; see the module docstring for what it reads.
     """
 
-    def __init__(self, machine: Any, terrain: Any, controller: Any,
-                 hydraulics: str = "flow") -> None:
-        from ...hydraulics import CylinderBank
+    def __init__(self, machine: Any, settings: Any, hydraulics: str = "pressure") -> None:
+        from ...hydraulics import CylinderBank, alpha_of_length
         from ...machine import machine_hydraulics
         from ...pressure_model import PressureCylinderBank
 
         self.m = machine
-        self.terrain = terrain
-        self.ctrl = controller
-        self.period = controller.settings.period
+        self.period = settings.period
+        self.spec = machine.sensors
         self.hyd = machine_hydraulics(machine)
         limits = (machine.alpha_lower, machine.alpha_upper)
         self.pressure = hydraulics == "pressure"  # the plant's cylinder model, predicted
@@ -232,48 +278,60 @@ class FaultMonitor:
                 0.5 * (machine.alpha_lower + machine.alpha_upper))
         else:
             self.bank = CylinderBank(self.hyd, limits, self.period / MODEL_SUBSTEPS)
-        n_win = max(1, int(round(TRACKING_WINDOW_S / self.period)))
+
+        def steps(seconds: float) -> int:
+            return max(1, int(round(seconds / self.period)))
+
+        n_win = steps(TRACKING_WINDOW_S)
         self._win: deque = deque(maxlen=n_win)
-        self._bias_p = _Persist(int(round(BIAS_PERSIST_S / self.period)))
-        self._gap_p = [_Persist(int(round(LOST_CONTACT_PERSIST_S / self.period)))
-                       for _ in range(4)]
-        self._track_p = _Persist(int(round(TRACK_PERSIST_S / self.period)))
-        self._leak_p = [_Persist(int(round(LEAK_PERSIST_S / self.period))) for _ in range(4)]
-        self._oil_p = [_Persist(int(round(OIL_PERSIST_S / self.period))) for _ in range(8)]
+        self._leak_p = [_Persist(steps(LEAK_PERSIST_S)) for _ in range(4)]
+        self._oil_p = [_Persist(steps(OIL_PERSIST_S)) for _ in range(8)]
         self._oil_win: deque = deque(maxlen=n_win)
+        self._tilt_p = _Persist(steps(TILT_PERSIST_S))
+        self._contact_p = [_Persist(steps(CONTACT_PERSIST_S)) for _ in range(4)]
+        self._track_p = _Persist(steps(TRACK_PERSIST_S))
+        self._slip_p = _Persist(steps(TRACK_PERSIST_S))
+        self._track_win: deque = deque(maxlen=steps(TRACK_FILTER_S))
+        self._k_tilt = min(1.0, self.period / TILT_LEAK_S)
         # the oil balance: the valves and chambers of the pressure model, driven each
         # step by the measured strokes from the measured pressures
         self.oil = None
-        self.unload_pump = False  # the reaction to a valve stuck open (RUNAWAY_RAD)
-        self._held_at: dict[int, float] = {}  # legs frozen by the oil balance: their angle
-        self._oil_blind = False  # a valve found passing the wrong flow: the pump's sharing
-        # among the others is then unknown to the model, their valves no longer judged
         if self.pressure:
             from ...pressure_model import HydraulicLegs
 
             self.oil = HydraulicLegs(self.hyd, self.period)
-        self._track_win: deque = deque(maxlen=max(1, int(round(TRACK_FILTER_S / self.period))))
-        self._k_att = 1.0 - math.exp(-2.0 * math.pi * ATTITUDE_FILTER_HZ * self.period)
+        self.unload_pump = False  # the reaction to a valve stuck open (RUNAWAY_RAD)
+        self._held_at: dict[int, float] = {}  # legs frozen by the oil balance: their angle
+        self._oil_blind = False  # a valve found passing the wrong flow: the pump's sharing
+        # among the others is then unknown to the model, their valves no longer judged
         self.events: list[FaultEvent] = []
+        self.residuals: dict[str, Any] = {}
+        """The latest value of each detector's residual (diagnostics)."""
         self._flagged: set[tuple[str, int | None]] = set()
-        self._prev: Any = None
-        self._geo: Any = None
-        self._diff = np.zeros(2)
-        self._diff_init = False
+        self._prev: dict[str, Any] | None = None
+        self._R_gyro: np.ndarray | None = None  # the monitor's gyro-only attitude
+        self._acc_res: np.ndarray | None = None
+        self._k_acc = 1.0 - math.exp(-2.0 * math.pi * 1.0 * self.spec.dt)
+        self._t_frame = -math.inf
         self._stale: dict[str, dict[str, Any]] = {}
         self.stop = False
         self.frozen = np.zeros(4, dtype=bool)
         self._cylinder_flagged = np.zeros(4, dtype=bool)
-        from ...hydraulics import alpha_of_length
-
-        s = controller.settings  # the joint angle at the extension keep-out band
+        s = settings  # the joint angle at the extension keep-out band
         self._alpha_full = alpha_of_length(self.hyd, self.hyd.length_max - s.stroke_margin)
-        self.bad_imu = False
-        self.bad_height = False
+        y = machine.hips_b[:, 1] + machine.sides * machine.outriggers
+        left = machine.sides > 0
+        gauge = float(np.mean(y[left]) - np.mean(y[~left]))
+        # yaw rate of a machine that does not slip per unit of each track's speed (skid
+        # steer: right tracks' mean speed minus the left ones' over the gauge), 1/m
+        self._yaw_per_speed = np.where(left, -1.0 / (left.sum() * gauge),
+                                       1.0 / ((~left).sum() * gauge))
+        self.live_imu = self.spec.gyro_noise_density > 0.0 and \
+            self.spec.accel_noise_density > 0.0
 
     # -- helpers ----------------------------------------------------------------
 
-    def solution_status(self, t: float, kind: str, leg: int | None, **evidence: Any) -> None:
+    def _report(self, t: float, kind: str, leg: int | None, **evidence: Any) -> None:
         key = (kind, leg)
         if key in self._flagged:
             return
@@ -285,161 +343,109 @@ class FaultMonitor:
         if kind == "stuck_cylinder" and leg is not None:
             self.frozen[leg - 1] = True
 
-    def _geometry(self, meas: Any) -> tuple[float, float, float, Any]:
-        """Roll, pitch (rad) and height (m) the measured legs give resting on the map."""
-        from ...contact import project_to_contact
-        from ...rotations import roll_pitch
-        from ...state import State
-
-        st = meas.state
-        yaw = math.atan2(st.R_ab[1, 0], st.R_ab[0, 0])
-        if self._geo is None:
-            R0 = rot_z(yaw)
-            z0 = st.position_a[2]
-        else:  # warm start: the last estimate, turned to the current heading
-            r, p = roll_pitch(self._geo.R_ab)
-            R0 = _rpy(r, p, yaw)
-            z0 = self._geo.position_a[2]
-        alpha = np.where(np.isfinite(st.alpha), st.alpha,
-                         self._geo.alpha if self._geo is not None else st.alpha)
-        guess = State(np.array([st.position_a[0], st.position_a[1], z0]), R0, alpha,
-                      st.beta, st.outrigger)
-        geo, _ = project_to_contact(self.m, guess, self.terrain, "pose", 3)
-        self._geo = geo
-        roll, pitch = roll_pitch(geo.R_ab)
-        h = float(geo.position_a[2] - self.terrain.height(geo.position_a[:2]))
-        return roll, pitch, h, geo
-
     # -- one step -----------------------------------------------------------------
 
-    def update(self, meas: Any, alpha_rate_cmd: np.ndarray, sprocket_rate_cmd: np.ndarray
-               ) -> Any:
-        """Check one step; return the measurement the controller should use.
+    def update(self, frames: Sequence[Any], estimate: Any, alpha_rate_cmd: np.ndarray,
+               sprocket_rate_cmd: np.ndarray) -> None:
+        """Check one control step.
 
         Parameters
         ----------
-        meas : Measurement
-            This step's (possibly faulty) reading.
+        frames : sequence of SensorFrame
+            The (possibly faulty) sensor samples of the step, oldest first
+            (at least one).
+        estimate : Estimate
+            The estimator's output after the last of them.
         alpha_rate_cmd, sprocket_rate_cmd : ndarray, shape (4,), rad/s
-            The commands sent at the previous step (zero at the first).
+            The commands sent at the previous step (zero at the first), which
+            acted over the step.
         """
-        t = meas.t
-        st = meas.state
-        alpha = np.asarray(st.alpha, dtype=float)
-        gaps = np.asarray(meas.gaps, dtype=float)
-        g_roll, g_pitch, g_h, geo = self._geometry(meas)
-        all_down = bool(np.all(np.abs(gaps) < CONTACT_GAP_M)
-                        and np.ptp(gaps) < WARP_GAP_M)
+        est = estimate
+        frame = frames[-1]
+        t = float(est.t)
+        alpha = np.array(frame.alpha, dtype=float)
+        if not frame.valid[1]:
+            alpha[:] = math.nan
+        pressures = None
+        if frame.valid[4]:
+            p = np.asarray(frame.pressure, dtype=float).T  # (2, 4): cap, rod
+            pressures = p if np.all(np.isfinite(p)) else None
+        stroke_alpha = None
+        if frame.valid[2]:
+            from ...hydraulics import alpha_of_length
 
-        # staleness and missing readings
-        self._check_stale(t, "imu", None, (meas.roll, meas.pitch), (g_roll, g_pitch),
-                          STALE_MOTION_RAD)
-        self._check_stale(t, "height", None, (meas.height,), (g_h,), STALE_MOTION_M)
-        imu_fresh = "imu" not in self._stale or not self._stale["imu"]["bad"]
-        h_fresh = "height" not in self._stale or not self._stale["height"]["bad"]
+            st = np.asarray(frame.stroke, dtype=float)
+            if np.all(np.isfinite(st)):
+                stroke_alpha = alpha_of_length(self.hyd, st + self.hyd.length_min)
+        self._check_sensors(t, frames, est, stroke_alpha)
+        imu_fresh = not self._stale.get("imu", {}).get("bad", False)
+        self._check_tilt(t, frames, est, imu_fresh)
 
-        # attitude consistency (IMU bias)
-        if imu_fresh and all_down and math.isfinite(meas.roll) and math.isfinite(meas.pitch):
-            d = np.array([wrap_angle(meas.roll - g_roll), wrap_angle(meas.pitch - g_pitch)])
-            if not self._diff_init:
-                self._diff, self._diff_init = d, True
-            else:
-                self._diff = self._diff + self._k_att * (d - self._diff)
-            if self._bias_p.update(bool(np.max(np.abs(self._diff)) > BIAS_THRESHOLD_RAD)):
-                self.bad_imu = True
-                self.solution_status(t, "imu_bias", None, roll_diff_deg=math.degrees(self._diff[0]),
-                             pitch_diff_deg=math.degrees(self._diff[1]))
-        else:
-            self._bias_p.update(False)
-
-        # cylinder tracking against the valve model
         if self._prev is not None:
-            a0 = self._prev["alpha"]
-            a_model = a0.copy()
-            if self.pressure:
-                self.bank.set_load(np.where(np.isfinite(a0), a0, self.bank.alpha0))
-            for _ in range(MODEL_SUBSTEPS):
-                ar = self.bank.step(a_model, alpha_rate_cmd)
-                a_model = np.clip(a_model + ar * self.bank.dt, self.m.alpha_lower,
-                                  self.m.alpha_upper)
-            d_meas = alpha - a0
-            d_model = a_model - a0
-            ok = np.isfinite(d_meas)
-            self._win.append((np.where(ok, d_meas, 0.0), np.where(ok, d_model, 0.0)))
-            if len(self._win) == self._win.maxlen:
-                dm = np.array([w[0] for w in self._win])
-                dp = np.array([w[1] for w in self._win])
-                moved = np.sum(np.abs(dm), axis=0)
-                predicted = np.sum(np.abs(dp), axis=0)
-                drift = np.sum(dm - dp, axis=0)
-                net = np.sum(dm, axis=0)
-                for i in range(4):
-                    if self._cylinder_flagged[i]:
-                        continue  # one diagnosis per cylinder
-                    if predicted[i] > STUCK_MIN_MOTION_RAD and \
-                            moved[i] < STUCK_STILL_FRACTION * predicted[i]:
-                        self._cylinder_flagged[i] = True
-                        self.solution_status(t, "stuck_cylinder", i + 1,
-                                     predicted_travel_deg=math.degrees(predicted[i]),
-                                     measured_travel_deg=math.degrees(moved[i]))
-                    elif not self.pressure and self._leak_p[i].update(bool(
-                            drift[i] < -LEAK_DRIFT_RAD and net[i] < -0.5 * LEAK_DRIFT_RAD)):
-                        # the joint itself went down, further than the valves moved it
-                        self._cylinder_flagged[i] = True
-                        self.solution_status(t, "pressure_loss", i + 1,
-                                     drift_deg=math.degrees(drift[i]),
-                                     net_travel_deg=math.degrees(net[i]),
-                                     window_s=TRACKING_WINDOW_S)
+            self._check_tracking(t, alpha, alpha_rate_cmd)
             if self.oil is not None:
-                self._check_oil(t, meas, alpha, alpha_rate_cmd)
-            # track slip: odometry against the forward model (on mapped ground only)
-            if np.ptp(gaps) < WARP_GAP_M:
-                self._check_tracks(t, st, self._prev, alpha, sprocket_rate_cmd)
-            else:
-                self._track_p.update(False)
-                self._track_win.clear()
+                self._check_oil(t, pressures, alpha, alpha_rate_cmd)
+            self._check_tracks(t, frame, est, sprocket_rate_cmd, imu_fresh)
         else:
             if self.pressure and np.all(np.isfinite(alpha)):
                 self.bank.alpha0 = alpha.copy()  # the legs hold their loads where they are
             self.bank.reset()
+        self._check_contact(t, est, alpha)
+        a_prev = est.alpha if self._prev is None else self._prev["alpha"]
+        self._prev = {"alpha": np.where(np.isfinite(alpha), alpha, a_prev),
+                      "ok": np.isfinite(alpha), "pressures": pressures,
+                      "beta": np.array(frame.beta, dtype=float), "beta_ok": bool(
+                          frame.valid[3] and np.all(np.isfinite(frame.beta)))}
 
-        # lost contact: a gap too large, or a leg fully extended that still hangs
-        ext_limit = np.minimum(self.m.alpha_upper, self._alpha_full) - math.radians(0.5)
+    # -- cylinders ------------------------------------------------------------------
+
+    def _check_tracking(self, t: float, alpha: np.ndarray, alpha_rate_cmd: np.ndarray
+                        ) -> None:
+        """Each joint (hip encoder) against the valve model fed with the commands."""
+        a0 = self._prev["alpha"]
+        a_model = a0.copy()
+        if self.pressure:
+            self.bank.set_load(a0)
+        for _ in range(MODEL_SUBSTEPS):
+            ar = self.bank.step(a_model, alpha_rate_cmd)
+            a_model = np.clip(a_model + ar * self.bank.dt, self.m.alpha_lower,
+                              self.m.alpha_upper)
+        d_meas = alpha - a0
+        d_model = a_model - a0
+        ok = np.isfinite(d_meas)
+        self._win.append((np.where(ok, d_meas, 0.0), np.where(ok, d_model, 0.0)))
+        if len(self._win) < self._win.maxlen:
+            return
+        dm = np.array([w[0] for w in self._win])
+        dp = np.array([w[1] for w in self._win])
+        moved = np.sum(np.abs(dm), axis=0)
+        predicted = np.sum(np.abs(dp), axis=0)
+        drift = np.sum(dm - dp, axis=0)
+        net = np.sum(dm, axis=0)
         for i in range(4):
-            hanging = gaps[i] > LOST_CONTACT_GAP_M or (
-                alpha[i] >= ext_limit[i] and gaps[i] - float(np.mean(gaps)) > WARP_GAP_M)
-            if self._gap_p[i].update(bool(hanging)):
-                self.solution_status(t, "lost_contact", i + 1, gap_m=float(gaps[i]),
-                             gap_above_mean_m=float(gaps[i] - np.mean(gaps)),
-                             alpha_deg=math.degrees(float(alpha[i])))
+            if self._cylinder_flagged[i]:
+                continue  # one diagnosis per cylinder
+            if predicted[i] > STUCK_MIN_MOTION_RAD and \
+                    moved[i] < STUCK_STILL_FRACTION * predicted[i]:
+                self._cylinder_flagged[i] = True
+                self._report(t, "stuck_cylinder", i + 1,
+                             predicted_travel_deg=math.degrees(predicted[i]),
+                             measured_travel_deg=math.degrees(moved[i]))
+            elif not self.pressure and self._leak_p[i].update(bool(
+                    drift[i] < -LEAK_DRIFT_RAD and net[i] < -0.5 * LEAK_DRIFT_RAD)):
+                # the joint itself went down, further than the valves moved it
+                self._cylinder_flagged[i] = True
+                self._report(t, "pressure_loss", i + 1, drift_deg=math.degrees(drift[i]),
+                             net_travel_deg=math.degrees(net[i]), window_s=TRACKING_WINDOW_S)
 
-        self._prev = {"alpha": np.where(np.isfinite(alpha), alpha, geo.alpha),
-                      "p": st.position_a.copy(), "R": st.R_ab.copy(), "state": st,
-                      "ok": np.isfinite(alpha),
-                      "pressures": None if meas.pressures is None
-                      else np.array(meas.pressures, dtype=float)}
-        # the reading the controller uses: a bad sensor replaced by the geometry estimate
-        roll, pitch, height = meas.roll, meas.pitch, meas.height
-        if self.bad_imu or not imu_fresh or not (math.isfinite(roll) and math.isfinite(pitch)):
-            roll, pitch = g_roll, g_pitch
-        if self.bad_height or not h_fresh or not math.isfinite(height):
-            height = g_h
-        if np.all(np.isfinite(alpha)):
-            return replace(meas, roll=roll, pitch=pitch, height=height)
-        from ...state import State
-
-        st2 = State(st.position_a, st.R_ab, np.where(np.isfinite(alpha), alpha, geo.alpha),
-                    st.beta, st.outrigger)
-        return replace(meas, roll=roll, pitch=pitch, height=height, state=st2)
-
-    def _check_oil(self, t: float, meas: Any, alpha: np.ndarray,
+    def _check_oil(self, t: float, p1: np.ndarray | None, alpha: np.ndarray,
                    alpha_rate_cmd: np.ndarray) -> None:
-        """The oil balance of each chamber over the last step, from measurements only.
+        """The oil balance of each chamber over the last step, from the sensors only.
 
         The valve model (:class:`~quadcrawler.pressure_model.HydraulicLegs`: spool
         dead time, lag, hysteresis, orifices, pump, counterbalance and relief
         valves, the monitor's own copy, its spools fed with the commands) starts
-        from the chamber pressures measured at the last step and is driven by the
+        from the chamber pressures read at the last step and is driven by the
         pistons' measured motion (strokes from the hip angles through the linkage);
         where it ends up differs from the pressures measured now by the oil the
         valve did not deliver as modelled: ``dV = V / beta (p_model - p_meas)``
@@ -450,7 +456,7 @@ class FaultMonitor:
         from ...pressure_model import chamber_volumes, spool_for_rates
 
         prev = self._prev
-        p0, p1 = prev["pressures"], meas.pressures
+        p0 = prev["pressures"]
         if p0 is None or p1 is None:
             self._oil_win.clear()
             return
@@ -507,12 +513,12 @@ class FaultMonitor:
                         "window_s": TRACKING_WINDOW_S}
             if leak_now:
                 self._cylinder_flagged[i] = True
-                self.solution_status(t, "pressure_loss", i + 1, **evidence)
+                self._report(t, "pressure_loss", i + 1, **evidence)
             elif valve_now:
                 self._cylinder_flagged[i] = True
                 self._oil_blind = True
                 self._held_at[i] = float(a1[i])
-                self.solution_status(t, "stuck_cylinder", i + 1, check="oil_balance",
+                self._report(t, "stuck_cylinder", i + 1, check="oil_balance",
                                      **evidence)
 
     def _unload(self) -> None:
@@ -522,88 +528,176 @@ class FaultMonitor:
         if legs is not None:
             legs.set_unloaded(True)
 
-    def _check_stale(self, t: float, sensor: str, leg: int | None, value: tuple,
-                     reference: tuple, motion: float) -> None:
-        s = self._stale.setdefault(sensor, {"last": None, "count": 0, "ref0": None,
-                                            "bad": False})
-        v = tuple(float(x) for x in value)
-        if not all(math.isfinite(x) for x in v):
-            if not s["bad"]:
-                s["bad"] = True
-                self._report_dropout(t, sensor, leg, "missing", 0.0)
-            s["last"], s["count"] = None, 0
-            return
-        if s["last"] is not None and v == s["last"]:
-            s["count"] += 1
-            moved = max(abs(a - b) for a, b in zip(reference, s["ref0"], strict=True))
-            if not s["bad"] and s["count"] >= STALE_SAMPLES and moved > motion:
-                s["bad"] = True
-                self._report_dropout(t, sensor, leg, "frozen", s["count"] * self.period,
-                                     moved)
-            return
-        if s["bad"]:
-            s["bad"] = False
+    # -- sensors ---------------------------------------------------------------------
+
+    def _check_sensors(self, t: float, frames: Sequence[Any], est: Any,
+                       stroke_alpha: np.ndarray | None) -> None:
+        """Missing, rejected and frozen sensors (the IMU, each hip encoder) and recoveries."""
+        s = self._stale.setdefault("imu", {"last": None, "count": 0, "missing": 0,
+                                           "bad": False})
+        for f in frames:
+            g, a = np.asarray(f.gyro_b, dtype=float), np.asarray(f.accel_b, dtype=float)
+            if not f.valid[0] or not (np.all(np.isfinite(g)) and np.all(np.isfinite(a))):
+                s["missing"] += 1
+                s["last"], s["count"] = None, 0
+                continue
+            s["missing"] = 0
+            v = (*g.tolist(), *a.tolist())
+            s["count"] = s["count"] + 1 if v == s["last"] else 0
+            s["last"] = v
+        rejected = int(est.consecutive_rejects[0]) >= MISSING_REJECTS
+        how = ("missing" if s["missing"] >= MISSING_REJECTS else "rejected" if rejected
+               else "frozen" if self.live_imu and s["count"] >= STALE_SAMPLES else None)
+        self._sensor_state(t, "imu", None, s, how, stale_s=s["count"] * self.spec.dt,
+                           rejects=int(est.consecutive_rejects[0]))
+        for i in range(4):
+            s = self._stale.setdefault(f"alpha{i + 1}", {"last": None, "count": 0,
+                                                         "missing": 0, "bad": False,
+                                                         "ref": None})
+            for f in frames:
+                v = float(f.alpha[i]) if f.valid[1] else math.nan
+                if not math.isfinite(v):
+                    s["missing"] += 1
+                    s["last"], s["count"] = None, 0
+                    continue
+                s["missing"] = 0
+                if v == s["last"]:
+                    s["count"] += 1
+                else:
+                    s["last"], s["count"] = v, 0
+                    s["ref"] = None if stroke_alpha is None else float(stroke_alpha[i])
+            moved = 0.0
+            if stroke_alpha is not None and s["ref"] is not None:
+                moved = abs(float(stroke_alpha[i]) - s["ref"])
+            how = ("missing" if s["missing"] >= MISSING_REJECTS else "frozen"
+                   if s["count"] >= STALE_SAMPLES and moved > STALE_MOTION_RAD else None)
+            self._sensor_state(t, "alpha", i + 1, s, how, stale_s=s["count"] * self.spec.dt,
+                               stroke_travel_deg=math.degrees(moved))
+
+    def _sensor_state(self, t: float, sensor: str, leg: int | None, s: dict[str, Any],
+                      how: str | None, **evidence: Any) -> None:
+        if how is not None and not s["bad"]:
+            s["bad"] = True
+            self._flagged.discard(("sensor_dropout", leg))
+            self._report(t, "sensor_dropout", leg, sensor=sensor, reading=how, **evidence)
+        elif how is None and s["bad"] and s["missing"] == 0 and s["count"] == 0:
+            s["bad"] = False  # a fresh reading again
             self.events.append(FaultEvent(float(t), "sensor_recovered", leg,
                                           {"sensor": sensor}))
             self._flagged.discard(("sensor_dropout", leg))
-        s["last"], s["count"], s["ref0"] = v, 0, tuple(float(x) for x in reference)
 
-    def _report_dropout(self, t: float, sensor: str, leg: int | None, how: str,
-                        stale_s: float, moved: float = 0.0) -> None:
-        key = ("sensor_dropout", leg)
-        self._flagged.discard(key)
-        self.solution_status(t, "sensor_dropout", leg, sensor=sensor, reading=how,
-                     stale_s=float(stale_s), reference_moved=float(moved))
+    # -- attitude ---------------------------------------------------------------------
 
-    def _check_tracks(self, t: float, st: Any, prev: Any, alpha: np.ndarray,
-                      sprocket_rate_cmd: np.ndarray) -> None:
-        h = self.period
-        R0, p0 = prev["R"], prev["p"]
-        v_meas = (st.position_a - p0)[:2] / h
-        yaw_meas = wrap_angle(yaw_of(st.R_ab) - yaw_of(R0)) / h
-        ar = np.where(np.isfinite(alpha), alpha - prev["alpha"], 0.0) / h
-        A = self.ctrl.no_slip_rows(prev["state"], self.terrain)
-        L = A[:, :, :6].reshape(12, 6)
-        LtL = L.T @ L
-        rhs0 = -np.einsum("ijk,k->ij", A[:, :, 6:], ar).reshape(12)
-        radii = self.m.sprocket_radii
+    def _check_tilt(self, t: float, frames: Sequence[Any], est: Any, imu_fresh: bool
+                    ) -> None:
+        """The estimate's roll and pitch against the monitor's own gyro attitude.
 
-        def residual(br: np.ndarray) -> np.ndarray:
-            rhs = rhs0.copy()
-            rhs[0::3] += radii * br
-            tw = np.linalg.solve(LtL, L.T @ rhs)
-            v_pred = (R0 @ tw[:3])[:2]
-            w_pred = float((R0 @ tw[3:])[2])
-            return np.array([v_meas[0] - v_pred[0], v_meas[1] - v_pred[1], yaw_meas - w_pred])
+        The monitor turns its attitude with the bias-corrected gyro samples (on
+        SO(3)) and pulls it toward the estimate by ``period / TILT_LEAK_S`` each
+        step: the residual is what the accelerometer turned the estimate by in the
+        last seconds that the gyro did not see.
+        """
+        from ..sensors import log_so3
 
-        rows = [residual(np.asarray(sprocket_rate_cmd, dtype=float))]
-        for j in range(4):
-            br = np.array(sprocket_rate_cmd, dtype=float)
-            br[j] = 0.0
-            rows.append(residual(br))
-        self._track_win.append(np.array(rows))
-        mean = np.mean(np.array(self._track_win), axis=0)  # (5, 3): filtered residuals
-        e = np.maximum(np.hypot(mean[:, 0], mean[:, 1]) / TRACK_SPEED_RESIDUAL,
-                       np.abs(mean[:, 2]) / TRACK_YAW_RESIDUAL)
-        e0 = float(e[0])
-        if not self._track_p.update(e0 > 1.0):
+        ok = imu_fresh and est.status == "ok"
+        if not ok or self._R_gyro is None:
+            self._tilt_p.update(False)
+            if ok:
+                self._R_gyro = rpy_to_matrix(np.array([est.roll, est.pitch, 0.0]))
+                self._t_frame = float(frames[-1].t)
+            else:
+                self._R_gyro = None
             return
-        hyp = [float(x) for x in e[1:]]
-        j = int(np.argmin(hyp))
-        if hyp[j] <= TRACK_EXPLAINED_FRACTION * e0:
-            self.solution_status(t, "track_stopped", j + 1, residual=e0, explained_residual=hyp[j])
-        else:
-            self.solution_status(t, "track_slip", None, residual=e0, best_hypothesis_leg=j + 1,
-                         best_residual=hyp[j])
+        R = self._R_gyro
+        v_b = est.twist_b[:3]
+        for f in frames:
+            dt = min(max(float(f.t) - self._t_frame, 0.0), 2.0 * self.period)
+            self._t_frame = float(f.t)
+            w = np.asarray(f.gyro_b, dtype=float) - est.gyro_bias_b
+            R = R @ expm_so3(w * dt)
+            # the accelerometer's own attitude (the centripetal term w x v removed)
+            fb = np.asarray(f.accel_b, dtype=float) - est.accel_bias_b - np.cross(w, v_b)
+            rp_a = np.array([math.atan2(fb[1], fb[2]), math.atan2(-fb[0], math.hypot(
+                fb[1], fb[2]))])
+            da = np.array([wrap_angle(rp_a[0] - est.roll), wrap_angle(rp_a[1] - est.pitch)])
+            self._acc_res = da if self._acc_res is None else self._acc_res + self._k_acc * (
+                da - self._acc_res)
+        self.residuals["accel_tilt_rad"] = self._acc_res.copy()
+        d = np.array([wrap_angle(est.roll - math.atan2(R[2, 1], R[2, 2])),
+                      wrap_angle(est.pitch + math.asin(max(-1.0, min(1.0, R[2, 0]))))])
+        yaw = math.atan2(R[1, 0], R[0, 0])
+        R_est = rpy_to_matrix(np.array([est.roll, est.pitch, yaw]))
+        self._R_gyro = R @ expm_so3(self._k_tilt * log_so3(R.T @ R_est))
+        self.residuals["tilt_rad"] = d
+        if self._tilt_p.update(bool(np.max(np.abs(d)) > TILT_THRESHOLD_RAD)):
+            n = est.support_normal_h
+            self._report(t, "imu_bias", None, roll_diff_deg=math.degrees(d[0]),
+                         pitch_diff_deg=math.degrees(d[1]),
+                         support_roll_deg=math.degrees(math.atan2(n[1], n[2])),
+                         support_pitch_deg=math.degrees(math.atan2(-n[0], n[2])),
+                         window_s=TILT_LEAK_S)
 
+    # -- contact and tracks -----------------------------------------------------------
 
+    def _check_contact(self, t: float, est: Any, alpha: np.ndarray) -> None:
+        """A crawler unloaded (its contact flag off), or a fully extended leg hanging."""
+        from ...kinematics import sprocket_positions
 
+        a = np.where(np.isfinite(alpha), alpha, est.alpha)
+        p = sprocket_positions(self.m, a)  # (4, 3) in {B}
+        ext_limit = np.minimum(self.m.alpha_upper, self._alpha_full) - EXTENSION_MARGIN_RAD
+        below_all = self.residuals.setdefault("below_plane_m", np.zeros(4))
+        for i in range(4):
+            o = p[np.arange(4) != i]
+            n = np.cross(o[1] - o[0], o[2] - o[0])
+            n = n / max(float(np.linalg.norm(n)), 1e-12) * (1.0 if n[2] >= 0.0 else -1.0)
+            below = float(n @ (o[0] - p[i]))  # sprocket i below the others' plane, m
+            below_all[i] = below
+            hanging = bool(a[i] >= ext_limit[i] and below > HANG_M)
+            unloaded = not est.contact[i]
+            if self._contact_p[i].update(hanging or unloaded):
+                self._report(t, "lost_contact", i + 1, contact_flag=bool(est.contact[i]),
+                             crawler_load_n=float(est.crawler_load[i]),
+                             below_plane_of_others_m=below,
+                             alpha_deg=math.degrees(float(a[i])))
 
-def _rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    from ...rotations import rpy_to_matrix
+    def _check_tracks(self, t: float, frame: Any, est: Any, sprocket_rate_cmd: np.ndarray,
+                      imu_fresh: bool) -> None:
+        """Each sprocket encoder against its command; the gyro's yaw rate decides.
 
-    return rpy_to_matrix(np.array([roll, pitch, yaw]))
-
-
-
-
+        A track that turns slower than commanded by :data:`TRACK_SPEED_RESIDUAL`
+        (encoder), while the gyro's yaw rate agrees with the no-slip yaw rate of
+        the measured track rates (the estimate's) and not with that of the
+        commanded ones, has stopped. The gyro against the measured rates alone,
+        with every encoder following its command, is a slip (reported only).
+        """
+        prev = self._prev
+        beta_ok = bool(frame.valid[3] and np.all(np.isfinite(frame.beta)))
+        if not (beta_ok and prev["beta_ok"] and imu_fresh and est.status == "ok"):
+            self._track_win.clear()
+            self._track_p.update(False)
+            self._slip_p.update(False)
+            return
+        rate = (np.asarray(frame.beta, dtype=float) - prev["beta"]) / self.period
+        short = self.m.sprocket_radii * (np.asarray(sprocket_rate_cmd, dtype=float) - rate)
+        e_enc = est.yaw_rate_gyro - est.yaw_rate
+        e_cmd = e_enc - float(self._yaw_per_speed @ short)
+        self._track_win.append(np.r_[short, e_enc, e_cmd])
+        if len(self._track_win) < self._track_win.maxlen:
+            return
+        mean = np.mean(np.array(self._track_win), axis=0)
+        sh, e_enc, e_cmd = mean[:4], float(mean[4]), float(mean[5])
+        self.residuals["track"] = mean
+        j = int(np.argmax(np.abs(sh)))
+        others = np.abs(np.delete(sh, j))
+        stopped = bool(abs(sh[j]) > TRACK_SPEED_RESIDUAL and np.all(others <= TRACK_SPEED_RESIDUAL)
+                       and abs(e_cmd) > TRACK_YAW_RESIDUAL
+                       and abs(e_enc) <= TRACK_EXPLAINED_FRACTION * abs(e_cmd))
+        if self._track_p.update(stopped):
+            self._report(t, "track_stopped", j + 1, speed_shortfall_m_s=float(sh[j]),
+                         yaw_residual_commanded_deg_s=math.degrees(e_cmd),
+                         yaw_residual_measured_deg_s=math.degrees(e_enc))
+        slip = bool(np.all(np.abs(sh) <= TRACK_SPEED_RESIDUAL)
+                    and abs(e_enc) > TRACK_YAW_RESIDUAL)
+        if self._slip_p.update(slip):
+            self._report(t, "track_slip", None, yaw_residual_measured_deg_s=math.degrees(e_enc))
