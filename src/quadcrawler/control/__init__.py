@@ -3,7 +3,7 @@
 * ``controller.py``: :class:`Controller` (one bounded QP per step) and its
   settings, measurement, reference and command types; its compiled step in
   ``_kernels.py``;
-* ``measurement.py``: what the controller reads (:func:`measure`);
+* ``measurement.py``: the legacy ``[control]`` noise keys (:class:`SensorNoise`);
 * ``sensors.py``: seeded sensor models (:class:`SensorModel`) turning truth into
   :class:`SensorFrame` readings; ``guards.py``: the measurement check
   (:func:`check_frame`); ``estimator.py``: the :class:`Estimator` (attitude EKF,
@@ -32,7 +32,7 @@ from .course import course_heightmap, write_course_heightmap
 from .estimator import Estimate, Estimator, EstimatorSettings
 from .estimator_check import ConsistencyResult, estimator_consistency
 from .guards import GuardLimits, check_frame, guard_limits
-from .measurement import Measurement, SensorNoise, measure
+from .measurement import SensorNoise
 from .metrics import control_metrics, run_metrics
 from .report import run_control, write_control_outputs
 from .sensors import CHANNELS, SensorFrame, SensorModel, frames_from_trajectory
@@ -53,7 +53,6 @@ __all__ = [
     "EstimatorSettings",
     "GuardLimits",
     "InterlockEvent",
-    "Measurement",
     "Reference",
     "SensorFrame",
     "SensorModel",
@@ -65,7 +64,6 @@ __all__ = [
     "estimator_consistency",
     "frames_from_trajectory",
     "guard_limits",
-    "measure",
     "run_closed_loop",
     "run_control",
     "run_metrics",

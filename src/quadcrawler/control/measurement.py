@@ -1,26 +1,21 @@
-"""What the controller measures: :class:`Measurement`, made from a state by :func:`measure`.
+"""The ``[control]`` table's legacy sensor-noise keys (:class:`SensorNoise`).
 
-Today the measurement is the true attitude and height with optional noise and
-bias (:class:`SensorNoise`); the gaps under the crawlers come from the engine.
+The controller and the fault monitor read the sensor model's frames and the
+estimate (:mod:`quadcrawler.control.sensors`, :mod:`quadcrawler.control.estimator`);
+the truth-based measurement that this module made once is gone.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
-from ..machine import Machine
-from ..rotations import roll_pitch
-from ..state import State
-from ..terrain import Terrain
-
-__all__ = ["Measurement", "SensorNoise", "measure"]
+__all__ = ["SensorNoise"]
 
 
 @dataclass(frozen=True)
 class SensorNoise:
-    """Gaussian sensor noise and constant bias on the controller's inputs.
+    """Legacy ``[control]`` noise and bias keys (validated, read by nothing since the
+    controller and the fault monitor run on the sensor model: ``[sensors]``).
 
     Attributes
     ----------
@@ -36,66 +31,3 @@ class SensorNoise:
     roll_bias: float = 0.0
     pitch_bias: float = 0.0
     height_bias: float = 0.0
-
-
-@dataclass(frozen=True, eq=False)
-class Measurement:
-    """What the controller reads at one step.
-
-    Attributes
-    ----------
-    t : float, s
-    roll, pitch : float, rad
-        Measured attitude (ZYX, docs/conventions.md section 1), noise and bias included.
-    height : float, m
-        Measured height of the {B} origin above the terrain directly below it
-        (world z of {B} minus the terrain height at its x, y).
-    state : State
-        Pose and joint angles (joint angles from the hip sensors; the pose is
-        used for the Jacobians).
-    gaps : ndarray, shape (4,), m
-        Contact gaps of the crawlers (sprocket centre above its support
-        plane, minus r; the mean is removed before use).
-    pressures : ndarray, shape (2, 4), Pa, or None
-        Cap and rod chamber pressures (sensors; None without them): the pump
-        bound is then what the pump can deliver at them
-        (:func:`quadcrawler.hydraulics.available_pump_share`, power limit).
-    """
-
-    t: float
-    roll: float
-    pitch: float
-    height: float
-    state: State
-    gaps: np.ndarray
-    pressures: np.ndarray | None = None
-
-
-def measure(
-    machine: Machine,
-    state: State,
-    terrain: Terrain,
-    t: float,
-    gaps: np.ndarray,
-    noise: SensorNoise | None = None,
-    rng: np.random.Generator | None = None,
-) -> Measurement:
-    """The controller's measurement of ``state``: true values plus noise and bias.
-
-    ``rng`` is needed only when ``noise`` has a non-zero standard deviation.
-    """
-    p = state.position_a
-    height = float(p[2] - terrain.height(p[:2]))
-    roll, pitch = roll_pitch(state.R_ab)
-    if noise is not None:
-        roll += noise.roll_bias
-        pitch += noise.pitch_bias
-        height += noise.height_bias
-        if noise.roll_std or noise.pitch_std or noise.height_std:
-            if rng is None:
-                raise ValueError("sensor noise needs an rng (np.random.Generator)")
-            e = rng.standard_normal(3)
-            roll += noise.roll_std * e[0]
-            pitch += noise.pitch_std * e[1]
-            height += noise.height_std * e[2]
-    return Measurement(float(t), roll, pitch, height, state, np.asarray(gaps, dtype=float))

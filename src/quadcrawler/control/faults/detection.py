@@ -103,13 +103,16 @@ bias step, which the filter follows within seconds) while the gyro's residual bi
 TILT_THRESHOLD_RAD = math.radians(0.5)
 """Residual (roll or pitch, rad) between the estimate's attitude and the gyro's own
 (:data:`TILT_LEAK_S`) that is called an IMU bias: the gravity direction the
-accelerometer gives turned by this much while the gyro did not turn (an IMU tilted on
-its mount, a biased accelerometer). The estimator's attitude error on the fault-free
-course is 0.1 deg RMS; platform acceleration the odometry misses moves the estimate
-(and so the residual) by a few tenths of a degree at most."""
+accelerometer gives turned the estimate by this much while the gyro did not turn (an
+IMU tilted on its mount, a biased accelerometer). On the fault-free course the residual
+stays under 0.1 deg (kinematic engine); on the MuJoCo plant the platform acceleration
+the odometry misses moves it by up to 0.54 deg for instants. (The raw accelerometer's
+tilt, low-passed at 1 Hz, reacts within 0.1 s but swings by 2.5 to 5.6 deg on the MuJoCo
+plant: not used.)"""
 
 TILT_PERSIST_S = 0.3
-"""How long the residual must stay above :data:`TILT_THRESHOLD_RAD`, s."""
+"""How long the residual must stay above :data:`TILT_THRESHOLD_RAD`, s (the MuJoCo
+plant's excursions above it last less)."""
 
 STALE_SAMPLES = 20
 """Bit-identical consecutive readings (0.1 s at 200 Hz) before a sensor is called
@@ -128,47 +131,67 @@ MISSING_REJECTS = 4
 guards rejected (or that read NaN) before a sensor is reported missing: a single
 outlier is the guard's business, not a fault."""
 
+CONTACT_FILTER_S = 0.5
+"""The crawler loads (the estimate's, from the chamber pressures by virtual work) are
+averaged over this sliding window, s: on the MuJoCo plant the oil columns and the track
+contacts ring at about 2 Hz, so single samples swing through zero (the estimator's
+per-sample contact flags toggle all along the fault-free course) while the 0.5 s mean
+of every crawler stays within 23 to 26 kN."""
+
+LOST_LOAD_FRACTION = 0.25
+"""A crawler whose mean load falls below this fraction of the four crawlers' mean has
+lost its support: a crawler over a hole carries only what its leg pushes it down with
+(its own weight hangs on the cylinder), the fault-free course keeps each within 10 %
+of the mean."""
+
 CONTACT_PERSIST_S = 0.1
-"""How long a crawler's contact flag (the estimator's, from the load pressure) must
-stay off before it has lost contact, s. The flag's own hysteresis (8 / 4 bar load
-pressure, where a standing leg carries 40 to 90 bar on the course) keeps it on in the
-fault-free runs."""
+"""How long the lost-support condition must hold, s."""
 
-HANG_M = 0.05
-"""Distance (m) of a fully extended leg's sprocket centre below the plane through the
-other three (from the hip encoders, in {B}) that says its crawler hangs in a hole:
-a leg at its extension limit that still cannot reach the ground the other three stand
-on. The ground's own warp under the four crawlers of the course stays under 2 cm; and
-where the pressures see no warp (the kinematic engine's static loads) this is the only
-sign of a crawler hanging."""
-
-EXTENSION_MARGIN_RAD = math.radians(0.5)
-"""A leg within this of its extension limit (the joint limit or the stroke's keep-out
-band) counts as fully extended, rad."""
+HANG_M = 0.08
+"""Distance (m) of a leg's sprocket centre below the plane through the other three (from
+the hip encoders, in {B}) that says the ground under its crawler fell away (a hole the
+leg reaches down into, or hangs over at full extension): the warp of the course under
+the four crawlers reaches 4 cm on the MuJoCo plant (legs 1 and 4 against 2 and 3), the
+kinematic engine's 3 mm. While a leg reaches down more than half of this, a crawler
+that unloads is taken for the machine rocking on the diagonal, not a hole of its own."""
 
 TRACK_SPEED_RESIDUAL = 0.03
-"""Track surface speed (m/s, ``r (beta_dot_cmd - beta_dot_enc)``) by which a sprocket
-encoder falls short of its command, averaged over :data:`TRACK_FILTER_S`, that calls for
-a track check: 10 % of the course speed, 15 encoder counts per window at 0.3 m/s."""
+"""Commanded track surface speed (m/s, ``r |beta_dot_cmd|``, mean over
+:data:`TRACK_FILTER_S`) above which a sprocket whose encoder turned less than
+:data:`TRACK_STALL_FRACTION` of it has stalled: 10 % of the course speed, 15 encoder
+counts per window at 0.3 m/s. (On the MuJoCo plant the yaw loop swings a stopped rear
+track's command around zero, by up to 0.1 m/s: hence magnitudes, not a signed mean.)"""
 
-TRACK_YAW_RESIDUAL = math.radians(1.0)
-"""Yaw rate (rad/s) by which the commanded track rates' no-slip prediction must miss the
-gyro for a stopped track to be confirmed (a stopped rear track at 0.3 m/s turns the
-machine by about 4 deg/s); and the gyro-against-encoders residual above which an
-unexplained slip is reported."""
+TRACK_STALL_FRACTION = 0.1
+"""... the encoder's mean speed as a fraction of the commanded one below which it
+stands still."""
 
-TRACK_PERSIST_S = 0.3
-"""How long the track residuals must last, s."""
+TRACK_YAW_RESIDUAL = math.radians(0.5)
+"""RMS yaw rate (rad/s, over :data:`TRACK_FILTER_S`) by which the commanded track rates'
+no-slip yaw rate must miss the gyro for a stall to be confirmed as a stopped track: the
+gyro against the measured rates stays under 0.5 deg/s at every instant of the
+fault-free MuJoCo course, a stopped track at 0.3 m/s turns the machine by up to
+4 deg/s before the yaw loop answers."""
+
+TRACK_SLIP_YAW = math.radians(1.0)
+"""Mean yaw rate (rad/s) between the gyro and the no-slip model of the measured track
+rates, every encoder following its command, above which an unexplained slip is
+reported (twice the fault-free course's worst instant)."""
+
+TRACK_PERSIST_S = 0.1
+"""How long the track conditions must last, s (short: they are already means over
+:data:`TRACK_FILTER_S`)."""
 
 TRACK_FILTER_S = 0.25
 """The track residuals are averaged over this sliding window, s (the gyro's noise and
 the plant's contact vibration average out; the encoder rates are differenced over the
 estimator's 0.1 s window)."""
 
-TRACK_EXPLAINED_FRACTION = 0.25
+TRACK_EXPLAINED_FRACTION = 0.5
 """The measured track rates must leave at most this fraction of the commanded rates'
-yaw residual for the stop to be confirmed: the gyro agrees with the encoders, so the
-track stopped (not its encoder)."""
+RMS yaw residual for the stop to be confirmed: the gyro lies nearer the encoders'
+no-slip yaw rate than the commands', so the track stopped, not its encoder (a
+stopped track that skids leaves the truth between the two)."""
 
 UPRIGHT_ATTITUDE_DEG = 20.0
 """A run counts as upright only if |roll| and |pitch| stayed under this, deg (the
@@ -237,7 +260,7 @@ class FaultMonitor:
     ----------
     machine : Machine
     settings : ControllerSettings
-        For the control period and the stroke's keep-out band.
+        For the control period.
     hydraulics : str
         The cylinder model the monitor predicts with: ``"pressure"`` (the
         pressure model: cylinder tracking and the oil balance) or ``"flow"``.
@@ -262,7 +285,7 @@ class FaultMonitor:
     """
 
     def __init__(self, machine: Any, settings: Any, hydraulics: str = "pressure") -> None:
-        from ...hydraulics import CylinderBank, alpha_of_length
+        from ...hydraulics import CylinderBank
         from ...machine import machine_hydraulics
         from ...pressure_model import PressureCylinderBank
 
@@ -292,6 +315,7 @@ class FaultMonitor:
         self._track_p = _Persist(steps(TRACK_PERSIST_S))
         self._slip_p = _Persist(steps(TRACK_PERSIST_S))
         self._track_win: deque = deque(maxlen=steps(TRACK_FILTER_S))
+        self._load_win: deque = deque(maxlen=steps(CONTACT_FILTER_S))
         self._k_tilt = min(1.0, self.period / TILT_LEAK_S)
         # the oil balance: the valves and chambers of the pressure model, driven each
         # step by the measured strokes from the measured pressures
@@ -311,14 +335,13 @@ class FaultMonitor:
         self._prev: dict[str, Any] | None = None
         self._R_gyro: np.ndarray | None = None  # the monitor's gyro-only attitude
         self._acc_res: np.ndarray | None = None
+        self._v_prev = np.zeros(3)
         self._k_acc = 1.0 - math.exp(-2.0 * math.pi * 1.0 * self.spec.dt)
         self._t_frame = -math.inf
         self._stale: dict[str, dict[str, Any]] = {}
         self.stop = False
         self.frozen = np.zeros(4, dtype=bool)
         self._cylinder_flagged = np.zeros(4, dtype=bool)
-        s = settings  # the joint angle at the extension keep-out band
-        self._alpha_full = alpha_of_length(self.hyd, self.hyd.length_max - s.stroke_margin)
         y = machine.hips_b[:, 1] + machine.sides * machine.outriggers
         left = machine.sides > 0
         gauge = float(np.mean(y[left]) - np.mean(y[~left]))
@@ -609,20 +632,11 @@ class FaultMonitor:
                 self._R_gyro = None
             return
         R = self._R_gyro
-        v_b = est.twist_b[:3]
         for f in frames:
             dt = min(max(float(f.t) - self._t_frame, 0.0), 2.0 * self.period)
             self._t_frame = float(f.t)
             w = np.asarray(f.gyro_b, dtype=float) - est.gyro_bias_b
             R = R @ expm_so3(w * dt)
-            # the accelerometer's own attitude (the centripetal term w x v removed)
-            fb = np.asarray(f.accel_b, dtype=float) - est.accel_bias_b - np.cross(w, v_b)
-            rp_a = np.array([math.atan2(fb[1], fb[2]), math.atan2(-fb[0], math.hypot(
-                fb[1], fb[2]))])
-            da = np.array([wrap_angle(rp_a[0] - est.roll), wrap_angle(rp_a[1] - est.pitch)])
-            self._acc_res = da if self._acc_res is None else self._acc_res + self._k_acc * (
-                da - self._acc_res)
-        self.residuals["accel_tilt_rad"] = self._acc_res.copy()
         d = np.array([wrap_angle(est.roll - math.atan2(R[2, 1], R[2, 2])),
                       wrap_angle(est.pitch + math.asin(max(-1.0, min(1.0, R[2, 0]))))])
         yaw = math.atan2(R[1, 0], R[0, 0])
@@ -640,24 +654,32 @@ class FaultMonitor:
     # -- contact and tracks -----------------------------------------------------------
 
     def _check_contact(self, t: float, est: Any, alpha: np.ndarray) -> None:
-        """A crawler unloaded (its contact flag off), or a fully extended leg hanging."""
+        """A crawler unloaded (its mean load, from the pressures), or a leg reaching down."""
         from ...kinematics import sprocket_positions
 
         a = np.where(np.isfinite(alpha), alpha, est.alpha)
         p = sprocket_positions(self.m, a)  # (4, 3) in {B}
-        ext_limit = np.minimum(self.m.alpha_upper, self._alpha_full) - EXTENSION_MARGIN_RAD
         below_all = self.residuals.setdefault("below_plane_m", np.zeros(4))
+        fresh = est.accepted[4] and np.any(est.crawler_load != 0.0)
+        if fresh:
+            self._load_win.append(np.asarray(est.crawler_load, dtype=float).copy())
+        full = len(self._load_win) == self._load_win.maxlen and fresh
+        load = np.mean(np.array(self._load_win), axis=0) if full else np.zeros(4)
+        self.residuals["crawler_load_mean_n"] = load
         for i in range(4):
             o = p[np.arange(4) != i]
             n = np.cross(o[1] - o[0], o[2] - o[0])
             n = n / max(float(np.linalg.norm(n)), 1e-12) * (1.0 if n[2] >= 0.0 else -1.0)
-            below = float(n @ (o[0] - p[i]))  # sprocket i below the others' plane, m
-            below_all[i] = below
-            hanging = bool(a[i] >= ext_limit[i] and below > HANG_M)
-            unloaded = not est.contact[i]
-            if self._contact_p[i].update(hanging or unloaded):
-                self._report(t, "lost_contact", i + 1, contact_flag=bool(est.contact[i]),
-                             crawler_load_n=float(est.crawler_load[i]),
+            below_all[i] = float(n @ (o[0] - p[i]))  # sprocket i below the others' plane, m
+        for i in range(4):
+            below = float(below_all[i])
+            reaching = bool(below > HANG_M)
+            rocking = bool(np.max(np.delete(below_all, i)) > 0.5 * HANG_M)
+            unloaded = bool(full and not rocking
+                            and load[i] < LOST_LOAD_FRACTION * float(np.mean(load)))
+            if self._contact_p[i].update(reaching or unloaded):
+                self._report(t, "lost_contact", i + 1, mean_load_n=float(load[i]),
+                             mean_load_all_n=float(np.mean(load)),
                              below_plane_of_others_m=below,
                              alpha_deg=math.degrees(float(a[i])))
 
@@ -665,10 +687,10 @@ class FaultMonitor:
                       imu_fresh: bool) -> None:
         """Each sprocket encoder against its command; the gyro's yaw rate decides.
 
-        A track that turns slower than commanded by :data:`TRACK_SPEED_RESIDUAL`
-        (encoder), while the gyro's yaw rate agrees with the no-slip yaw rate of
-        the measured track rates (the estimate's) and not with that of the
-        commanded ones, has stopped. The gyro against the measured rates alone,
+        A sprocket commanded to turn whose encoder stands still (it alone), while
+        the gyro's yaw rate agrees with the no-slip yaw rate of the measured track
+        rates (the estimate's) rather than with that of the commanded ones, has
+        stopped. The gyro against the measured rates alone,
         with every encoder following its command, is a slip (reported only).
         """
         prev = self._prev
@@ -682,22 +704,25 @@ class FaultMonitor:
         short = self.m.sprocket_radii * (np.asarray(sprocket_rate_cmd, dtype=float) - rate)
         e_enc = est.yaw_rate_gyro - est.yaw_rate
         e_cmd = e_enc - float(self._yaw_per_speed @ short)
-        self._track_win.append(np.r_[short, e_enc, e_cmd])
+        r = self.m.sprocket_radii
+        self._track_win.append(np.r_[r * np.abs(sprocket_rate_cmd), r * np.abs(rate),
+                                     e_enc, e_cmd])
         if len(self._track_win) < self._track_win.maxlen:
             return
-        mean = np.mean(np.array(self._track_win), axis=0)
-        sh, e_enc, e_cmd = mean[:4], float(mean[4]), float(mean[5])
-        self.residuals["track"] = mean
-        j = int(np.argmax(np.abs(sh)))
-        others = np.abs(np.delete(sh, j))
-        stopped = bool(abs(sh[j]) > TRACK_SPEED_RESIDUAL and np.all(others <= TRACK_SPEED_RESIDUAL)
-                       and abs(e_cmd) > TRACK_YAW_RESIDUAL
-                       and abs(e_enc) <= TRACK_EXPLAINED_FRACTION * abs(e_cmd))
+        win = np.array(self._track_win)
+        cmd, enc = np.mean(win[:, :4], axis=0), np.mean(win[:, 4:8], axis=0)
+        e_mean = float(np.mean(win[:, 8]))
+        e_enc, e_cmd = (float(np.sqrt(np.mean(win[:, c] ** 2))) for c in (8, 9))
+        self.residuals["track"] = np.r_[cmd, enc, e_enc, e_cmd]
+        stalled = (cmd > TRACK_SPEED_RESIDUAL) & (enc < TRACK_STALL_FRACTION * cmd)
+        j = int(np.argmax(np.where(stalled, cmd - enc, -np.inf)))
+        stopped = bool(stalled.sum() == 1 and e_cmd > TRACK_YAW_RESIDUAL
+                       and e_enc <= TRACK_EXPLAINED_FRACTION * e_cmd)
         if self._track_p.update(stopped):
-            self._report(t, "track_stopped", j + 1, speed_shortfall_m_s=float(sh[j]),
-                         yaw_residual_commanded_deg_s=math.degrees(e_cmd),
-                         yaw_residual_measured_deg_s=math.degrees(e_enc))
-        slip = bool(np.all(np.abs(sh) <= TRACK_SPEED_RESIDUAL)
-                    and abs(e_enc) > TRACK_YAW_RESIDUAL)
+            self._report(t, "track_stopped", j + 1, commanded_speed_m_s=float(cmd[j]),
+                         encoder_speed_m_s=float(enc[j]),
+                         yaw_rms_commanded_deg_s=math.degrees(e_cmd),
+                         yaw_rms_measured_deg_s=math.degrees(e_enc))
+        slip = bool(not stalled.any() and abs(e_mean) > TRACK_SLIP_YAW)
         if self._slip_p.update(slip):
-            self._report(t, "track_slip", None, yaw_residual_measured_deg_s=math.degrees(e_enc))
+            self._report(t, "track_slip", None, yaw_residual_measured_deg_s=math.degrees(e_mean))
