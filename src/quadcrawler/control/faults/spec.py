@@ -43,41 +43,19 @@ in its parameter arrays from ``t_start``:
                          push a load above it
 =======================  ========================================================
 
-Detection (:class:`FaultMonitor`) uses only what the controller measures --
-the (faulty) attitude and height readings, the hip angle sensors, the chamber
-pressures, the contact gaps, the platform pose from odometry, its own commands
-and its maps -- never the injected faults:
-
-- **cylinder tracking**: a model of the valves and cylinders (the pressure
-  model's :class:`~quadcrawler.pressure_model.PressureCylinderBank`, or the flow
-  source's :class:`~quadcrawler.hydraulics.CylinderBank`, fed with the commands)
-  predicts each joint's motion; over a sliding window a joint that the model
-  says moved but that stood still is a *stuck cylinder* (on the flow source one
-  that drifted down against the model a *pressure loss*);
-- **oil balance** (pressure model): per chamber ``(V/beta) dp = Q_valve dt - A dx``
-  on the measured pressures and strokes with the valve model's flow; oil missing
-  from the cap alone is a *pressure loss* (leak, relief open), a valve that does
-  not pass what its command says (stuck closed or open, no pump pressure) a
-  *stuck cylinder*; a frozen leg that still runs away has the pump unloaded;
-- **attitude consistency**: the attitude and height implied by the measured leg
-  angles resting on the mapped terrain (a contact projection,
-  :func:`~quadcrawler.contact.project_to_contact`) against the IMU: a lasting
-  disagreement is an *IMU bias*;
-- **staleness**: a reading that repeats bit for bit while the geometry says the
-  machine moved, or that is missing (NaN), is a *sensor dropout*; a fresh value
-  again is a recovery;
-- **contact**: a crawler whose contact gap stays above :data:`LOST_CONTACT_GAP_M`
-  has *lost contact* (a hole);
-- **track slip**: the platform velocity measured by odometry against the one the
-  forward model (paper eq. 7) predicts from the measured joint rates and the
-  commanded sprocket rates; a lasting residual that one hypothesis "track j
-  stands still" explains is a *stopped track* on leg j.
+Detection (:class:`FaultMonitor`) reads only what the machine has -- the step's
+sensor frames, the estimator's estimate and its own commands -- never the engine's
+state, the terrain map or the injected faults (``detection.py`` says how each check
+works: cylinder tracking and the oil balance from hip encoders, strokes and
+pressures; the IMU's tilt against its gyro; frozen, missing and rejected sensors;
+lost contact from crawler loads and the leg geometry; a stopped track from its
+encoder, confirmed by the gyro's yaw rate).
 
 Each detection is a :class:`FaultEvent`; the controller reacts through a
 :class:`~quadcrawler.controller.Degradation`: a fault stop (speed ramped to zero,
 attitude levelled, as the interlock does) for cylinder, contact and track
 faults, a stuck cylinder excluded from the posture tasks (its rate held at
-zero), and a bad attitude or height sensor replaced by the geometry estimate.
+zero); a bad IMU is reported only.
 """
 
 from __future__ import annotations
