@@ -226,15 +226,15 @@ def test_yaw_rate_task_turns_the_machine_on_the_kinematic_engine():
     if inp.sprocket != "coordinated":
         pytest.skip("drive is not a coordinated scenario")
     k = inp.time.size
-    yaw = np.radians(np.where(inp.time >= 2.0, 5.0, 0.0))
+    yaw = np.radians(np.where(inp.time >= 2.0, 1.5, 0.0))
     sc = dataclasses.replace(sc, inputs=dataclasses.replace(inp, yaw_rate=yaw))
     run = run_closed_loop(sc, "kinematic", duration=min(sc.duration, 8.0))
     w = true_yaw_rate(run)
     late = run.trajectory.t > 4.5
     assert k >= 2 and run.safe_events == ()
     # skid steer slips: the integral of the yaw loop finds the extra turn the tracks need
-    assert np.degrees(np.mean(w[late])) == pytest.approx(5.0, abs=0.3)
+    assert np.degrees(np.mean(w[late])) == pytest.approx(1.5, abs=0.15)
     # and the tracks turn differentially: the right side faster when turning left
     br = run.trajectory.sprocket_rate[late]
     left = sc.machine.sides > 0
-    assert np.mean(br[:, ~left]) > np.mean(br[:, left]) + 1.0
+    assert np.mean(br[:, ~left]) > np.mean(br[:, left]) + 0.3

@@ -95,7 +95,7 @@ def rows_kernel(R, p, alpha, e, P, kind, params, A):
 (SP_KATT, SP_KH, SP_KWARP, SP_KCENTRE, SP_WS, SP_WA, SP_WH, SP_WV, SP_WC, SP_WREG,
  SP_SMARGIN, SP_KDAMP, SP_FF, SP_DA, SP_DV, SP_KFILT, SP_MAXWARP, SP_SLOW,
  SP_RELEASE, SP_THR, SP_PUMP, SP_COLTOL, SP_TIETOL, SP_BIG, SP_KYAW, SP_KYAWI, SP_WYAW,
- SP_YAWIMAX, SP_DYAW, SP_DT, SP_N) = range(31)
+ SP_YAWIMAX, SP_DYAW, SP_DT, SP_WFADE, SP_KWFILT, SP_N) = range(33)
 # entries of the controller memory ``mem``
 (MEM_INIT, MEM_STAGE, MEM_FILT, MEM_PREV, MEM_SPEED, MEM_LOCK, MEM_YAW, MEM_YAWI, MEM_GAPF,
  MEM_YAWF, MEM_N) = 0, 1, 4, 7, 11, 12, 13, 14, 15, 19, 20
@@ -141,14 +141,25 @@ def _finite(x):
 
 @njit(cache=True)
 def warp_kernel(loads, low_share, quarter, gap_per_quarter, out):
-    """:func:`quadcrawler.control.controller.warp_gaps` into ``out`` (4,)."""
-    low = low_share * quarter
-    for i in range(4):
-        v = loads[i]
-        deficit = low - v if v < low else 0.0
-        if not math.isfinite(deficit):
-            deficit = 0.0
-        out[i] = deficit / quarter * gap_per_quarter
+    """:func:`quadcrawler.control.controller.warp_gaps` into ``out`` (4,).
+
+    ``low_share`` > 0: the one-sided law (a crawler below that share of a quarter
+    reads a gap); ``low_share`` <= 0: the diagonal law (the warp share of the loads,
+    legs 1 and 4 against 2 and 3, read as gaps)."""
+    if low_share > 0.0:
+        low = low_share * quarter
+        for i in range(4):
+            v = loads[i]
+            deficit = low - v if v < low else 0.0
+            if not math.isfinite(deficit):
+                deficit = 0.0
+            out[i] = deficit / quarter * gap_per_quarter
+        return
+    w = 0.25 * (loads[0] - loads[1] - loads[2] + loads[3])
+    if not math.isfinite(w):
+        w = 0.0
+    g = w / quarter * gap_per_quarter
+    out[0], out[1], out[2], out[3] = -g, g, g, -g
 
 
 @njit(cache=True)
@@ -198,9 +209,11 @@ def build_qp(R, p, alpha, e, gaps, roll_m, pitch_m, height_m, ref_roll, ref_pitc
         mem[MEM_STAGE + 2] += k * (height_m - mem[MEM_STAGE + 2])
         for c in range(3):
             mem[MEM_FILT + c] += k * (mem[MEM_STAGE + c] - mem[MEM_FILT + c])
-        # the warp gaps (from pressures) and the gyro's yaw rate: one first-order stage
+        # the warp gaps (from pressures, at warp_filter_hz) and the gyro's yaw rate: one
+        # first-order stage each
+        kw = sp[SP_KWFILT]
         for i in range(4):
-            mem[MEM_GAPF + i] += k * (gaps[i] - mem[MEM_GAPF + i])
+            mem[MEM_GAPF + i] += kw * (gaps[i] - mem[MEM_GAPF + i])
         mem[MEM_YAWF] += k * (yaw_m - mem[MEM_YAWF])
     f_roll, f_pitch, f_height = mem[MEM_FILT], mem[MEM_FILT + 1], mem[MEM_FILT + 2]
     yaw_m = mem[MEM_YAWF]
@@ -288,6 +301,8 @@ def build_qp(R, p, alpha, e, gaps, roll_m, pitch_m, height_m, ref_roll, ref_pitc
     vx, vy = -(-n0x / n0z), -(-n0y / n0z)
     cp = _py_max(math.cos(pitch), 1e-6)
     wz_target = yaw_target * cp / _py_max(cr, 1e-6)  # w_z of that yaw rate (w_y = 0)
+    # the warp feedback fades out as the tracks skid-steer (their thrust loads the hips)
+    fade = _py_max(0.0, 1.0 - abs(wz_target) * sp[SP_WFADE])
     gf = mem[MEM_GAPF:MEM_GAPF + 4]
     gmean = ((gf[0] + gf[1]) + gf[2]) + gf[3]
     gmean = gmean / 4.0
@@ -301,7 +316,7 @@ def build_qp(R, p, alpha, e, gaps, roll_m, pitch_m, height_m, ref_roll, ref_pitc
             for c in range(10):
                 M[2 * i + j, c] = ws * A[i, 1 + j, c]
         ryz[2 * i] = A[i, 1, 5] * wz_target  # the lateral slip of a skid-steer turn
-        ryz[2 * i + 1] = _np_min(_np_max(-sp[SP_KWARP] * (gf[i] - gmean), -mw), mw)
+        ryz[2 * i + 1] = fade * _np_min(_np_max(-sp[SP_KWARP] * (gf[i] - gmean), -mw), mw)
     for c in range(8):
         r[c] = ws * ryz[c]
     M[8, 3], M[8, 4], M[8, 5] = wa * 1.0, wa * (sr * tp), wa * (cr * tp)

@@ -53,8 +53,8 @@ from .controller import (
     Degradation,
     InterlockEvent,
     Reference,
-    no_slip_rows,
 )
+from .ground_inputs import no_slip_rows
 from .measurement import SensorNoise
 
 __all__ = [

@@ -91,6 +91,7 @@ from ._kernels import (
     SP_KFILT,
     SP_KH,
     SP_KWARP,
+    SP_KWFILT,
     SP_KYAW,
     SP_KYAWI,
     SP_MAXWARP,
@@ -103,6 +104,7 @@ from ._kernels import (
     SP_TIETOL,
     SP_WA,
     SP_WC,
+    SP_WFADE,
     SP_WH,
     SP_WREG,
     SP_WS,
@@ -113,13 +115,12 @@ from ._kernels import (
     build_qp,
     finish_qp,
     max_entry,
-    rows_kernel,
     warp_kernel,
 )
 from .estimator import Estimate
+from .ground_inputs import no_slip_rows, warp_fade
 
 __all__ = [
-    "LOW_LOAD_SHARE",
     "ControlCommand",
     "Controller",
     "ControllerSettings",
@@ -127,15 +128,12 @@ __all__ = [
     "InterlockEvent",
     "Reference",
     "SafeStateEvent",
-    "no_slip_rows",
 ]
-
-LOW_LOAD_SHARE = 0.25
-"""A crawler carrying less than this share of a quarter of the machine's weight is
-treated as losing its contact by the warp feedback (:func:`warp_gaps`)."""
 
 QP_SOLVERS = ("daqp", "quadprog", "osqp")
 """Backends the controller may use (DAQP directly, the others through ``qpsolvers``)."""
+
+
 
 
 @dataclass(frozen=True)
@@ -202,8 +200,16 @@ class ControllerSettings:
     safe_decel : float, m/s^2
         Deceleration of the tracks in the safe state (valves closed at once).
     warp_load_gap : float, m
-        Gap the warp feedback reads per quarter of the machine's weight a crawler
-        lacks below :data:`LOW_LOAD_SHARE` (crawler loads from the pressures).
+        Gap the warp feedback reads per quarter of the machine's weight (crawler
+        loads from the pressures, :func:`.ground_inputs.warp_gaps`).
+    warp_low_share : float
+        :func:`.ground_inputs.warp_gaps`' law: 0 for the diagonal law, or a share of a quarter
+        weight below which a crawler reads a gap (one-sided).
+    warp_filter_hz : float, Hz
+        Corner of the first-order low-pass on the warp gaps (pressure noise).
+    warp_fade_dv : float, m/s
+        The warp feedback fades out linearly as the skid-steer track-speed
+        difference grows to this (:func:`.ground_inputs.warp_fade`).
     """
 
     rate_hz: float = 100.0
@@ -229,7 +235,7 @@ class ControllerSettings:
     solver: str = "daqp"
     k_yaw: float = 1.0
     k_yaw_i: float = 6.0
-    yaw_integral_max: float = 0.4
+    yaw_integral_max: float = 0.15
     max_yaw_accel: float = 0.1
     w_yaw: float = 1e2
     qp_iter_limit: int = 200
@@ -237,6 +243,9 @@ class ControllerSettings:
     max_qp_failures: int = 2
     safe_decel: float = 0.5
     warp_load_gap: float = 0.1
+    warp_low_share: float = 0.0
+    warp_fade_dv: float = 0.1
+    warp_filter_hz: float = 0.5
 
     def __post_init__(self) -> None:
         if self.solver not in QP_SOLVERS:
@@ -404,42 +413,6 @@ class InterlockEvent:
     action: str
 
 
-def no_slip_rows(machine: Machine, state: State, terrain: Terrain,
-                 params: np.ndarray | None = None) -> np.ndarray:
-    """The no-slip rows (x_C, y_C, z_C per leg) of ``state`` on ``terrain``.
-
-    In terms of z = [v_b (3), w_b (3), alpha_dot (4)]: ``A[i, j]`` is
-    ``e_j . (v + w x s_i + J_alpha_i alpha_dot_i)`` with ``e_j`` the j-th axis of
-    {C_i} in {B} (paper eqs. 5 and 12 without the sprocket column); shape
-    (4, 3, 10). Compiled; ``params`` is :func:`quadcrawler._kernels.machine_params`
-    of ``machine`` when the caller has it.
-    """
-    P = machine_params(machine) if params is None else params
-    kind, tparams = terrain.kernel_params()
-    A = np.empty((4, 3, 10))
-    rows_kernel(state.R_ab, state.position_a, state.alpha, state.outrigger, P, int(kind),
-                np.ascontiguousarray(tparams, dtype=float), A)
-    return A
-
-
-def warp_gaps(machine: Machine, loads: np.ndarray, gap_per_quarter: float,
-              out: np.ndarray | None = None) -> np.ndarray:
-    """Contact gaps the warp feedback can use, from the crawler loads, m.
-
-    A crawler carrying less than :data:`LOW_LOAD_SHARE` of a quarter of the
-    machine's weight reads a gap ``(low - N_i) / (W / 4) * gap_per_quarter``
-    (an unloaded crawler as a hanging one: the warp feedback presses it down);
-    one carrying more reads none. One-sided on purpose: a skid-steer turn or a
-    slope moves load between the diagonals for real, and equalising it would
-    wind the legs into the warp mode until a crawler lifts. Non-finite loads
-    read no gap.
-    """
-    out = np.empty(4) if out is None else out
-    warp_kernel(np.ascontiguousarray(loads, dtype=float), LOW_LOAD_SHARE,
-                0.25 * machine.total_mass * GRAVITY, float(gap_per_quarter), out)
-    return out
-
-
 _STATUS_INIT = "initialising"
 _STATUS_SAFE = "safe_state"
 
@@ -453,7 +426,7 @@ class Controller:
     terrain map. The ground is the estimated support plane; the pose is the
     estimated roll and pitch in the estimate's heading frame; the legs are the
     hip encoders; the warp feedback reads the crawler loads from the chamber
-    pressures (:func:`warp_gaps`).
+    pressures (:func:`.ground_inputs.warp_gaps`).
 
     Parameters
     ----------
@@ -520,6 +493,8 @@ class Controller:
         sp[SP_YAWIMAX] = s.yaw_integral_max
         sp[SP_DYAW] = s.max_yaw_accel * s.period
         sp[SP_DT] = s.period
+        sp[SP_WFADE] = warp_fade(m, s.warp_fade_dv)
+        sp[SP_KWFILT] = 1.0 - math.exp(-2.0 * math.pi * s.warp_filter_hz * s.period)
         self._lp, self._sp = lp, sp
         # the shared packing of the machine for compiled code (quadcrawler._kernels)
         self._P = machine_params(m)
@@ -603,10 +578,7 @@ class Controller:
         return lb, ub
 
     def no_slip_rows(self, state: State, terrain: Terrain) -> np.ndarray:
-        """No-slip rows of ``state`` on ``terrain`` in z = [v, w, alpha_dot], shape (4, 3, 10).
-
-        Compiled; the same as :meth:`.reference_step.ReferenceController.rows` (tested).
-        """
+        """:func:`no_slip_rows` of ``state`` on ``terrain`` with this machine's packing."""
         return no_slip_rows(self.machine, state, terrain, self._P)
 
     # -- one step ----------------------------------------------------------------
@@ -722,7 +694,7 @@ class Controller:
         plane_params(-float(n[0]) / nz, -float(n[1]) / nz, -height_v, self._tparams)
         self._alpha[:] = est.alpha
         gaps = self._gaps
-        warp_kernel(est.crawler_load, LOW_LOAD_SHARE, self._quarter, s.warp_load_gap, gaps)
+        warp_kernel(est.crawler_load, s.warp_low_share, self._quarter, s.warp_load_gap, gaps)
         H, f, C, bu, bl, lim = self._H, self._f, self._C, self._bu, self._bl, self._lim
         share = self._pump_share(max_entry(est.pressure))  # the pump at these pressures
         self._sp[SP_PUMP] = share

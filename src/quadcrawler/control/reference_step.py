@@ -27,9 +27,9 @@ from .controller import (
     Degradation,
     InterlockEvent,
     Reference,
-    warp_gaps,
 )
 from .estimator import Estimate
+from .ground_inputs import warp_fade, warp_gaps
 
 __all__ = ["ReferenceController", "controller_inputs"]
 
@@ -61,7 +61,8 @@ def controller_inputs(machine: Machine, est: Estimate, settings: ControllerSetti
                   outrigger=machine.outriggers)
     ground = PlaneTerrain.from_normal(n, -float(est.height) / float(n[2]))
     s = ControllerSettings() if settings is None else settings
-    return state, ground, warp_gaps(machine, est.crawler_load, s.warp_load_gap)
+    return state, ground, warp_gaps(machine, est.crawler_load, s.warp_load_gap,
+                                    low_share=s.warp_low_share)
 
 
 class ReferenceController:
@@ -110,7 +111,8 @@ class ReferenceController:
         f.roll += k * (self._stage[0] - f.roll)
         f.pitch += k * (self._stage[1] - f.pitch)
         f.height += k * (self._stage[2] - f.height)
-        self._gaps += k * (gaps - self._gaps)
+        kw = 1.0 - math.exp(-2.0 * math.pi * s.warp_filter_hz * s.period)
+        self._gaps += kw * (gaps - self._gaps)
         self._yaw_rate += k * (yaw_rate - self._yaw_rate)
         return f
 
@@ -237,6 +239,7 @@ class ReferenceController:
         a_h[0:3] = (np.array([-grad[0], -grad[1], 1.0])) @ R  # d/dt (z - terrain(x, y))
         gaps = self._gaps - np.mean(self._gaps)
         warp = np.clip(-s.k_warp * gaps, -s.max_warp_rate, s.max_warp_rate)
+        warp = warp * max(0.0, 1.0 - abs(wz_target) * warp_fade(m, s.warp_fade_dv))
 
         A_yz = A[:, 1:, :].reshape(8, 10)
         r_yz = np.zeros(8)

@@ -1,0 +1,74 @@
+"""What the controller makes of the ground it cannot see: no-slip rows, warp gaps, fade.
+
+* :func:`no_slip_rows`: the paper's no-slip rows of a pose on a terrain (the
+  controller's is the estimated support plane);
+* :func:`warp_gaps`: contact gaps for the warp feedback, from the crawler loads the
+  chamber pressures give;
+* :func:`warp_fade`: how the warp feedback fades while the tracks skid-steer.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .._kernels import machine_params
+from ..constants import GRAVITY
+from ..machine import Machine
+from ..state import State
+from ..terrain import Terrain
+from ._kernels import rows_kernel, warp_kernel
+
+__all__ = ["LOW_LOAD_SHARE", "no_slip_rows", "warp_fade", "warp_gaps"]
+
+LOW_LOAD_SHARE = 0.25
+"""A crawler carrying less than this share of a quarter of the machine's weight is
+treated as losing its contact by the warp feedback (:func:`warp_gaps`)."""
+
+
+def no_slip_rows(machine: Machine, state: State, terrain: Terrain,
+                 params: np.ndarray | None = None) -> np.ndarray:
+    """The no-slip rows (x_C, y_C, z_C per leg) of ``state`` on ``terrain``.
+
+    In terms of z = [v_b (3), w_b (3), alpha_dot (4)]: ``A[i, j]`` is
+    ``e_j . (v + w x s_i + J_alpha_i alpha_dot_i)`` with ``e_j`` the j-th axis of
+    {C_i} in {B} (paper eqs. 5 and 12 without the sprocket column); shape
+    (4, 3, 10). Compiled; ``params`` is :func:`quadcrawler._kernels.machine_params`
+    of ``machine`` when the caller has it.
+    """
+    P = machine_params(machine) if params is None else params
+    kind, tparams = terrain.kernel_params()
+    A = np.empty((4, 3, 10))
+    rows_kernel(state.R_ab, state.position_a, state.alpha, state.outrigger, P, int(kind),
+                np.ascontiguousarray(tparams, dtype=float), A)
+    return A
+
+
+def warp_gaps(machine: Machine, loads: np.ndarray, gap_per_quarter: float,
+              out: np.ndarray | None = None, low_share: float = LOW_LOAD_SHARE) -> np.ndarray:
+    """Contact gaps the warp feedback can use, from the crawler loads, m.
+
+    A crawler carrying less than :data:`LOW_LOAD_SHARE` of a quarter of the
+    machine's weight reads a gap ``(low - N_i) / (W / 4) * gap_per_quarter``
+    (an unloaded crawler as a hanging one: the warp feedback presses it down);
+    one carrying more reads none. ``low_share`` <= 0 selects the diagonal law
+    instead: the warp share of the loads (legs 1 and 4 against 2 and 3) as gaps,
+    equalising the diagonals. Non-finite loads read no gap.
+    """
+    out = np.empty(4) if out is None else out
+    warp_kernel(np.ascontiguousarray(loads, dtype=float), low_share,
+                0.25 * machine.total_mass * GRAVITY, float(gap_per_quarter), out)
+    return out
+
+
+def warp_fade(machine: Machine, fade_dv: float) -> float:
+    """Per rad/s of yaw: how fast the warp feedback fades as the tracks skid-steer.
+
+    The crawler loads come from the cylinders' pressures, and in a skid-steer turn
+    the tracks' opposite thrusts load the hips in the warp pattern (a torque about
+    each hip that reads as load): the feedback would chase it and wind the legs up
+    until two crawlers lift (seen on the MuJoCo ``turn``). It is off once the tracks
+    run ``fade_dv`` (m/s) off the forward speed (half the gauge times the yaw rate).
+    """
+    half_gauge = float(np.mean(np.abs(machine.hips_b[:, 1] + machine.sides
+                                      * machine.outriggers)))
+    return half_gauge / max(fade_dv, 1e-9)
