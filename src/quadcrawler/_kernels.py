@@ -331,7 +331,7 @@ def gaps_from_geometry(P, p, R, geo, gaps):
 # --------------------------------------------------------------------------- linear algebra
 
 
-@njit(**JIT)
+@njit("float64(float64[::1], int64, int64, int64, int64)", **JIT)
 def _chol_solve(ws, a, n, b, x):
     """Solve the SPD n x n system stored row-major at ws[a:], rhs at ws[b:], into ws[x:].
 

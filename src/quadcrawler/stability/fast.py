@@ -287,9 +287,9 @@ def stability_margins(
     verts = np.empty((16, 3))
     hull_idx = np.empty(16, dtype=np.int64)
     ssm, fasm, nesm, i_s, i_f, i_n, k = margins_kernel(
-        state.position_a, state.R_ab, s_b, s_a, normals,
-        machine_params(machine, state.outrigger), mass_params(machine),
-        acc, COLLINEAR_TOL_M, TIE_TOL, verts, hull_idx,
+        _readonly(state.position_a), _readonly(state.R_ab), _readonly(s_b), _readonly(s_a),
+        _readonly(normals), _readonly(machine_params(machine, state.outrigger)),
+        _readonly(mass_params(machine)), _readonly(acc), COLLINEAR_TOL_M, TIE_TOL, verts, hull_idx,
     )
     j = (i_s + 1) % k
     edge = CriticalEdge(int(i_s), verts[i_s], verts[j],
@@ -299,3 +299,19 @@ def stability_margins(
 
 _ZERO3 = np.zeros(3)
 _ZERO3.setflags(write=False)
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    """``a`` as a read-only C-contiguous float array (a view when it is one already).
+
+    numba compiles one specialization per argument type, and a read-only array is
+    another type than a writable one: the states of a run are read-only, a caller's
+    acceleration or a fresh ``machine_params`` writable. Passing every input
+    read-only keeps :func:`margins_kernel` at one specialization (one compile on a
+    cold cache, one cached object to load), whoever calls.
+    """
+    a = np.ascontiguousarray(a, dtype=float)
+    if a.flags.writeable:
+        a = a.view()
+        a.flags.writeable = False
+    return a
