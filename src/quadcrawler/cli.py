@@ -203,38 +203,52 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _simulate(args: argparse.Namespace) -> int:
-    from .scenario import load_scenario
     from .viz.outputs import atomic_output_dir, check_output_dir, inside, write_json
+    from .viz.plot_worker import PlotWorker
 
     check_output_dir(args.out)
     rerun = _check_rerun(args.rerun, args.out)
-    scenario = load_scenario(args.scenario)
-    if args.engine == "mujoco":
-        from .plant import simulate_mujoco
+    # started first: the child imports matplotlib while this process loads the scenario,
+    # numba and simulates, and draws the figures while this one writes the CSV
+    plots = None if args.no_plots else PlotWorker()
+    try:
+        from .scenario import load_scenario
 
-        result = simulate_mujoco(scenario, progress=not args.quiet)
-    else:
-        if args.video:
-            raise InputError("--video needs --engine mujoco", file="<argument>", key="--video")
-        from .sim import simulate
+        scenario = load_scenario(args.scenario)
+        if args.engine == "mujoco":
+            from .plant import simulate_mujoco
 
-        result = simulate(scenario, progress=not args.quiet)
-    with atomic_output_dir(args.out) as tmp:
-        result.trajectory.write_csv(tmp / "trajectory.csv")
-        write_json(tmp / "metrics.json", result.metrics())
-        if not args.no_plots:
-            from .viz.plots import write_run_plots
+            result = simulate_mujoco(scenario, progress=not args.quiet)
+        else:
+            if args.video:
+                raise InputError("--video needs --engine mujoco", file="<argument>",
+                                 key="--video")
+            from .sim import simulate
 
-            write_run_plots(result.trajectory, tmp, scenario.name)
-        if args.video:
-            from .plant.render import render_video
+            result = simulate(scenario, progress=not args.quiet)
+        with atomic_output_dir(args.out) as tmp:
+            try:
+                if plots is not None:
+                    plots.submit(result.trajectory, tmp, scenario.name)
+                result.trajectory.write_csv(tmp / "trajectory.csv")
+                write_json(tmp / "metrics.json", result.metrics())
+                if plots is not None:
+                    plots.result()
+            finally:
+                if plots is not None:  # before the folder is committed or removed
+                    plots.close()
+            if args.video:
+                from .plant.render import render_video
 
-            render_video(result, tmp / "run.mp4", tmp / "run.png")
-        if rerun is not None:
-            from .viz.rerun import track_from_result, write_recording
+                render_video(result, tmp / "run.mp4", tmp / "run.png")
+            if rerun is not None:
+                from .viz.rerun import track_from_result, write_recording
 
-            target = tmp / rerun.name if inside(rerun, args.out) else rerun
-            rec = write_recording(target, [track_from_result(result)])
+                target = tmp / rerun.name if inside(rerun, args.out) else rerun
+                rec = write_recording(target, [track_from_result(result)])
+    finally:
+        if plots is not None:
+            plots.close()
     if rerun is not None and not args.quiet:
         print(rec.one_line())
     if not args.quiet:

@@ -47,6 +47,14 @@ class InputError(ValueError):
         self.value = value
         super().__init__(self.one_line())
 
+    def __reduce__(self):
+        # picklable with its parts (a run's figures are drawn in a child process that
+        # sends its error back), the "no value" sentinel kept as itself
+        value = _NoValue if self.value is InputError.NO_VALUE else self.value
+        state = {k: v for k, v in self.__dict__.items() if k != "value"}
+        return (_rebuild_input_error, (type(self), self.message, self.file, self.key, value),
+                state)
+
     def one_line(self) -> str:
         """The error as one line: ``FILE: key 'K': MESSAGE (got VALUE)``."""
         parts = []
@@ -59,6 +67,17 @@ class InputError(ValueError):
         if self.value is not InputError.NO_VALUE:
             text += f" (got {shorten(repr(self.value))})"
         return " ".join(text.splitlines())
+
+
+class _NoValue:
+    """Stands for :attr:`InputError.NO_VALUE` in a pickle (a class pickles by name)."""
+
+
+def _rebuild_input_error(cls, message, file, key, value):
+    err = cls.__new__(cls)
+    InputError.__init__(err, message, file=file, key=key,
+                        value=InputError.NO_VALUE if value is _NoValue else value)
+    return err
 
 
 def shorten(text: str, limit: int = 80) -> str:

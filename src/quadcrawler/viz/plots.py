@@ -82,6 +82,15 @@ def _figure(rows: int, cols: int, size: tuple[float, float]):
     return fig, axes
 
 
+PNG_COMPRESS_LEVEL = 1
+"""zlib level of the run figures' PNGs: 1 encodes about 1.5x faster than PIL's default 6
+for files about 15 % larger (line plots on white compress well either way)."""
+
+
+def _save(fig, path: str | Path) -> None:
+    fig.savefig(path, pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL})
+
+
 def _columns(fig, cols: int) -> int:
     """Pixel columns of one axis of a figure with ``cols`` columns of axes."""
     return max(100, int(fig.get_figwidth() * FIGURE_DPI * 0.9 / cols))
@@ -134,7 +143,7 @@ def plot_twist(
         ax.set_xlabel("t [s]")
     axes[0, 0].legend(loc="best", fontsize=8)
     fig.suptitle(title or "Platform twist in {B}")
-    fig.savefig(path)
+    _save(fig, path)
 
 
 def plot_pose(traj: Trajectory, path: str | Path, title: str = "") -> None:
@@ -152,7 +161,7 @@ def plot_pose(traj: Trajectory, path: str | Path, title: str = "") -> None:
     for ax in axes[-1]:
         ax.set_xlabel("t [s]")
     fig.suptitle(title or "Platform pose")
-    fig.savefig(path)
+    _save(fig, path)
 
 
 def plot_inputs(traj: Trajectory, path: str | Path, title: str = "") -> None:
@@ -172,7 +181,7 @@ def plot_inputs(traj: Trajectory, path: str | Path, title: str = "") -> None:
         ax.grid(True, alpha=0.3)
         ax.legend(loc="best", fontsize=8)
     fig.suptitle(title or "Inputs")
-    fig.savefig(path)
+    _save(fig, path)
 
 
 def plot_joints(traj: Trajectory, path: str | Path, title: str = "") -> None:
@@ -194,7 +203,7 @@ def plot_joints(traj: Trajectory, path: str | Path, title: str = "") -> None:
         _floor_ylim(ax, 1e-2)
     axes[0].legend(loc="best", fontsize=8)
     fig.suptitle(title or "Joints and contact")
-    fig.savefig(path)
+    _save(fig, path)
 
 
 def write_run_plots(traj: Trajectory, folder: str | Path, name: str = "") -> list[Path]:

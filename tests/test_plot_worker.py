@@ -1,0 +1,101 @@
+"""The run figures drawn in a forked child (viz/plot_worker.py) are the in-process ones."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+
+from quadcrawler.trajectory import Trajectory
+from quadcrawler.viz.plot_worker import PlotWorker
+
+# in a fresh interpreter: the test process may run threads (pytest-xdist), and the
+# worker forks only from a single-threaded one
+_SCRIPT = textwrap.dedent("""
+    import json, sys, time
+    from pathlib import Path
+    import numpy as np
+    from quadcrawler.trajectory import Trajectory
+    from quadcrawler.viz.plot_worker import PlotWorker
+    from quadcrawler.viz.plots import write_run_plots
+
+    out = Path(sys.argv[1])
+    n = 3001  # more rows than pixel columns: the envelope path
+    t = np.arange(n) * 1e-3
+    rng = np.random.default_rng(4)
+    R = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
+    traj = Trajectory(t=t, position_a=rng.standard_normal((n, 3)), R_ab=R,
+                      twist_b=np.sin(t)[:, None] * np.arange(1, 7), alpha=np.ones((n, 4)),
+                      alpha_rate=rng.standard_normal((n, 4)), sprocket_rate=np.ones((n, 4)),
+                      residual=np.abs(rng.standard_normal(n)), beta=np.zeros((n, 4)),
+                      gap=np.zeros((n, 4)))
+    report = {}
+    with PlotWorker() as w:
+        report["forked"] = w.forked
+        (out / "child").mkdir()
+        w.submit(traj, out / "child", "synthetic")
+        report["child"] = [p.name for p in w.result()]
+    (out / "here").mkdir()
+    report["here"] = [p.name for p in write_run_plots(traj, out / "here", "synthetic")]
+    with PlotWorker() as w:
+        w.submit(traj, out / "missing", "synthetic")
+        try:
+            w.result()
+        except FileNotFoundError as exc:
+            report["error"] = type(exc).__name__
+    w = PlotWorker()
+    t0 = time.perf_counter()
+    w.close()  # before any job: the child is ended at once
+    report["close_s"] = time.perf_counter() - t0
+    report["closed"] = not w.forked
+    print(json.dumps(report))
+""")
+
+
+def test_forked_figures_are_the_in_process_ones_and_errors_come_back(tmp_path):
+    run = subprocess.run([sys.executable, "-c", _SCRIPT, str(tmp_path)], capture_output=True,
+                         text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    report = json.loads(run.stdout)
+    assert report["forked"]
+    names = ["twist.png", "pose.png", "inputs.png", "joints.png"]
+    assert report["child"] == report["here"] == names
+    for name in names:
+        assert (tmp_path / "child" / name).read_bytes() == (tmp_path / "here" / name).read_bytes()
+    assert report["error"] == "FileNotFoundError"  # raised in the child, again in the parent
+    assert report["closed"] and report["close_s"] < 2.0
+
+
+def test_without_a_child_the_figures_are_drawn_here(tmp_path, monkeypatch):
+    import quadcrawler.viz.plot_worker as pw
+
+    monkeypatch.setattr(pw, "_can_fork", lambda: False)
+    n = 20
+    traj = Trajectory(t=np.arange(n) * 0.01, position_a=np.zeros((n, 3)),
+                      R_ab=np.broadcast_to(np.eye(3), (n, 3, 3)).copy(),
+                      twist_b=np.zeros((n, 6)), alpha=np.ones((n, 4)),
+                      alpha_rate=np.zeros((n, 4)), sprocket_rate=np.zeros((n, 4)),
+                      residual=np.zeros(n), beta=np.zeros((n, 4)), gap=np.zeros((n, 4)))
+    with PlotWorker() as w:
+        assert not w.forked
+        w.submit(traj, tmp_path, "flat")
+        paths = w.result()
+    assert [p.name for p in paths] == ["twist.png", "pose.png", "inputs.png", "joints.png"]
+    assert all(p.stat().st_size > 1000 for p in paths)
+
+
+def test_input_error_survives_the_pipe():
+    import pickle
+
+    from quadcrawler.errors import InputError
+
+    for err in (InputError("must be positive", file="m.toml", key="leg[1].mass", value=-1.0),
+                InputError("cannot plot", file="<plot>")):
+        back = pickle.loads(pickle.dumps(err))
+        assert type(back) is InputError
+        assert back.one_line() == err.one_line()
+        assert (back.file, back.key) == (err.file, err.key)
+    assert pickle.loads(pickle.dumps(InputError("x"))).value is InputError.NO_VALUE
