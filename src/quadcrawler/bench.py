@@ -35,6 +35,7 @@ from .terrain import Terrain
 __all__ = [
     "PinocchioForwardModel",
     "figures_markdown",
+    "reproduce_figures",
     "rerun_overhead",
     "run_benchmarks",
     "startup_figures",
@@ -263,6 +264,37 @@ def startup_figures(repeat: int = 3, *, cold: bool = True) -> dict[str, Any]:
     return out
 
 
+def reproduce_figures() -> dict[str, Any]:
+    """The README's main job, ``quadcrawler reproduce``, cold and warm, and what it leaves.
+
+    In one fresh numba cache (``NUMBA_CACHE_DIR`` a new temporary folder), each a
+    fresh process timed wall to wall, once (each takes tens of seconds):
+    ``cold_reproduce_s`` (the first run after an install: it compiles the
+    simulator's and the plant's kernels), then ``first_simulate_after_reproduce_s``
+    (``simulate pitch`` right after it: the first ``simulate`` after the README's
+    install command, which runs ``reproduce``), then ``warm_reproduce_s``. With
+    ``first_run_over_warm``, that first ``simulate`` over a warm one in the same
+    cache. Targets: warm at most 10 s, cold at most 30 s, first run at most 6x a
+    warm one (issue 17).
+    """
+    py = sys.executable
+    with tempfile.TemporaryDirectory(prefix="qc-bench-repro-") as tmp:
+        base = Path(tmp)
+        env = dict(os.environ, NUMBA_CACHE_DIR=str(base / "numba-cache"))
+        repro = [py, "-m", "quadcrawler", "reproduce", "--out"]
+        sim = [py, "-m", "quadcrawler", "simulate", "pitch", "--quiet", "--out"]
+        cold = _wall_s([*repro, str(base / "r-cold")], env)
+        first = _wall_s([*sim, str(base / "s-first")], env)
+        warm = _wall_s([*repro, str(base / "r-warm")], env)
+        sim_warm = statistics.median(_wall_s([*sim, str(base / f"s{k}")], env) for k in range(3))
+    return {
+        "cold_reproduce_s": round(cold, 2),
+        "warm_reproduce_s": round(warm, 2),
+        "first_simulate_after_reproduce_s": round(first, 3),
+        "first_run_over_warm": round(first / sim_warm, 2),
+    }
+
+
 def rerun_overhead(repeat: int = 5) -> dict[str, Any]:
     """Wall time of a warm ``quadcrawler simulate pitch`` with ``--rerun`` over without.
 
@@ -380,7 +412,8 @@ def hydraulics_timing(repeat: int = 7, *, mujoco: bool = True, n_commands: int =
     return out
 
 
-def run_benchmarks(repeat: int = 7, *, mujoco: bool = True) -> dict[str, Any]:
+def run_benchmarks(repeat: int = 7, *, mujoco: bool = True,
+                   reproduce: bool = True) -> dict[str, Any]:
     """Time the model's fast paths, the reference, Pinocchio, the simulators.
 
     Returns
@@ -401,7 +434,8 @@ def run_benchmarks(repeat: int = 7, *, mujoco: bool = True) -> dict[str, Any]:
         ``mujoco_batch_realtime_factor`` (a process pool) and
         ``mujoco_course_realtime_factor`` (:func:`course_realtime_factor`),
         ``rerun_overhead_ratio`` (:func:`rerun_overhead`), the startup figures
-        (:func:`startup_figures`), with the CPU and the package versions.
+        (:func:`startup_figures`), with ``reproduce`` the README main job cold and warm
+        (:func:`reproduce_figures`), with the CPU and the package versions.
     """
     scenario = load_scenario("pitch")
     machine = scenario.machine
@@ -470,6 +504,8 @@ def run_benchmarks(repeat: int = 7, *, mujoco: bool = True) -> dict[str, Any]:
     figures.update(_controller_timing())
     figures.update(bus_figures())
     figures.update(startup_figures())
+    if reproduce:
+        figures.update(reproduce_figures())
     figures.update(rerun_overhead(min(repeat, 5)))
     figures.update(hydraulics_timing(repeat, mujoco=mujoco))
     if mujoco:
@@ -550,7 +586,8 @@ def course_realtime_factor(duration: float | None = None) -> dict[str, Any]:
 
 RATIO_KEYS = (
     "forward_speedup_vs_reference", "forward_speedup_vs_pinocchio", "sim_vs_mujoco_ratio",
-    "cold_over_warm", "warm_over_plot_floor", "warm_no_plots_over_plot_floor",
+    "cold_over_warm", "first_run_over_warm", "warm_over_plot_floor",
+    "warm_no_plots_over_plot_floor",
     "import_over_floor_s", "rerun_overhead_ratio", "hydraulics_overhead_ratio",
     "mujoco_contact_overhead_ratio",
 )

@@ -7,7 +7,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import ConvexHull
 
 from ..kinematics import (
     center_of_gravity_b,
@@ -213,6 +212,8 @@ def _clean_hull(points_2d: np.ndarray, order: np.ndarray) -> np.ndarray:
 
 def hull_2d(points_2d: np.ndarray) -> np.ndarray:
     """Indices of the convex hull of ``points_2d`` (n, 2), CCW (scipy Qhull)."""
+    from scipy.spatial import ConvexHull  # here: ~60 ms of import a simulate's metrics skip
+
     return _clean_hull(points_2d, ConvexHull(points_2d).vertices)
 
 
