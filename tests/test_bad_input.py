@@ -369,8 +369,11 @@ def test_rates_beyond_the_physical_bounds_exit_2(tmp_path, kind, value):
     assert not out.exists() and leftovers(out) == []
 
 
-@pytest.mark.parametrize("engine", ["kinematic", "mujoco"])
-@pytest.mark.parametrize("kind", sorted(_RATES))
+@pytest.mark.parametrize(
+    ("kind", "engine"),
+    [(k, e) if (k, e) == ("sprocket_rate", "kinematic") else
+     pytest.param(k, e, marks=pytest.mark.slow)  # one case in the edit loop
+     for k in sorted(_RATES) for e in ("kinematic", "mujoco")])
 def test_rates_at_the_bounds_run(tmp_path, kind, engine):
     """At the bounds, every solve returns (no LinAlgError) and the outputs are finite."""
     if engine == "mujoco":

@@ -178,7 +178,8 @@ def test_simulate_scenario_file_prints_summary(tmp_path):
     header, data = read_csv(out / "trajectory.csv")
     assert header[:26] == SPEC_COLUMNS
     assert data.shape[0] == 6
-    assert {"trajectory.csv", "metrics.json"} <= {p.name for p in out.iterdir()}
+    assert {"trajectory.csv", "metrics.json", "twist.png", "pose.png", "inputs.png",
+            "joints.png"} <= {p.name for p in out.iterdir()}
 
 
 def test_simulate_user_machine_relative_to_scenario(tmp_path, monkeypatch):
@@ -192,7 +193,8 @@ def test_simulate_user_machine_relative_to_scenario(tmp_path, monkeypatch):
     case.mkdir()
     sp = write_case(case, machine, short_scenario_dict(machine="m.toml"))
     monkeypatch.chdir(tmp_path)
-    code, _, stderr = run_cli(["simulate", "case/s.toml", "--out", "run", "--quiet"])
+    code, _, stderr = run_cli(["simulate", "case/s.toml", "--out", "run", "--quiet",
+                               "--no-plots"])
     assert code == 0, stderr
     metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert metrics["machine"] == "narrow"
@@ -212,7 +214,7 @@ def test_joint_limit_warning_and_event(tmp_path):
     }
     sp = write_case(tmp_path, None, data)
     out = tmp_path / "run"
-    code, _, stderr = run_cli(["simulate", str(sp), "--out", str(out), "--quiet"])
+    code, _, stderr = run_cli(["simulate", str(sp), "--out", str(out), "--quiet", "--no-plots"])
     assert code == 0
     assert "Traceback" not in stderr
     lines = stderr.splitlines()
@@ -543,7 +545,7 @@ def test_existing_output_replaced_whole_on_success(tmp_path):
     (out / "trajectory.csv").write_text("old,csv\n")
     (out / ".quadcrawler-output").write_text("")  # an earlier run's folder
     sp = write_case(tmp_path, None, short_scenario_dict())
-    code, _, stderr = run_cli(["simulate", str(sp), "--out", str(out), "--quiet"])
+    code, _, stderr = run_cli(["simulate", str(sp), "--out", str(out), "--quiet", "--no-plots"])
     assert code == 0, stderr
     names = {p.name for p in out.iterdir()}
     assert "stale.txt" not in names and "old-sub" not in names
@@ -569,7 +571,8 @@ def test_rerun_into_same_folder(tmp_path):
     sp = write_case(tmp_path, None, short_scenario_dict())
     out = tmp_path / "out"
     for _ in range(2):
-        code, _, stderr = run_cli(["simulate", str(sp), "--out", str(out), "--quiet"])
+        code, _, stderr = run_cli(["simulate", str(sp), "--out", str(out), "--quiet",
+                                   "--no-plots"])
         assert code == 0, stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out", "s.toml"]
 
@@ -742,9 +745,12 @@ _PROPERTY = settings(
 )
 
 
-@_PROPERTY
-@given(data=mutated(default_machine_dict()))
-def test_property_malformed_machine(data):
+_QUICK = settings(_PROPERTY, max_examples=15)
+"""The edit loop's share of a property test: its first 15 (derandomized) examples; the
+full 200 run with the slow tests."""
+
+
+def _malformed_machine_case(data):
     from quadcrawler import machine_from_dict
 
     try:
@@ -786,15 +792,39 @@ def test_property_malformed_scenario(data):
             event("still valid")
 
 
+@pytest.mark.slow
 @_PROPERTY
-@given(
-    content=st.one_of(
-        st.binary(max_size=300),
-        st.text(alphabet='[]{}=".,#\n abc01-+eE_:', max_size=120).map(str.encode),
-    ),
-    kind=st.sampled_from(["machine", "scenario"]),
+@given(data=mutated(default_machine_dict()))
+def test_property_malformed_machine(data):
+    _malformed_machine_case(data)
+
+
+@_QUICK
+@given(data=mutated(default_machine_dict()))
+def test_property_malformed_machine_quick(data):
+    _malformed_machine_case(data)
+
+
+_GARBAGE = st.one_of(
+    st.binary(max_size=300),
+    st.text(alphabet='[]{}=".,#\n abc01-+eE_:', max_size=120).map(str.encode),
 )
+
+
+@pytest.mark.slow
+@_PROPERTY
+@given(content=_GARBAGE, kind=st.sampled_from(["machine", "scenario"]))
 def test_property_garbage_files(content, kind):
+    _garbage_case(content, kind)
+
+
+@_QUICK
+@given(content=_GARBAGE, kind=st.sampled_from(["machine", "scenario"]))
+def test_property_garbage_files_quick(content, kind):
+    _garbage_case(content, kind)
+
+
+def _garbage_case(content, kind):
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         if kind == "machine":

@@ -84,6 +84,7 @@ def test_a_step_does_not_drive_a_cylinder_past_its_stroke():
     assert np.max(np.abs(np.degrees(run.trajectory.rpy[:, 1]))) < 2.0
 
 
+@pytest.mark.slow  # the other closed-loop tests stay fast
 def test_sensor_noise_does_not_make_the_command_chatter():
     sc = load_scenario("slope")
     noise = SensorNoise(roll_std=math.radians(0.3), pitch_std=math.radians(0.3),

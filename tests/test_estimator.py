@@ -61,6 +61,7 @@ def test_roll_pitch_jacobian_matches_finite_differences():
         assert np.allclose(J, num, atol=1e-7)
 
 
+@pytest.mark.slow  # fast siblings: the seeded pitch run, the quick bound test
 def test_standing_still_tilted_converges_to_the_tilt_within_its_covariance():
     rpy = np.radians([4.0, -3.0, 0.0])
     frames, model = static_frames(rpy, np.radians([60.0] * 4), 2000)
@@ -119,6 +120,7 @@ def test_support_plane_on_the_slope_is_the_ground(trajectories):
     assert s_a.shape == (3, 4)
 
 
+@pytest.mark.slow
 def test_odometry_speed_and_yaw_rate_against_the_kinematic_engine():
     traj = qc.simulate(qc.load_scenario("turn")).trajectory
     frames, truth = frames_from_trajectory(MACHINE, traj, np.random.default_rng(0))
@@ -169,7 +171,9 @@ def test_contact_from_pressures_has_hysteresis():
 
 @pytest.mark.parametrize("factor", [1.0, pytest.param(2.0, marks=pytest.mark.slow)])
 @pytest.mark.parametrize(
-    "name", ["pitch", pytest.param("roll", marks=pytest.mark.slow), "slope", "turn",
+    "name", ["pitch", pytest.param("roll", marks=pytest.mark.slow),
+             pytest.param("slope", marks=pytest.mark.slow),
+             pytest.param("turn", marks=pytest.mark.slow),
              pytest.param("step", marks=pytest.mark.slow)])
 def test_seeded_run_is_consistent_and_accurate(trajectories, name, factor):
     traj = trajectories.get(name)
@@ -206,6 +210,7 @@ def test_the_band_constants_are_the_chi_square_quantiles():
     assert NEES_BAND_2DOF == pytest.approx(tuple(chi2.ppf([0.025, 0.975], 2)), rel=1e-4)
 
 
+@pytest.mark.slow
 def test_agrees_with_the_imufusion_library_filter_on_frames_and_signs(trajectories):
     """imufusion.Ahrs (x-io's complementary AHRS, NWU: z up like {A}) on the same readings."""
     import imufusion

@@ -41,7 +41,7 @@ _SCRIPT = textwrap.dedent("""
     (out / "here").mkdir()
     report["here"] = [p.name for p in write_run_plots(traj, out / "here", "synthetic")]
     with PlotWorker() as w:
-        w.submit(traj, out / "missing", "synthetic")
+        w.submit(traj, out / "missing", "synthetic")  # no such folder: the first save fails
         try:
             w.result()
         except FileNotFoundError as exc:

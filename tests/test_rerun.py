@@ -343,6 +343,7 @@ def test_view_of_a_bad_folder_exits_2(pitch_run, tmp_path, capsys, what, needle)
     assert not (folder / "run.rrd").exists()
 
 
+@pytest.mark.slow  # test_events_and_two_trees is its fast sibling
 def test_control_run_records_controlled_and_passive(tmp_path):
     rrd = tmp_path / "course.rrd"
     assert main(["control", "course", "--engine", "kinematic", "--duration", "1", "--out",

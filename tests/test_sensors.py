@@ -164,6 +164,7 @@ def test_constant_bias_is_drawn_once_per_run_with_its_sigma():
     assert np.std(d) == pytest.approx(1.0, rel=5 / math.sqrt(2 * d.size))
 
 
+@pytest.mark.slow  # long noise records; the white-noise test stays fast
 def test_bias_instability_is_gauss_markov_with_its_sigma_and_correlation():
     sigma, tau = 1e-3, 0.5  # a short tau so that one run holds many correlation times
     spec = quiet(gyro_bias_instability=sigma, gyro_bias_time_constant=tau)

@@ -163,7 +163,8 @@ def test_plant_sinks_as_bekker_on_dry_sand():
 
 
 @pytest.mark.mujoco
-@pytest.mark.parametrize("soil", ["dry_sand", "sandy_loam", "clayey_soil"])
+@pytest.mark.parametrize("soil", ["dry_sand", pytest.param("sandy_loam", marks=pytest.mark.slow),
+                                  pytest.param("clayey_soil", marks=pytest.mark.slow)])
 def test_plant_gradeability_matches_closed_form(soil):
     """Bisection on the grade with the tracks driven: within 2 deg of A c + W cos tan phi
     = W sin + R_c."""

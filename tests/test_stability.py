@@ -332,6 +332,9 @@ def _first_crossing(corners, cog, R_ab, direction, tol_deg=1e-5) -> float:
     return 0.5 * (lo + hi)
 
 
+@pytest.mark.parametrize(  # seconds a seed (bisections of the tilt): one in the edit loop
+    "machine_and_rng", [0, *(pytest.param(k, marks=pytest.mark.slow) for k in range(1, 5))],
+    ids=lambda k: f"seed{k}", indirect=True)
 def test_tipover_angles_with_crawlers_at_different_heights(machine_and_rng):
     """Random machines and attitudes: the contact corners are not coplanar, so a tilt
     changes which corners bound the polygon; the closed form considers every pair."""

@@ -285,6 +285,7 @@ def test_rollover_margin_matches_stability_module(first_run, small):
     assert row["min_static_margin_m"] == pytest.approx(min(margins), abs=1e-6)  # CSV rounding
 
 
+@pytest.mark.slow  # first_run and the rollover test keep the runner in the edit loop
 def test_two_runs_give_identical_tables(client, first_run, small):
     """Bit for bit, on the same machine and library versions (two runs of this session)."""
     sweep, folder = small
@@ -296,6 +297,7 @@ def test_two_runs_give_identical_tables(client, first_run, small):
         assert (folder / "run2" / "cases" / case.case_id / "metrics.json").read_bytes() == a
 
 
+@pytest.mark.slow
 def test_killed_sweep_resumes_to_the_same_table(client, first_run, small):
     sweep, folder = small
     out = folder / "run3"
@@ -325,6 +327,7 @@ def test_killed_sweep_resumes_to_the_same_table(client, first_run, small):
     assert again.n_run == 1 and table_bytes(out) == table_bytes(first_run[1])
 
 
+@pytest.mark.slow  # its own Dask cluster
 @pytest.mark.filterwarnings("ignore:Port 8787 is already in use")
 def test_failing_case_is_recorded(monkeypatch, small, first_run):
     """A case that raises is recorded with its error; the others finish; retry reruns it."""
@@ -363,6 +366,7 @@ def test_failing_case_is_recorded(monkeypatch, small, first_run):
     assert table_bytes(out)[0] == table_bytes(first_run[1])[0]
 
 
+@pytest.mark.slow
 @pytest.mark.mujoco
 def test_mujoco_engine_deterministic(client, tmp_path):
     """Bit for bit on the same machine and library versions; across CPUs MuJoCo may differ."""
@@ -579,6 +583,7 @@ def test_property_malformed_referenced_machine(data):
     _property_case(machine=data)
 
 
+@pytest.mark.slow  # fast siblings: test_bad_sweep_refused, tests/test_bad_input.py
 @_settings(200)
 @given(
     content=st.one_of(

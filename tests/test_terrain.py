@@ -96,6 +96,7 @@ def test_rough_terrain_is_reproducible_and_bounded():
     assert np.all(a.heights[0] == 0.0) and np.all(a.heights[:, -1] == 0.0)  # faded border
 
 
+@pytest.mark.slow  # a minute of simulated time
 def test_no_drift_over_60_s_of_rough_terrain():
     """The shipped 60 s rough-terrain drive keeps every sprocket centre r from the ground
     within 1 mm (position-level correction; contact.py)."""
