@@ -214,7 +214,7 @@ def test_stale_temporary_folders_are_cleaned_by_the_next_run(tmp_path):
     running = _stale(tmp_path, f".run.tmp-{os.getppid()}-abc", MARKER)  # still writing
     foreign = _stale(tmp_path, ".run.tmp-notes", "mine.txt")  # not quadcrawler's
     other = _stale(tmp_path, f".other.tmp-{dead}-abc", MARKER)  # another output's
-    code, _, err = run_cli(["simulate", str(sp), "--out", str(out), "--quiet"])
+    code, _, err = run_cli(["simulate", str(sp), "--out", str(out), "--quiet", "--no-plots"])
     assert code == 0, err
     for gone in (killed, swapped, older):
         assert not gone.exists(), gone

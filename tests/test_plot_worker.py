@@ -6,10 +6,8 @@ import json
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
-import numpy as np
-
-from quadcrawler.trajectory import Trajectory
 from quadcrawler.viz.plot_worker import PlotWorker
 
 # in a fresh interpreter: the test process may run threads (pytest-xdist), and the
@@ -71,20 +69,22 @@ def test_forked_figures_are_the_in_process_ones_and_errors_come_back(tmp_path):
 
 def test_without_a_child_the_figures_are_drawn_here(tmp_path, monkeypatch):
     import quadcrawler.viz.plot_worker as pw
+    import quadcrawler.viz.plots
+
+    calls = []
+
+    def drawn(traj, folder, name=""):  # the drawing itself is the first test's
+        calls.append((traj, folder, name))
+        return [Path(folder) / "twist.png"]
 
     monkeypatch.setattr(pw, "_can_fork", lambda: False)
-    n = 20
-    traj = Trajectory(t=np.arange(n) * 0.01, position_a=np.zeros((n, 3)),
-                      R_ab=np.broadcast_to(np.eye(3), (n, 3, 3)).copy(),
-                      twist_b=np.zeros((n, 6)), alpha=np.ones((n, 4)),
-                      alpha_rate=np.zeros((n, 4)), sprocket_rate=np.zeros((n, 4)),
-                      residual=np.zeros(n), beta=np.zeros((n, 4)), gap=np.zeros((n, 4)))
+    monkeypatch.setattr(quadcrawler.viz.plots, "write_run_plots", drawn)
+    traj = object()
     with PlotWorker() as w:
         assert not w.forked
-        w.submit(traj, tmp_path, "flat")
-        paths = w.result()
-    assert [p.name for p in paths] == ["twist.png", "pose.png", "inputs.png", "joints.png"]
-    assert all(p.stat().st_size > 1000 for p in paths)
+        w.submit(traj, tmp_path, "flat")  # drawn here, at once
+        assert calls == [(traj, tmp_path, "flat")]
+        assert w.result() == [tmp_path / "twist.png"]
 
 
 def test_input_error_survives_the_pipe():

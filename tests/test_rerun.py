@@ -300,7 +300,7 @@ def test_bad_recording_arguments_exit_2(tmp_path, capsys, monkeypatch, argv, nee
 def test_recording_inside_the_output_folder(tmp_path):
     out = tmp_path / "new" / "run"
     assert main(["simulate", "pitch", "--out", str(out), "--rerun", str(out / "run.rrd"),
-                 "--quiet"]) == 0
+                 "--quiet", "--no-plots"]) == 0
     assert (out / "run.rrd").is_file() and (out / "trajectory.csv").is_file()
     assert "/run/world/platform" in read_recording(out / "run.rrd")
     assert main(["simulate", "pitch", "--out", str(out), "--rerun",
