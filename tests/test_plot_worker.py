@@ -17,7 +17,7 @@ _SCRIPT = textwrap.dedent("""
     from pathlib import Path
     import numpy as np
     from quadcrawler.trajectory import Trajectory
-    from quadcrawler.viz.plot_worker import PlotWorker
+    from quadcrawler.viz.plot_worker import FIGURE_GROUPS, PlotWorker
     from quadcrawler.viz.plots import write_run_plots
 
     out = Path(sys.argv[1])
@@ -31,7 +31,7 @@ _SCRIPT = textwrap.dedent("""
                       residual=np.abs(rng.standard_normal(n)), beta=np.zeros((n, 4)),
                       gap=np.zeros((n, 4)))
     report = {}
-    with PlotWorker() as w:
+    with PlotWorker(groups=FIGURE_GROUPS) as w:  # two children, their paths merged
         report["forked"] = w.forked
         (out / "child").mkdir()
         w.submit(traj, out / "child", "synthetic")

@@ -1,17 +1,20 @@
-"""A run's figures drawn in a child process, beside the simulation: :class:`PlotWorker`.
+"""A run's figures drawn in child processes, beside the simulation: :class:`PlotWorker`.
 
 Drawing the four run figures costs a warm ``simulate`` about as much as everything
 else together (matplotlib's import, its tick and text objects, the PNG encoding),
 and it needs only the finished trajectory. So a command that will plot starts the
 worker first: a forked child imports matplotlib while the parent imports numba
 and simulates, then draws the figures into the output folder while the parent
-writes the CSV and the metrics. On two cores the figures then cost about the
-drawing alone, after the run.
+writes the CSV and the metrics. The figures can be split over more children
+(``groups``, :data:`FIGURE_GROUPS`); on this 2-core machine, shared with other
+work, that was faster only when a core was idle (best of 9: 1.34 s against 1.49 s
+for a warm ``simulate pitch``) and slower in the median (2.63 s against 2.09 s at
+load 3), so one child is the default.
 
-The child is forked only from a single-threaded process on a platform with
+The children are forked only from a single-threaded process on a platform with
 ``fork`` (a fork of a threaded process may inherit a held lock); otherwise, and
-when the child cannot be started, the figures are drawn in the calling process,
-the same files either way. An error in the child (a full disk, say) is raised
+when a child cannot be started, the figures are drawn in the calling process,
+the same files either way. An error in a child (a full disk, say) is raised
 again in the parent by :meth:`PlotWorker.result`, so the output folder is never
 committed without its figures.
 """
@@ -20,33 +23,40 @@ from __future__ import annotations
 
 import importlib
 import multiprocessing
+import pickle
 import signal
 import threading
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 from ..trajectory import Trajectory
+from .plots import RUN_FIGURES
 
-__all__ = ["PlotWorker"]
+__all__ = ["FIGURE_GROUPS", "PlotWorker"]
+
+FIGURE_GROUPS = (("twist", "joints"), ("pose", "inputs"))
+"""A split of the figures over two children with about equal drawing times (six and
+three axes against six and two); ``PlotWorker(groups=FIGURE_GROUPS)``."""
 
 JOIN_TIMEOUT_S = 5.0
 """How long :meth:`PlotWorker.close` waits for a child that has replied to exit, s."""
 
 
-def _serve(conn: Any) -> None:
-    """The child: import matplotlib, take one job, draw it, send back the paths or the error."""
+def _serve(conn: Any, figures: tuple[str, ...]) -> None:
+    """A child: import matplotlib, take one job, draw its figures, send back paths or error."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides; it ends us on Ctrl-C
     for name in ("matplotlib.figure", "matplotlib.backends.backend_agg"):
         importlib.import_module(name)  # now, while the parent simulates
 
-    from .plots import write_run_plots
+    from . import plots
 
     try:
-        traj, folder, name = conn.recv()
+        traj, folder, name = pickle.loads(conn.recv_bytes())
     except (EOFError, OSError):  # the parent gave up (bad input, an error, Ctrl-C)
         return
     try:
-        reply: tuple[str, Any] = ("ok", write_run_plots(traj, folder, name))
+        reply: tuple[str, Any] = ("ok", plots.write_run_plots(traj, folder, name, figures))
     except BaseException as exc:  # every failure goes back to the parent
         reply = ("error", exc)
     try:
@@ -61,82 +71,105 @@ def _can_fork() -> bool:
 
 
 class PlotWorker:
-    """Draws one run's figures (:func:`~quadcrawler.viz.plots.write_run_plots`) in a child.
+    """Draws one run's figures (:func:`~quadcrawler.viz.plots.write_run_plots`) in children.
 
     Start it early, :meth:`submit` the trajectory when the run is done, do other
     work, then :meth:`result`; :meth:`close` (or leaving the ``with`` block) ends the
-    child in every case. Without a child (see the module's docstring),
+    children in every case. Without children (see the module's docstring),
     :meth:`submit` draws in this process.
+
+    Parameters
+    ----------
+    groups : sequence of sequences of str, optional
+        The figures of each child; default one child drawing all of
+        :data:`~quadcrawler.viz.plots.RUN_FIGURES`.
     """
 
-    def __init__(self) -> None:
-        self._conn: Any = None
-        self._proc: Any = None
+    def __init__(self, groups: Sequence[Sequence[str]] | None = None) -> None:
+        if groups is None:
+            groups = (RUN_FIGURES,)
+        self._children: list[tuple[Any, Any]] = []  # (connection, process)
         self._done: list[Path] | None = None
         self._replied = False
         if not _can_fork():
             return
         ctx = multiprocessing.get_context("fork")
-        parent, child = ctx.Pipe()
-        proc = ctx.Process(target=_serve, args=(child,), daemon=True, name="quadcrawler-plots")
-        try:
-            proc.start()
-        except OSError:  # no process to spare: draw here
-            parent.close()
+        for figures in groups:
+            parent, child = ctx.Pipe()
+            proc = ctx.Process(target=_serve, args=(child, tuple(figures)), daemon=True,
+                               name="quadcrawler-plots")
+            try:
+                proc.start()
+            except OSError:  # no process to spare: draw here
+                parent.close()
+                child.close()
+                self.close()
+                return
             child.close()
-            return
-        child.close()
-        self._conn, self._proc = parent, proc
+            self._children.append((parent, proc))
 
     @property
     def forked(self) -> bool:
-        """Whether the figures are drawn in a child process."""
-        return self._proc is not None
+        """Whether the figures are drawn in child processes."""
+        return bool(self._children)
 
     def submit(self, traj: Trajectory, folder: str | Path, name: str = "") -> None:
         """Hand over the run's trajectory; the figures go into ``folder``."""
-        if self._proc is None:
-            from .plots import write_run_plots
+        if not self._children:
+            from . import plots
 
-            self._done = write_run_plots(traj, folder, name)
+            self._done = plots.write_run_plots(traj, folder, name)
             return
-        self._conn.send((traj, Path(folder), name))
+        job = pickle.dumps((traj, Path(folder), name), protocol=pickle.HIGHEST_PROTOCOL)
+        for conn, _ in self._children:
+            conn.send_bytes(job)
 
     def result(self) -> list[Path]:
-        """The figures' paths once written; re-raises the child's error."""
-        if self._proc is None:
+        """The figures' paths once all are written (in ``RUN_FIGURES`` order).
+
+        Raises the first child's error, if any.
+        """
+        if not self._children:
             if self._done is None:
                 raise RuntimeError("PlotWorker.result() before submit()")
             return self._done
-        try:
-            status, value = self._conn.recv()
-            self._replied = True
-        except EOFError:
-            self._proc.join(JOIN_TIMEOUT_S)
-            raise RuntimeError(f"the plot process ended without writing the figures "
-                               f"(exit code {self._proc.exitcode})") from None
-        except Exception as exc:  # its error did not unpickle here
-            raise RuntimeError(f"the plot process failed; its error could not be read "
-                               f"back ({type(exc).__name__}: {exc})") from exc
-        if status == "error":
-            raise value
-        return value
+        paths: list[Path] = []
+        error: BaseException | None = None
+        for conn, proc in self._children:
+            try:
+                status, value = conn.recv()
+            except EOFError:
+                proc.join(JOIN_TIMEOUT_S)
+                status, value = "error", RuntimeError(
+                    f"a plot process ended without writing its figures "
+                    f"(exit code {proc.exitcode})")
+            except Exception as exc:  # its error did not unpickle here
+                status, value = "error", RuntimeError(
+                    f"a plot process failed; its error could not be read back "
+                    f"({type(exc).__name__}: {exc})")
+            if status == "error":
+                error = error or value
+            else:
+                paths.extend(value)
+        self._replied = True
+        if error is not None:
+            raise error
+        return sorted(paths, key=lambda p: RUN_FIGURES.index(p.stem))
 
     def close(self) -> None:
-        """End the child: at once unless it has replied (then it is leaving by itself).
+        """End the children: at once unless they have replied (then they are leaving).
 
         So after an error in the parent no figure is being written into a folder
         that is about to be removed.
         """
-        if self._proc is None:
-            return
-        self._conn.close()
-        if self._replied:
-            self._proc.join(JOIN_TIMEOUT_S)
-        if self._proc.is_alive():
-            self._proc.terminate()
-            self._proc.join()
-        self._proc = None
+        for conn, proc in self._children:
+            conn.close()
+            if self._replied:
+                proc.join(JOIN_TIMEOUT_S)
+            if proc.is_alive():
+                proc.terminate()
+                proc.join()
+        self._children = []
 
     def __enter__(self) -> PlotWorker:
         return self

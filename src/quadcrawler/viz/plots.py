@@ -9,7 +9,7 @@ cheap. Figures are built with matplotlib's object API on the Agg canvas (no
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +17,7 @@ import numpy as np
 from ..trajectory import Trajectory
 
 __all__ = [
+    "RUN_FIGURES",
     "envelope",
     "plot_inputs",
     "plot_joints",
@@ -206,13 +207,30 @@ def plot_joints(traj: Trajectory, path: str | Path, title: str = "") -> None:
     _save(fig, path)
 
 
-def write_run_plots(traj: Trajectory, folder: str | Path, name: str = "") -> list[Path]:
-    """All four figures of one run into ``folder``; returns their paths."""
+RUN_FIGURES = ("twist", "pose", "inputs", "joints")
+"""The figures of a run, in the order :func:`write_run_plots` writes them (``NAME.png``)."""
+
+
+def write_run_plots(traj: Trajectory, folder: str | Path, name: str = "",
+                    figures: Sequence[str] = RUN_FIGURES) -> list[Path]:
+    """The figures of one run into ``folder`` (all four unless ``figures`` names fewer).
+
+    Returns the paths written, in :data:`RUN_FIGURES` order.
+    """
+    unknown = set(figures) - set(RUN_FIGURES)
+    if unknown:
+        raise ValueError(f"unknown run figure(s) {sorted(unknown)}; the figures are {RUN_FIGURES}")
     folder = Path(folder)
     label = f"{name} ({traj.engine})" if name else traj.engine
-    paths = [folder / f for f in ("twist.png", "pose.png", "inputs.png", "joints.png")]
-    plot_twist(traj, paths[0], f"Platform twist in {{B}}: {label}")
-    plot_pose(traj, paths[1], f"Platform pose: {label}")
-    plot_inputs(traj, paths[2], f"Inputs: {label}")
-    plot_joints(traj, paths[3], f"Joints and contact: {label}")
+    draw = {
+        "twist": lambda path: plot_twist(traj, path, f"Platform twist in {{B}}: {label}"),
+        "pose": lambda path: plot_pose(traj, path, f"Platform pose: {label}"),
+        "inputs": lambda path: plot_inputs(traj, path, f"Inputs: {label}"),
+        "joints": lambda path: plot_joints(traj, path, f"Joints and contact: {label}"),
+    }
+    paths = []
+    for fig in RUN_FIGURES:
+        if fig in figures:
+            paths.append(folder / f"{fig}.png")
+            draw[fig](paths[-1])
     return paths
