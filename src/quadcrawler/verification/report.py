@@ -360,6 +360,12 @@ def reproduce(out_dir: str | Path, *, progress: bool = False,
     sensitivity["creep_m_s"] = {"shear": creep_speed(), "friction": creep_speed(friction)}
     sensitivity["creep_grade_deg"] = CREEP_GRADE_DEG
 
+    # The README's install command runs reproduce: computing one kinematic run's metrics
+    # (its stability margins, as `simulate` writes them) compiles the one kernel
+    # `simulate` needs that the comparison does not, so the first `simulate` after the
+    # install loads everything from the cache (2 s more on a cold cache, ~0.1 s warm).
+    cases[0].kinematic.metrics()
+
     from .slip_study import slip_study
 
     study = slip_study({c.name: c.mujoco for c in cases if c.kind == "constant_speed"},
