@@ -49,21 +49,34 @@ _TRACK_TEXT = {
 # Figures and report
 
 
+_PX = 900
+"""Pixel columns a line of the report's figures is decimated to (at most 11 in x 110 dpi
+wide)."""
+
+
 def _figures(case: CaseComparison, out: Path) -> list[Path]:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from ..viz.plots import envelope
+
     kin, mbd = case.kinematic.trajectory, case.mujoco.trajectory
     t = kin.t
+
+    def line(ax, y, *args, **kw):
+        # min/max envelope per pixel column: the same picture (spikes kept), far fewer
+        # points to draw (a 10 s run at 1 kHz has 10 001); ~900 columns per axis here
+        ax.plot(*envelope(t, y, _PX), *args, **kw)
+
     legs = ("1 FL", "2 FR", "3 RL", "4 RR")
     paths = []
 
     fig, axes = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
     for i in range(4):
-        axes[0].plot(t, np.degrees(kin.alpha_rate[:, i]), label=f"leg {legs[i]}")
-        axes[1].plot(t, kin.sprocket_rate[:, i], label=f"leg {legs[i]}")
+        line(axes[0], np.degrees(kin.alpha_rate[:, i]), label=f"leg {legs[i]}")
+        line(axes[1], kin.sprocket_rate[:, i], label=f"leg {legs[i]}")
     axes[0].set_ylabel("joint rate alpha_dot (deg/s)")
     axes[1].set_ylabel("sprocket rate beta_dot (rad/s)")
     axes[1].set_xlabel("t (s)")
@@ -82,8 +95,8 @@ def _figures(case: CaseComparison, out: Path) -> list[Path]:
         ax = axes[c % 3, c // 3]
         scale = 1e3
         unit = "mm/s" if c < 3 else "mrad/s"
-        ax.plot(t, scale * kin.twist_b[:, c], lw=2.0, label="model (kinematic)")
-        ax.plot(t, scale * mbd.twist_b[:, c], "--", lw=1.3, label="multibody (MuJoCo)")
+        line(ax, scale * kin.twist_b[:, c], lw=2.0, label="model (kinematic)")
+        line(ax, scale * mbd.twist_b[:, c], "--", lw=1.3, label="multibody (MuJoCo)")
         m = case.channels[ch]
         verdict = ("pass" if m.passed else "FAIL") if m.gated else "not judged"
         nr = f"{m.nrmse:.3f}" if m.nrmse is not None else "-"
@@ -101,12 +114,12 @@ def _figures(case: CaseComparison, out: Path) -> list[Path]:
     paths.append(p)
 
     fig, axes = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
-    axes[0].plot(t, 1e3 * kin.residual, lw=2.0, label="model: no-slip residual")
-    axes[0].plot(t, 1e3 * mbd.residual, "--", lw=1.0, label="multibody: measured slip")
+    line(axes[0], 1e3 * kin.residual, lw=2.0, label="model: no-slip residual")
+    line(axes[0], 1e3 * mbd.residual, "--", lw=1.0, label="multibody: measured slip")
     axes[0].set_ylabel("slip norm, 4 patches (mm/s)")
     axes[0].legend(fontsize=8)
     for i in range(4):
-        axes[1].plot(t, 1e3 * mbd.gap[:, i], label=f"leg {legs[i]}")
+        line(axes[1], 1e3 * mbd.gap[:, i], label=f"leg {legs[i]}")
     axes[1].set_ylabel("multibody gap (mm)")
     axes[1].set_xlabel("t (s)")
     axes[1].legend(fontsize=8, ncol=4)
