@@ -266,6 +266,14 @@ def hf_rms(signal: np.ndarray, dt: float, cutoff_hz: float = HF_CUTOFF_HZ) -> fl
 
 def twist_hf_rms(traj: Trajectory, cutoff_hz: float = HF_CUTOFF_HZ) -> dict[str, float]:
     """:func:`hf_rms` of each twist channel of a trajectory (m/s, rad/s)."""
+    from scipy import signal as sig
+
+    names = ("vx", "vy", "vz", "wx", "wy", "wz")
     dt = float(traj.t[1] - traj.t[0])
-    return {ch: hf_rms(traj.twist_b[:, c], dt, cutoff_hz)
-            for c, ch in enumerate(("vx", "vy", "vz", "wx", "wy", "wz"))}
+    x = np.asarray(traj.twist_b, dtype=float)
+    if x.shape[0] < 30 or cutoff_hz >= 0.5 / dt:
+        return dict.fromkeys(names, 0.0)
+    # the six channels in one call (as hf_rms on each column, a few times faster)
+    sos = sig.butter(4, cutoff_hz, "highpass", fs=1.0 / dt, output="sos")
+    rms = np.sqrt(np.mean(sig.sosfiltfilt(sos, x, axis=0) ** 2, axis=0))
+    return {ch: float(rms[c]) for c, ch in enumerate(names)}
