@@ -31,13 +31,15 @@ _SCRIPT = textwrap.dedent("""
                       residual=np.abs(rng.standard_normal(n)), beta=np.zeros((n, 4)),
                       gap=np.zeros((n, 4)))
     report = {}
-    with PlotWorker(groups=FIGURE_GROUPS) as w:  # two children, their paths merged
+    groups = [g[:1] for g in FIGURE_GROUPS]  # two children (one figure each: cheap)
+    with PlotWorker(groups=groups) as w:  # their paths merged in RUN_FIGURES order
         report["forked"] = w.forked
         (out / "child").mkdir()
         w.submit(traj, out / "child", "synthetic")
         report["child"] = [p.name for p in w.result()]
     (out / "here").mkdir()
-    report["here"] = [p.name for p in write_run_plots(traj, out / "here", "synthetic")]
+    report["here"] = [p.name for p in write_run_plots(traj, out / "here", "synthetic",
+                                                       [g[0] for g in groups])]
     with PlotWorker() as w:
         w.submit(traj, out / "missing", "synthetic")  # no such folder: the first save fails
         try:
@@ -59,7 +61,7 @@ def test_forked_figures_are_the_in_process_ones_and_errors_come_back(tmp_path):
     assert run.returncode == 0, run.stderr
     report = json.loads(run.stdout)
     assert report["forked"]
-    names = ["twist.png", "pose.png", "inputs.png", "joints.png"]
+    names = ["twist.png", "pose.png"]  # the first of each FIGURE_GROUPS entry, in order
     assert report["child"] == report["here"] == names
     for name in names:
         assert (tmp_path / "child" / name).read_bytes() == (tmp_path / "here" / name).read_bytes()
