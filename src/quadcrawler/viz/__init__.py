@@ -2,6 +2,8 @@
 
 * ``plots.py``: the run plots (twist, pose, inputs, joints) and :func:`pyplot`,
   matplotlib's pyplot on the headless Agg backend, imported on first use;
+* ``plot_worker.py``: those plots drawn in a forked child while the command
+  simulates and writes its CSV (``simulate``), in-process where it cannot fork;
 * ``outputs.py``: atomic output folders and files (written to a temporary
   folder or file and renamed; leftovers of killed runs cleaned), the checks
   every command runs on its output paths before any work, JSON writing.

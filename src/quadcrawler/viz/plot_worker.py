@@ -61,8 +61,13 @@ def _serve(conn: Any, figures: tuple[str, ...]) -> None:
         reply = ("error", exc)
     try:
         conn.send(reply)
+    except OSError:  # the parent is gone: nobody to tell
+        return
     except Exception as exc:  # an exception that does not pickle: its text then
-        conn.send(("error", RuntimeError(f"{type(reply[1]).__name__}: {reply[1]} ({exc})")))
+        try:
+            conn.send(("error", RuntimeError(f"{type(reply[1]).__name__}: {reply[1]} ({exc})")))
+        except OSError:
+            return
 
 
 def _can_fork() -> bool:
