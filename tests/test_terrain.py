@@ -189,3 +189,21 @@ def test_heightmap_png_16_bit(tmp_path):
     terrain = load(path).terrain
     assert terrain.heights.shape == (4, 5)
     assert terrain.height([[4.0, 3.0]])[0] == pytest.approx(19 * 1000 * 1e-4)
+
+
+@pytest.mark.parametrize("name", ["rough", "step", "slope"])
+def test_few_point_queries_equal_the_batched_kernels(name, monkeypatch):
+    """Up to SCALAR_QUERY_MAX points go through the single-point kernels: bit for bit."""
+    import quadcrawler.terrain as terrain_module
+    from quadcrawler.scenario import load_scenario
+
+    terr = load_scenario(name).terrain
+    rng = np.random.default_rng(7)
+    xy = rng.uniform(-3.0, 3.0, (terrain_module.SCALAR_QUERY_MAX, 2))
+    hd = rng.standard_normal(xy.shape)
+    hd /= np.linalg.norm(hd, axis=1)[:, None]
+    few = (*terr.patch(xy, hd, 1.2, 0.4), terr.height(xy), terr.normal(xy))
+    monkeypatch.setattr(terrain_module, "SCALAR_QUERY_MAX", 0)  # every query batched
+    batched = (*terr.patch(xy, hd, 1.2, 0.4), terr.height(xy), terr.normal(xy))
+    for a, b in zip(few, batched, strict=True):
+        assert np.array_equal(a, b)

@@ -83,6 +83,14 @@ class Terrain(Protocol):
         ...
 
 
+SCALAR_QUERY_MAX = 8
+"""Up to this many points a terrain query calls the compiled single-point kernels
+(``height_normal``, ``patch_plane``: the ones the simulator's step compiles and caches
+anyway) once per point, instead of their batched loops. A run's start-up and its
+metrics ask about four crawlers at a time, so ``simulate`` compiles (cold) or loads
+(warm) no batched terrain kernel: 1.5 s less on an empty numba cache."""
+
+
 class _KernelTerrain:
     """Python queries on top of the compiled ones."""
 
@@ -97,7 +105,12 @@ class _KernelTerrain:
         kind, params = self.kernel_params()
         h = np.empty(flat.shape[0])
         n = np.empty((flat.shape[0], 3))
-        _tk().batch_height_normal(kind, params, flat[:, 0].copy(), flat[:, 1].copy(), h, n)
+        if flat.shape[0] <= SCALAR_QUERY_MAX:
+            for k in range(flat.shape[0]):
+                h[k], n[k, 0], n[k, 1], n[k, 2] = _tk().height_normal(
+                    kind, params, float(flat[k, 0]), float(flat[k, 1]))
+        else:
+            _tk().batch_height_normal(kind, params, flat[:, 0].copy(), flat[:, 1].copy(), h, n)
         return h.reshape(xy.shape[:-1]), n.reshape((*xy.shape[:-1], 3))
 
     def height(self, xy_a: np.ndarray) -> np.ndarray:
@@ -117,8 +130,14 @@ class _KernelTerrain:
         kind, params = self.kernel_params()
         h = np.empty(n_pts)
         n = np.empty((n_pts, 3))
-        _tk().batch_patch_plane(kind, params, xy[:, 0].copy(), xy[:, 1].copy(), hd[:, 0].copy(),
-                             hd[:, 1].copy(), lengths, widths, h, n)
+        if n_pts <= SCALAR_QUERY_MAX:
+            for k in range(n_pts):
+                h[k], n[k, 0], n[k, 1], n[k, 2] = _tk().patch_plane(
+                    kind, params, float(xy[k, 0]), float(xy[k, 1]), float(hd[k, 0]),
+                    float(hd[k, 1]), float(lengths[k]), float(widths[k]))
+        else:
+            _tk().batch_patch_plane(kind, params, xy[:, 0].copy(), xy[:, 1].copy(),
+                                    hd[:, 0].copy(), hd[:, 1].copy(), lengths, widths, h, n)
         return h, n
 
 
