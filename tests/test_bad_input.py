@@ -214,7 +214,7 @@ def test_stale_temporary_folders_are_cleaned_by_the_next_run(tmp_path):
     running = _stale(tmp_path, f".run.tmp-{os.getppid()}-abc", MARKER)  # still writing
     foreign = _stale(tmp_path, ".run.tmp-notes", "mine.txt")  # not quadcrawler's
     other = _stale(tmp_path, f".other.tmp-{dead}-abc", MARKER)  # another output's
-    code, _, err = run_cli(["simulate", str(sp), "--out", str(out), "--quiet"])
+    code, _, err = run_cli(["simulate", str(sp), "--out", str(out), "--quiet", "--no-plots"])
     assert code == 0, err
     for gone in (killed, swapped, older):
         assert not gone.exists(), gone
@@ -369,8 +369,11 @@ def test_rates_beyond_the_physical_bounds_exit_2(tmp_path, kind, value):
     assert not out.exists() and leftovers(out) == []
 
 
-@pytest.mark.parametrize("engine", ["kinematic", "mujoco"])
-@pytest.mark.parametrize("kind", sorted(_RATES))
+@pytest.mark.parametrize(
+    ("kind", "engine"),
+    [(k, e) if (k, e) == ("sprocket_rate", "kinematic") else
+     pytest.param(k, e, marks=pytest.mark.slow)  # one case in the edit loop
+     for k in sorted(_RATES) for e in ("kinematic", "mujoco")])
 def test_rates_at_the_bounds_run(tmp_path, kind, engine):
     """At the bounds, every solve returns (no LinAlgError) and the outputs are finite."""
     if engine == "mujoco":

@@ -300,7 +300,7 @@ def test_bad_recording_arguments_exit_2(tmp_path, capsys, monkeypatch, argv, nee
 def test_recording_inside_the_output_folder(tmp_path):
     out = tmp_path / "new" / "run"
     assert main(["simulate", "pitch", "--out", str(out), "--rerun", str(out / "run.rrd"),
-                 "--quiet"]) == 0
+                 "--quiet", "--no-plots"]) == 0
     assert (out / "run.rrd").is_file() and (out / "trajectory.csv").is_file()
     assert "/run/world/platform" in read_recording(out / "run.rrd")
     assert main(["simulate", "pitch", "--out", str(out), "--rerun",
@@ -343,6 +343,7 @@ def test_view_of_a_bad_folder_exits_2(pitch_run, tmp_path, capsys, what, needle)
     assert not (folder / "run.rrd").exists()
 
 
+@pytest.mark.slow  # test_events_and_two_trees is its fast sibling
 def test_control_run_records_controlled_and_passive(tmp_path):
     rrd = tmp_path / "course.rrd"
     assert main(["control", "course", "--engine", "kinematic", "--duration", "1", "--out",

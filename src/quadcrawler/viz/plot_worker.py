@@ -1,0 +1,183 @@
+"""A run's figures drawn in child processes, beside the simulation: :class:`PlotWorker`.
+
+Drawing the four run figures costs a warm ``simulate`` about as much as everything
+else together (matplotlib's import, its tick and text objects, the PNG encoding),
+and it needs only the finished trajectory. So a command that will plot starts the
+worker first: a forked child imports matplotlib while the parent imports numba
+and simulates, then draws the figures into the output folder while the parent
+writes the CSV and the metrics. The figures can be split over more children
+(``groups``, :data:`FIGURE_GROUPS`); on this 2-core machine, shared with other
+work, that was faster only when a core was idle (best of 9: 1.34 s against 1.49 s
+for a warm ``simulate pitch``) and slower in the median (2.63 s against 2.09 s at
+load 3), so one child is the default.
+
+The children are forked only from a single-threaded process on a platform with
+``fork`` (a fork of a threaded process may inherit a held lock); otherwise, and
+when a child cannot be started, the figures are drawn in the calling process,
+the same files either way. An error in a child (a full disk, say) is raised
+again in the parent by :meth:`PlotWorker.result`, so the output folder is never
+committed without its figures.
+"""
+
+from __future__ import annotations
+
+import importlib
+import multiprocessing
+import pickle
+import signal
+import threading
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from ..trajectory import Trajectory
+from .plots import RUN_FIGURES
+
+__all__ = ["FIGURE_GROUPS", "PlotWorker"]
+
+FIGURE_GROUPS = (("twist", "joints"), ("pose", "inputs"))
+"""A split of the figures over two children with about equal drawing times (six and
+three axes against six and two); ``PlotWorker(groups=FIGURE_GROUPS)``."""
+
+JOIN_TIMEOUT_S = 5.0
+"""How long :meth:`PlotWorker.close` waits for a child that has replied to exit, s."""
+
+
+def _serve(conn: Any, figures: tuple[str, ...]) -> None:
+    """A child: import matplotlib, take one job, draw its figures, send back paths or error."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides; it ends us on Ctrl-C
+    for name in ("matplotlib.figure", "matplotlib.backends.backend_agg"):
+        importlib.import_module(name)  # now, while the parent simulates
+
+    from . import plots
+
+    try:
+        traj, folder, name = pickle.loads(conn.recv_bytes())
+    except (EOFError, OSError):  # the parent gave up (bad input, an error, Ctrl-C)
+        return
+    try:
+        reply: tuple[str, Any] = ("ok", plots.write_run_plots(traj, folder, name, figures))
+    except BaseException as exc:  # every failure goes back to the parent
+        reply = ("error", exc)
+    try:
+        conn.send(reply)
+    except OSError:  # the parent is gone: nobody to tell
+        return
+    except Exception as exc:  # an exception that does not pickle: its text then
+        try:
+            conn.send(("error", RuntimeError(f"{type(reply[1]).__name__}: {reply[1]} ({exc})")))
+        except OSError:
+            return
+
+
+def _can_fork() -> bool:
+    return ("fork" in multiprocessing.get_all_start_methods()
+            and threading.active_count() == 1)
+
+
+class PlotWorker:
+    """Draws one run's figures (:func:`~quadcrawler.viz.plots.write_run_plots`) in children.
+
+    Start it early, :meth:`submit` the trajectory when the run is done, do other
+    work, then :meth:`result`; :meth:`close` (or leaving the ``with`` block) ends the
+    children in every case. Without children (see the module's docstring),
+    :meth:`submit` draws in this process.
+
+    Parameters
+    ----------
+    groups : sequence of sequences of str, optional
+        The figures of each child; default one child drawing all of
+        :data:`~quadcrawler.viz.plots.RUN_FIGURES`.
+    """
+
+    def __init__(self, groups: Sequence[Sequence[str]] | None = None) -> None:
+        if groups is None:
+            groups = (RUN_FIGURES,)
+        self._children: list[tuple[Any, Any]] = []  # (connection, process)
+        self._done: list[Path] | None = None
+        self._replied = False
+        if not _can_fork():
+            return
+        ctx = multiprocessing.get_context("fork")
+        for figures in groups:
+            parent, child = ctx.Pipe()
+            proc = ctx.Process(target=_serve, args=(child, tuple(figures)), daemon=True,
+                               name="quadcrawler-plots")
+            try:
+                proc.start()
+            except OSError:  # no process to spare: draw here
+                parent.close()
+                child.close()
+                self.close()
+                return
+            child.close()
+            self._children.append((parent, proc))
+
+    @property
+    def forked(self) -> bool:
+        """Whether the figures are drawn in child processes."""
+        return bool(self._children)
+
+    def submit(self, traj: Trajectory, folder: str | Path, name: str = "") -> None:
+        """Hand over the run's trajectory; the figures go into ``folder``."""
+        if not self._children:
+            from . import plots
+
+            self._done = plots.write_run_plots(traj, folder, name)
+            return
+        job = pickle.dumps((traj, Path(folder), name), protocol=pickle.HIGHEST_PROTOCOL)
+        for conn, _ in self._children:
+            conn.send_bytes(job)
+
+    def result(self) -> list[Path]:
+        """The figures' paths once all are written (in ``RUN_FIGURES`` order).
+
+        Raises the first child's error, if any.
+        """
+        if not self._children:
+            if self._done is None:
+                raise RuntimeError("PlotWorker.result() before submit()")
+            return self._done
+        paths: list[Path] = []
+        error: BaseException | None = None
+        for conn, proc in self._children:
+            try:
+                status, value = conn.recv()
+            except EOFError:
+                proc.join(JOIN_TIMEOUT_S)
+                status, value = "error", RuntimeError(
+                    f"a plot process ended without writing its figures "
+                    f"(exit code {proc.exitcode})")
+            except Exception as exc:  # its error did not unpickle here
+                status, value = "error", RuntimeError(
+                    f"a plot process failed; its error could not be read back "
+                    f"({type(exc).__name__}: {exc})")
+            if status == "error":
+                error = error or value
+            else:
+                paths.extend(value)
+        self._replied = True
+        if error is not None:
+            raise error
+        return sorted(paths, key=lambda p: RUN_FIGURES.index(p.stem))
+
+    def close(self) -> None:
+        """End the children: at once unless they have replied (then they are leaving).
+
+        So after an error in the parent no figure is being written into a folder
+        that is about to be removed.
+        """
+        for conn, proc in self._children:
+            conn.close()
+            if self._replied:
+                proc.join(JOIN_TIMEOUT_S)
+            if proc.is_alive():
+                proc.terminate()
+                proc.join()
+        self._children = []
+
+    def __enter__(self) -> PlotWorker:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
