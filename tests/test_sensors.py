@@ -286,3 +286,20 @@ def test_frames_from_a_kinematic_run():
     hyd = sc.machine.hydraulics
     assert np.all((np.array([f.stroke for f in frames]) >= -1e-3)
                   & (np.array([f.stroke for f in frames]) <= (hyd.length_max - hyd.length_min)))
+
+
+def test_the_noisy_example_machine_doubles_every_sensor_figure():
+    """examples/noisy_sensors_machine.toml: the shipped machine, its [sensors] doubled."""
+    import dataclasses
+    from pathlib import Path
+
+    from quadcrawler.machine import load_machine
+    from quadcrawler.sensor_spec import SensorSpec
+
+    path = Path(__file__).parents[1] / "examples" / "noisy_sensors_machine.toml"
+    m = load_machine(path)
+    want = SensorSpec().scaled(2.0)
+    for f in dataclasses.fields(SensorSpec):
+        assert getattr(m.sensors, f.name) == pytest.approx(getattr(want, f.name), rel=1e-12), f.name
+    assert m.sensors.gyro_noise_density == pytest.approx(2 * SensorSpec().gyro_noise_density)
+    assert m.total_mass == load_machine("default").total_mass  # only the sensors differ
