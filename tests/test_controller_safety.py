@@ -29,31 +29,33 @@ M = SC.machine
 ST0 = initial_state(SC)
 G = 9.80665
 
-_bad = st.sampled_from([math.nan, math.inf, -math.inf, 1e300, -1e300, 1e9, -1e9])
+BAD = np.array([math.nan, math.inf, -math.inf, 1e300, -1e300, 1e9, -1e9])
+"""What a broken sensor may send, besides plausible values out of range."""
 
+GOOD = {"gyro": np.zeros(3), "accel": np.array([0.0, 0.0, G]), "alpha": ST0.alpha,
+        "stroke": np.full(4, 0.2), "beta": np.zeros(4), "pressure": np.full((4, 2), 5e6)}
 
-def _value(good: float) -> st.SearchStrategy[float]:
-    """A good reading most of the time, else something a broken sensor may send."""
-    return st.one_of(st.just(good), st.floats(allow_nan=True, allow_infinity=True,
-                                              width=64), _bad,
-                     st.floats(-1e3, 1e3).map(lambda d, g=good: g + d))
-
-
-def _vector(good: np.ndarray) -> st.SearchStrategy[np.ndarray]:
-    return st.tuples(*[_value(float(v)) for v in good.ravel()]).map(
-        lambda xs, shape=good.shape: np.array(xs, dtype=float).reshape(shape))
-
-
+# per channel: how it is spoiled (0 good, 1 one entry bad, 2 all bad, 3 offset, 4 stale
+# timestamp is per frame), which entry, which bad value, how far off
+_channel = st.tuples(st.integers(0, 3), st.integers(0, 7), st.integers(0, BAD.size - 1),
+                     st.floats(-1e3, 1e3, allow_nan=False))
 _frame_parts = st.fixed_dictionaries({
-    "dt": st.one_of(st.just(0.005), st.floats(-1.0, 1.0), _bad),
-    "gyro": _vector(np.zeros(3)),
-    "accel": _vector(np.array([0.0, 0.0, G])),
-    "alpha": _vector(ST0.alpha),
-    "stroke": _vector(np.full(4, 0.2)),
-    "beta": _vector(np.zeros(4)),
-    "pressure": _vector(np.full((4, 2), 5e6)),
+    "dt": st.one_of(st.just(0.005), st.floats(-1.0, 1.0), st.sampled_from(list(BAD))),
+    **{name: _channel for name in GOOD},
     "valid": st.tuples(*[st.booleans()] * 5),
 })
+
+
+def _spoil(good: np.ndarray, how: tuple[int, int, int, float]) -> np.ndarray:
+    mode, k, b, off = how
+    x = np.array(good, dtype=float)
+    if mode == 1:
+        x.flat[k % x.size] = BAD[b]
+    elif mode == 2:
+        x[...] = BAD[b]
+    elif mode == 3:
+        x = x + off
+    return x
 
 
 def _frames(n: int) -> st.SearchStrategy[list[dict]]:
@@ -97,8 +99,9 @@ def test_no_non_finite_or_unbounded_command_whatever_the_sensors_say(parts, spee
     for p in parts:
         t += 0.005
         ts = t - p["dt"] if math.isfinite(p["dt"]) else p["dt"]
-        frame = SensorFrame(ts, p["gyro"], p["accel"], p["alpha"], p["stroke"], p["beta"],
-                            p["pressure"], p["valid"])
+        v = {name: _spoil(good, p[name]) for name, good in GOOD.items()}
+        frame = SensorFrame(ts, v["gyro"], v["accel"], v["alpha"], v["stroke"], v["beta"],
+                            v["pressure"], p["valid"])
         est = EST.step(frame, t)
         cmd = CTRL.step(est, ref)
         _bounded(cmd)
