@@ -21,6 +21,7 @@ import math
 import numpy as np
 
 from . import _hydraulic_kernels as hk
+from .constants import GRAVITY
 from .hydraulic_statics import static_loads
 from .hydraulics import (
     BAR,
@@ -43,6 +44,7 @@ __all__ = [
     "spool_command",
     "spool_for_rates",
     "spool_opening",
+    "support_weights",
 ]
 
 # ---------------------------------------------------------------------------
@@ -530,6 +532,41 @@ def spool_for_rates(hyd: HydraulicSystem, alpha: np.ndarray, alpha_rate: np.ndar
     return spool_command(hyd, want, np.where(want >= 0.0, p_cap, p_rod))
 
 
+SUPPORT_WEIGHT_FLOOR = 1e-6
+"""Smallest support weight of :meth:`PressureCylinderBank.set_load` (the inverse
+weights stay finite; the crawler then carries a millionth of its warp share)."""
+
+SUPPORT_GAP_M = (0.005, 0.015)
+"""Contact gaps (m) between which a crawler's support fades from full to none
+(:func:`support_weights`): under 5 mm it bears on the ground (the kinematic engine's
+least-squares contact leaves the four gaps within a few mm of zero on the course, the
+warp of its ground), over 15 mm it hangs; between, the load fades over 10 mm of the
+crawler's fall, which at the course's 0.3 m/s over a pit edge (1 m deep over 0.36 m)
+takes tens of milliseconds: the oil columns follow without the joint-rate spikes of a
+load switched off in one step (an instant drop of 30 kN lets the light hanging leg
+jump at about 1 rad/s, which the estimator's hip guards reject)."""
+
+
+def support_weights(gaps: np.ndarray) -> np.ndarray:
+    """How far each crawler bears on the ground, from its contact gap: 1 to 0, smooth.
+
+    ``1`` at gaps up to ``SUPPORT_GAP_M[0]``, ``0`` from ``SUPPORT_GAP_M[1]`` on, a
+    smoothstep ``1 - u^2 (3 - 2 u)`` between (continuous slope).
+
+    Parameters
+    ----------
+    gaps : ndarray, shape (4,), m
+        Contact gaps (+ above the ground).
+
+    Returns
+    -------
+    ndarray, shape (4,), in [0, 1]
+    """
+    lo, hi = SUPPORT_GAP_M
+    u = np.clip((np.asarray(gaps, dtype=float) - lo) / (hi - lo), 0.0, 1.0)
+    return 1.0 - u * u * (3.0 - 2.0 * u)
+
+
 class PressureCylinderBank:
     """The cylinders on the pressure model, with :class:`CylinderBank`'s interface (mutable).
 
@@ -582,12 +619,47 @@ class PressureCylinderBank:
     def set_load(self, alpha: np.ndarray, support: np.ndarray | None = None) -> None:
         """Static load (N) and effective mass (kg) of each leg at ``alpha`` (rad).
 
-        ``support`` (4 bool): the crawlers on the ground (default all four); a
-        crawler off the ground carries nothing, its leg only hangs.
+        ``support`` (4, bool or float in [0, 1]): how far each crawler bears on the
+        ground (default all four fully; :func:`support_weights` of the contact
+        gaps). A crawler off the ground carries nothing, its leg only hangs. In
+        between, the ground under each crawler is a spring of stiffness
+        ``s_i k``: the ground reactions are the equilibrium (vertical force, two
+        moments) of least ``sum N_i^2 / s_i``, which is the four-down
+        minimum-norm solution at ``s = 1`` and the three-down one as a weight goes
+        to 0, continuous between (so a crawler's load fades as its ground falls
+        away, rather than switching off). The reactions move along the one
+        statically indeterminate pattern ``z = N_4 - N_3`` (the four-down reactions
+        minus those without the least supported crawler); the cylinder forces
+        follow by virtual work and the effective masses from those reactions
+        (:func:`static_loads`' formulas), blended with the hanging leg's by the weights.
         """
-        st = static_loads(self.machine, alpha, support, self.hyd)
-        self.load = st.cylinder_force
-        self.mass = st.effective_mass
+        if support is None or np.asarray(support).dtype == bool:
+            st = static_loads(self.machine, alpha, support, self.hyd)
+            self.load = st.cylinder_force
+            self.mass = st.effective_mass
+            return
+        s = np.clip(np.asarray(support, dtype=float), 0.0, 1.0)
+        four = static_loads(self.machine, alpha, None, self.hyd)
+        if np.all(s >= 1.0):
+            self.load, self.mass = four.cylinder_force, four.effective_mass
+            return
+        j = int(np.argmin(s))
+        off = np.ones(4, dtype=bool)
+        off[j] = False
+        three = static_loads(self.machine, alpha, off, self.hyd)
+        z = four.ground_force - three.ground_force  # the warp pattern, N per unit c
+        w = 1.0 / np.maximum(s, SUPPORT_WEIGHT_FLOOR)
+        c = -float(np.sum(w * z * four.ground_force)) / max(float(np.sum(w * z * z)), 1e-30)
+        n = four.ground_force + c * z
+        lc = self.machine.link_lengths * np.cos(np.asarray(alpha, dtype=float))
+        g = stroke_jacobian(self.hyd, alpha)
+        self.load = four.cylinder_force + (n - four.ground_force) * lc / g
+        m_c = np.array([leg.crawler_mass for leg in self.machine.legs])
+        m_l = np.array([leg.link_mass for leg in self.machine.legs])
+        l2 = self.machine.link_lengths**2
+        held = (np.maximum(n / GRAVITY - m_c - m_l, 0.0) * lc**2 + m_l * l2 / 3.0) / g**2
+        hanging = (m_c + m_l / 3.0) * l2 / g**2
+        self.mass = s * held + (1.0 - s) * hanging
 
     def step(self, alpha: np.ndarray, alpha_rate_cmd: np.ndarray) -> np.ndarray:
         """Advance one step from joint angles ``alpha``; return the joint rates, rad/s (4,)."""

@@ -40,7 +40,7 @@ from ..contact import project_to_contact
 from ..hydraulics import CylinderBank, stroke_length
 from ..kinematics import contact_gaps
 from ..machine import machine_hydraulics
-from ..pressure_model import PressureCylinderBank
+from ..pressure_model import PressureCylinderBank, support_weights
 from ..rotations import expm_so3
 from ..scenario import Scenario
 from ..sensor_spec import SensorSpec
@@ -335,7 +335,9 @@ class KinematicEngine:
     from the change of the model's velocity in {A} over it plus gravity, the hip
     and sprocket angles, strokes and, with the pressure model, the chamber
     pressures (against the legs' static loads with four crawlers down: the
-    kinematic engine's pressures carry no warp, so its warp feedback reads none).
+    kinematic engine's pressures carry no warp, so its warp feedback reads none;
+    over a hole each crawler's share fades with its contact gap,
+    :func:`~quadcrawler.pressure_model.support_weights`).
     """
 
     def __init__(self, scenario: Scenario, inner_dt: float, controller: Controller,
@@ -406,8 +408,10 @@ class KinematicEngine:
         n = max(1, int(round(duration / self.inner_dt)))
         h = self.inner_dt
         inj = self.injector
-        if self.pressure:  # the legs' static loads (four crawlers down), once per command
-            self.bank.set_load(self.alpha)
+        if self.pressure:  # the legs' static loads, once per command: four crawlers down,
+            # or over a hole each crawler's support fading with its gap (support_weights)
+            self.bank.set_load(self.alpha, support_weights(self.gaps()) if self.unilateral
+                               else None)
         for _ in range(n):
             if self.pressure and inj is not None:  # physical faults in the oil
                 inj.hydraulics(self.t, self.bank.legs)

@@ -64,15 +64,18 @@ the valve model's flow; on the fault-free shipped course it stays under 0.005 de
 
 OIL_ROD_FRACTION = 0.25
 """... and only if the rod chamber's balance is at most this fraction of the cap's: a
-leak from the cap leaves the rod side's balance closed, a valve that does not pass
-what it should upsets both."""
-
-OIL_UNEXPLAINED_FRACTION = 0.5
-"""... and only if more than this fraction of the cap's shortfall came in steps, or in
-amounts, that a valve (or pump) delivering nothing cannot explain: a pump whose
-pressure is lost leaves the cap short by just the inflow the model expected; a leak
-drains it whatever the valve does (once the controller compensates the sag, part of
-the leak's shortfall coincides with inflow: hence a fraction, not all)."""
+leak from the cap (or its relief open to tank) leaves the rod side's balance closed, a
+valve that does not pass what it should upsets both (its meter-out edge passes the rod
+oil the modelled motion needs, or not, together with the meter-in edge; a pump that
+cannot reach the load pressure lets the piston stand while the model's meter-out edge
+drains the rod side). Measured on the MuJoCo plant with the frames' pressures (0.5 bar
+noise): a leak of 5 L/min and an open relief leave the rod side within 0.005 deg while
+the cap is 0.3-0.7 deg short; a spool stuck closed puts 1.7 deg, a pump cut-off at
+30 bar 0.75 deg on the rod side; the fault-free course keeps every rod balance under
+0.06 deg. (An earlier split, the shortfall a valve delivering nothing could not
+explain, step by step, did not survive the noise: the positive parts of a noise of a
+few 0.001 deg per step add up to 0.1 deg over the window, and once the controller
+compensates a leak the valve's inflow covers each step's shortfall.)"""
 
 OIL_VALVE_RAD = math.radians(0.2)
 """Pressure model: imbalance of a rod chamber over the window (as joint travel, rad,
@@ -407,7 +410,7 @@ class FaultMonitor:
         if self._prev is not None:
             self._check_tracking(t, alpha, alpha_rate_cmd)
             if self.oil is not None:
-                self._check_oil(t, pressures, alpha, alpha_rate_cmd)
+                self._check_oil(t, pressures, alpha, alpha_rate_cmd, float(frame.t))
             self._check_tracks(t, frame, est, sprocket_rate_cmd, imu_fresh)
         else:
             if self.pressure and np.all(np.isfinite(alpha)):
@@ -415,7 +418,7 @@ class FaultMonitor:
             self.bank.reset()
         self._check_contact(t, est, alpha)
         a_prev = est.alpha if self._prev is None else self._prev["alpha"]
-        self._prev = {"alpha": np.where(np.isfinite(alpha), alpha, a_prev),
+        self._prev = {"alpha": np.where(np.isfinite(alpha), alpha, a_prev), "t": float(frame.t),
                       "ok": np.isfinite(alpha), "pressures": pressures,
                       "beta": np.array(frame.beta, dtype=float), "beta_ok": bool(
                           frame.valid[3] and np.all(np.isfinite(frame.beta)))}
@@ -462,7 +465,7 @@ class FaultMonitor:
                              net_travel_deg=math.degrees(net[i]), window_s=TRACKING_WINDOW_S)
 
     def _check_oil(self, t: float, p1: np.ndarray | None, alpha: np.ndarray,
-                   alpha_rate_cmd: np.ndarray) -> None:
+                   alpha_rate_cmd: np.ndarray, t_frame: float) -> None:
         """The oil balance of each chamber over the last step, from the sensors only.
 
         The valve model (:class:`~quadcrawler.pressure_model.HydraulicLegs`: spool
@@ -474,9 +477,15 @@ class FaultMonitor:
         valve did not deliver as modelled: ``dV = V / beta (p_model - p_meas)``
         (m^3, positive: oil missing from the chamber). A leak to tank drains the
         cap chamber only; a valve that passes the wrong flow upsets both chambers.
+
+        The model is stepped over the time between the two frames' samples
+        (``t_frame`` and the last step's), not the control period: a plant samples
+        at its own steps, up to half a plant step off the control instant (1 ms of
+        10 on the MuJoCo plant), and a valve passing 10 % longer than modelled
+        reads as 10 % of its flow missing.
         """
         from ...hydraulics import stroke_jacobian, stroke_length
-        from ...pressure_model import chamber_volumes, spool_for_rates
+        from ...pressure_model import SPOOL_SUBSTEP, chamber_volumes, spool_for_rates
 
         prev = self._prev
         p0 = prev["pressures"]
@@ -492,8 +501,11 @@ class FaultMonitor:
         x0 = stroke_length(hyd, a0) - hyd.length_min
         x1 = stroke_length(hyd, a1) - hyd.length_min
         spool = spool_for_rates(hyd, a0, alpha_rate_cmd, p0[0], p0[1])  # what the valve got
+        dt = min(max(t_frame - prev["t"], 0.5 * self.period), 2.0 * self.period)
+        oil.dt = dt  # the queue of the valve dead time stays in control steps
+        oil.n_sub = max(1, int(math.ceil(dt / SPOOL_SUBSTEP - 1e-9)))
         oil.set_pressures(np.where(ok, p0[0], 0.0), np.where(ok, p0[1], 0.0))
-        oil.step_driven(0.5 * (x0 + x1), (x1 - x0) / self.period, spool)
+        oil.step_driven(0.5 * (x0 + x1), (x1 - x0) / dt, spool)
         va, vb = chamber_volumes(hyd, x1)
         beta = hyd.circuit.bulk_modulus
         g = stroke_jacobian(hyd, a1)
@@ -503,9 +515,7 @@ class FaultMonitor:
         # what the model's valve delivered into the cap chamber (its own oil balance)
         inflow = np.where(ok, (hyd.cap_area * (x1 - x0)
                                + va / beta * (oil.p_cap - p0[0])) * to_a, 0.0)
-        # the part of the cap's shortfall this step that a valve delivering nothing explains
-        self._oil_win.append((cap, rod, np.minimum(np.maximum(cap, 0.0),
-                                                   np.maximum(inflow, 0.0))))
+        self._oil_win.append((cap, rod, inflow))
         for i, a_held in self._held_at.items():  # a frozen leg that still moves
             if not self.unload_pump and ok[i] and abs(a1[i] - a_held) > RUNAWAY_RAD:
                 self.unload_pump = True
@@ -517,13 +527,11 @@ class FaultMonitor:
         cap_sum, rod_sum, in_sum = (np.sum([w[j] for w in self._oil_win], axis=0)
                                     for j in range(3))
         for i in range(4):
-            # a leak drains the cap whatever the valve does: more oil missing than the
-            # valve was to deliver in the same steps, the rod side closed
+            # a leak drains the cap whatever the valve does, the rod side stays closed
             leak = bool(cap_sum[i] > OIL_LEAK_RAD
-                        and cap_sum[i] - in_sum[i] > OIL_UNEXPLAINED_FRACTION * cap_sum[i]
                         and abs(rod_sum[i]) < OIL_ROD_FRACTION * cap_sum[i])
             # the valve (or the pump behind it) passed what it should not, or not what it
-            # should: the rod side upset, or the cap short by no more than its inflow
+            # should: the rod side upset (the cap short with the rod side upset too)
             valve = bool(abs(rod_sum[i]) > OIL_VALVE_RAD
                          or (cap_sum[i] > OIL_LEAK_RAD and not leak)) and not self._oil_blind
             leak_now = self._oil_p[i].update(leak)
@@ -531,7 +539,7 @@ class FaultMonitor:
             if self._cylinder_flagged[i]:
                 continue  # one diagnosis per cylinder
             evidence = {"cap_oil_missing_deg": math.degrees(cap_sum[i]),
-                        "cap_missing_inflow_deg": math.degrees(in_sum[i]),
+                        "cap_modelled_inflow_deg": math.degrees(in_sum[i]),
                         "rod_oil_missing_deg": math.degrees(rod_sum[i]),
                         "window_s": TRACKING_WINDOW_S}
             if leak_now:
