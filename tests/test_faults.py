@@ -112,11 +112,13 @@ def test_contact_margin_drops_a_hanging_crawler():
 # --------------------------------------------------------------------------- detection
 
 
-KINEMATIC_HOLE = ("the kinematic engine's chamber pressures carry the legs' static loads "
-                  "with four crawlers down (KinematicEngine.advance: set_load without "
-                  "support), so a crawler hanging over the hole keeps its load, and its "
-                  "leg, not reaching down, leaves the leg geometry planar: no signal a "
-                  "machine has shows the hole there (the MuJoCo campaign finds it)")
+KINEMATIC_HOLE = ("the kinematic engine's pressures now show a crawler over the hole "
+                  "(its static load fades with its contact gap, support_weights), but on the "
+                  "course with its left turn the front crawlers rock over the pit's edge in "
+                  "turn and the loads swing between the diagonals (a hanging crawler and its "
+                  "diagonal partner unload together): lost_contact is raised on legs 2 and 3 "
+                  "(below the others' plane: the warp's sign names a diagonal, not a leg), "
+                  "not on leg 1")
 """Why the kinematic hole test is marked ``xfail(strict=True)``."""
 
 
@@ -365,10 +367,11 @@ def mujoco_oil_runs():
     return sc, faults, out
 
 
-MUJOCO_LEAK_ON_FRAMES = ("on the frames' pressures (0.5 bar noise, samples up to 1 ms off "
-                         "the control instant) the MuJoCo leak is found on its leg in 0.26 s "
-                         "but named stuck_cylinder: the oil balance's leak-against-valve "
-                         "split (OIL_UNEXPLAINED_FRACTION) needs revisiting")
+MUJOCO_LEAK_ON_FRAMES = ("the leak is named pressure_loss on its leg since the oil balance "
+                         "splits leak from valve by the rod side, but the fault-free MuJoCo "
+                         "course raises lost_contact on both diagonals at 2.2-2.7 s: the "
+                         "0.5 s mean crawler loads of a diagonal fall to 18-24 % of the mean "
+                         "while the four sprockets stay within 8 mm of a plane")
 
 
 @pytest.mark.slow  # four 11 s MuJoCo closed loops on oil (about 20 s)
