@@ -35,7 +35,6 @@ from typing import Any
 import numpy as np
 
 from .._validate import Table
-from ..constants import GRAVITY
 from ..contact import project_to_contact
 from ..hydraulics import CylinderBank, stroke_length
 from ..kinematics import contact_gaps
@@ -54,6 +53,7 @@ from .controller import (
     InterlockEvent,
     Reference,
 )
+from .engine_interface import ENGINES, JointCommand, SimulatedEngine
 from .ground_inputs import no_slip_rows
 from .measurement import SensorNoise
 
@@ -69,8 +69,6 @@ __all__ = [
     "run_closed_loop",
     "skid_steer_rates",
 ]
-
-ENGINES = ("kinematic", "mujoco")
 
 CLOSED_LOOP_ACCEL_STD = 0.3
 """The estimator's allowance for platform acceleration its odometry misses, m/s^2 per
@@ -567,7 +565,6 @@ def run_closed_loop(
     -------
     ControlRun
     """
-    from ..contact import initial_state as _initial
     from .estimator import Estimator
     from .sensors import SensorModel
 
@@ -616,32 +613,16 @@ def run_closed_loop(
         watch = FaultMonitor(m, s, hydraulics=model)
     last_ar, last_br = np.zeros(4), np.zeros(4)
 
-    plant = None
-    kin = None
-    if engine == "mujoco":
-        import dataclasses as _dc
-
-        from ..plant.closed_loop import ClosedLoopPlant
-
-        plant_sc = scenario if ground is scenario.terrain else _dc.replace(scenario,
-                                                                          terrain=ground)
-        plant = ClosedLoopPlant(plant_sc, plant_settings,
-                                drive="oil" if model == "pressure" else "servo")
-        plant.injector = injector
-        reading = plant.reset()
-        plant.start_sampling(period / round(per_step))
-        state, gaps = reading.state, reading.gap
-        source: Any = plant
-    else:
-        st0 = _initial(scenario) if initial_state is None else initial_state
-        # inner steps: the largest that divides the sensor period and is at most inner_dt
-        every = math.ceil(period / round(per_step) / cfg.inner_dt - 1e-9)
-        inner = period / round(per_step) / every
-        kin = KinematicEngine(scenario, inner, ctrl, st0, injector, ground, model,
-                               sample_every=every)
-        state, gaps = kin.state(), kin.gaps()
-        source = kin
-    h_true = height_above_terrain(scenario, state)
+    # the engine, stepped only through its interface (write, advance, read); its truth
+    # (EngineTruth) is recorded for scoring, never handed to the controller
+    sample_dt = period / round(per_step)
+    hw = SimulatedEngine(scenario, engine, sensor_model, hydraulics=model, controller=ctrl,
+                         inner_dt=cfg.inner_dt, injector=injector, ground=ground,
+                         plant_settings=plant_settings,
+                         initial_state=initial_state if engine == "kinematic" else None,
+                         sample_dt=sample_dt)
+    truth = hw.truth()
+    h_true = height_above_terrain(scenario, truth.state)
     h_ref = cfg.height_ref  # None: the estimated height when the estimate is first ready
 
     out = {k: np.zeros((n, 4)) for k in ("alpha", "ar", "br", "beta", "gap", "stroke", "flow",
@@ -661,48 +642,30 @@ def run_closed_loop(
     e_yaw = np.zeros(n)
     e_h = np.zeros(n)
     e_status: list[str] = []
-    oil = None  # the pressure model's state, where the run has one
-    if kin is not None and kin.pressure:
-        oil = kin.bank.legs
-    elif plant is not None and plant.oil is not None:
-        oil = plant.oil.legs
-    press = {k: np.zeros((n, 4)) for k in ("cap", "rod", "relief")} if oil is not None else None
+    press = ({k: np.zeros((n, 4)) for k in ("cap", "rod", "relief")} if truth.p_cap is not None
+             else None)
     times = np.zeros(n)
     status: dict[str, int] = {}
     from ..stability.fast import stability_margins
-
-    def truth_now(t: float) -> Any:
-        from ..sensor_spec import SensorTruth
-
-        st = source.state() if kin is not None else reading.state
-        stroke = stroke_length(hyd, st.alpha) - hyd.length_min
-        p = None if oil is None else np.column_stack([oil.p_cap, oil.p_rod])
-        return SensorTruth(t, np.zeros(3), st.R_ab.T @ np.array([0.0, 0.0, GRAVITY]),
-                           st.alpha.copy(), st.beta.copy() if kin is not None
-                           else plant.beta.copy(), stroke, p)
 
     est = None
     if not passive:  # compile and warm the step before the clock runs
         from .estimator import estimate_from
 
-        ctrl.step(estimate_from(0.0, 0.0, 0.0, 1.0, state.alpha), Reference(height=1.0))
+        ctrl.step(estimate_from(0.0, 0.0, 0.0, 1.0, truth.state.alpha), Reference(height=1.0))
         ctrl.reset()
+    unload = False
     start = _time.perf_counter()
     for k in range(n):
         t = k * period
         v_ref, yaw_ref = operator_command(scenario, t)
         yaw_ref_rec[k] = yaw_ref
-        # the sensor samples of the last period (at t = 0: one of the machine at rest)
-        samples = source.samples if k > 0 else [truth_now(0.0)]
-        frames = []
-        for tr in samples:
-            frame = sensor_model.sample(tr.t, tr.gyro_b, tr.specific_force_b, tr.alpha,
-                                        tr.beta, tr.stroke, tr.pressure)
-            if injector is not None:
-                frame = injector.frame(frame)
-            frames.append(frame)
-            est = estimator.step(frame, t_now=tr.t)
-        source.samples = []
+        # the readings of the last period's sensor samples (at t = 0: one of the machine
+        # at rest)
+        frames = hw.read()
+        for frame in frames:
+            est = estimator.step(frame, t_now=frame.t)
+        state = truth.state  # recording and scoring only
         if passive:
             br = skid_steer_rates(m, v_ref, yaw_ref)
             ar_cmd = np.zeros(4)
@@ -711,10 +674,9 @@ def run_closed_loop(
         else:
             degradation = None
             if watch is not None:  # the monitor reads the step's samples and the estimate
-                watch.update(frames, est, last_ar, last_br)
+                watch.update(list(frames), est, last_ar, last_br)
                 degradation = Degradation(watch.stop, tuple(bool(x) for x in watch.frozen))
-                if watch.unload_pump and oil is not None and not oil.unloaded:
-                    oil.set_unloaded(True)  # a valve stuck open: the pump unloaded
+                unload = unload or bool(watch.unload_pump)  # a valve stuck open
             if h_ref is None and est.status != "initialising":
                 h_ref = float(est.height / est.support_normal_h[2])
             ref = Reference(cfg.roll_ref, cfg.pitch_ref, 0.0 if h_ref is None else h_ref,
@@ -735,37 +697,25 @@ def run_closed_loop(
             e_h[k] = est.height / est.support_normal_h[2]
             out["load"][k] = est.crawler_load
             e_status.append(est.status)
+        hw.write(JointCommand(ar_cmd, br, unload))
         # record the row at t (state now, command now)
         P[k], Rs[k], out["alpha"][k] = state.position_a, state.R_ab, state.alpha
-        out["gap"][k] = gaps
+        out["gap"][k] = truth.gap
         out["stroke"][k] = stroke_length(hyd, state.alpha) - hyd.length_min
         if press is not None:
-            press["cap"][k], press["rod"][k] = oil.p_cap, oil.p_rod
-            press["relief"][k] = oil.relief_flow
+            press["cap"][k], press["rod"][k] = truth.p_cap, truth.p_rod
+            press["relief"][k] = truth.relief_flow
         out["cmd"][k], out["br"][k] = ar_cmd, br
         hgt[k], margin[k] = height_above_terrain(scenario, state), mg
-        if k == n - 1:
-            if plant is not None:
-                tw[k], out["ar"][k], out["flow"][k] = reading.twist_b, reading.alpha_rate, \
-                    reading.flow
-                res[k] = reading.slip
-            else:
-                tw[k], out["ar"][k], res[k] = kin.twist, kin.ar, kin.residual
-                out["flow"][k] = kin.bank.flow
-            out["beta"][k] = state.beta
+        out["beta"][k] = state.beta
+        if k == n - 1:  # the rates of the last step taken
+            tw[k], out["ar"][k], out["flow"][k] = truth.twist_b, truth.alpha_rate, truth.flow
+            res[k] = truth.residual
             break
-        if plant is not None:
-            reading = plant.step(ar_cmd, br, period)
-            tw[k], out["ar"][k], out["flow"][k], res[k] = (reading.twist_b, reading.alpha_rate,
-                                                           reading.flow, reading.slip)
-            out["beta"][k] = state.beta
-            state, gaps = reading.state, reading.gap
-        else:
-            kin.advance(ar_cmd, br, period)
-            tw[k], out["ar"][k], res[k], out["flow"][k] = kin.twist, kin.ar, kin.residual, \
-                kin.bank.flow
-            out["beta"][k] = state.beta
-            state, gaps = kin.state(), kin.gaps()
+        hw.advance(period)
+        truth = hw.truth()
+        tw[k], out["ar"][k], out["flow"][k] = truth.twist_b, truth.alpha_rate, truth.flow
+        res[k] = truth.residual
     wall = _time.perf_counter() - start
     traj = Trajectory(
         t=np.arange(n) * period, position_a=P, R_ab=Rs, twist_b=tw, alpha=out["alpha"],
