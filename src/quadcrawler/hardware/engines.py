@@ -1,7 +1,9 @@
 """The two engines behind the hardware interface: the kinematic engine and the MuJoCo plant.
 
-:class:`EngineHardware` wraps a :class:`~quadcrawler.control.closed_loop.KinematicEngine`
-or a :class:`~quadcrawler.plant.closed_loop.ClosedLoopPlant` as a
+:class:`EngineHardware` puts the joint-level stepping interface the closed loop
+uses (:class:`~quadcrawler.control.engine_interface.SimulatedEngine`, over a
+:class:`~quadcrawler.control.closed_loop.KinematicEngine` or a
+:class:`~quadcrawler.plant.closed_loop.ClosedLoopPlant`) behind the bus's
 :class:`~quadcrawler.hardware.interface.SimulatedHardware`, so the ECU
 emulator steps either the same way:
 
@@ -28,20 +30,16 @@ only (:attr:`~EngineHardware.truth`, :meth:`~EngineHardware.truth_metrics`).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from ..constants import GRAVITY
-from ..hydraulics import stroke_length
+from ..control.engine_interface import ENGINES
 from .actuators import ValveParams, joint_rate_from_spool
 from .interface import ActuatorCommand, SensorFrame, SimulatedHardware
 
 __all__ = ["ENGINES", "EngineHardware", "TruthTrace"]
-
-ENGINES = ("kinematic", "mujoco")
 
 
 @dataclass(frozen=True, eq=False)
@@ -94,8 +92,9 @@ class EngineHardware(SimulatedHardware):
     def __init__(self, scenario: Any, engine: str = "kinematic", *, seed: int = 0,
                  valve: ValveParams | None = None, hydraulics: str | None = None,
                  plant_settings: Any = None, trace_cycles: int = 10_000) -> None:
-        from ..control.closed_loop import KinematicEngine, control_config
+        from ..control.closed_loop import control_config
         from ..control.controller import Controller
+        from ..control.engine_interface import SimulatedEngine
         from ..control.sensors import SensorModel
         from ..machine import machine_hydraulics
 
@@ -108,37 +107,19 @@ class EngineHardware(SimulatedHardware):
         self.machine = m
         self.hydraulics = machine_hydraulics(m)
         self.valve = valve or ValveParams.for_hydraulics(self.hydraulics)
-        spec = m.sensors
-        self.spec = spec
-        self.sensors = SensorModel(spec, np.random.default_rng([seed, 7]))
+        self.spec = m.sensors
         self.time = 0.0
         self._ar_cmd = np.zeros(4)
         self._br_cmd = np.zeros(4)
         self.beta_rate = np.zeros(4)
         """Sprocket rates over the last advance, rad/s (what the ECU's trace records)."""
-        self._plant: Any = None
-        self._kin: Any = None
-        if engine == "mujoco":
-            from ..plant.closed_loop import ClosedLoopPlant
-
-            self._plant = ClosedLoopPlant(scenario, plant_settings,
-                                          drive="oil" if model == "pressure" else "servo")
-            self._reading = self._plant.reset()
-            self._plant.start_sampling(spec.dt)
-            self._source: Any = self._plant
-        else:
-            from ..contact import initial_state
-
-            every = math.ceil(spec.dt / cfg.inner_dt - 1e-9)  # inner steps per sensor sample
-            # the engine takes a controller only for its compiled no-slip rows
-            self._kin = KinematicEngine(scenario, spec.dt / every, Controller(m, cfg.settings),
-                                        initial_state(scenario), None, None, model,
-                                        sample_every=every)
-            self._source = self._kin
-        self._oil = (self._kin.bank.legs if self._kin is not None and self._kin.pressure else
-                     self._plant.oil.legs if self._plant is not None and self._plant.oil
-                     is not None else None)
-        self._frame = self._frame_from([self._truth_at_rest()])
+        # both engines behind the one stepping interface of the closed loop; the kinematic
+        # engine takes a controller only for its compiled no-slip rows
+        self.sim = SimulatedEngine(scenario, engine,
+                                   SensorModel(self.spec, np.random.default_rng([seed, 7])),
+                                   hydraulics=model, controller=Controller(m, cfg.settings),
+                                   inner_dt=cfg.inner_dt, plant_settings=plant_settings)
+        self._frame = self._frame_from(self.sim.read())  # the machine at rest
         n = trace_cycles
         self._n = 0
         self._t = np.full(n, np.nan)
@@ -151,18 +132,7 @@ class EngineHardware(SimulatedHardware):
     # -- truth ---------------------------------------------------------------------
     def state(self) -> Any:
         """The engine's true :class:`~quadcrawler.state.State` (scoring only)."""
-        return self._kin.state() if self._kin is not None else self._reading.state
-
-    def _truth_at_rest(self) -> Any:
-        from ..sensor_spec import SensorTruth
-
-        st = self.state()
-        hyd = self.hydraulics
-        beta = st.beta if self._kin is not None else self._plant.beta
-        p = None if self._oil is None else np.column_stack([self._oil.p_cap, self._oil.p_rod])
-        return SensorTruth(self.time, np.zeros(3), st.R_ab.T @ np.array([0.0, 0.0, GRAVITY]),
-                           st.alpha.copy(), np.array(beta, dtype=float).copy(),
-                           stroke_length(hyd, st.alpha) - hyd.length_min, p)
+        return self.sim.state()
 
     @property
     def truth(self) -> TruthTrace:
@@ -194,19 +164,16 @@ class EngineHardware(SimulatedHardware):
 
     def advance(self, dt: float) -> None:
         """Step the engine ``dt`` s with the last written command."""
+        from ..control.engine_interface import JointCommand
         from ..rotations import matrix_to_rpy
 
-        if self._kin is not None:
-            self._kin.advance(self._ar_cmd, self._br_cmd, dt)
-            self.time = float(self._kin.t)
-        else:
-            self._reading = self._plant.step(self._ar_cmd, self._br_cmd, dt)
-            self.time = float(self._reading.t)
+        self.sim.write(JointCommand(self._ar_cmd, self._br_cmd))
+        self.sim.advance(dt)
+        self.time = self.sim.time
         self.beta_rate = self._br_cmd.copy()
-        samples = self._source.samples
-        self._source.samples = []
-        if samples:
-            self._frame = self._frame_from(samples)
+        frames = self.sim.read()
+        if frames:
+            self._frame = self._frame_from(frames)
         j = self._n
         if j < self._t.size:
             st = self.state()
@@ -218,10 +185,9 @@ class EngineHardware(SimulatedHardware):
             self._cmd[j] = self._ar_cmd
             self._n += 1
 
-    def _frame_from(self, samples: list) -> SensorFrame:
-        """The readings of each sample; the IMU averaged over them, the rest the last one's."""
-        frames = [self.sensors.sample(tr.t, tr.gyro_b, tr.specific_force_b, tr.alpha, tr.beta,
-                                      tr.stroke, tr.pressure) for tr in samples]
+    @staticmethod
+    def _frame_from(frames: tuple[SensorFrame, ...]) -> SensorFrame:
+        """One period's frame: the IMU averaged over its samples, the rest the last one's."""
         last = frames[-1]
         if len(frames) == 1:
             return last
