@@ -158,3 +158,89 @@ def test_cli_sil_scenario_then_replay_with_its_controller(tmp_path, capsys):
     assert main(["sil", "nosuchscenario", "--out", str(tmp_path / "bad")]) == 2
     assert len(capsys.readouterr().err.strip().splitlines()) == 1
     assert not (tmp_path / "bad").exists()
+
+
+# --------------------------------------------------------------------------- bus faults with
+# the kinematic engine behind the ECU (the fake-plant versions: test_hardware_watchdog.py)
+
+COURSE = load_scenario("course")
+T_FAULT = 3.0
+K_FAULT = 150  # ECU cycle the fault starts at (1.5 s: the machine is driving)
+
+
+def _upright(run, limit_deg: float = 2.0) -> bool:
+    return bool(np.max(np.abs(np.degrees(run.plant.truth.rpy[:, :2]))) < limit_deg)
+
+
+@pytest.mark.slow  # 3 s simulated per fault
+@pytest.mark.parametrize("kind, detected", [
+    ("drop", lambda m: m["lost_frames"] == 1),
+    ("duplicate", lambda m: m["repeated_frames"] == 1),
+    ("corrupt", lambda m: m["checksum_errors"] == 1),
+    ("delay", lambda m: any("feedback late by 5 cycles" in e for e in m["node_events"])),
+])
+def test_a_faulty_feedback_frame_from_the_engine_is_detected_and_survived(kind, detected):
+    from quadcrawler.hardware.ecu import FeedbackFault
+
+    run = run_engine_sil(COURSE, "kinematic", duration=T_FAULT,
+                         fault=FeedbackFault(kind, cycle=K_FAULT))
+    m = run.metrics
+    assert detected(m), (kind, m)
+    # survived: nothing latched on either side, the controller kept stepping, the machine level
+    assert m["latched"] is None and m["safe_state_events"] == 0 and m["ecu"]["state"] == "RUN"
+    assert m["ecu"]["cycles"] == round(T_FAULT / 0.01)
+    assert m["controller_status_counts"].get("ok", 0) >= 0.85 * m["ecu"]["cycles"]
+    assert _upright(run)
+    tr = run.plant.truth
+    assert np.max(np.abs(tr.sprocket_rate[-1])) > 0.3  # still driving at the end
+    if kind == "delay":  # five cycles without feedback, then the stalled ones taken at once:
+        # one node cycle for each of the ECU's feedback cycles, none left queued
+        assert m["cycles_without_feedback"] == 5
+        assert m["cycles"] - m["cycles_without_feedback"] == m["ecu"]["cycles"]
+
+
+@pytest.mark.slow
+def test_deadman_released_stops_the_engine_within_the_stated_deceleration():
+    release = 2.0
+    run = run_engine_sil(COURSE, "kinematic", duration=T_FAULT, deadman_release=release)
+    m, ecu = run.metrics, run.ecu
+    t, drive = ecu.trace_t[:ecu.k], np.abs(ecu.trace_drive[:ecu.k])
+    v0 = np.max(drive[t < release][-1])
+    assert v0 > 0.3  # it was driving
+    after = drive[t >= release]
+    assert np.all(np.diff(after, axis=0) <= 1e-12)  # only ever ramping down
+    assert np.max(-np.diff(after, axis=0)) <= 4.0 * 0.01 + 1e-9  # 4 rad/s^2 (node and ECU)
+    t_zero = t[t >= release][np.flatnonzero(np.all(after == 0.0, axis=1))[0]]
+    assert t_zero - release <= v0 / 4.0 + 0.03
+    assert np.all(ecu.trace_spool[np.flatnonzero(t >= release + 0.02)] == 0.0)  # valves closed
+    assert m["latched"] is None and ecu.state == "RUN"  # a controlled stop, not a latch
+    assert any("deadman released" in e for e in m["node_events"])
+    assert _upright(run)
+
+
+@pytest.mark.slow
+def test_the_controller_bus_failing_is_a_clear_error_and_the_ecu_makes_the_machine_safe():
+    run = run_engine_sil(COURSE, "kinematic", duration=T_FAULT, bus_off_at=("controller", 2.0))
+    m, ecu = run.metrics, run.ecu
+    assert m["error"].startswith("CAN bus error on the controller side")
+    assert len(m["error"].splitlines()) == 1
+    assert m["latched"] == "bus_error"
+    # the ECU heard nothing more: its watchdog closed the valves and ramped the tracks down
+    assert ecu.state == "SAFE_CMD_TIMEOUT"
+    t, state = ecu.trace_t[:ecu.k], ecu.trace_state[:ecu.k]
+    t_safe = t[np.flatnonzero((t > ecu.last_command_at) & (state != 1))[0]]
+    assert t_safe - ecu.last_command_at <= 0.25
+    k = np.flatnonzero(t >= t_safe)
+    assert np.all(ecu.trace_spool[k] == 0.0)
+    assert np.all(np.abs(ecu.trace_drive[k[-1]]) == 0.0)
+    assert _upright(run)
+
+
+@pytest.mark.slow
+def test_the_ecu_bus_failing_is_a_clear_error_and_the_node_latches_safe():
+    run = run_engine_sil(COURSE, "kinematic", duration=T_FAULT, bus_off_at=("ecu", 2.0))
+    m = run.metrics
+    assert m["ecu"]["error"].startswith("CAN bus error on the ECU side")
+    assert run.ecu.state == "SAFE_CMD_TIMEOUT"
+    assert m["latched"] == "feedback stale" and m["error"] is None
+    assert _upright(run)

@@ -24,8 +24,11 @@ latency (ECU_STATUS sent -> last command frame sent, wall clock) and its
 deadline misses (latency over half a period, the real-time node's budget)
 are measured as in real time; the plant's own wall time per cycle is
 reported beside them (``ecu_cycle_p99_ms``: above 10 ms the engine could not
-run in real time). ``clock="realtime"`` runs :func:`run_bus` instead (two
-threads on the monotonic clock).
+run in real time). A node behind (the ECU's feedback of a stall released at
+once) runs one cycle for each queued feedback cycle, as the real-time node
+does; a bus that fails under one side (``bus_off_at``) leaves the other running
+(the ECU's watchdog, or the node until it latched). ``clock="realtime"`` runs
+:func:`run_bus` instead (two threads on the monotonic clock).
 """
 
 from __future__ import annotations
@@ -354,7 +357,8 @@ def run_engine_sil(scenario, engine: str = "kinematic", *, duration: float | Non
                    channel: str | None = None, clock: str = "lockstep",
                    controller_silent_after: float | None = None,
                    deadman_release: float | None = None, plant_settings=None,
-                   hydraulics: str | None = None) -> EngineRun:
+                   hydraulics: str | None = None, fault: FeedbackFault | None = None,
+                   bus_off_at: tuple[str, float] | None = None) -> EngineRun:
     """A scenario's engine behind the ECU, the posture controller on the node, over one bus.
 
     Parameters
@@ -377,6 +381,13 @@ def run_engine_sil(scenario, engine: str = "kinematic", *, duration: float | Non
     plant_settings : PlantSettings, optional
     hydraulics : str, optional
         The engine's cylinders, ``"pressure"`` or ``"flow"``.
+    fault : FeedbackFault, optional
+        A fault the ECU puts on its feedback frames (lockstep only).
+    bus_off_at : (str, float), optional
+        ``("controller", t)`` or ``("ecu", t)``: that side's bus object is shut
+        down under it at ``t`` s (an interface failure; lockstep only). The
+        other side runs on: after the controller's failure the ECU's watchdog
+        acts; after the ECU's, the node runs until it latched.
 
     Returns
     -------
@@ -392,6 +403,10 @@ def run_engine_sil(scenario, engine: str = "kinematic", *, duration: float | Non
 
     if clock not in ("lockstep", "realtime"):
         raise ValueError(f"clock must be 'lockstep' or 'realtime', got {clock!r}")
+    if clock == "realtime" and (fault is not None or bus_off_at is not None):
+        raise ValueError("fault and bus_off_at are for the lockstep clock")
+    if bus_off_at is not None and bus_off_at[0] not in ("controller", "ecu"):
+        raise ValueError(f"bus_off_at names 'controller' or 'ecu', got {bus_off_at[0]!r}")
     period = 0.01
     T = float(scenario.duration if duration is None else duration)
     n = int(round(T / period))
@@ -411,13 +426,14 @@ def run_engine_sil(scenario, engine: str = "kinematic", *, duration: float | Non
         node, ecu = run.node, run.ecu
     else:
         node, ecu, m = _lockstep(plant, ctrl, operator, n, period, interface, channel, log,
-                                 controller_silent_after)
+                                 controller_silent_after, fault, bus_off_at)
     wall = time.perf_counter() - wall0
     m = _engine_metrics(m, scenario, engine, plant, ctrl, node, T, wall, setup_s)
     return EngineRun(m, ecu, node, plant, ctrl, log)
 
 
-def _lockstep(plant, ctrl, operator, n, period, interface, channel, log, silent_after):
+def _lockstep(plant, ctrl, operator, n, period, interface, channel, log, silent_after,
+              fault=None, bus_off_at=None):
     import time
 
     channel = channel or f"quadcrawler-{uuid.uuid4().hex[:8]}"
@@ -430,41 +446,56 @@ def _lockstep(plant, ctrl, operator, n, period, interface, channel, log, silent_
     error = None
     try:
         with _logged(log_bus, log) as forward:
-            ecu = EcuEmulator(plant, ecu_bus, trace_cycles=n + 10)
+            ecu = EcuEmulator(plant, ecu_bus, fault=fault, trace_cycles=n + 10)
             op_codec = FrameCodec()
             node = ControllerNode(ctrl)
             hw = CanHardware(ctl_bus)
             ep = hw.endpoint
+            ecu_failed = False
             with paused_gc():
                 for k in range(n):
                     t = k * period
+                    if bus_off_at is not None and t >= bus_off_at[1]:
+                        (ctl_bus if bus_off_at[0] == "controller" else ecu_bus).shutdown()
+                        bus_off_at = None
                     c0 = time.perf_counter()
-                    op_bus.send(op_codec.encode("OPERATOR_CMD", operator.values(t)))
-                    ok = ecu.cycle(t)
+                    if not ecu_failed:
+                        op_bus.send(op_codec.encode("OPERATOR_CMD", operator.values(t)))
+                        ecu_failed = not ecu.cycle(t)
                     ecu_wall[k] = time.perf_counter() - c0
-                    if not ok:
-                        break
-                    if silent_after is not None and t >= silent_after:
-                        continue
-                    try:
-                        arrival = hw.wait_feedback(time.monotonic() + period)
-                        cmd = node.cycle(ep, arrival is not None)
-                        hw.write(cmd)
-                    except can_error() as exc:
-                        why = " ".join(str(exc).split())
-                        error = f"CAN bus error on the controller side: {why}"
-                        node.latch(ep.cycle, "bus_error")
-                        break
-                    sent = time.monotonic()
-                    cycles += 1
-                    if arrival is None:
-                        no_feedback += 1
-                        continue
-                    lat = time.time() - hw.feedback_stamp
-                    latency[n_lat] = lat if 0.0 <= lat < 10.0 else sent - arrival
-                    work[n_lat] = sent - arrival
-                    misses += latency[n_lat] > 0.5 * period
-                    n_lat += 1
+                    if ecu_failed and node.latched is not None:
+                        break  # the machine side is gone and the node is safe
+                    if error is not None or (silent_after is not None and t >= silent_after):
+                        continue  # the controller side is silent or its bus failed
+                    # one node cycle per feedback cycle taken: the first waited for, then any
+                    # queued behind it (a stall released at once), as the real-time node does
+                    wait_until = time.monotonic() + (0.0 if ecu_failed else period)
+                    catching_up = False
+                    while True:
+                        try:
+                            arrival = hw.wait_feedback(wait_until)
+                            if arrival is None and catching_up:
+                                break  # nothing more queued
+                            cmd = node.cycle(ep, arrival is not None)
+                            hw.write(cmd)
+                        except can_error() as exc:
+                            why = " ".join(str(exc).split())
+                            error = f"CAN bus error on the controller side: {why}"
+                            node.latch(ep.cycle, "bus_error")
+                            break
+                        sent = time.monotonic()
+                        cycles += 1
+                        if arrival is None:
+                            no_feedback += 1
+                            break
+                        lat = time.time() - hw.feedback_stamp
+                        latency[n_lat] = lat if 0.0 <= lat < 10.0 else sent - arrival
+                        work[n_lat] = sent - arrival
+                        misses += latency[n_lat] > 0.5 * period
+                        n_lat += 1
+                        if n_lat == latency.size:
+                            break
+                        catching_up, wait_until = True, time.monotonic()
         m = ControllerRun(cycles, int(misses), hw.frames_sent, ep.frames_received,
                           ep.checksum_errors, ep.alive.lost, ep.alive.repeats, no_feedback, 0.0,
                           0.0, latency[:n_lat].copy(), work[:n_lat].copy(), node.latched,
