@@ -11,6 +11,10 @@
   ``estimator_check.py``: its NEES consistency on a seeded run;
 * ``closed_loop.py``: :func:`run_closed_loop` against the kinematic engine or
   the MuJoCo plant, and the run's record :class:`ControlRun`;
+* ``engine_interface.py``: the one stepping interface of both engines
+  (``SimulatedEngine``: ``write(JointCommand)``, ``advance(dt)``, ``read()``
+  -> sensor frames; the truth apart), which the closed loop and the bus's
+  ECU plant step;
 * ``metrics.py``: :func:`control_metrics` (controlled against passive);
 * ``report.py``: the outputs of ``quadcrawler control`` (:func:`run_control`);
 * ``course.py``: the shipped course's height map (:func:`course_heightmap`);

@@ -14,6 +14,12 @@ against
 - the **MuJoCo plant** (:class:`~quadcrawler.mujoco_plant.ClosedLoopPlant`),
   whose hips follow the same cylinder model.
 
+Either engine is stepped only through
+:class:`~quadcrawler.control.engine_interface.SimulatedEngine` (``write``
+the joint-rate and sprocket-rate commands, ``advance`` one control period,
+``read`` the period's sensor frames); the ground truth recorded for scoring
+comes from its separate ``truth()``.
+
 In the same run it drives the **passive** machine (legs held still, valves
 closed, tracks at the wanted speed) over the same course, and writes
 ``trajectory.csv`` (docs/conventions.md section 6 columns, then strokes, flows and the
