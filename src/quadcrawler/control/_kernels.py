@@ -278,7 +278,10 @@ def build_qp(R, p, alpha, e, gaps, roll_m, pitch_m, height_m, ref_roll, ref_pitc
     yaw_i = mem[MEM_YAWI] + sp[SP_KYAWI] * yaw_err * sp[SP_DT]
     yaw_i = _np_min(_np_max(yaw_i, -imax), imax)
     mem[MEM_YAWI] = yaw_i
-    yaw_target = yaw + sp[SP_KYAW] * yaw_err + yaw_i
+    # the loop's correction is bounded as its integral is: a gyro spike (in range, so not
+    # refused by the guard) cannot ask the tracks for more than that much turn
+    corr = _np_min(_np_max(sp[SP_KYAW] * yaw_err + yaw_i, -imax), imax)
+    yaw_target = yaw + corr
 
     # -- wanted rates
     k_att = sp[SP_KATT]

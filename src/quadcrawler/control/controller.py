@@ -185,7 +185,7 @@ class ControllerSettings:
     k_yaw_i : float, 1/s
         Its integral gain (skid steering slips: the integral finds the extra turn).
     yaw_integral_max : float, rad/s
-        Bound on the integral term (anti-windup).
+        Bound on the integral term (anti-windup) and on the loop's whole correction.
     max_yaw_accel : float, rad/s^2
         Slew bound on the wanted yaw rate.
     w_yaw : float

@@ -214,7 +214,8 @@ class ReferenceController:
         yaw_err = self._yaw - self._yaw_rate
         self._yaw_i = float(np.clip(self._yaw_i + s.k_yaw_i * yaw_err * s.period,
                                     -s.yaw_integral_max, s.yaw_integral_max))
-        yaw_target = self._yaw + s.k_yaw * yaw_err + self._yaw_i
+        yaw_target = self._yaw + float(np.clip(s.k_yaw * yaw_err + self._yaw_i,
+                                               -s.yaw_integral_max, s.yaw_integral_max))
 
         # wanted rates
         roll_rate = roll_ff - s.k_attitude * (f.roll - roll_ref)
