@@ -206,7 +206,9 @@ class ControllerSettings:
         :func:`.ground_inputs.warp_gaps`' law: 0 for the diagonal law, or a share of a quarter
         weight below which a crawler reads a gap (one-sided).
     warp_filter_hz : float, Hz
-        Corner of the first-order low-pass on the warp gaps (pressure noise).
+        Corner of the first-order low-pass on the warp gaps (pressure noise); at
+        0.5 Hz its lag made the warp feedback ring at 1 Hz on MuJoCo (diagonal load
+        swing 23 kN RMS against 16 kN at 2 Hz, first 12 s of the course).
     warp_fade_dv : float, m/s
         The warp feedback fades out linearly as the skid-steer track-speed
         difference grows to this (:func:`.ground_inputs.warp_fade`).
@@ -245,7 +247,7 @@ class ControllerSettings:
     warp_load_gap: float = 0.1
     warp_low_share: float = 0.0
     warp_fade_dv: float = 0.1
-    warp_filter_hz: float = 0.5
+    warp_filter_hz: float = 2.0
 
     def __post_init__(self) -> None:
         if self.solver not in QP_SOLVERS:
