@@ -367,15 +367,7 @@ def mujoco_oil_runs():
     return sc, faults, out
 
 
-MUJOCO_LEAK_ON_FRAMES = ("the leak is named pressure_loss on its leg since the oil balance "
-                         "splits leak from valve by the rod side, but the fault-free MuJoCo "
-                         "course raises lost_contact on both diagonals at 2.2-2.7 s: the "
-                         "0.5 s mean crawler loads of a diagonal fall to 18-24 % of the mean "
-                         "while the four sprockets stay within 8 mm of a plane")
-
-
 @pytest.mark.slow  # four 11 s MuJoCo closed loops on oil (about 20 s)
-@pytest.mark.xfail(strict=True, reason=MUJOCO_LEAK_ON_FRAMES)
 def test_mujoco_on_oil_no_false_alarm_and_spools_found(mujoco_oil_runs):
     """The fault-free run on oil raises nothing (the oil column's give under a changing
     load is in the measured pressures: before the oil balance, a false pressure loss
