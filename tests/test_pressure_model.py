@@ -497,20 +497,11 @@ def test_pump_pressure_loss_is_named_a_dead_supply(hydraulic_fault_runs):
 
 @pytest.mark.slow
 def test_physical_faults_are_detected_without_false_alarms(hydraulic_fault_runs):
-    from quadcrawler.control.faults.spec import DETECTED_AS
-
     faults, runs = hydraulic_fault_runs
     assert runs["none"].fault_events == ()
     assert runs["none"].p_cap is not None  # the baseline ran on the pressure model
     for name in ("leak_rl", "spool_closed_fr", "relief_rl"):
-        f = faults[name]
-        events = runs[name].fault_events
-        assert all(e.t >= f.t_start for e in events), (name, events)
-        first = events[0]
-        assert first.kind == DETECTED_AS[f.kind], (name, events)
-        if getattr(f, "leg", None) is not None:
-            assert first.leg == f.leg, (name, events)
-        assert first.t - f.t_start < 2.0
+        _detected_as_injected(faults, runs, name)
 
 
 @pytest.mark.slow

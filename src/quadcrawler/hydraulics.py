@@ -67,6 +67,7 @@ __all__ = [
     "flow_demand",
     "hydraulics_from_tables",
     "pump_flow_rows",
+    "pump_share_at",
     "share_pump_flow",
     "stroke_jacobian",
     "stroke_length",
@@ -670,9 +671,17 @@ def available_pump_share(hyd: HydraulicSystem, pressures: np.ndarray | None) -> 
     """
     if pressures is None:
         return 1.0
-    c = hyd.circuit
     p_load = float(pressures.max()) if isinstance(pressures, np.ndarray) else float(
         np.max(pressures))
+    return pump_share_at(hyd, p_load)
+
+
+def pump_share_at(hyd: HydraulicSystem, p_load: float) -> float:
+    """:func:`available_pump_share` at the highest chamber pressure ``p_load`` (Pa).
+
+    Scalar arithmetic only: the controller's step calls it without allocating.
+    """
+    c = hyd.circuit
     p_s = min(p_load + c.pump_margin, c.pump_pressure)
     power = c.pump_power / (max(p_s, 1.0) * hyd.pump_flow)
     dp = min(max(c.pump_pressure - p_load, 0.0), c.valve_pressure_drop)

@@ -60,7 +60,7 @@ from .controller import (
     Reference,
 )
 from .engine_interface import ENGINES, JointCommand, SimulatedEngine
-from .ground_inputs import no_slip_rows
+from .ground_inputs import no_slip_rows, track_gauge, track_offsets
 from .measurement import SensorNoise
 
 __all__ = [
@@ -496,15 +496,12 @@ def operator_command(scenario: Scenario, t: float) -> tuple[float, float]:
     m = scenario.machine
     v = inp.sprocket_rate_at(t) * m.sprocket_radii
     left = m.sides > 0
-    y = m.hips_b[:, 1] + m.sides * m.outriggers
-    gauge = float(np.mean(y[left]) - np.mean(y[~left]))
-    return float(np.mean(v)), float((np.mean(v[~left]) - np.mean(v[left])) / gauge)
+    return float(np.mean(v)), float((np.mean(v[~left]) - np.mean(v[left])) / track_gauge(m))
 
 
 def skid_steer_rates(machine: Any, speed: float, yaw_rate: float) -> np.ndarray:
     """Sprocket rates (rad/s) of the passive machine: each track at ``v - yaw_rate y_i``."""
-    y = machine.hips_b[:, 1] + machine.sides * machine.outriggers
-    return (speed - yaw_rate * y) / machine.sprocket_radii
+    return (speed - yaw_rate * track_offsets(machine)) / machine.sprocket_radii
 
 
 def run_closed_loop(

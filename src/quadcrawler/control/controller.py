@@ -51,6 +51,7 @@ from .._kernels import machine_params, mass_params
 from ..constants import GRAVITY
 from ..hydraulics import (
     HydraulicSystem,
+    pump_share_at,
     stroke_jacobian,
     stroke_length,
 )
@@ -529,9 +530,6 @@ class Controller:
         self._pump_out = np.zeros((16, 4))
         self._radii = np.ascontiguousarray(m.sprocket_radii, dtype=float)
         self._quarter = 0.25 * m.total_mass * GRAVITY
-        c = hyd.circuit
-        self._pump_c = (c.pump_margin, c.pump_pressure, c.pump_power / hyd.pump_flow,
-                        c.valve_pressure_drop, c.laminar_pressure)
         self._cmd = ControlCommand(
             alpha_rate=self._out[0:4], sprocket_rate=self._out[4:8], twist_b=self._out[8:14],
             lower=self._out[14:18], upper=self._out[18:22], pump_rows=self._pump_out,
@@ -605,16 +603,9 @@ class Controller:
         return None
 
     def _pump_share(self, p_load: float) -> float:
-        """:func:`quadcrawler.hydraulics.available_pump_share` at the highest pressure
-        ``p_load`` (Pa), from constants kept by the controller (no allocation)."""
-        margin, p_max, power_per_flow, dp_r, p_lam = self._pump_c
-        if not math.isfinite(p_load):
-            return 0.0
-        p_s = min(p_load + margin, p_max)
-        power = power_per_flow / max(p_s, 1.0)
-        dp = min(max(p_max - p_load, 0.0), dp_r)
-        cutoff = (dp / math.sqrt(dp + p_lam)) / (dp_r / math.sqrt(dp_r + p_lam))
-        return min(1.0, power, cutoff)
+        """:func:`quadcrawler.hydraulics.pump_share_at` the highest pressure ``p_load``
+        (Pa); none of the pump for a non-finite reading."""
+        return pump_share_at(self.hyd, p_load) if math.isfinite(p_load) else 0.0
 
     def latch(self, t: float, reason: str) -> None:
         """Latch the safe state now (released only by :meth:`reset`)."""

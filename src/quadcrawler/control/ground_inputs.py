@@ -18,7 +18,8 @@ from ..state import State
 from ..terrain import Terrain
 from ._kernels import rows_kernel, warp_kernel
 
-__all__ = ["LOW_LOAD_SHARE", "no_slip_rows", "warp_fade", "warp_gaps"]
+__all__ = ["LOW_LOAD_SHARE", "no_slip_rows", "track_gauge", "track_offsets", "warp_fade",
+           "warp_gaps"]
 
 LOW_LOAD_SHARE = 0.25
 """A crawler carrying less than this share of a quarter of the machine's weight is
@@ -69,6 +70,17 @@ def warp_fade(machine: Machine, fade_dv: float) -> float:
     until two crawlers lift (seen on the MuJoCo ``turn``). It is off once the tracks
     run ``fade_dv`` (m/s) off the forward speed (half the gauge times the yaw rate).
     """
-    half_gauge = float(np.mean(np.abs(machine.hips_b[:, 1] + machine.sides
-                                      * machine.outriggers)))
+    half_gauge = float(np.mean(np.abs(track_offsets(machine))))
     return half_gauge / max(fade_dv, 1e-9)
+
+
+def track_offsets(machine: Machine) -> np.ndarray:
+    """Lateral position of each track in {B} (y_B of its hip plus its outrigger), m, (4,)."""
+    return machine.hips_b[:, 1] + machine.sides * machine.outriggers
+
+
+def track_gauge(machine: Machine) -> float:
+    """The left tracks' mean lateral position minus the right ones', m."""
+    y = track_offsets(machine)
+    left = machine.sides > 0
+    return float(np.mean(y[left]) - np.mean(y[~left]))

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from ...rotations import expm_so3, rpy_to_matrix, wrap_angle
+from ..ground_inputs import track_gauge
 from .spec import STOP_KINDS
 
 __all__ = ["FaultEvent", "FaultMonitor"]
@@ -345,9 +346,8 @@ class FaultMonitor:
         self.stop = False
         self.frozen = np.zeros(4, dtype=bool)
         self._cylinder_flagged = np.zeros(4, dtype=bool)
-        y = machine.hips_b[:, 1] + machine.sides * machine.outriggers
         left = machine.sides > 0
-        gauge = float(np.mean(y[left]) - np.mean(y[~left]))
+        gauge = track_gauge(machine)
         # yaw rate of a machine that does not slip per unit of each track's speed (skid
         # steer: right tracks' mean speed minus the left ones' over the gauge), 1/m
         self._yaw_per_speed = np.where(left, -1.0 / (left.sum() * gauge),
