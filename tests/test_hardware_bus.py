@@ -52,7 +52,7 @@ def test_a_run_counts_its_frames_and_replays_bit_for_bit(tmp_path, suffix):
     c = m["cycles"]
     assert 100 <= c <= 151 and 50 <= m["rate_hz"] <= 110  # 100 Hz, loaded machine
     assert m["frames_sent"] == 2 * c
-    assert m["frames_received"] >= 9 * (c - 10)  # 8 feedback + 1 operator frame a cycle
+    assert m["frames_received"] >= 10 * (c - 10)  # 9 feedback + 1 operator frame a cycle
     assert m["checksum_errors"] == 0 and m["lost_frames"] == 0 and m["latched"] is None
     assert 0 < m["latency_median_ms"] <= m["latency_p99_ms"] <= m["latency_max_ms"] < 100
     assert m["ecu"]["state"] == "RUN" and m["ecu"]["frames_received"] >= 2 * c - 4

@@ -38,7 +38,7 @@ def test_shipped_dbc_is_what_the_generator_makes_now():
     shipped = cantools.database.load_file(str(shipped_dbc_path()))
     rebuilt = cantools.database.load_string(build_database().as_dbc_string(), "dbc")
     assert _summary(shipped) == _summary(rebuilt)
-    assert len(shipped.messages) == 11
+    assert len(shipped.messages) == 12
 
 
 def test_identifiers_follow_the_j1939_layout():

@@ -41,7 +41,7 @@ def test_kinematic_engine_behind_the_bus_levels_the_machine_like_the_direct_loop
     assert m["cycles"] == m["ecu"]["cycles"] == round(T_SLOPE / 0.01)
     assert m["checksum_errors_total"] == 0 and m["lost_frames"] == 0
     assert m["latched"] is None and m["safe_state_events"] == 0 and m["ecu"]["state"] == "RUN"
-    assert m["frames_sent"] == 2 * m["cycles"] and m["frames_received"] == 9 * m["cycles"]
+    assert m["frames_sent"] == 2 * m["cycles"] and m["frames_received"] == 10 * m["cycles"]
     counts = m["controller_status_counts"]
     assert counts.get("ok", 0) >= 0.9 * m["cycles"] and "failed" not in counts
     bus = slope_run.plant.truth_metrics(after=SETTLED)
@@ -114,7 +114,7 @@ def test_the_controller_side_unwraps_the_sprocket_angles():
 def test_engine_maps_spools_back_to_the_joint_rates_the_controller_asked_for():
     hw = EngineHardware(SLOPE, "kinematic")
     frame = hw.read()
-    assert frame.valid == (True, True, True, True, True)  # the pressure model: every channel
+    assert frame.valid == (True,) * 6  # the pressure model: every channel
     alpha = hw.state().alpha
     wanted = np.array([0.02, -0.03, 0.0, 0.05])
     spool = spool_from_joint_rate(hw.valve, hw.hydraulics, alpha, wanted)

@@ -201,17 +201,37 @@ def test_encoders_quantise():
         assert np.allclose(f.stroke / spec.stroke_resolution,
                            np.round(f.stroke / spec.stroke_resolution))
         assert np.all(np.abs(f.stroke - stroke) < 6 * spec.stroke_noise + spec.stroke_resolution)
-        assert f.valid == (True, True, True, True, True)
+        assert f.valid == (True, True, True, True, True, False)  # no drive torques given
     assert np.allclose(quantize([0.26, -0.24], 0.5), [0.5, 0.0])
 
 
 def test_missing_pressure_and_stroke_sources_mark_the_channel_invalid():
     model = SensorModel(SensorSpec(), np.random.default_rng(0))
     f = model.sample(0.0, np.zeros(3), np.zeros(3), np.ones(4), np.zeros(4))
-    assert f.valid == (True, True, False, True, False)
+    assert f.valid == (True, True, False, True, False, False)
+    assert np.all(f.drive_torque == 0.0)
     p = model.sample(0.0, np.zeros(3), np.zeros(3), np.ones(4), np.zeros(4),
                      pressure=np.full((4, 2), 1e9)).pressure
     assert np.all(p == SensorSpec().pressure_range)  # clipped at full scale
+    d = model.sample(0.0, np.zeros(3), np.zeros(3), np.ones(4), np.zeros(4),
+                     drive_torque=np.array([1e9, -1e9, 0.0, 1000.0]))
+    assert d.valid[5]
+    rng = SensorSpec().drive_torque_range
+    assert d.drive_torque[0] == rng and d.drive_torque[1] == -rng  # clipped at full scale
+    assert abs(d.drive_torque[3] - 1000.0) < 6 * SensorSpec().drive_torque_noise
+
+
+def test_drive_torque_noise_does_not_move_the_other_channels_draws():
+    a = SensorModel(SensorSpec(), np.random.default_rng(3))
+    b = SensorModel(SensorSpec(), np.random.default_rng(3))
+    for k in range(20):
+        fa = a.sample(0.005 * k, np.zeros(3), np.zeros(3), np.ones(4), np.zeros(4),
+                      np.zeros(4), np.full((4, 2), 1e6))
+        fb = b.sample(0.005 * k, np.zeros(3), np.zeros(3), np.ones(4), np.zeros(4),
+                      np.zeros(4), np.full((4, 2), 1e6), np.zeros(4))
+        assert np.array_equal(fa.gyro_b, fb.gyro_b) and np.array_equal(fa.pressure, fb.pressure)
+        assert fb.valid[5] and not fa.valid[5]
+        assert np.any(fb.drive_torque != 0.0)  # its own noise
 
 
 def test_same_seed_same_readings_other_seed_other():
@@ -282,7 +302,7 @@ def test_frames_from_a_kinematic_run():
     traj = qc.simulate(replace(sc, duration=1.0)).trajectory
     frames, truth = frames_from_trajectory(sc.machine, traj, np.random.default_rng(0))
     assert len(frames) == len(truth.t) == 201
-    assert frames[0].valid == (True, True, True, True, False)  # strokes yes, pressures no
+    assert frames[0].valid == (True, True, True, True, False, False)  # strokes, no pressures
     hyd = sc.machine.hydraulics
     assert np.all((np.array([f.stroke for f in frames]) >= -1e-3)
                   & (np.array([f.stroke for f in frames]) <= (hyd.length_max - hyd.length_min)))

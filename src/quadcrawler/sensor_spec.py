@@ -23,6 +23,12 @@ industrial MEMS IMU and industrial encoders and transducers:
   (1024 lines, quadrature).
 * Chamber pressure: a 400 bar transducer with 0.5 % full-scale accuracy
   (Hydac HDA 4000 class): 0.5 bar noise, range 0..400 bar.
+* Track drive torque: each crawler's hydrostatic drive motor (a 350 bar class
+  motor with a planetary reduction, about 20 kN m at full pressure) read from
+  its two port pressures by transducers of the chamber ones' class (0.25 % of
+  full scale, 0.9 bar at about 57 N m per bar): 50 N m noise, range
+  +-20 kN m. The controller uses it to take the track thrust's share out of
+  the hip loads (:func:`quadcrawler.control.estimator.crawler_loads`).
 
 All channels are sampled together at ``imu_rate_hz``.
 """
@@ -78,6 +84,11 @@ class SensorSpec:
         White noise of the chamber pressure transducers.
     pressure_range : float, Pa
         Full scale of the transducers (readings outside [0, range] are invalid).
+    drive_torque_noise : float, N m
+        White noise of each track drive's torque reading (from its motor's port
+        pressures).
+    drive_torque_range : float, N m
+        Full scale of that reading (|reading| beyond it is invalid).
     """
 
     imu_rate_hz: float = 200.0
@@ -97,6 +108,8 @@ class SensorSpec:
     sprocket_counts_per_rev: int = 4096
     pressure_noise: float = 0.5e5
     pressure_range: float = 400e5
+    drive_torque_noise: float = 50.0
+    drive_torque_range: float = 2.0e4
 
     @property
     def dt(self) -> float:
@@ -118,6 +131,7 @@ _NOISE_KEYS = (
     "gyro_noise_density", "gyro_bias_instability", "gyro_bias",
     "accel_noise_density", "accel_bias_instability", "accel_bias",
     "hip_encoder_resolution", "stroke_resolution", "stroke_noise", "pressure_noise",
+    "drive_torque_noise",
 )
 
 SENSOR_KEYS = frozenset(f.name for f in fields(SensorSpec))
@@ -141,6 +155,8 @@ _BOUNDS: dict[str, tuple[str, float | None]] = {
     "stroke_noise": ("nonnegative", 0.01),
     "pressure_noise": ("nonnegative", 1e7),
     "pressure_range": ("positive", 1e9),
+    "drive_torque_noise": ("nonnegative", 1e6),
+    "drive_torque_range": ("positive", 1e8),
 }
 
 
@@ -192,6 +208,10 @@ class SensorTruth:
     stroke : ndarray, shape (4,), m
     pressure : ndarray, shape (4, 2), Pa, or None
         Chamber pressures (cap, rod) of the pressure model (None without one).
+    drive_torque : ndarray, shape (4,), N m, or None
+        Torque each track drive applies to its sprocket (+ driving the machine
+        forward): the sprocket radius times the track's longitudinal ground force
+        (None where the engine has no such force).
     """
 
     t: float
@@ -201,3 +221,4 @@ class SensorTruth:
     beta: np.ndarray
     stroke: np.ndarray
     pressure: np.ndarray | None
+    drive_torque: np.ndarray | None = None

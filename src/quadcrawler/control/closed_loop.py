@@ -396,8 +396,9 @@ class KinematicEngine:
         stroke = stroke_length(hyd, self.alpha) - hyd.length_min
         p = (np.column_stack([self.bank.legs.p_cap, self.bank.legs.p_rod]) if self.pressure
              else None)
+        # the kinematic engine's statics carry no track force: its drives hold no torque
         self.samples.append(SensorTruth(self.t, gyro, f_b, self.alpha.copy(), self.beta.copy(),
-                                        stroke, p))
+                                        stroke, p, np.zeros(4)))
 
     def _forward(self, ar: np.ndarray, br: np.ndarray) -> tuple[np.ndarray, float]:
         A = no_slip_rows(self.m, self.state(), self.terrain, self.ctrl._P)

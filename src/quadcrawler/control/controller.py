@@ -212,7 +212,9 @@ class ControllerSettings:
         swing 23 kN RMS against 16 kN at 2 Hz, first 12 s of the course).
     warp_fade_dv : float, m/s
         The warp feedback fades out linearly as the skid-steer track-speed
-        difference grows to this (:func:`.ground_inputs.warp_fade`).
+        difference grows to this (:func:`.ground_inputs.warp_fade`), while the
+        estimate's loads still hold the track thrust (no fresh drive torques:
+        ``Estimate.thrust_compensated`` False).
     """
 
     rate_hz: float = 100.0
@@ -496,7 +498,8 @@ class Controller:
         sp[SP_YAWIMAX] = s.yaw_integral_max
         sp[SP_DYAW] = s.max_yaw_accel * s.period
         sp[SP_DT] = s.period
-        sp[SP_WFADE] = warp_fade(m, s.warp_fade_dv)
+        self._wfade = warp_fade(m, s.warp_fade_dv)
+        sp[SP_WFADE] = self._wfade
         sp[SP_KWFILT] = 1.0 - math.exp(-2.0 * math.pi * s.warp_filter_hz * s.period)
         self._lp, self._sp = lp, sp
         # the shared packing of the machine for compiled code (quadcrawler._kernels)
@@ -688,6 +691,8 @@ class Controller:
         self._alpha[:] = est.alpha
         gaps = self._gaps
         warp_kernel(est.crawler_load, s.warp_low_share, self._quarter, s.warp_load_gap, gaps)
+        # loads with the track thrust taken out need no fade in a turn
+        self._sp[SP_WFADE] = 0.0 if est.thrust_compensated else self._wfade
         H, f, C, bu, bl, lim = self._H, self._f, self._C, self._bu, self._bl, self._lim
         share = self._pump_share(max_entry(est.pressure))  # the pump at these pressures
         self._sp[SP_PUMP] = share

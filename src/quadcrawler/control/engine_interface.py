@@ -243,9 +243,11 @@ class SimulatedEngine(EngineInterface):
         hyd = self.hydraulics
         beta = st.beta if self._kin is not None else self._plant.beta
         p = None if self._oil is None else np.column_stack([self._oil.p_cap, self._oil.p_rod])
+        drive = (np.zeros(4) if self._kin is not None or self._plant.contact is not None
+                 else None)  # standing: the drives hold no torque
         return SensorTruth(0.0, np.zeros(3), st.R_ab.T @ np.array([0.0, 0.0, GRAVITY]),
                            st.alpha.copy(), np.array(beta, dtype=float).copy(),
-                           stroke_length(hyd, st.alpha) - hyd.length_min, p)
+                           stroke_length(hyd, st.alpha) - hyd.length_min, p, drive)
 
     # -- the interface ---------------------------------------------------------------------
     def write(self, command: JointCommand) -> None:
@@ -274,7 +276,7 @@ class SimulatedEngine(EngineInterface):
         inj = self.injector
         for tr in samples:
             frame = self.sensor_model.sample(tr.t, tr.gyro_b, tr.specific_force_b, tr.alpha,
-                                             tr.beta, tr.stroke, tr.pressure)
+                                             tr.beta, tr.stroke, tr.pressure, tr.drive_torque)
             if inj is not None:
                 frame = inj.frame(frame)
             out.append(frame)

@@ -64,7 +64,10 @@ bias-corrected gyro (``yaw_rate_gyro``).
 ``p_L = p_cap - (A_rod / A_cap) p_rod`` (the cylinder force over the piston
 area) above ``contact_on_pressure`` sets contact, below
 ``contact_off_pressure`` clears it (hysteresis); unknown (held) while the
-pressures are invalid, all four in contact at start.
+pressures are invalid, all four in contact at start. The crawler loads
+(:func:`crawler_loads`) take the track thrust's share of the hip torque out
+with the drive torques, while those are fresh (``thrust_compensated``; at
+most ``drive_max_age`` samples since the last accepted one).
 
 **Guards**: every sample passes :func:`quadcrawler.control.guards.check_frame`;
 a rejected channel is replaced by the prediction (the last accepted gyro
@@ -75,7 +78,7 @@ their last rates; contact held) and its consecutive rejects are counted.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -131,6 +134,9 @@ class EstimatorSettings:
     initial_yaw_std : float, rad
     contact_on_pressure, contact_off_pressure : float, Pa
         Load-pressure hysteresis of the contact flags.
+    drive_max_age : int
+        Samples after the last accepted drive torque that it is still used to take
+        the thrust out of the crawler loads (20: 0.1 s at 200 Hz).
     control_rate_hz : float, Hz
         The guard rejects samples older than two of its periods.
     max_dt : float, s
@@ -147,6 +153,7 @@ class EstimatorSettings:
     initial_yaw_std: float = math.radians(1.0)
     contact_on_pressure: float = 8e5
     contact_off_pressure: float = 4e5
+    drive_max_age: int = 20
     control_rate_hz: float = 100.0
     max_dt: float = 0.05
 
@@ -188,6 +195,11 @@ class Estimate:
     crawler_load : ndarray, shape (4,), N
         Ground load on each crawler from its cylinder's force by virtual work
         (:func:`crawler_loads`; zeros before any pressure sample).
+    drive_torque : ndarray, shape (4,), N m
+        Last accepted track drive torques (zeros before any).
+    thrust_compensated : bool
+        The loads had the track thrust taken out with fresh drive torques (else
+        they hold it: a skid-steer turn's thrusts then read as warp loads).
     covariance : ndarray, shape (5, 5)
         Of (roll, pitch, b_gx, b_gy, b_gz): rad^2, rad^2/s, rad^2/s^2.
     accepted : tuple of bool
@@ -232,13 +244,16 @@ class Estimate:
     accel_gated: int
     status: str
     model_status: str
+    drive_torque: np.ndarray = field(default_factory=lambda: np.zeros(4))
+    thrust_compensated: bool = False
 
 
 def estimate_from(
     t: float, roll: float, pitch: float, height: float, alpha: np.ndarray, *,
     support_normal_h: np.ndarray | None = None, yaw_rate: float = 0.0,
     crawler_load: np.ndarray | None = None, pressure: np.ndarray | None = None,
-    consecutive_rejects: tuple[int, ...] = (0, 0, 0, 0, 0), status: str = "ok",
+    consecutive_rejects: tuple[int, ...] = (0, 0, 0, 0, 0, 0), status: str = "ok",
+    thrust_compensated: bool = False,
 ) -> Estimate:
     """An :class:`Estimate` made from given values (another estimator's, or a test's).
 
@@ -259,16 +274,24 @@ def estimate_from(
         contact=(True, True, True, True),
         pressure=np.zeros((4, 2)) if pressure is None else np.asarray(pressure, dtype=float),
         crawler_load=np.zeros(4) if crawler_load is None else np.asarray(crawler_load, float),
-        covariance=cov, accepted=(True,) * 5, consecutive_rejects=tuple(consecutive_rejects),
-        accel_gated=0, status=status, model_status="ok")
+        covariance=cov, accepted=(True,) * 6, consecutive_rejects=tuple(consecutive_rejects),
+        accel_gated=0, status=status, model_status="ok", thrust_compensated=thrust_compensated)
 
 
-def crawler_loads(machine: Machine, alpha: np.ndarray, pressure: np.ndarray) -> np.ndarray:
+def crawler_loads(machine: Machine, alpha: np.ndarray, pressure: np.ndarray,
+                  drive_torque: np.ndarray | None = None) -> np.ndarray:
     """Ground load on each crawler (N) from its cylinder's chamber pressures.
 
-    The cylinder force ``F = p_A A_A - p_B A_B`` holds the leg; by virtual work on
-    the joint angle (as :func:`quadcrawler.hydraulic_statics.static_loads`),
-    ``N = F (dL/dalpha) / (l cos alpha) + m_crawler g + m_link g / 2``.
+    The cylinder force ``F = p_A A_A - p_B A_B`` holds the leg against the
+    ground's force on the crawler, which reaches the link at the axle (the
+    crawler's pitch hinge): the load N along z_B and the track's thrust
+    ``T = tau / r`` along x_B (``tau`` the drive torque). By virtual work on the
+    joint angle (as :func:`quadcrawler.hydraulic_statics.static_loads`; the axle
+    at ``(d l cos alpha, -l sin alpha)`` from the hip, d = +1 forward, -1 backward),
+    ``F dL/dalpha = l cos alpha N + d l sin alpha T``, so
+    ``N = (F dL/dalpha - d l sin alpha T) / (l cos alpha) + m_crawler g + m_link g / 2``.
+    Without the thrust term a skid-steer turn (left tracks pushing, right ones
+    braking) reads as a warp of the loads (legs 1 and 4 against 2 and 3).
 
     Parameters
     ----------
@@ -276,6 +299,8 @@ def crawler_loads(machine: Machine, alpha: np.ndarray, pressure: np.ndarray) -> 
     alpha : ndarray, shape (4,), rad
     pressure : ndarray, shape (4, 2), Pa
         Cap and rod chamber pressures per leg.
+    drive_torque : ndarray, shape (4,), N m, optional
+        Track drive torques (+ driving forward); None: no thrust term.
     """
     hyd = machine_hydraulics(machine)
     force = pressure[:, 0] * hyd.cap_area - pressure[:, 1] * hyd.rod_area
@@ -283,7 +308,11 @@ def crawler_loads(machine: Machine, alpha: np.ndarray, pressure: np.ndarray) -> 
     lc = np.where(np.abs(lc) < 1e-3, np.copysign(1e-3, lc), lc)
     m_c = np.array([leg.crawler_mass for leg in machine.legs])
     m_l = np.array([leg.link_mass for leg in machine.legs])
-    return force * stroke_jacobian(hyd, alpha) / lc + (m_c + 0.5 * m_l) * GRAVITY
+    moment = force * stroke_jacobian(hyd, alpha)
+    if drive_torque is not None:
+        thrust = np.asarray(drive_torque, dtype=float) / machine.sprocket_radii
+        moment = moment - machine.directions * machine.link_lengths * np.sin(alpha) * thrust
+    return moment / lc + (m_c + 0.5 * m_l) * GRAVITY
 
 
 def roll_pitch_jacobian(R_ab: np.ndarray) -> tuple[float, float, np.ndarray]:
@@ -382,6 +411,8 @@ class Estimator:
         self.contact = [True, True, True, True]
         self.pressure = np.zeros((4, 2))
         self.load = np.zeros(4)
+        self.drive_torque = np.zeros(4)
+        self._drive_age = math.inf  # samples since the last accepted drive torque
         self.rejects = [0] * len(CHANNELS)
         self.gated = 0
         self._have = [False, False, False]  # imu, hip, sprocket seen
@@ -527,10 +558,17 @@ class Estimator:
         self._twist = sol.twist
         self._model_status = sol.status
 
+    @property
+    def thrust_compensated(self) -> bool:
+        """Whether the loads take the track thrust out (a drive torque at most
+        ``drive_max_age`` samples old)."""
+        return self._drive_age <= self.settings.drive_max_age
+
     def _contact_update(self, pressure: np.ndarray) -> None:
         st = self.settings
         self.pressure = pressure.copy()
-        self.load = crawler_loads(self.machine, self.alpha, pressure)
+        self.load = crawler_loads(self.machine, self.alpha, pressure,
+                                  self.drive_torque if self.thrust_compensated else None)
         p_load = pressure[:, 0] - self._area_ratio * pressure[:, 1]
         for i in range(4):
             if p_load[i] > st.contact_on_pressure:
@@ -586,6 +624,11 @@ class Estimator:
                 out=self.alpha_rate)
         np.clip(self.beta_rate, -self.limits.max_sprocket_rate, self.limits.max_sprocket_rate,
                 out=self.beta_rate)
+        if len(acc) > 5 and acc[5]:
+            self.drive_torque = np.array(frame.drive_torque, dtype=float)
+            self._drive_age = 0
+        else:
+            self._drive_age += 1
         if acc[4]:
             self._contact_update(np.asarray(frame.pressure, dtype=float))
         # attitude
@@ -647,6 +690,7 @@ class Estimator:
             pressure=self.pressure.copy(), crawler_load=self.load.copy(),
             covariance=cov, accepted=tuple(acc), consecutive_rejects=tuple(self.rejects),
             accel_gated=self.gated, status=status, model_status=self._model_status,
+            drive_torque=self.drive_torque.copy(), thrust_compensated=self.thrust_compensated,
         )
 
     def _only_absent(self, acc: tuple[bool, ...]) -> bool:

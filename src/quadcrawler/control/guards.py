@@ -8,7 +8,7 @@ Each channel group of a :class:`~quadcrawler.control.sensors.SensorFrame`
 * every value lies in its range (IMU below full scale, hip angles within
   the joint limits widened by ``angle_margin``, strokes within the cylinder's
   stroke widened by ``stroke_margin``, pressures within the transducer's
-  range, hip angles and sprocket angles moving no faster than
+  range, drive torques within theirs, hip angles and sprocket angles moving no faster than
   ``max_joint_rate`` / ``max_sprocket_rate`` since the last accepted sample),
 * and the sample is fresh: ``0 <= t_now - frame.t <= max_age`` (two control
   periods by default; a timestamp from the future or a non-finite one fails).
@@ -47,6 +47,7 @@ class GuardLimits:
         Stroke length plus the margin (the lower bound is minus the margin).
     stroke_margin : float, m
     pressure_range : float, Pa
+    drive_torque_range : float, N m
     max_joint_rate : float, rad/s
         Fastest believable hip angle change between accepted samples.
     max_sprocket_rate : float, rad/s
@@ -61,6 +62,7 @@ class GuardLimits:
     stroke_max: np.ndarray
     stroke_margin: float
     pressure_range: float
+    drive_torque_range: float
     max_joint_rate: float
     max_sprocket_rate: float
 
@@ -99,6 +101,7 @@ def guard_limits(
         stroke_max=stroke + stroke_margin,
         stroke_margin=stroke_margin,
         pressure_range=machine.sensors.pressure_range,
+        drive_torque_range=machine.sensors.drive_torque_range,
         max_joint_rate=max_joint_rate,
         max_sprocket_rate=max_sprocket_rate,
     )
@@ -115,7 +118,7 @@ def check_frame(
     last_alpha: np.ndarray | None = None,
     last_beta: np.ndarray | None = None,
     last_t: float | None = None,
-) -> tuple[bool, bool, bool, bool, bool]:
+) -> tuple[bool, bool, bool, bool, bool, bool]:
     """Which channels of ``frame`` may be used at ``t_now``.
 
     Parameters
@@ -139,7 +142,7 @@ def check_frame(
     fresh = (isinstance(t, float | int) and math.isfinite(t) and math.isfinite(t_now)
              and 0.0 <= t_now - t <= limits.max_age + 1e-9)
     if not fresh:
-        return (False, False, False, False, False)
+        return (False, False, False, False, False, False)
     v = frame.valid
     g, a = np.asarray(frame.gyro_b, float), np.asarray(frame.accel_b, float)
     imu = (v[0] and g.shape == (3,) and a.shape == (3,) and _finite(g) and _finite(a)
@@ -162,4 +165,7 @@ def check_frame(
     p = np.asarray(frame.pressure, float)
     pressure = (v[4] and p.shape == (4, 2) and _finite(p)
                 and bool(np.all((p >= 0.0) & (p <= limits.pressure_range))))
-    return (bool(imu), bool(hip), bool(stroke), bool(sprocket), bool(pressure))
+    d = np.asarray(frame.drive_torque, float)
+    drive = (len(v) > 5 and v[5] and d.shape == (4,) and _finite(d)
+             and bool(np.abs(d).max() <= limits.drive_torque_range))
+    return (bool(imu), bool(hip), bool(stroke), bool(sprocket), bool(pressure), bool(drive))

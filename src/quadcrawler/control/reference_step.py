@@ -240,7 +240,8 @@ class ReferenceController:
         a_h[0:3] = (np.array([-grad[0], -grad[1], 1.0])) @ R  # d/dt (z - terrain(x, y))
         gaps = self._gaps - np.mean(self._gaps)
         warp = np.clip(-s.k_warp * gaps, -s.max_warp_rate, s.max_warp_rate)
-        warp = warp * max(0.0, 1.0 - abs(wz_target) * warp_fade(m, s.warp_fade_dv))
+        if not est.thrust_compensated:  # the loads hold the tracks' thrust: fade in a turn
+            warp = warp * max(0.0, 1.0 - abs(wz_target) * warp_fade(m, s.warp_fade_dv))
 
         A_yz = A[:, 1:, :].reshape(8, 10)
         r_yz = np.zeros(8)

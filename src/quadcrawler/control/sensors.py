@@ -21,7 +21,9 @@ the machine file's ``[sensors]`` table):
 * sprocket encoders (incremental): the count ``floor(beta / step)``,
   ``step = 2 pi / counts_per_rev``, reported as the angle ``count * step``;
 * chamber pressures (cap, rod) per cylinder: plus white noise, clipped to the
-  transducer's range.
+  transducer's range;
+* track drive torques (from each drive motor's port pressures): plus white
+  noise, clipped to the range.
 
 Two sources of truth: per step (:meth:`SensorModel.sample`, what the MuJoCo
 plant's ``gyro``/``accelerometer`` sensors and chamber states will give), and a
@@ -33,7 +35,7 @@ truth is kept apart (:class:`ImuTruth`) and used only for scoring.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -54,7 +56,7 @@ __all__ = [
     "quantize",
 ]
 
-CHANNELS = ("imu", "hip", "stroke", "sprocket", "pressure")
+CHANNELS = ("imu", "hip", "stroke", "sprocket", "pressure", "drive")
 """Channel groups of a :class:`SensorFrame`, in the order of its ``valid`` flags."""
 
 G_A = np.array([0.0, 0.0, -GRAVITY])
@@ -84,6 +86,8 @@ class SensorFrame:
     valid : tuple of bool
         The device's own status per channel (:data:`CHANNELS`): False where
         a channel has no source (no chamber model) or reports a fault.
+    drive_torque : ndarray, shape (4,), N m
+        Track drive torque readings (+ driving forward; zeros where invalid).
     """
 
     t: float
@@ -93,7 +97,8 @@ class SensorFrame:
     stroke: np.ndarray
     beta: np.ndarray
     pressure: np.ndarray
-    valid: tuple[bool, bool, bool, bool, bool] = (True, True, True, True, True)
+    valid: tuple[bool, ...] = (True, True, True, True, True, True)
+    drive_torque: np.ndarray = field(default_factory=lambda: np.zeros(4))
 
 
 def quantize(x: np.ndarray, step: float) -> np.ndarray:
@@ -123,7 +128,9 @@ class SensorModel:
         Sensor parameters (``machine.sensors``).
     rng : numpy.random.Generator
         The only source of randomness: constant biases are drawn here, in a
-        fixed order, then each sample draws its noise.
+        fixed order, then each sample draws its noise. The drive torques draw from
+        a child stream of it (``rng.spawn``), so that the other channels' draws do
+        not depend on whether a machine reads its drives.
 
     Attributes
     ----------
@@ -134,6 +141,10 @@ class SensorModel:
     def __init__(self, spec: SensorSpec, rng: np.random.Generator) -> None:
         self.spec = spec
         self.rng = rng
+        try:
+            self._rng_drive = rng.spawn(1)[0]
+        except (AttributeError, TypeError, ValueError):  # a bit generator without a seed sequence
+            self._rng_drive = rng
         dt = spec.dt
         self.gyro_bias_constant = spec.gyro_bias * rng.standard_normal(3)
         self.accel_bias_constant = spec.accel_bias * rng.standard_normal(3)
@@ -159,6 +170,7 @@ class SensorModel:
         beta: np.ndarray,
         stroke: np.ndarray | None = None,
         pressure: np.ndarray | None = None,
+        drive_torque: np.ndarray | None = None,
     ) -> SensorFrame:
         """Readings of one sample from the true values.
 
@@ -175,6 +187,8 @@ class SensorModel:
             True strokes (None: the channel is invalid, readings zero).
         pressure : ndarray, shape (4, 2), Pa, optional
             True chamber pressures (None: invalid, readings zero).
+        drive_torque : ndarray, shape (4,), N m, optional
+            True track drive torques (None: invalid, readings zero).
 
         Returns
         -------
@@ -204,8 +218,15 @@ class SensorModel:
             p_m = np.clip(np.asarray(pressure, float) + s.pressure_noise * noise_p,
                           0.0, s.pressure_range)
             ok_p = True
+        noise_d = self._rng_drive.standard_normal(4)
+        if drive_torque is None:
+            d_m, ok_d = np.zeros(4), False
+        else:
+            d_m = np.clip(np.asarray(drive_torque, float) + s.drive_torque_noise * noise_d,
+                          -s.drive_torque_range, s.drive_torque_range)
+            ok_d = True
         return SensorFrame(float(t), gyro, accel, alpha_m, stroke_m, beta_m, p_m,
-                           (True, True, ok_stroke, True, ok_p))
+                           (True, True, ok_stroke, True, ok_p, ok_d), d_m)
 
 
 @dataclass(frozen=True, eq=False)

@@ -39,7 +39,8 @@ __all__ = ["BusFeedback", "CanHardware", "ControllerEndpoint", "OperatorInput", 
 _BURST_END = "ECU_STATUS"
 _CHANNEL_MESSAGES = (("ImuValid", ("IMU_GYRO", "IMU_ACCEL")), ("HipValid", ("HIP_ENC",)),
                      ("StrokeValid", ("STROKE",)), ("SprocketValid", ("SPROCKET_ENC",)),
-                     ("PressureValid", ("PRESSURE_CAP", "PRESSURE_ROD")))
+                     ("PressureValid", ("PRESSURE_CAP", "PRESSURE_ROD")),
+                     ("DriveValid", ("DRIVE_TORQUE",)))
 """Per channel of :data:`~quadcrawler.control.sensors.CHANNELS`: its ``ECU_STATUS`` flag and
 the feedback messages that carry it."""
 _ESSENTIAL = (0, 1, 3)
@@ -213,7 +214,8 @@ class ControllerEndpoint:
         frame = SensorFrame(float(status["EcuTime"]), np.array(three("IMU_GYRO", "Gyro")),
                             np.array(three("IMU_ACCEL", "Accel")),
                             np.array(four("HIP_ENC", "Hip")), np.array(four("STROKE", "Stroke")),
-                            self.beta.copy(), pressure, valid)  # type: ignore[arg-type]
+                            self.beta.copy(), pressure, valid,  # type: ignore[arg-type]
+                            np.array(four("DRIVE_TORQUE", "DriveTorque")))
         return BusFeedback(frame, ECU_STATES.get(int(status["EcuState"]), "?"), flags)
 
     def sensor_frame(self) -> SensorFrame:

@@ -144,6 +144,10 @@ MESSAGES: tuple[MessageSpec, ...] = (
     MessageSpec("PRESSURE_ROD", 0x36, 4, "ECU", 10,
                 _four("PRod", 13, False, 5000.0, "Pa", "rod-side chamber pressure"),
                 "Rod-side chamber pressures"),
+    MessageSpec("DRIVE_TORQUE", 0x37, 4, "ECU", 10,
+                _four("DriveTorque", 13, True, 5.0, "N m",
+                      "track drive torque on the sprocket (motor port pressures), + forward"),
+                "Track drive torques"),
     MessageSpec("ECU_STATUS", 0x3F, 4, "ECU", 10,
                 (SignalSpec("EcuTime", 0, 24, False, 0.001, "s", "ECU clock, wraps at 16777 s"),
                  SignalSpec("EcuState", 24, 4, False, 1.0, "", "ECU state (value table)"),
@@ -154,7 +158,8 @@ MESSAGES: tuple[MessageSpec, ...] = (
                  _flag("HipValid", 42, "1: hip encoders valid"),
                  _flag("StrokeValid", 43, "1: stroke sensors valid"),
                  _flag("SprocketValid", 44, "1: sprocket encoders valid"),
-                 _flag("PressureValid", 45, "1: pressure sensors valid")),
+                 _flag("PressureValid", 45, "1: pressure sensors valid"),
+                 _flag("DriveValid", 46, "1: drive torque readings valid")),
                 "ECU status; the last frame of each feedback cycle"),
 )
 """Every message, in the order the feedback frames are sent within a cycle."""
@@ -195,7 +200,7 @@ def build_database() -> Database:
     Returns
     -------
     cantools.database.can.Database
-        Eleven messages (:data:`MESSAGES`), nodes CONTROLLER, ECU, OPERATOR;
+        Twelve messages (:data:`MESSAGES`), nodes CONTROLLER, ECU, OPERATOR;
         each with ``AliveCounter`` and ``Checksum`` signals added.
     """
     from cantools.database.can import Database, Message, Node, Signal

@@ -218,14 +218,16 @@ class EcuEmulator:
         for name, prefix, arr in (("HIP_ENC", "Hip", f.alpha), ("STROKE", "Stroke", f.stroke),
                                   ("SPROCKET_ENC", "Sprocket", beta),
                                   ("PRESSURE_CAP", "PCap", f.pressure[:, 0]),
-                                  ("PRESSURE_ROD", "PRod", f.pressure[:, 1])):
+                                  ("PRESSURE_ROD", "PRod", f.pressure[:, 1]),
+                                  ("DRIVE_TORQUE", "DriveTorque", f.drive_torque)):
             v[name] = {f"{prefix}{i + 1}": float(x) for i, x in enumerate(arr)}
         ok = [1.0 if x else 0.0 for x in f.valid]
         v["ECU_STATUS"] = {"EcuTime": self.time % 16777.0, "EcuState": _STATE_CODE[self.state],
                            "CmdChecksumErrors": min(self.checksum_errors, 255),
                            "ValvesClosed": float(not np.any(self.spool)),
                            "ImuValid": ok[0], "HipValid": ok[1], "StrokeValid": ok[2],
-                           "SprocketValid": ok[3], "PressureValid": ok[4]}
+                           "SprocketValid": ok[3], "PressureValid": ok[4],
+                           "DriveValid": ok[5] if len(ok) > 5 else 0.0}
         return v
 
     def _frames(self) -> list:

@@ -195,7 +195,7 @@ class EngineHardware(SimulatedHardware):
         accel = np.mean([f.accel_b for f in frames], axis=0)
         imu_ok = all(f.valid[0] for f in frames)
         return SensorFrame(last.t, gyro, accel, last.alpha, last.stroke, last.beta,
-                           last.pressure, (imu_ok, *last.valid[1:]))  # type: ignore[arg-type]
+                           last.pressure, (imu_ok, *last.valid[1:]), last.drive_torque)
 
     def read(self) -> SensorFrame:
         """The latest period's readings (:class:`~quadcrawler.control.sensors.SensorFrame`)."""

@@ -50,7 +50,7 @@ def empty_frame() -> SensorFrame:
     """A :class:`SensorFrame` of zeros with every channel not valid (before any feedback)."""
     z = np.zeros(4)
     return SensorFrame(0.0, np.zeros(3), np.zeros(3), z, z.copy(), z.copy(), np.zeros((4, 2)),
-                       (False, False, False, False, False))
+                       (False, False, False, False, False, False))
 
 
 @dataclass(frozen=True, eq=False)

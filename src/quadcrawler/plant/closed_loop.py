@@ -171,6 +171,7 @@ class ClosedLoopPlant:
         self._br = np.zeros(4)
         self._next_sample = 0.0
         self._imu_sum = np.zeros(6)
+        self._drive_sum = np.zeros(4)
         self._imu_n = 0
         self.samples = []
         mujoco.mj_forward(model, data)
@@ -260,6 +261,7 @@ class ClosedLoopPlant:
         self.sample_period = float(period)
         self._next_sample = float(self.data.time) + self.sample_period
         self._imu_sum[:] = 0.0
+        self._drive_sum[:] = 0.0
         self._imu_n = 0
         self.samples = []
 
@@ -270,7 +272,10 @@ class ClosedLoopPlant:
         The IMU's gyro and accelerometer readings are the means of MuJoCo's sensors over
         the plant steps since the last sample (a MEMS IMU integrates delta angles and
         delta velocities internally: instantaneous values would alias the plant's
-        contact vibration into the attitude)."""
+        contact vibration into the attitude). The drive torques (the sprocket radius times
+        the shear on each belt, :data:`.track_contact.TRACK_OUT`) are averaged alike (the
+        motor's port pressures through their damping orifices); None without the
+        shear-law contact."""
         self.beta += self._br * self.h
         if self.sample_period <= 0.0:
             return
@@ -278,20 +283,26 @@ class ClosedLoopPlant:
         sl, sens = plant.sensor_slices, data.sensordata
         self._imu_sum[:3] += sens[sl["imu_gyro"]]
         self._imu_sum[3:] += sens[sl["imu_accel"]]
+        contact = self.contact
+        if contact is not None:
+            self._drive_sum += contact.track_out[:, 6]
         self._imu_n += 1
         if data.time >= self._next_sample - 0.5 * self.h:
             self._next_sample += self.sample_period
             from ..hydraulics import stroke_length
 
             mean = self._imu_sum / self._imu_n
+            drive = (None if contact is None
+                     else self._drive_sum / self._imu_n * self.machine.sprocket_radii)
             self._imu_sum[:] = 0.0
+            self._drive_sum[:] = 0.0
             self._imu_n = 0
             alpha = data.qpos[plant.hip_qpos].copy()
             oil = self.oil
             p = None if oil is None else np.column_stack([oil.legs.p_cap, oil.legs.p_rod])
             stroke = stroke_length(self.hydraulics, alpha) - self.hydraulics.length_min
             self.samples.append(SensorTruth(float(data.time), mean[:3], mean[3:], alpha,
-                                            self.beta.copy(), stroke, p))
+                                            self.beta.copy(), stroke, p, drive))
 
     def _lock(self, jammed: np.ndarray) -> None:
         """Jammed pistons: their hips locked at the angle they have now (the joint's

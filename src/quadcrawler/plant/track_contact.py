@@ -64,8 +64,11 @@ LAW_SIZE = 10
 """Length of the law parameter array."""
 
 TRACK_OUT = ("mean_sinkage_m", "normal_force_N", "long_force_N", "lat_force_N",
-             "points_in_contact", "max_sinkage_m")
-"""Columns of the per-track output of :func:`track_forces`."""
+             "points_in_contact", "max_sinkage_m", "belt_force_N")
+"""Columns of the per-track output of :func:`track_forces`: ``long_force_N`` is the
+ground's whole force on the crawler along its x axis (shear less compaction
+resistance), ``belt_force_N`` the shear on the belt alone (what the drive's
+sprocket torque holds: ``r * belt_force_N``)."""
 
 
 def stable_rigid_stiffness(machine: Any, law: ShearLawSettings, h: float,
@@ -172,6 +175,7 @@ def track_forces(kind, tparams, surface_offset, xpos, xmat, xipos, cvel, subtree
         tx = ty = tz = 0.0
         nsum = 0.0
         flong = 0.0
+        rc_applied = 0.0
         flat = 0.0
         dsum = 0.0
         dmax = 0.0
@@ -295,6 +299,7 @@ def track_forces(kind, tparams, surface_offset, xpos, xmat, xipos, cvel, subtree
             ty += az * Fx - ax * Fz
             tz += ax * Fy - ay * Fx
             flong -= rc
+            rc_applied = rc
         xfrc[b, 0] = fx
         xfrc[b, 1] = fy
         xfrc[b, 2] = fz
@@ -307,6 +312,7 @@ def track_forces(kind, tparams, surface_offset, xpos, xmat, xipos, cvel, subtree
         track_out[i, 3] = flat
         track_out[i, 4] = ncont
         track_out[i, 5] = dmax
+        track_out[i, 6] = flong + rc_applied
 
 
 class ShearContact:
