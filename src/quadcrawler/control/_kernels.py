@@ -140,26 +140,27 @@ def _finite(x):
 
 
 @njit(cache=True)
-def warp_kernel(loads, low_share, quarter, gap_per_quarter, out):
-    """:func:`quadcrawler.control.controller.warp_gaps` into ``out`` (4,).
+def warp_kernel(loads, low_share, quarter, gap_per_quarter, out, lift_gap=0.0):
+    """:func:`quadcrawler.control.ground_inputs.warp_gaps` into ``out`` (4,).
 
-    ``low_share`` > 0: the one-sided law (a crawler below that share of a quarter
-    reads a gap); ``low_share`` <= 0: the diagonal law (the warp share of the loads,
-    legs 1 and 4 against 2 and 3, read as gaps)."""
-    if low_share > 0.0:
+    The diagonal law (the warp share of the loads, legs 1 and 4 against 2 and 3,
+    read as gaps at ``gap_per_quarter`` per quarter weight), plus, with
+    ``low_share`` > 0 and ``lift_gap`` > 0, the one-sided law: a crawler below
+    that share of a quarter reads ``(low - N) / quarter * lift_gap`` more.
+    Non-finite loads read no gap."""
+    w = 0.25 * (loads[0] - loads[1] - loads[2] + loads[3])
+    if not math.isfinite(w):
+        w = 0.0
+    g = w / quarter * gap_per_quarter
+    out[0], out[1], out[2], out[3] = -g, g, g, -g
+    if low_share > 0.0 and lift_gap > 0.0:
         low = low_share * quarter
         for i in range(4):
             v = loads[i]
             deficit = low - v if v < low else 0.0
             if not math.isfinite(deficit):
                 deficit = 0.0
-            out[i] = deficit / quarter * gap_per_quarter
-        return
-    w = 0.25 * (loads[0] - loads[1] - loads[2] + loads[3])
-    if not math.isfinite(w):
-        w = 0.0
-    g = w / quarter * gap_per_quarter
-    out[0], out[1], out[2], out[3] = -g, g, g, -g
+            out[i] += deficit / quarter * lift_gap
 
 
 @njit(cache=True)

@@ -202,10 +202,19 @@ class ControllerSettings:
         Deceleration of the tracks in the safe state (valves closed at once).
     warp_load_gap : float, m
         Gap the warp feedback reads per quarter of the machine's weight (crawler
-        loads from the pressures, :func:`.ground_inputs.warp_gaps`).
-    warp_low_share : float
-        :func:`.ground_inputs.warp_gaps`' law: 0 for the diagonal law, or a share of a quarter
-        weight below which a crawler reads a gap (one-sided).
+        loads from the pressures, :func:`.ground_inputs.warp_gaps`). With
+        ``k_warp`` it is a load-to-rate gain (4 x 0.01 m / 27.5 kN = 1.5e-6 m/s per N):
+        against the warp stiffness of the crawlers on their soil and oil (some
+        1e6 N/m) that is a loop of a few rad/s, below the lag of the valves and
+        the load filter. At 0.1 m it was ten times that, and the legs swung in a
+        3 Hz limit cycle, square waves at the warp rate bound, along the whole MuJoCo
+        course (loads 0-55 kN); 0.01 m: roll max 0.76-0.93 deg over seeds 0-2, 1.08-1.13
+        with the sensor noise doubled (0.02 m: 0.84-0.96 and 1.46-1.71).
+    warp_low_share, warp_lift_gap : float, -, m
+        :func:`.ground_inputs.warp_gaps`' one-sided law on top of the diagonal one: a
+        crawler carrying less than ``warp_low_share`` of a quarter weight reads a gap of
+        ``warp_lift_gap`` per quarter of its deficit (0 for either: the diagonal law
+        alone).
     warp_filter_hz : float, Hz
         Corner of the first-order low-pass on the warp gaps (pressure noise); at
         0.5 Hz its lag made the warp feedback ring at 1 Hz on MuJoCo (diagonal load
@@ -247,8 +256,9 @@ class ControllerSettings:
     max_rejects: int = 20
     max_qp_failures: int = 2
     safe_decel: float = 0.5
-    warp_load_gap: float = 0.1
-    warp_low_share: float = 0.0
+    warp_load_gap: float = 0.01
+    warp_low_share: float = 0.25
+    warp_lift_gap: float = 0.0
     warp_fade_dv: float = 0.1
     warp_filter_hz: float = 2.0
 
@@ -690,7 +700,8 @@ class Controller:
         plane_params(-float(n[0]) / nz, -float(n[1]) / nz, -height_v, self._tparams)
         self._alpha[:] = est.alpha
         gaps = self._gaps
-        warp_kernel(est.crawler_load, s.warp_low_share, self._quarter, s.warp_load_gap, gaps)
+        warp_kernel(est.crawler_load, s.warp_low_share, self._quarter, s.warp_load_gap, gaps,
+                    s.warp_lift_gap)
         # loads with the track thrust taken out need no fade in a turn
         self._sp[SP_WFADE] = 0.0 if est.thrust_compensated else self._wfade
         H, f, C, bu, bl, lim = self._H, self._f, self._C, self._bu, self._bl, self._lim

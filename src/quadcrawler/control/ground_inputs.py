@@ -45,19 +45,24 @@ def no_slip_rows(machine: Machine, state: State, terrain: Terrain,
 
 
 def warp_gaps(machine: Machine, loads: np.ndarray, gap_per_quarter: float,
-              out: np.ndarray | None = None, low_share: float = LOW_LOAD_SHARE) -> np.ndarray:
+              out: np.ndarray | None = None, low_share: float = LOW_LOAD_SHARE,
+              lift_gap: float = 0.0) -> np.ndarray:
     """Contact gaps the warp feedback can use, from the crawler loads, m.
 
-    A crawler carrying less than :data:`LOW_LOAD_SHARE` of a quarter of the
-    machine's weight reads a gap ``(low - N_i) / (W / 4) * gap_per_quarter``
-    (an unloaded crawler as a hanging one: the warp feedback presses it down);
-    one carrying more reads none. ``low_share`` <= 0 selects the diagonal law
-    instead: the warp share of the loads (legs 1 and 4 against 2 and 3) as gaps,
-    equalising the diagonals. Non-finite loads read no gap.
+    The diagonal law: the warp share of the loads (legs 1 and 4 against 2 and 3),
+    ``(N_1 - N_2 - N_3 + N_4) / 4``, read as gaps of ``gap_per_quarter`` per
+    quarter of the machine's weight W (legs 1 and 4 ``-g``, 2 and 3 ``+g``),
+    equalising the diagonals. Plus the one-sided law when ``low_share`` and
+    ``lift_gap`` are positive: a crawler carrying less than ``low_share`` of
+    W / 4 reads ``(low - N_i) / (W / 4) * lift_gap`` more (an unloaded crawler as a
+    hanging one: the warp feedback presses it down faster than the diagonal law's
+    gain, which the loaded machine's warp stiffness bounds, would). Non-finite
+    loads read no gap.
     """
     out = np.empty(4) if out is None else out
     warp_kernel(np.ascontiguousarray(loads, dtype=float), low_share,
-                0.25 * machine.total_mass * GRAVITY, float(gap_per_quarter), out)
+                0.25 * machine.total_mass * GRAVITY, float(gap_per_quarter), out,
+                float(lift_gap))
     return out
 
 

@@ -62,7 +62,7 @@ def controller_inputs(machine: Machine, est: Estimate, settings: ControllerSetti
     ground = PlaneTerrain.from_normal(n, -float(est.height) / float(n[2]))
     s = ControllerSettings() if settings is None else settings
     return state, ground, warp_gaps(machine, est.crawler_load, s.warp_load_gap,
-                                    low_share=s.warp_low_share)
+                                    low_share=s.warp_low_share, lift_gap=s.warp_lift_gap)
 
 
 class ReferenceController:
