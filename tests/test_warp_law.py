@@ -1,4 +1,4 @@
-"""The warp feedback's gaps from crawler loads (:func:`quadcrawler.control.ground_inputs.warp_gaps`)."""
+"""Warp gaps from crawler loads (:func:`~quadcrawler.control.ground_inputs.warp_gaps`)."""
 
 from __future__ import annotations
 
