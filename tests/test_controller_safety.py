@@ -33,7 +33,8 @@ BAD = np.array([math.nan, math.inf, -math.inf, 1e300, -1e300, 1e9, -1e9])
 """What a broken sensor may send, besides plausible values out of range."""
 
 GOOD = {"gyro": np.zeros(3), "accel": np.array([0.0, 0.0, G]), "alpha": ST0.alpha,
-        "stroke": np.full(4, 0.2), "beta": np.zeros(4), "pressure": np.full((4, 2), 5e6)}
+        "stroke": np.full(4, 0.2), "beta": np.zeros(4), "pressure": np.full((4, 2), 5e6),
+        "drive": np.zeros(4)}
 
 # per channel: how it is spoiled (0 good, 1 one entry bad, 2 all bad, 3 offset, 4 stale
 # timestamp is per frame), which entry, which bad value, how far off
@@ -42,7 +43,7 @@ _channel = st.tuples(st.integers(0, 3), st.integers(0, 7), st.integers(0, BAD.si
 _frame_parts = st.fixed_dictionaries({
     "dt": st.one_of(st.just(0.005), st.floats(-1.0, 1.0), st.sampled_from(list(BAD))),
     **{name: _channel for name in GOOD},
-    "valid": st.tuples(*[st.booleans()] * 5),
+    "valid": st.tuples(*[st.booleans()] * 6),
 })
 
 
@@ -101,7 +102,7 @@ def test_no_non_finite_or_unbounded_command_whatever_the_sensors_say(parts, spee
         ts = t - p["dt"] if math.isfinite(p["dt"]) else p["dt"]
         v = {name: _spoil(good, p[name]) for name, good in GOOD.items()}
         frame = SensorFrame(ts, v["gyro"], v["accel"], v["alpha"], v["stroke"], v["beta"],
-                            v["pressure"], p["valid"])
+                            v["pressure"], p["valid"], v["drive"])
         est = EST.step(frame, t)
         cmd = CTRL.step(est, ref)
         _bounded(cmd)

@@ -139,7 +139,10 @@ def test_no_false_alarm_without_a_fault(runs):
 
 @pytest.mark.slow  # the shared fixture runs seven closed loops (about 19 s)
 @pytest.mark.parametrize(("name", "max_delay"), [
-    ("stuck", 1.0), ("leak", 1.0),
+    # a jammed piston is told from one holding position only once the valve model predicts
+    # 0.3 deg of travel (STUCK_MIN_MOTION_RAD): since the warp gain came down tenfold the
+    # controller asks the leg for less, found after 3.6 s (0.3-0.9 s before)
+    ("stuck", 4.5), ("leak", 1.0),
     ("imu", 2.0),  # the estimator follows the tilted gravity within about 1.5 s
     ("dropout", 1.0),
     pytest.param("hole", 4.5, marks=pytest.mark.xfail(strict=True, reason=KINEMATIC_HOLE)),

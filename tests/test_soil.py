@@ -188,7 +188,7 @@ def test_shear_law_is_janosi_hanamoto_under_steady_slip():
     """One segment sliding at constant speed: z = K (1 - exp(-u t / K)) exactly, and the
     force is tau_max (z/K + t_s dz/dt / K) a: the compiled kernel and its Python source
     agree to round-off."""
-    from quadcrawler.plant.track_contact import LAW_SIZE, track_forces
+    from quadcrawler.plant.track_contact import LAW_SIZE, TRACK_OUT, track_forces
 
     nb = 6
     xpos = np.zeros((nb, 3))
@@ -211,7 +211,7 @@ def test_shear_law_is_janosi_hanamoto_under_steady_slip():
     for fn in (track_forces, track_forces.py_func):
         z = np.zeros((4, 1, 2))
         xfrc = np.zeros((nb, 6))
-        out = np.zeros((4, 6))
+        out = np.zeros((4, len(TRACK_OUT)))
         forces = []
         for _ in range(200):
             fn(0, np.array([0.0]), 0.0, xpos, xmat, xipos, cvel, com, 0, bodies, pts,
@@ -223,6 +223,8 @@ def test_shear_law_is_janosi_hanamoto_under_steady_slip():
         expected = -mu * kr * d * (zk + tau_s * dz) / K * area[0]
         np.testing.assert_allclose(forces, expected, rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(out[:, 1], kr * d * area, rtol=1e-12)
+        # rigid ground, no compaction: the belt holds the whole longitudinal force
+        np.testing.assert_allclose(out[:, 6], out[:, 2], rtol=1e-12)
         runs.append(forces)
     np.testing.assert_allclose(runs[0], runs[1], rtol=1e-12)
 
