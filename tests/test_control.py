@@ -272,7 +272,8 @@ def test_compiled_step_matches_the_reference_step(solver):
             0.01 * k, rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05),
             rng.uniform(0.8, 1.0), st0.alpha + rng.uniform(-0.3, 0.3, 4),
             support_normal_h=n / np.linalg.norm(n), yaw_rate=rng.uniform(-0.05, 0.05),
-            crawler_load=rng.uniform(0.0, 4e4, 4), pressure=rng.uniform(1e6, 8e6, (4, 2)))
+            crawler_load=rng.uniform(0.0, 4e4, 4), pressure=rng.uniform(1e6, 8e6, (4, 2)),
+            thrust_compensated=(k // 20) % 2 == 1)  # with and without the warp fade
         ref = Reference(roll=0.01, height=0.9, forward_speed=0.3, pitch_rate=0.01,
                         yaw_rate=0.05)
         deg = None if k < 60 else Degradation(stop=k >= 100, frozen_legs=(False, True, False,

@@ -108,3 +108,42 @@ def test_plant_drive_torques_take_a_turns_thrust_out_of_the_loads():
     err_bare = abs(np.mean(warp_bare) - np.mean(warp_true))
     quarter = 0.25 * sc.machine.total_mass * GRAVITY
     assert err_fixed < 0.1 * quarter and err_fixed < 0.3 * err_bare, (err_fixed, err_bare)
+
+
+def test_estimator_uses_drive_torques_only_while_fresh():
+    from quadcrawler.contact import initial_state
+    from quadcrawler.control.estimator import Estimator, EstimatorSettings
+    from quadcrawler.control.sensors import SensorFrame
+
+    alpha = initial_state(load_scenario("course")).alpha
+    est = Estimator(MACHINE, EstimatorSettings(drive_max_age=5))
+    p = np.full((4, 2), 5e6)
+    tau = np.array([3000.0, -3000.0, 3000.0, -3000.0])
+
+    def frame(k, drive_ok):
+        return SensorFrame(0.005 * (k + 1), np.zeros(3), np.array([0.0, 0.0, GRAVITY]), alpha,
+                           np.full(4, 0.2), np.zeros(4), p,
+                           (True, True, True, True, True, drive_ok), tau)
+
+    e = est.step(frame(0, False))
+    assert not e.thrust_compensated
+    np.testing.assert_allclose(e.crawler_load, crawler_loads(MACHINE, alpha, p))
+    e = est.step(frame(1, True))
+    assert e.thrust_compensated
+    np.testing.assert_allclose(e.crawler_load, crawler_loads(MACHINE, alpha, p, tau))
+    np.testing.assert_array_equal(e.drive_torque, tau)
+    for k in range(2, 7):  # five samples without: still the last torques
+        e = est.step(frame(k, False))
+        assert e.thrust_compensated and e.accepted[5] is False
+    e = est.step(frame(7, False))  # the sixth: stale, the loads hold the thrust again
+    assert not e.thrust_compensated
+    np.testing.assert_allclose(e.crawler_load, crawler_loads(MACHINE, alpha, p))
+    # out of range: rejected like a missing reading
+    e = est.step(replace_drive(frame(8, True), np.full(4, 1e9)))
+    assert e.accepted[5] is False and not e.thrust_compensated
+
+
+def replace_drive(frame, tau):
+    import dataclasses
+
+    return dataclasses.replace(frame, drive_torque=tau)
