@@ -2,7 +2,7 @@
 
 * a hypothesis property over sensor frames (NaN, inf, huge, stale, out of range,
   jumps) fed through the guards, the estimator and the controller: every
-  command is finite and within its bounds (10 000 examples);
+  command is finite and within its bounds (10 000 examples, in four seeded shards);
 * the latched safe state: consecutive rejects, QP failures, release by reset;
 * the steady-state step allocates nothing on the Python heap (tracemalloc);
 * the yaw-rate task turns the machine (kinematic engine, skid steer).
@@ -15,7 +15,7 @@ import tracemalloc
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, given, seed, settings
 from hypothesis import strategies as st
 
 from quadcrawler.contact import initial_state
@@ -35,19 +35,24 @@ BAD = np.array([math.nan, math.inf, -math.inf, 1e300, -1e300, 1e9, -1e9])
 GOOD = {"gyro": np.zeros(3), "accel": np.array([0.0, 0.0, G]), "alpha": ST0.alpha,
         "stroke": np.full(4, 0.2), "beta": np.zeros(4), "pressure": np.full((4, 2), 5e6)}
 
-# per channel: how it is spoiled (0 good, 1 one entry bad, 2 all bad, 3 offset, 4 stale
-# timestamp is per frame), which entry, which bad value, how far off
-_channel = st.tuples(st.integers(0, 3), st.integers(0, 7), st.integers(0, BAD.size - 1),
-                     st.floats(-1e3, 1e3, allow_nan=False))
-_frame_parts = st.fixed_dictionaries({
-    "dt": st.one_of(st.just(0.005), st.floats(-1.0, 1.0), st.sampled_from(list(BAD))),
-    **{name: _channel for name in GOOD},
-    "valid": st.tuples(*[st.booleans()] * 5),
-})
+# per channel: how it is spoiled, drawn as one integer (cheaper examples than a tuple of
+# three: hypothesis' drawing was half of each example's time) that encodes the mode
+# (0 good, 1 one entry bad, 2 all bad, 3 offset), which entry (0-7) and which bad
+# value; and how far off. A stale timestamp (dt) is per frame; the five validity flags
+# are the bits of one integer.
+_N_HOW = 4 * 8 * BAD.size
+_channel = st.tuples(st.integers(0, _N_HOW - 1), st.floats(-1e3, 1e3, allow_nan=False))
+_frame_parts = st.tuples(
+    st.one_of(st.just(0.005), st.floats(-1.0, 1.0), st.sampled_from(list(BAD))),
+    *[_channel] * len(GOOD),
+    st.integers(0, 2 ** 5 - 1),
+).map(lambda t: {"dt": t[0], **dict(zip(GOOD, t[1:-1], strict=True)),
+                 "valid": tuple(bool(t[-1] >> i & 1) for i in range(5))})
 
 
-def _spoil(good: np.ndarray, how: tuple[int, int, int, float]) -> np.ndarray:
-    mode, k, b, off = how
+def _spoil(good: np.ndarray, how: tuple[int, float]) -> np.ndarray:
+    code, off = how
+    mode, k, b = code // (8 * BAD.size), code // BAD.size % 8, code % BAD.size
     x = np.array(good, dtype=float)
     if mode == 1:
         x.flat[k % x.size] = BAD[b]
@@ -64,9 +69,12 @@ def _frames(n: int) -> st.SearchStrategy[list[dict]]:
 
 CTRL = Controller(M)
 EST0 = Estimator(M, EstimatorSettings())
-for _k in range(80):  # a good start: the estimator levelled and ready
-    EST0.step(SensorFrame(0.005 * (_k + 1), np.zeros(3), np.array([0.0, 0.0, G]), ST0.alpha,
-                          np.full(4, 0.2), np.zeros(4), np.full((4, 2), 5e6)), 0.005 * (_k + 1))
+for _k in range(81):  # a good start: the estimator levelled and ready
+    EST0_LAST = EST0.step(SensorFrame(0.005 * (_k + 1), np.zeros(3), np.array([0.0, 0.0, G]),
+                                      ST0.alpha, np.full(4, 0.2), np.zeros(4),
+                                      np.full((4, 2), 5e6)), 0.005 * (_k + 1))
+"""The estimator after 81 good frames, and its last estimate (each example starts from
+copies of both: the good frames are the same in every example, so they run once)."""
 
 
 def _bounded(cmd) -> None:
@@ -78,20 +86,18 @@ def _bounded(cmd) -> None:
     assert np.all(np.abs(cmd.sprocket_rate * M.sprocket_radii) <= 2.0)
 
 
-@pytest.mark.slow
-@settings(max_examples=10_000, deadline=None, derandomize=True,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
-@given(_frames(4), st.floats(-0.5, 0.5), st.floats(-0.3, 0.3))
-def test_no_non_finite_or_unbounded_command_whatever_the_sensors_say(parts, speed, yaw):
+N_SHARDS = 4
+"""The 10 000 examples run as four seeded streams of 2 500 (four tests, so that
+pytest-xdist spreads them over the workers; seeds fixed, so every run draws the same)."""
+
+
+def _check_frames(parts, speed, yaw):
     # a good start (the estimator levelled and ready), then four arbitrary frames
     import copy
 
     CTRL.reset()
-    EST = copy.deepcopy(EST0)
+    EST, est = copy.deepcopy((EST0, EST0_LAST))
     t = EST.t
-    est = EST.step(SensorFrame(t + 0.005, np.zeros(3), np.array([0.0, 0.0, G]), ST0.alpha,
-                               np.full(4, 0.2), np.zeros(4), np.full((4, 2), 5e6)), t + 0.005)
-    t += 0.005
     assert est.status == "ok"
     ref = Reference(height=1.0, forward_speed=speed, yaw_rate=yaw)
     cmd = CTRL.step(est, ref)
@@ -105,6 +111,36 @@ def test_no_non_finite_or_unbounded_command_whatever_the_sensors_say(parts, spee
         est = EST.step(frame, t)
         cmd = CTRL.step(est, ref)
         _bounded(cmd)
+
+
+def _shard(k: int):
+    """Shard ``k`` of the property: its seed, its share of the examples."""
+    def decorate(test):
+        return pytest.mark.slow(seed(17_000 + k)(settings(
+            max_examples=10_000 // N_SHARDS, deadline=None, database=None,
+            suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])(
+            given(_frames(4), st.floats(-0.5, 0.5), st.floats(-0.3, 0.3))(test))))
+    return decorate
+
+
+@_shard(0)
+def test_no_non_finite_or_unbounded_command_whatever_the_sensors_say_0(parts, speed, yaw):
+    _check_frames(parts, speed, yaw)
+
+
+@_shard(1)
+def test_no_non_finite_or_unbounded_command_whatever_the_sensors_say_1(parts, speed, yaw):
+    _check_frames(parts, speed, yaw)
+
+
+@_shard(2)
+def test_no_non_finite_or_unbounded_command_whatever_the_sensors_say_2(parts, speed, yaw):
+    _check_frames(parts, speed, yaw)
+
+
+@_shard(3)
+def test_no_non_finite_or_unbounded_command_whatever_the_sensors_say_3(parts, speed, yaw):
+    _check_frames(parts, speed, yaw)
 
 
 def test_consecutive_rejects_latch_the_safe_state_until_reset():
