@@ -18,7 +18,12 @@ from quadcrawler.sweep.runner import run_sweep
 from quadcrawler.sweep.spec import load_sweep, sweep_from_dict
 
 RUN_S = 14.0
-"""Closed-loop runs on the course: faults at 8 s, the hole reached at about 9.4 s."""
+"""Closed-loop runs on the course: faults at 8 s, the hole reached at about 9.4 s (its
+detection is allowed 4.5 s); the fault-free run as long."""
+
+FAULT_RUN_S = 11.0
+"""The other faults' runs: detected within 2 s of 8 s, the machine stopped by then,
+the dropped sensor back at 10 s."""
 
 FAULTS = {
     "stuck": F.StuckCylinder("stuck", 2, 8.0),
@@ -127,7 +132,8 @@ def runs():
     sc = load_scenario("course")
     out = {"none": run_closed_loop(sc, "kinematic", duration=RUN_S, monitor=True)}
     for name, f in FAULTS.items():
-        out[name] = run_closed_loop(sc, "kinematic", duration=RUN_S, faults=(f,), monitor=True)
+        out[name] = run_closed_loop(sc, "kinematic", duration=RUN_S if name == "hole" else
+                                    FAULT_RUN_S, faults=(f,), monitor=True)
     return sc, out
 
 
@@ -196,8 +202,10 @@ def test_monitor_reads_no_engine_state():
 
 def _campaign(**over):
     data = {
-        "name": "fc", "scenario": "course", "run": {"duration": 10.0, "margin_stride": 20},
-        "faults": {"track": {"kind": "track_stopped", "leg": 4, "t_start": 8.0}},
+        # the track stops at 3 s, at full speed (reached at 2 s): the campaign's plumbing
+        # needs one detected fault, not the course's later ground (test_each_detector_...)
+        "name": "fc", "scenario": "course", "run": {"duration": 5.0, "margin_stride": 20},
+        "faults": {"track": {"kind": "track_stopped", "leg": 4, "t_start": 3.0}},
         "grid": {"fault": ["none", "track"]},
     }
     data.update(over)
@@ -286,11 +294,16 @@ def test_shipped_mujoco_campaign_loads():
 
 @pytest.mark.slow
 def test_controller_gains_are_a_sweep_axis(tmp_path):
-    """k_attitude / k_height vary the posture controller; a zero attitude gain levels nothing."""
+    """k_attitude / k_height vary the posture controller; a zero attitude gain levels nothing.
+
+    On the shipped slope (the machine starts 6 deg nose up): 4 s, past the 3 s the
+    controller is given to level it (tests/test_control.py, SETTLING_TIME_S). (On the
+    course, the cross slope that tells the gains apart starts after 20 s: 30 s runs.)
+    """
     from distributed import Client, LocalCluster
 
-    data = {"name": "gains", "scenario": "course", "run": {"duration": 30.0,
-                                                            "margin_stride": 50},
+    data = {"name": "gains", "scenario": "slope", "run": {"duration": 4.0,
+                                                           "margin_stride": 50},
             "grid": {"k_attitude": [0.0, 4.0]}}
     sweep = sweep_from_dict(data, file=tmp_path / "g.toml")
     assert sweep.parameters == ("k_attitude",)
@@ -301,8 +314,8 @@ def test_controller_gains_are_a_sweep_axis(tmp_path):
     import csv
 
     rows = list(csv.DictReader((tmp_path / "out" / "results.csv").open()))
-    roll = {float(r["k_attitude"]): float(r["max_abs_roll_deg"]) for r in rows}
-    assert roll[4.0] < 1.0 < roll[0.0]  # the cross slope tilts an unlevelled machine
+    pitch = {float(r["k_attitude"]): abs(float(r["final_pitch_deg"])) for r in rows}
+    assert pitch[4.0] < 0.5 and pitch[0.0] > 5.0  # an unlevelled machine keeps the slope's
     bad = dict(data, grid={"k_attitude": [-1.0]})
     with pytest.raises(InputError, match="k_attitude"):
         sweep_from_dict(bad, file=tmp_path / "b.toml")
