@@ -127,3 +127,23 @@ def get_path(node: Any, path: tuple) -> Any:
     for k in path:
         node = node[k]
     return node
+
+
+# --------------------------------------------------------------------------- scheduling
+
+SHARED_FIXTURES = ("client", "runs", "mujoco_oil_runs", "hydraulic_fault_runs", "slope_run",
+                   "trajectories", "pitch_run")
+"""Module-scoped fixtures that cost seconds (closed-loop runs, a Dask cluster, simulated
+trajectories): the tests that use one run on one pytest-xdist worker (``--dist
+loadgroup``, in ``pyproject.toml``), so the fixture is computed once, not once per
+worker that happens to get one of its tests."""
+
+
+def pytest_collection_modifyitems(config, items):
+    """Slow tests first (the long ones then do not form the tail of a parallel run), and
+    an ``xdist_group`` per shared expensive fixture (see :data:`SHARED_FIXTURES`)."""
+    for item in items:
+        used = [f for f in SHARED_FIXTURES if f in getattr(item, "fixturenames", ())]
+        if used:
+            item.add_marker(pytest.mark.xdist_group(f"{item.module.__name__}.{used[0]}"))
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import functools
 import math
 from dataclasses import replace
 
@@ -28,6 +29,17 @@ MACHINE = qc.load_machine("default")
 def trajectories():
     return {name: qc.simulate(qc.load_scenario(name)).trajectory
             for name in ("pitch", "roll", "slope", "turn")}
+
+
+@pytest.fixture(scope="module")
+def consistency(trajectories):
+    """:func:`estimator_consistency` of a scenario, seed and noise factor, each run once
+    (the seeded test and the NEES over seeds share the pitch runs of seed 0)."""
+    @functools.cache
+    def run(name: str, seed: int, factor: float):
+        return estimator_consistency(name, seed=seed, noise_factor=factor,
+                                     trajectory=trajectories.get(name))
+    return run
 
 
 def static_frames(rpy, alpha, n, seed=0, spec=None, pressure=None):
@@ -175,16 +187,15 @@ def test_contact_from_pressures_has_hysteresis():
              pytest.param("slope", marks=pytest.mark.slow),
              pytest.param("turn", marks=pytest.mark.slow),
              pytest.param("step", marks=pytest.mark.slow)])
-def test_seeded_run_is_consistent_and_accurate(trajectories, name, factor):
-    traj = trajectories.get(name)
-    r = estimator_consistency(name, seed=0, noise_factor=factor, trajectory=traj)
+def test_seeded_run_is_consistent_and_accurate(consistency, name, factor):
+    r = consistency(name, 0, factor)
     assert r.roll_error_rms_deg <= 0.2 and r.pitch_error_rms_deg <= 0.2
     assert r.nees_in_band >= 0.9, r
     assert r.accel_gated <= r.samples // 100  # the gate acts on spikes, not all along
 
 
 @pytest.mark.slow
-def test_nees_over_seeds_is_that_of_a_consistent_filter(trajectories):
+def test_nees_over_seeds_is_that_of_a_consistent_filter(consistency):
     """Over 8 seeds the mean NEES lies in the 95 % band of 8 runs and the RMS stays small.
 
     A run's NEES is dominated by its constant accelerometer bias, drawn once per run
@@ -195,8 +206,7 @@ def test_nees_over_seeds_is_that_of_a_consistent_filter(trajectories):
     seeds = 8
     lo, hi = chi2.ppf([0.025, 0.975], 2 * seeds) / seeds
     for factor in (1.0, 2.0):
-        rs = [estimator_consistency("pitch", seed=s, noise_factor=factor,
-                                    trajectory=trajectories["pitch"]) for s in range(seeds)]
+        rs = [consistency("pitch", s, factor) for s in range(seeds)]
         nees, draw = [r.nees_mean for r in rs], [r.bias_draw_nees for r in rs]
         assert lo <= np.mean(nees) <= hi
         # the run's NEES is its accelerometer-bias draw: consistent, not luck
