@@ -103,6 +103,45 @@ def model_twists(machine: Machine, data: Measurements, model: ForwardModel,
     return out
 
 
+class _RowSystems:
+    """The theta-independent part of :func:`forward_twist_model` at every measured row:
+    the constraint Jacobians and the crawlers' static loads, computed once per fit
+    (they depend on the state only), so that a residual evaluation of the fit does the
+    weighting and the least squares only. :meth:`twists` gives the same numbers as
+    :func:`model_twists` (the same operations, tests/test_slip.py)."""
+
+    def __init__(self, machine: Machine, data: Measurements, terrain: Terrain | None,
+                 outrigger: np.ndarray | None) -> None:
+        from .kinematics import constraint_jacobians
+        from .slip import contact_loads
+
+        e = machine.outriggers if outrigger is None else outrigger
+        R = rpy_to_matrix(data.rpy)
+        self.L, self.J_star, self.loads = [], [], []
+        for k in range(data.t.size):
+            state = State(data.position_a[k], R[k], data.alpha[k], outrigger=e)
+            jac = constraint_jacobians(machine, state, terrain)
+            self.L.append(jac.L)
+            self.J_star.append(jac.J_star)
+            self.loads.append(contact_loads(machine, state, terrain))
+        self.q_dot = np.asarray(data.q_dot, dtype=float)
+
+    def twists(self, model: ForwardModel) -> np.ndarray:
+        """The ``"slip"`` or ``"load-weighted"`` model's twist at every row, shape (n, 6)."""
+        from .model import lstsq_min_norm
+        from .slip import row_weights
+
+        out = np.empty((len(self.L), 6))
+        for k, (L, J_star, loads) in enumerate(zip(self.L, self.J_star, self.loads,
+                                                   strict=True)):
+            sq = np.sqrt(row_weights(model, loads))
+            J = J_star.copy()
+            if model.kind == "slip":
+                J[:, 1::2] *= 1.0 - model.slip_ratio
+            out[k] = lstsq_min_norm(sq[:, None] * L, -sq * (J @ self.q_dot[k]))[0]
+        return out
+
+
 @dataclass(frozen=True)
 class IdentificationResult:
     """A fitted slip model and how well it explains the measurements.
@@ -168,8 +207,10 @@ def identify_slip(machine: Machine, data: Measurements, terrain: Terrain | None 
     def model_for(theta: np.ndarray) -> ForwardModel:
         return ForwardModel("slip", float(theta[0]), float(math.exp(theta[1])))
 
+    systems = _RowSystems(machine, rows, terrain, outrigger)
+
     def residual(theta: np.ndarray) -> np.ndarray:
-        pred = model_twists(machine, rows, model_for(theta), terrain, outrigger)
+        pred = systems.twists(model_for(theta))
         return ((pred - rows.twist_b) / scale).ravel()
 
     fit = least_squares(residual, x0=[0.0, 0.0], bounds=([-0.5, -9.0], [0.9, 9.0]),

@@ -332,6 +332,34 @@ def reproduce(out_dir: str | Path, *, progress: bool = False,
         with ``rmse``, ``nrmse``, ``peak_model``, ``peak_mbd``,
         ``correlation``, and ``cases.<case>.verified``.
     """
+    from .._forked import ForkedCall
+
+    # The soils' bisections and the tip-over measurement need nothing else: a child
+    # runs them meanwhile where one can be forked (else they run here when needed).
+    side = ForkedCall(_soils_and_tipover)
+    try:
+        return _reproduce(out_dir, side, progress=progress, recording=recording)
+    finally:
+        side.close(kill=True)
+
+
+def _soils_and_tipover() -> tuple[Any, Any]:
+    """:func:`~.tipover.validate_tipover` of the pitch case's machine and
+    :func:`~.soil.validate_soils` of the default machine: the MuJoCo runs of
+    ``reproduce`` that need none of the comparison's."""
+    from .soil import validate_soils
+    from .tipover import validate_tipover
+
+    return validate_tipover(load_scenario("pitch").machine), validate_soils("default")
+
+
+def _case_figures(cases: list[CaseComparison], out: Path) -> dict[str, list[Path]]:
+    return {c.name: _figures(c, out) for c in cases}
+
+
+def _reproduce(out_dir: str | Path, side: Any, *, progress: bool,
+               recording: str | Path | None) -> dict[str, Any]:
+    from .._forked import ForkedCall
     from ..plant.run import simulate_mujoco
     from ..sim.engine import simulate
     from ..viz.outputs import atomic_output_dir, write_json
@@ -352,6 +380,42 @@ def reproduce(out_dir: str | Path, *, progress: bool = False,
                               sprocket_profile=kin.trajectory.sprocket_rate)
         cases.append(compare_runs(sc.name, "constant_speed", kin, mbd))
 
+    with atomic_output_dir(out_dir) as tmp:
+        # The comparison's figures need only its runs: a child draws them meanwhile.
+        drawing = ForkedCall(_case_figures, cases, tmp)
+        try:
+            metrics, study, tipover, soils = _measure(cases, side, progress)
+            figures = drawing.result()
+        finally:
+            drawing.close(kill=True)
+        slip_html = (study.html([_img(p) for p in study.figures(tmp)]) + _tipover_html(tipover)
+                     + soils.html())
+        (tmp / "report.html").write_text(
+            _report_html(cases, figures, metrics["notes"], slip_html), encoding="utf-8")
+        write_json(tmp / "metrics.json", metrics)
+        if recording is not None:  # in the folder (written with it) or beside it
+            from ..viz.outputs import inside
+            from ..viz.rerun import comparison_tracks, write_recording
+
+            target = tmp / Path(recording).name if inside(recording, out_dir) else recording
+            write_recording(target, comparison_tracks(
+                [(c.name, c.kinematic, c.mujoco) for c in cases]), comparison=True)
+    return metrics
+
+
+def _measure(cases: list[CaseComparison], side: Any, progress: bool
+             ) -> tuple[dict[str, Any], Any, Any, Any]:
+    """After the comparison: the friction-contact sensitivity, the slip study, the soils
+    and tip-over (``side``'s result), and the metrics from all of them.
+
+    Returns
+    -------
+    metrics : dict
+        The contents of ``metrics.json``.
+    study, tipover, soils
+        The slip study, tip-over and soil results (their report sections).
+    """
+    from ..plant.run import simulate_mujoco
     from ..plant.settings import PlantSettings
 
     # The same cases on MuJoCo's own soft friction (the contact before the shear law).
@@ -383,12 +447,7 @@ def reproduce(out_dir: str | Path, *, progress: bool = False,
 
     study = slip_study({c.name: c.mujoco for c in cases if c.kind == "constant_speed"},
                        progress=progress)
-    from .tipover import validate_tipover
-
-    tipover = validate_tipover(cases[0].kinematic.scenario.machine)
-    from .soil import validate_soils
-
-    soils = validate_soils("default")
+    tipover, soils = side.result()
 
     judged = [c for c in cases if c.kind == "coordinated"]
     metrics: dict[str, Any] = {
@@ -404,23 +463,8 @@ def reproduce(out_dir: str | Path, *, progress: bool = False,
         "tipover_validation": tipover.as_dict(),
         "soil": soils.as_dict(),
     }
-    notes = _notes(cases, sensitivity)
-    metrics["notes"] = notes
-    with atomic_output_dir(out_dir) as tmp:
-        figures = {c.name: _figures(c, tmp) for c in cases}
-        slip_html = (study.html([_img(p) for p in study.figures(tmp)]) + _tipover_html(tipover)
-                     + soils.html())
-        (tmp / "report.html").write_text(_report_html(cases, figures, notes, slip_html),
-                                         encoding="utf-8")
-        write_json(tmp / "metrics.json", metrics)
-        if recording is not None:  # in the folder (written with it) or beside it
-            from ..viz.outputs import inside
-            from ..viz.rerun import comparison_tracks, write_recording
-
-            target = tmp / Path(recording).name if inside(recording, out_dir) else recording
-            write_recording(target, comparison_tracks(
-                [(c.name, c.kinematic, c.mujoco) for c in cases]), comparison=True)
-    return metrics
+    metrics["notes"] = _notes(cases, sensitivity)
+    return metrics, study, tipover, soils
 
 
 def _tipover_html(v: Any) -> str:

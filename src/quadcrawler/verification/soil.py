@@ -54,6 +54,12 @@ CLIMB_DURATION = 4.0
 GRADE_RESOLUTION_DEG = 0.25
 """deg: the bisection on the grade stops at this bracket width."""
 
+GRADE_BRACKET_DEG = 2.0
+"""deg: :func:`validate_soils` starts each bisection from the closed form: from the
+bisection's own bracket around it at least ``2 * GRADE_BRACKET_DEG`` wide (the plant lies
+within 2 deg of the closed form on the named soils, tests/test_soil.py), which saves the
+first halvings' runs; a bracket the plant's limit is not in is moved until it is."""
+
 
 def track_layout(machine: Any, alpha_deg: float = CLIMB_ALPHA_DEG) -> TrackLayout:
     """The machine's tracks on a slope, all legs at ``alpha_deg``, heading uphill.
@@ -133,13 +139,20 @@ def climbs(soil: str, grade_deg: float, machine: str = "default") -> tuple[bool,
         Climbs (it travelled uphill, +x, over the last half of the run), and
         that travel (m; negative: it slid back).
     """
+    ok, travel, _ = _climb(soil, grade_deg, machine)
+    return ok, travel
+
+
+def _climb(soil: str, grade_deg: float, machine: str) -> tuple[bool, float, Any]:
+    """:func:`climbs`, and the run (its ``SimulationResult``)."""
     from ..plant import simulate_mujoco
 
     sc = _scenario(machine, soil, grade_deg, CLIMB_SPROCKET_RATE, CLIMB_DURATION)
-    tr = simulate_mujoco(sc).trajectory
+    res = simulate_mujoco(sc)
+    tr = res.trajectory
     half = tr.t.size // 2
     travel = float(tr.position_a[-1, 0] - tr.position_a[half, 0])
-    return bool(travel > 0.0 and np.all(np.isfinite(tr.position_a))), travel
+    return bool(travel > 0.0 and np.all(np.isfinite(tr.position_a))), travel, res
 
 
 def plant_gradeability(soil: str, machine: str = "default", *, low: float = 0.0,
@@ -150,22 +163,60 @@ def plant_gradeability(soil: str, machine: str = "default", *, low: float = 0.0,
     :data:`GRADE_RESOLUTION_DEG`; returns its middle (``low`` if it does not
     climb ``low``, ``high`` if it climbs ``high``).
     """
-    return _bisect_grade(soil, machine, low, high)[0]
+    return _bisect_grade(soil, machine, low, high).gradeability_deg
 
 
-def _bisect_grade(soil: str, machine: str, low: float, high: float) -> tuple[float, float]:
-    """(gradeability, lowest grade failed) in deg."""
-    if not climbs(soil, low, machine)[0]:
-        return low, low
-    if climbs(soil, high, machine)[0]:
-        return high, math.inf
-    while high - low > GRADE_RESOLUTION_DEG:
-        mid = 0.5 * (low + high)
-        if climbs(soil, mid, machine)[0]:
-            low = mid
+@dataclass(frozen=True, eq=False)
+class _GradeSearch:
+    """A bisection's answer: the gradeability (deg), the lowest grade failed (deg, inf if
+    none), that failed run (None if none) and the number of plant runs it took."""
+
+    gradeability_deg: float
+    failed_deg: float
+    failed_run: Any
+    runs: int
+
+
+def _bisect_grade(soil: str, machine: str, low: float, high: float,
+                  guess: float | None = None) -> _GradeSearch:
+    """Bisection on the grade in [low, high] (deg).
+
+    Without ``guess`` the first bracket is [low, high]. With one, it is the interval
+    of that bisection's own halvings (the same numbers) that contains ``guess``, the
+    widest no wider than ``2 * GRADE_BRACKET_DEG`` is not: where the plant's limit lies
+    in it (it climbs the lower end, fails the upper), the bisection from there runs the
+    grades the full one would have run after its first halvings, to the same answer;
+    where it does not, the bracket moves by its width until it does.
+    """
+    known: dict[float, tuple[bool, Any]] = {}
+
+    def climbed(grade: float) -> bool:
+        if grade not in known:
+            ok, _, res = _climb(soil, grade, machine)
+            known[grade] = ok, res
+        return known[grade][0]
+
+    lo, hi = low, high
+    if guess is not None:
+        while 0.5 * (hi - lo) >= 2.0 * GRADE_BRACKET_DEG:
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if guess >= mid else (lo, mid)
+    width = hi - lo
+    while not climbed(lo):  # move the bracket down
+        if lo <= low:
+            return _GradeSearch(low, low, known[low][1], len(known))
+        lo, hi = max(low, lo - width), lo
+    while climbed(hi):  # move the bracket up
+        if hi >= high:
+            return _GradeSearch(high, math.inf, None, len(known))
+        lo, hi = hi, min(high, hi + width)
+    while hi - lo > GRADE_RESOLUTION_DEG:
+        mid = 0.5 * (lo + hi)
+        if climbed(mid):
+            lo = mid
         else:
-            high = mid
-    return 0.5 * (low + high), high
+            hi = mid
+    return _GradeSearch(0.5 * (lo + hi), hi, known[hi][1], len(known))
 
 
 @dataclass(frozen=True)
@@ -310,17 +361,15 @@ def validate_soils(machine: str = "default", soils: tuple[str, ...] | None = Non
     m = load_machine(machine)
     weight = m.total_mass * GRAVITY
     layout = track_layout(m)
-    from ..plant import simulate_mujoco
-
     g_plant, g_closed, forms, stall = {}, {}, {}, {}
     for name in soils:
         form = hinged_gradeability(NAMED_SOILS[name], weight, layout)
         theory = math.degrees(form.theta)
         forms[name], g_closed[name] = form, theory
-        g_plant[name], failed = _bisect_grade(name, machine, 0.0, min(60.0, theory + 8.0))
-        if math.isfinite(failed):
-            sc = _scenario(machine, name, failed, CLIMB_SPROCKET_RATE, CLIMB_DURATION)
-            info = simulate_mujoco(sc).extra_metrics["mujoco"]["contact"]
+        search = _bisect_grade(name, machine, 0.0, min(60.0, theory + 8.0), guess=theory)
+        g_plant[name] = search.gradeability_deg
+        if search.failed_run is not None:  # the run at the lowest grade failed
+            info = search.failed_run.extra_metrics["mujoco"]["contact"]
             stall[name] = info["max_sinkage_per_track_m"]
     return SoilValidation(sinkage_soil, plant.tolist(), closed.tolist(), g_plant, g_closed,
                           forms, stall)
