@@ -181,12 +181,12 @@ def _bisect_grade(soil: str, machine: str, low: float, high: float,
                   guess: float | None = None) -> _GradeSearch:
     """Bisection on the grade in [low, high] (deg).
 
-    Without ``guess`` the first bracket is [low, high]. With one, it is the interval
-    of that bisection's own halvings (the same numbers) that contains ``guess``, the
-    widest no wider than ``2 * GRADE_BRACKET_DEG`` is not: where the plant's limit lies
-    in it (it climbs the lower end, fails the upper), the bisection from there runs the
-    grades the full one would have run after its first halvings, to the same answer;
-    where it does not, the bracket moves by its width until it does.
+    Without ``guess`` the first bracket is [low, high]. With one, it is the narrowest
+    interval of that bisection's own halvings of [low, high] (the same numbers) that
+    contains ``guess`` and is at least ``2 * GRADE_BRACKET_DEG`` wide: where the plant's
+    limit lies in it (it climbs the lower end, fails the upper), the bisection from
+    there runs the grades the full one would have run after its first halvings, to the
+    same answer; where it does not, the bracket moves by its width until it does.
     """
     known: dict[float, tuple[bool, Any]] = {}
 
