@@ -153,6 +153,25 @@ def test_odometry_speed_and_yaw_rate_against_the_kinematic_engine():
     assert math.degrees(np.sqrt(np.mean((yr - yaw_rate[:-lag]) ** 2))) < 0.2
 
 
+@pytest.mark.parametrize("name", ["roll", "slope"])
+def test_compiled_odometry_is_the_reference_one(trajectories, name):
+    # the estimator's forward model by the compiled kernel against the reference SVD, on
+    # the same seeded frames: the same estimate to round-off, and the fast path was taken
+    frames, _ = frames_from_trajectory(MACHINE, trajectories[name], np.random.default_rng(3))
+    fast = Estimator(MACHINE, EstimatorSettings(fast_odometry=True))
+    ref = Estimator(MACHINE, EstimatorSettings(fast_odometry=False))
+    calls = []
+    inner = fast._odometry_fast
+    fast._odometry_fast = lambda *a: calls.append(inner(*a)) or calls[-1]
+    for f in frames[:600]:
+        a, b = fast.step(f), ref.step(f)
+        np.testing.assert_allclose(a.twist_b, b.twist_b, rtol=0, atol=1e-10)
+        assert a.roll == pytest.approx(b.roll, abs=1e-10)
+        assert a.pitch == pytest.approx(b.pitch, abs=1e-10)
+        assert a.model_status == b.model_status
+    assert len(calls) == 600 and all(calls)
+
+
 def test_contact_from_pressures_has_hysteresis():
     s = EstimatorSettings()
     est = Estimator(MACHINE, s)

@@ -82,6 +82,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .._kernels import X_SIZE, forward_state, machine_params
+from .._terrain_kernels import SLOPE
+from ..batch import FALLBACK_COND
 from ..constants import GRAVITY
 from ..hydraulics import stroke_jacobian
 from ..kinematics import (
@@ -91,10 +94,11 @@ from ..kinematics import (
     sprocket_positions,
 )
 from ..machine import Machine, machine_hydraulics
-from ..model import forward_twist
+from ..model import forward_twist, leg_flags
 from ..rotations import expm_so3, rpy_to_matrix, skew
 from ..sensor_spec import SensorSpec
 from ..state import State, pack_rates
+from ..terrain import plane_params
 from .guards import GuardLimits, check_frame, guard_limits
 from .sensors import CHANNELS, SensorFrame
 
@@ -108,6 +112,14 @@ __all__ = [
 ]
 
 E_Z = np.array([0.0, 0.0, 1.0])
+_EYE3 = np.eye(3)
+_EYE9 = np.eye(9)
+
+
+def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``numpy.cross`` of two 3-vectors (the same products, without its axis handling)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
+                     a[0] * b[1] - a[1] * b[0]])
 
 
 @dataclass(frozen=True)
@@ -137,6 +149,13 @@ class EstimatorSettings:
     drive_max_age : int
         Samples after the last accepted drive torque that it is still used to take
         the thrust out of the crawler loads (20: 0.1 s at 200 Hz).
+    fast_odometry : bool
+        Solve the odometry's forward model with the compiled single-state kernel
+        (:func:`quadcrawler._kernels.forward_state`, within 1e-12 of the reference on
+        well-conditioned states) and fall back to the reference SVD
+        (:func:`quadcrawler.model.forward_twist`) where its condition estimate exceeds
+        :data:`quadcrawler.batch.FALLBACK_COND` or a leg is near singular; False: the
+        reference always.
     control_rate_hz : float, Hz
         The guard rejects samples older than two of its periods.
     max_dt : float, s
@@ -154,6 +173,7 @@ class EstimatorSettings:
     contact_on_pressure: float = 8e5
     contact_off_pressure: float = 4e5
     drive_max_age: int = 20
+    fast_odometry: bool = True
     control_rate_hz: float = 100.0
     max_dt: float = 0.05
 
@@ -391,6 +411,16 @@ class Estimator:
         self._sigma_ba0 = math.hypot(s.accel_bias, s.accel_bias_instability)
         self._r_accel = (s.accel_noise_density**2 * s.imu_rate_hz
                          + self.settings.dynamic_accel_std**2)
+        # the compiled forward model's inputs, allocated once
+        self._kP = machine_params(machine)
+        self._kx = np.zeros(X_SIZE)
+        self._kq = np.zeros(8)
+        self._ktp = np.zeros(4)
+        self._kout = np.zeros(18)
+        # the covariance caps of _bound: attitude, gyro bias, accelerometer bias
+        self._caps = np.r_[np.full(3, (math.pi / 2) ** 2), np.full(3, s.gyro_range**2),
+                           np.full(3, s.accel_range**2)]
+        self._caps.setflags(write=False)
         self.reset()
 
     def reset(self) -> None:
@@ -457,9 +487,9 @@ class Estimator:
         sp = self.spec
         w = gyro - self.b_g
         self.R_ab = self.R_ab @ expm_so3(w * dt)
-        F = np.eye(9)
+        F = _EYE9.copy()
         F[:3, :3] = expm_so3(-w * dt)
-        F[:3, 3:6] = -dt * np.eye(3)
+        F[:3, 3:6] = -dt * _EYE3
         P = F @ self.P @ F.T
         idx = np.arange(3)
         P[idx, idx] += sp.gyro_noise_density**2 * dt
@@ -476,8 +506,8 @@ class Estimator:
         H = np.zeros((3, 9))
         # local error then = (R_then^T R_now) times the local error now
         H[:, :3] = skew(g_b) @ (R_then.T @ self.R_ab)
-        H[:, 6:9] = np.eye(3)
-        Rm = self._r_accel * np.eye(3)
+        H[:, 6:9] = _EYE3
+        Rm = self._r_accel * _EYE3
         S = H @ self.P @ H.T + Rm
         nis = float(y @ np.linalg.solve(S, y))
         st = self.settings
@@ -492,7 +522,7 @@ class Estimator:
         self.gated = 0
         K = np.linalg.solve(S, H @ self.P).T
         dx = K @ y
-        IKH = np.eye(9) - K @ H
+        IKH = _EYE9 - K @ H
         self.P = IKH @ self.P @ IKH.T + K @ Rm @ K.T
         R_old = self.R_ab
         self.R_ab = R_old @ expm_so3(dx[:3])
@@ -505,9 +535,7 @@ class Estimator:
     def _bound(self) -> None:
         """Keep the filter finite and bounded whatever it was fed (symmetric P, capped)."""
         P = 0.5 * (self.P + self.P.T)
-        sp = self.spec
-        caps = np.r_[np.full(3, (math.pi / 2) ** 2), np.full(3, sp.gyro_range**2),
-                     np.full(3, sp.accel_range**2)]
+        caps = self._caps
         d = np.diag(P)
         if np.any(d > caps) or not np.isfinite(P).all():
             if not np.isfinite(P).all():
@@ -543,6 +571,8 @@ class Estimator:
         return n_h, height, rms
 
     def _odometry(self, R_hb: np.ndarray, n_h: np.ndarray) -> None:
+        if self.settings.fast_odometry and self._odometry_fast(R_hb, n_h):
+            return
         m = self.machine
         state = State(np.zeros(3), R_hb, self.alpha, outrigger=m.outriggers)
         s_b = sprocket_positions(m, self.alpha)
@@ -557,6 +587,27 @@ class Estimator:
         sol = forward_twist(m, state, pack_rates(self.alpha_rate, self.beta_rate), jacobians=jac)
         self._twist = sol.twist
         self._model_status = sol.status
+
+    def _odometry_fast(self, R_hb: np.ndarray, n_h: np.ndarray) -> bool:
+        """The forward model by the compiled kernel: the pose {B} in {H} at the origin, the
+        support plane's normal under every crawler (its offset does not enter the model).
+        False (nothing set) where the reference must answer."""
+        nz = float(n_h[2])
+        x_along_n = abs(float(R_hb[0, 0] * n_h[0] + R_hb[1, 0] * n_h[1] + R_hb[2, 0] * nz))
+        if nz < 0.05 or x_along_n > 0.9 or leg_flags(self.machine, self.alpha):
+            return False
+        x, q, out = self._kx, self._kq, self._kout
+        x[3:12] = R_hb.reshape(9)
+        x[12:16] = self.alpha
+        q[0::2] = self.alpha_rate
+        q[1::2] = self.beta_rate
+        plane_params(-float(n_h[0]) / nz, -float(n_h[1]) / nz, 0.0, self._ktp)
+        cond = forward_state(self._kP, x, q, SLOPE, self._ktp, out)
+        if not (cond <= FALLBACK_COND and np.isfinite(out[:6]).all()):
+            return False
+        self._twist = out[:6].copy()
+        self._model_status = "ok"
+        return True
 
     @property
     def thrust_compensated(self) -> bool:
@@ -657,7 +708,7 @@ class Estimator:
             self._lag_k = old
             self._since_start += 1
             if self._lag_ok[old] and self._since_start >= self._warmup:
-                a_b = dv + np.cross(w_b, v_b) if self.settings.compensate_acceleration else 0 * dv
+                a_b = dv + _cross3(w_b, v_b) if self.settings.compensate_acceleration else 0 * dv
                 self._update_accel(self._lag_f[old], a_b, self._lag_R[old])
                 self._levelled = True
         if self.initialised:
@@ -670,7 +721,7 @@ class Estimator:
         roll, pitch, Jrp = roll_pitch_jacobian(self.R_ab)
         T = np.zeros((5, 6))
         T[:2, :3] = Jrp
-        T[2:, 3:] = np.eye(3)
+        T[2:, 3:] = _EYE3
         cov = T @ self.P[:6, :6] @ T.T
         w_b = self.gyro - self.b_g
         cr, sr, cp = math.cos(roll), math.sin(roll), max(math.cos(pitch), 1e-6)
