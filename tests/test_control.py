@@ -223,6 +223,10 @@ def test_control_command_writes_outputs(tmp_path):
     for k in keys:
         assert k in metrics and k in metrics["passive"]
     assert "min_stability_margin_m" in metrics and "interlock_events" in metrics
+    # the step's timing over the run: ordered, and the first call's cost shown apart
+    med, p99, mx = (metrics[f"controller_step_{k}_us"] for k in ("median", "p99", "max"))
+    assert 0.0 < med <= p99 <= mx
+    assert 0.0 < metrics["controller_step_max_after_first_us"] <= mx
     header = (out / "trajectory.csv").read_text().splitlines()[0].split(",")
     assert header[:3] == ["t", "x", "y"] and "stroke1" in header and "flow4" in header
     for png in ("attitude.png", "height.png", "cylinders.png", "margin.png"):

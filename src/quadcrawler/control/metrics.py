@@ -133,6 +133,9 @@ def control_metrics(controlled: ControlRun, passive: ControlRun, scenario: Scena
     out["controller_step_median_us"] = float(np.median(st)) if st.size else None
     out["controller_step_p99_us"] = float(np.percentile(st, 99)) if st.size else None
     out["controller_step_max_us"] = float(np.max(st)) if st.size else None
+    # the first call pays the process's first dispatch of the compiled step (1.7 ms on the
+    # 2-core development machine against 0.5 ms for the slowest later one)
+    out["controller_step_max_after_first_us"] = float(np.max(st[1:])) if st.size > 1 else None
     out.update(estimator_metrics(controlled))
     out["safe_state_events"] = len(controlled.safe_events)
     out["safe_state_log"] = [{"t_s": e.t, "reason": e.reason} for e in controlled.safe_events]
