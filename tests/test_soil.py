@@ -188,7 +188,7 @@ def test_shear_law_is_janosi_hanamoto_under_steady_slip():
     """One segment sliding at constant speed: z = K (1 - exp(-u t / K)) exactly, and the
     force is tau_max (z/K + t_s dz/dt / K) a: the compiled kernel and its Python source
     agree to round-off."""
-    from quadcrawler.plant.track_contact import LAW_SIZE, TRACK_OUT, track_forces
+    from quadcrawler.plant.track_contact import BELT_FORCE, LAW_SIZE, TRACK_OUT, track_forces
 
     nb = 6
     xpos = np.zeros((nb, 3))
@@ -224,7 +224,7 @@ def test_shear_law_is_janosi_hanamoto_under_steady_slip():
         np.testing.assert_allclose(forces, expected, rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(out[:, 1], kr * d * area, rtol=1e-12)
         # rigid ground, no compaction: the belt holds the whole longitudinal force
-        np.testing.assert_allclose(out[:, 6], out[:, 2], rtol=1e-12)
+        np.testing.assert_allclose(out[:, BELT_FORCE], out[:, 2], rtol=1e-12)
         runs.append(forces)
     np.testing.assert_allclose(runs[0], runs[1], rtol=1e-12)
 

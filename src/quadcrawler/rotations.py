@@ -14,6 +14,7 @@ import numpy as np
 __all__ = [
     "axis_angle_matrix",
     "axis_angle_quat",
+    "cross3",
     "cross_rows",
     "expm_so3",
     "matrix_to_quat",
@@ -162,6 +163,13 @@ def vector_quat(n: np.ndarray) -> np.ndarray:
     if sa < 1e-15:
         return np.array([1.0, 0.0, 0.0, 0.0])
     return axis_angle_quat(axis, math.atan2(sa, float(n[2])))
+
+
+def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product of two 3-vectors (the same products as ``np.cross``, without its axis
+    handling: cheaper in a per-sample loop)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
+                     a[0] * b[1] - a[1] * b[0]])
 
 
 def cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -95,7 +95,7 @@ from ..kinematics import (
 )
 from ..machine import Machine, machine_hydraulics
 from ..model import forward_twist, leg_flags
-from ..rotations import expm_so3, rpy_to_matrix, skew
+from ..rotations import cross3, expm_so3, rpy_to_matrix, skew
 from ..sensor_spec import SensorSpec
 from ..state import State, pack_rates
 from ..terrain import plane_params
@@ -114,12 +114,6 @@ __all__ = [
 E_Z = np.array([0.0, 0.0, 1.0])
 _EYE3 = np.eye(3)
 _EYE9 = np.eye(9)
-
-
-def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``numpy.cross`` of two 3-vectors (the same products, without its axis handling)."""
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
-                     a[0] * b[1] - a[1] * b[0]])
 
 
 @dataclass(frozen=True)
@@ -675,7 +669,7 @@ class Estimator:
                 out=self.alpha_rate)
         np.clip(self.beta_rate, -self.limits.max_sprocket_rate, self.limits.max_sprocket_rate,
                 out=self.beta_rate)
-        if len(acc) > 5 and acc[5]:
+        if acc[5]:
             self.drive_torque = np.array(frame.drive_torque, dtype=float)
             self._drive_age = 0
         else:
@@ -708,7 +702,7 @@ class Estimator:
             self._lag_k = old
             self._since_start += 1
             if self._lag_ok[old] and self._since_start >= self._warmup:
-                a_b = dv + _cross3(w_b, v_b) if self.settings.compensate_acceleration else 0 * dv
+                a_b = dv + cross3(w_b, v_b) if self.settings.compensate_acceleration else 0 * dv
                 self._update_accel(self._lag_f[old], a_b, self._lag_R[old])
                 self._levelled = True
         if self.initialised:

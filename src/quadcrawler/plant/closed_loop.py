@@ -16,6 +16,7 @@ from .build import build_plant
 from .oil_drive import OilDrive
 from .run import set_friction
 from .settings import SURFACEVEL_SEED, PlantSettings
+from .track_contact import BELT_FORCE
 
 if TYPE_CHECKING:
     from ..scenario import Scenario
@@ -285,7 +286,7 @@ class ClosedLoopPlant:
         self._imu_sum[3:] += sens[sl["imu_accel"]]
         contact = self.contact
         if contact is not None:
-            self._drive_sum += contact.track_out[:, 6]
+            self._drive_sum += contact.track_out[:, BELT_FORCE]
         self._imu_n += 1
         if data.time >= self._next_sample - 0.5 * self.h:
             self._next_sample += self.sample_period

@@ -51,6 +51,7 @@ from ..soil import RIGID, Soil, static_sinkage
 from .settings import ShearLawSettings
 
 __all__ = [
+    "BELT_FORCE",
     "LAW_SIZE",
     "ShearContact",
     "segment_points",
@@ -69,6 +70,8 @@ TRACK_OUT = ("mean_sinkage_m", "normal_force_N", "long_force_N", "lat_force_N",
 ground's whole force on the crawler along its x axis (shear less compaction
 resistance), ``belt_force_N`` the shear on the belt alone (what the drive's
 sprocket torque holds: ``r * belt_force_N``)."""
+BELT_FORCE = TRACK_OUT.index("belt_force_N")
+"""Column of ``belt_force_N`` in the per-track output."""
 
 
 def stable_rigid_stiffness(machine: Any, law: ShearLawSettings, h: float,
@@ -312,7 +315,7 @@ def track_forces(kind, tparams, surface_offset, xpos, xmat, xipos, cvel, subtree
         track_out[i, 3] = flat
         track_out[i, 4] = ncont
         track_out[i, 5] = dmax
-        track_out[i, 6] = flong + rc_applied
+        track_out[i, BELT_FORCE] = flong + rc_applied
 
 
 class ShearContact:
