@@ -26,19 +26,11 @@ structure of the problem (see ``docs/performance.md``):
 
 Layouts
 -------
-``P`` (machine), shape (4, :data:`NP`): per leg hip (3, m, {B}), link length,
-direction d, side sigma, outrigger e, sprocket radius, crawler length,
-crawler width, alpha lower, alpha upper, link mass, crawler mass (see
-:func:`machine_params`). ``mp`` (masses), :data:`NM` floats: platform mass,
-payload mass, payload position in {B} (3), total mass, gravity (see
-:func:`mass_params`). These two arrays are the one packing of the machine for
-all compiled code: the simulator's kernels here, the controller's step
-(``control/_kernels.py``) and the stability margins (``stability/fast.py``).
+``P`` (machine), ``mp`` (masses) and ``x`` (packed state): see
+:mod:`quadcrawler._params`, where they are built without numba.
 ``geo`` (contact geometry of one state), :data:`GEO_SIZE` floats, leg i at
 ``GS * i``: s_b (3), J_alpha (3), C_R_B row-major (9), plane height (1),
 plane normal in {A} (3), |x_B x n| (1), cos alpha (1), sin alpha (1).
-``x`` (packed state for the Python-facing wrappers): p (3), R_ab row-major
-(9), alpha (4).
 
 Tests hold these kernels to the reference on random machines and states.
 
@@ -55,8 +47,32 @@ from numba import njit
 from numba.core import cgutils
 from numba.extending import intrinsic
 
+from ._params import (  # noqa: F401 (re-exported: the layouts and their packing)
+    M_G,
+    M_PAY,
+    M_PAYB,
+    M_PLAT,
+    M_TOTAL,
+    NM,
+    NP,
+    P_CLEN,
+    P_CWID,
+    P_DIR,
+    P_HI,
+    P_HIP,
+    P_LEN,
+    P_LO,
+    P_MCRAWLER,
+    P_MLINK,
+    P_OUT,
+    P_RAD,
+    P_SIDE,
+    X_SIZE,
+    machine_params,
+    mass_params,
+    pack_state,
+)
 from ._terrain_kernels import FLAT, SLOPE, height_normal, patch_plane
-from .constants import GRAVITY
 
 JIT = {"cache": True, "boundscheck": False, "fastmath": False, "error_model": "numpy"}
 # fastmath stays off: reassociation would move results by more than the
@@ -71,63 +87,16 @@ JIT_INLINE = dict(JIT, inline="always")
 _PIVOT_RTOL = 1e-13  # Cholesky pivots below this (relative) are treated as zero
 RANK_RTOL = 1e-10  # as quadcrawler.model.RANK_RTOL
 
-NP = 14  # columns of the machine parameter array P
-P_HIP, P_LEN, P_DIR, P_SIDE, P_OUT, P_RAD = 0, 3, 4, 5, 6, 7
-P_CLEN, P_CWID, P_LO, P_HI, P_MLINK, P_MCRAWLER = 8, 9, 10, 11, 12, 13
-NM = 7  # entries of the mass parameter array ``mp``
-M_PLAT, M_PAY, M_PAYB, M_TOTAL, M_G = 0, 1, 2, 5, 6
 GS = 22  # floats of contact geometry per leg
 GEO_SIZE = 4 * GS
 G_S, G_J, G_R, G_H, G_N, G_SIN, G_CA, G_SA = 0, 3, 6, 15, 16, 19, 20, 21
 
 WS_SIZE = 128  # scratch floats any kernel here needs
-X_SIZE = 16  # packed state p (3), R (9), alpha (4)
 
 CONTACT_WEIGHT = 100.0  # as quadcrawler.slip.CONTACT_WEIGHT
 
 PROJECTION_TOL = 1e-12
 """Contact gap (m) below which the per-step correction does nothing."""
-
-
-def machine_params(machine, outrigger=None) -> np.ndarray:
-    """The machine as the kernels' parameter array ``P``, shape (4, NP).
-
-    Parameters
-    ----------
-    machine : Machine
-    outrigger : ndarray, shape (4,), m, optional
-        Outrigger extensions (default: the machine's).
-    """
-    P = np.zeros((4, NP))
-    P[:, 0:3] = machine.hips_b
-    P[:, P_LEN] = machine.link_lengths
-    P[:, P_DIR] = machine.directions
-    P[:, P_SIDE] = machine.sides
-    P[:, P_OUT] = machine.outriggers if outrigger is None else np.asarray(outrigger, float)
-    P[:, P_RAD] = machine.sprocket_radii
-    P[:, P_CLEN] = machine.crawler_lengths
-    P[:, P_CWID] = machine.crawler_widths
-    P[:, P_LO] = machine.alpha_lower
-    P[:, P_HI] = machine.alpha_upper
-    P[:, P_MLINK] = [leg.link_mass for leg in machine.legs]
-    P[:, P_MCRAWLER] = [leg.crawler_mass for leg in machine.legs]
-    return P
-
-
-def mass_params(machine) -> np.ndarray:
-    """The machine's masses as the kernels' array ``mp``, shape (NM,).
-
-    Platform mass (kg), payload mass (kg), payload position (3, m, in {B}),
-    total mass (kg) and gravity (m/s^2, :data:`quadcrawler.constants.GRAVITY`).
-    The per-leg link and crawler masses are columns of ``P``.
-    """
-    mp = np.empty(NM)
-    mp[M_PLAT] = machine.platform_mass
-    mp[M_PAY] = machine.payload_mass
-    mp[M_PAYB:M_PAYB + 3] = machine.payload_position_b
-    mp[M_TOTAL] = machine.total_mass
-    mp[M_G] = GRAVITY
-    return mp
 
 
 @intrinsic
@@ -1671,12 +1640,3 @@ def forward_loop(n, P, x, q_dot, tkind, tparams, out):
         forward_state(P, xx, q_dot, tkind, tparams, out)
         acc += out[2]
     return acc
-
-
-def pack_state(position_a, R_ab, alpha) -> np.ndarray:
-    """The packed state ``x`` (16,) of the single-state kernels."""
-    x = np.empty(X_SIZE)
-    x[0:3] = position_a
-    x[3:12] = np.asarray(R_ab, dtype=float).reshape(9)
-    x[12:16] = alpha
-    return x

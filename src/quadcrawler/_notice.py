@@ -13,7 +13,7 @@ import sys
 import threading
 from typing import Any, TextIO
 
-__all__ = ["MESSAGE", "NOTICE_AFTER_S", "CompileNotice", "install"]
+__all__ = ["MESSAGE", "NOTICE_AFTER_S", "CompileNotice", "disable", "install"]
 
 NOTICE_AFTER_S = 2.0
 """Seconds of compiling after which the notice is printed."""
@@ -73,4 +73,10 @@ def install(after_s: float = NOTICE_AFTER_S) -> None:
             notice.on_end(ev)
 
     event.register("numba:compile", _Listener())
+    _installed = True
+
+
+def disable() -> None:
+    """No notice in this process (the install-time build, which says what it does itself)."""
+    global _installed
     _installed = True

@@ -21,10 +21,10 @@ import numpy as np
 from numba import njit
 
 from ._notice import install as _install_compile_notice
+from ._params import FLAT, GRID, SLOPE, STEP  # noqa: F401 (re-exported)
 
 _install_compile_notice()  # every compiled module imports this one
 
-FLAT, SLOPE, STEP, GRID = 0, 1, 2, 3
 PATCH_U = (-0.5, -0.25, 0.0, 0.25, 0.5)  # sample positions along the patch, fraction of length
 PATCH_V = (-0.5, 0.0, 0.5)  # across the patch, fraction of width
 

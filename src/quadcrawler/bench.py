@@ -228,8 +228,14 @@ def startup_figures(repeat: int = 3, *, cold: bool = True) -> dict[str, Any]:
     ``repeat``): the import floors (``import numpy, scipy.linalg`` and
     ``import numpy, scipy, matplotlib.pyplot``), ``import quadcrawler``, and
     ``quadcrawler simulate pitch`` with an empty numba cache (``NUMBA_CACHE_DIR``
-    set to a new temporary folder: ``cold_start_s``, one run), then warm with
-    plots (``warm_run_s``) and without (``warm_run_no_plots_s``).
+    set to a new temporary folder) and the kernels the install left
+    (``compile_path``: ``aot`` where ``pip install`` built ``quadcrawler._aot``,
+    else ``jit``): ``cold_start_s``, one run, what the first run after an install
+    costs. Then warm with plots (``warm_run_s``) and without
+    (``warm_run_no_plots_s``). With ``cold``, also the JIT path from an empty cache
+    (``cold_start_jit_s``, ``QUADCRAWLER_JIT=1``: what a run pays whose
+    install-time build is missing or older than the source) and the install-time
+    build itself (``aot_build_s``, ``python -m quadcrawler._aot_build DIR``).
     """
     py = sys.executable
     floor_core = statistics.median(_wall_s([py, "-c", "import numpy, scipy.linalg"])
@@ -244,11 +250,22 @@ def startup_figures(repeat: int = 3, *, cold: bool = True) -> dict[str, Any]:
         "import_over_floor_s": round(import_s - floor_core, 3),
         "plot_import_floor_s": round(floor_plot, 3),
     }
+    from . import _compiled
+
+    out["compile_path"] = _compiled.kernels().source
     with tempfile.TemporaryDirectory(prefix="qc-bench-") as tmp:
         env = dict(os.environ, NUMBA_CACHE_DIR=str(Path(tmp) / "numba-cache"))
+        env.pop(_compiled.ENV_JIT, None)
         cmd = [py, "-m", "quadcrawler", "simulate", "pitch", "--quiet", "--out"]
         if cold:
             out["cold_start_s"] = round(_wall_s([*cmd, str(Path(tmp) / "cold")], env), 2)
+            jit_env = dict(env, NUMBA_CACHE_DIR=str(Path(tmp) / "jit-cache"),
+                           **{_compiled.ENV_JIT: "1"})
+            out["cold_start_jit_s"] = round(
+                _wall_s([*cmd, str(Path(tmp) / "cold-jit")], jit_env), 2)
+            out["aot_build_s"] = round(_wall_s(
+                [py, "-m", "quadcrawler._aot_build", str(Path(tmp) / "aot")],
+                dict(env, NUMBA_CACHE_DIR=str(Path(tmp) / "build-cache"))), 2)
         else:
             _wall_s([*cmd, str(Path(tmp) / "cold")], env)
         warm = statistics.median(_wall_s([*cmd, str(Path(tmp) / f"w{k}")], env)
@@ -259,6 +276,7 @@ def startup_figures(repeat: int = 3, *, cold: bool = True) -> dict[str, Any]:
     out["warm_run_no_plots_s"] = round(bare, 3)
     if cold:
         out["cold_over_warm"] = round(out["cold_start_s"] / warm, 2)
+        out["cold_jit_over_warm"] = round(out["cold_start_jit_s"] / warm, 2)
     out["warm_over_plot_floor"] = round(warm / floor_plot, 2)
     out["warm_no_plots_over_plot_floor"] = round(bare / floor_plot, 2)
     return out
@@ -586,7 +604,7 @@ def course_realtime_factor(duration: float | None = None) -> dict[str, Any]:
 
 RATIO_KEYS = (
     "forward_speedup_vs_reference", "forward_speedup_vs_pinocchio", "sim_vs_mujoco_ratio",
-    "cold_over_warm", "first_run_over_warm", "warm_over_plot_floor",
+    "cold_over_warm", "cold_jit_over_warm", "first_run_over_warm", "warm_over_plot_floor",
     "warm_no_plots_over_plot_floor",
     "import_over_floor_s", "rerun_overhead_ratio", "hydraulics_overhead_ratio",
     "mujoco_contact_overhead_ratio",

@@ -32,16 +32,17 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from ._params import FLAT, GRID, SLOPE, STEP
 from ._validate import Table
 from .constants import MAX_POSITION, MAX_TERRAIN_HEIGHT
 from .errors import InputError
 
 
 def _tk():
-    """The compiled terrain kernels, imported (and numba with them) on first use."""
-    from . import _terrain_kernels
+    """The compiled terrain queries (:func:`quadcrawler._compiled.kernels`), on first use."""
+    from . import _compiled
 
-    return _terrain_kernels
+    return _compiled.kernels()
 
 
 __all__ = [
@@ -151,7 +152,7 @@ class FlatTerrain(_KernelTerrain):
     kind: str = "flat"
 
     def kernel_params(self) -> tuple[int, np.ndarray]:
-        return _tk().FLAT, np.array([self.height_m])
+        return FLAT, np.array([self.height_m])
 
 
 @dataclass(frozen=True)
@@ -171,7 +172,7 @@ class SlopeTerrain(_KernelTerrain):
     kind: str = "slope"
 
     def kernel_params(self) -> tuple[int, np.ndarray]:
-        return _tk().SLOPE, np.array(
+        return SLOPE, np.array(
             [math.tan(self.grade), math.cos(self.heading), math.sin(self.heading), 0.0]
         )
 
@@ -204,7 +205,7 @@ class PlaneTerrain(_KernelTerrain):
         return cls(float(-n[0] / n[2]), float(-n[1] / n[2]), float(z0))
 
     def kernel_params(self) -> tuple[int, np.ndarray]:
-        return _tk().SLOPE, plane_params(self.gx, self.gy, self.z0)
+        return SLOPE, plane_params(self.gx, self.gy, self.z0)
 
 
 def plane_params(gx: float, gy: float, z0: float, out: np.ndarray | None = None) -> np.ndarray:
@@ -231,7 +232,7 @@ class StepTerrain(_KernelTerrain):
     kind: str = "step"
 
     def kernel_params(self) -> tuple[int, np.ndarray]:
-        return _tk().STEP, np.array([self.x0, self.height_m, self.ramp])
+        return STEP, np.array([self.x0, self.height_m, self.ramp])
 
 
 @dataclass(frozen=True, eq=False)
@@ -263,7 +264,7 @@ class HeightmapTerrain(_KernelTerrain):
         object.__setattr__(self, "_params", params)
 
     def kernel_params(self) -> tuple[int, np.ndarray]:
-        return _tk().GRID, self._params
+        return GRID, self._params
 
     @property
     def extent(self) -> tuple[float, float, float, float]:

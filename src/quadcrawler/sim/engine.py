@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from .. import _kernels
+from .. import _compiled, _params
 from ..contact import ALPHA_WEIGHT, initial_state
 from ..result import (
     ContactWarning,
@@ -62,7 +62,7 @@ def allocate_outputs(n: int) -> dict[str, np.ndarray]:
 
 
 def _kernel_args(scenario: Scenario) -> tuple[Any, ...]:
-    """Arguments of :func:`quadcrawler._kernels.run_steps` after the state: flat arrays."""
+    """Arguments of ``run_steps`` (``quadcrawler._kernels``) after the state: flat arrays."""
     m, inp = scenario.machine, scenario.inputs
     tkind, tparams = scenario.terrain.kernel_params()
     code, slip_ratio, lateral_ratio, masses = _forward_model_args(scenario)
@@ -70,7 +70,7 @@ def _kernel_args(scenario: Scenario) -> tuple[Any, ...]:
                      _CORRECTION_CODES[scenario.correction], code], dtype=np.int64)
     fpar = np.array([ALPHA_WEIGHT, slip_ratio, lateral_ratio])
     return (
-        _kernels.machine_params(m, scenario.initial_outrigger),
+        _params.machine_params(m, scenario.initial_outrigger),
         np.ascontiguousarray(inp.time, dtype=float),
         np.ascontiguousarray(inp.alpha_rate, dtype=float),
         np.ascontiguousarray(inp.sprocket_rate, dtype=float),
@@ -84,13 +84,13 @@ def _kernel_args(scenario: Scenario) -> tuple[Any, ...]:
 
 def _forward_model_args(scenario: Scenario) -> tuple[int, float, float, np.ndarray]:
     m, fm = scenario.machine, scenario.forward_model
-    masses = _kernels.mass_params(m)
+    masses = _params.mass_params(m)
     return fm.code, float(fm.slip_ratio), float(fm.lateral_ratio), masses
 
 
 def _run_chunk(k0: int, k1: int, dt: float, st: list[np.ndarray], args: tuple, out: dict) -> None:
     p, R, alpha, beta = st
-    _kernels.run_steps(
+    _compiled.kernels().run_steps(
         k0, k1, dt, p, R, alpha, beta, *args, out["p"], out["R"], out["alpha"], out["beta"],
         out["twist"], out["ar"], out["br"], out["res"], out["gap"], out["cmd"],
     )
