@@ -101,3 +101,16 @@ def test_input_error_survives_the_pipe():
         assert back.one_line() == err.one_line()
         assert (back.file, back.key) == (err.file, err.key)
     assert pickle.loads(pickle.dumps(InputError("x"))).value is InputError.NO_VALUE
+
+
+def test_the_default_split_draws_every_figure_once(monkeypatch):
+    import os
+
+    from quadcrawler.viz import plot_worker
+    from quadcrawler.viz.plots import RUN_FIGURES
+
+    for cores, children in ((1, 1), (2, 2), (8, 2)):
+        monkeypatch.setattr(os, "sched_getaffinity", lambda pid, n=cores: set(range(n)))
+        groups = plot_worker.default_groups()
+        assert len(groups) == children
+        assert sorted(f for g in groups for f in g) == sorted(RUN_FIGURES)

@@ -5,11 +5,13 @@ else together (matplotlib's import, its tick and text objects, the PNG encoding)
 and it needs only the finished trajectory. So a command that will plot starts the
 worker first: a forked child imports matplotlib while the parent imports numba
 and simulates, then draws the figures into the output folder while the parent
-writes the CSV and the metrics. The figures can be split over more children
-(``groups``, :data:`FIGURE_GROUPS`); on this 2-core machine, shared with other
-work, that was faster only when a core was idle (best of 9: 1.34 s against 1.49 s
-for a warm ``simulate pitch``) and slower in the median (2.63 s against 2.09 s at
-load 3), so one child is the default.
+writes the CSV and the metrics. The figures are split over two children
+(:data:`FIGURE_GROUPS`) where the process may use two cores or more. Since the
+simulator's kernels are compiled at install (the parent no longer imports numba,
+~0.4 s for the whole parent), the two children are the critical path and halve the
+drawing: a warm ``simulate pitch`` took 0.90-1.01 s with two against 1.14-1.31 s
+with one (interleaved, 4 rounds, load 2.6 on this 2-core machine). Before that
+change one child was faster in the median under load, so it was the default then.
 
 The children are forked only from a single-threaded process on a platform with
 ``fork`` (a fork of a threaded process may inherit a held lock); otherwise, and
@@ -23,6 +25,7 @@ from __future__ import annotations
 
 import importlib
 import multiprocessing
+import os
 import pickle
 import signal
 import threading
@@ -33,11 +36,23 @@ from typing import Any
 from ..trajectory import Trajectory
 from .plots import RUN_FIGURES
 
-__all__ = ["FIGURE_GROUPS", "PlotWorker"]
+__all__ = ["FIGURE_GROUPS", "PlotWorker", "default_groups"]
 
 FIGURE_GROUPS = (("twist", "joints"), ("pose", "inputs"))
 """A split of the figures over two children with about equal drawing times (six and
 three axes against six and two); ``PlotWorker(groups=FIGURE_GROUPS)``."""
+
+
+
+def default_groups() -> tuple[tuple[str, ...], ...]:
+    """:data:`FIGURE_GROUPS` (two children) where this process may run on two or more
+    cores, else one child drawing every figure."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        cores = os.cpu_count() or 1
+    return FIGURE_GROUPS if cores >= 2 else (tuple(RUN_FIGURES),)
+
 
 JOIN_TIMEOUT_S = 5.0
 """How long :meth:`PlotWorker.close` waits for a child that has replied to exit, s."""
@@ -86,13 +101,13 @@ class PlotWorker:
     Parameters
     ----------
     groups : sequence of sequences of str, optional
-        The figures of each child; default one child drawing all of
-        :data:`~quadcrawler.viz.plots.RUN_FIGURES`.
+        The figures of each child; default :func:`default_groups` (two children on
+        two or more cores).
     """
 
     def __init__(self, groups: Sequence[Sequence[str]] | None = None) -> None:
         if groups is None:
-            groups = (RUN_FIGURES,)
+            groups = default_groups()
         self._children: list[tuple[Any, Any]] = []  # (connection, process)
         self._done: list[Path] | None = None
         self._replied = False
