@@ -29,3 +29,29 @@ def test_markdown_lists_the_ratios_first():
     lines = bench.figures_markdown(figs).splitlines()
     keys = [ln.split("`")[1] for ln in lines if ln.startswith("| `")]
     assert keys == ["cold_over_warm", "first_run_over_warm", "warm_run_s"]
+
+
+def test_startup_figures_time_the_install_path_cold_and_the_jit_path_cold_apart(monkeypatch):
+    from quadcrawler import _compiled
+
+    calls = []
+
+    def fake_wall(args, env=None):
+        calls.append((args, dict(env or {})))
+        return 2.0 if "--no-plots" in args else 1.0
+
+    monkeypatch.setattr(bench, "_wall_s", fake_wall)
+    monkeypatch.setenv(_compiled.ENV_JIT, "1")  # the caller's setting must not leak in
+    figs = bench.startup_figures(repeat=1)
+    runs = [(a, e) for a, e in calls if "simulate" in a]
+    cold, jit_cold = runs[0], runs[1]
+    assert _compiled.ENV_JIT not in cold[1]
+    assert jit_cold[1][_compiled.ENV_JIT] == "1"
+    assert cold[1]["NUMBA_CACHE_DIR"] != jit_cold[1]["NUMBA_CACHE_DIR"]  # both empty
+    builds = [a for a, _ in calls if "quadcrawler._aot_build" in a]
+    assert len(builds) == 1
+    warm = [e for a, e in runs[2:]]
+    assert all(e["NUMBA_CACHE_DIR"] == cold[1]["NUMBA_CACHE_DIR"] for e in warm)
+    built, _ = _compiled.install_build()
+    assert figs["compile_path"] == "aot" if built else figs["compile_path"].startswith("jit (")
+    assert figs["cold_over_warm"] == 1.0 and figs["warm_no_plots_over_plot_floor"] == 2.0

@@ -88,7 +88,7 @@ def test_the_terrain_queries_and_margins_agree_with_the_jit(monkeypatch):
     params = np.ascontiguousarray(params, dtype=float)
     rng = np.random.default_rng(3)
     xs, ys = rng.uniform(-3, 3, 40), rng.uniform(-3, 3, 40)
-    for x, y in zip(xs, ys):
+    for x, y in zip(xs, ys, strict=True):
         assert np.allclose(aot.height_normal(kind, params, x, y),
                            jit.height_normal(kind, params, x, y), rtol=0, atol=1e-13)
         assert np.allclose(aot.patch_plane(kind, params, x, y, 0.6, 0.8, 1.2, 0.5),

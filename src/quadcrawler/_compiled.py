@@ -26,8 +26,8 @@ from pathlib import Path
 from typing import Any
 
 __all__ = [
-    "ENV_JIT", "EXPORTS", "JIT_HOMES", "SOURCES", "KernelSet", "jit_kernels", "kernels",
-    "source_digest",
+    "ENV_JIT", "EXPORTS", "JIT_HOMES", "SOURCES", "KernelSet", "install_build", "jit_kernels",
+    "kernels", "source_digest",
 ]
 
 ENV_JIT = "QUADCRAWLER_JIT"
@@ -128,8 +128,15 @@ def jit_kernels(reason: str = "asked for") -> KernelSet:
     })
 
 
-def _aot_module() -> tuple[Any, str]:
-    if os.environ.get(ENV_JIT, "").strip() not in ("", "0"):
+def install_build() -> tuple[bool, str]:
+    """Whether the install-time build is present and current (whatever ``QUADCRAWLER_JIT``
+    says), and if not, why."""
+    module, reason = _aot_module(respect_env=False)
+    return module is not None, reason
+
+
+def _aot_module(respect_env: bool = True) -> tuple[Any, str]:
+    if respect_env and os.environ.get(ENV_JIT, "").strip() not in ("", "0"):
         return None, f"{ENV_JIT} is set"
     try:
         module = import_module("quadcrawler._aot")

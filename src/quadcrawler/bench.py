@@ -252,7 +252,8 @@ def startup_figures(repeat: int = 3, *, cold: bool = True) -> dict[str, Any]:
     }
     from . import _compiled
 
-    out["compile_path"] = _compiled.kernels().source
+    built, why = _compiled.install_build()
+    out["compile_path"] = "aot" if built else f"jit ({why})"
     with tempfile.TemporaryDirectory(prefix="qc-bench-") as tmp:
         env = dict(os.environ, NUMBA_CACHE_DIR=str(Path(tmp) / "numba-cache"))
         env.pop(_compiled.ENV_JIT, None)
