@@ -213,11 +213,26 @@ def _controller_timing() -> dict[str, Any]:
                 "controller_step_reason": f"quadcrawler.control unavailable: {exc!r}"}
 
 
+def _user_env(**extra: str) -> dict[str, str]:
+    """This process's environment as a user's shell has it, plus ``extra``.
+
+    Without ``PYTHONDONTWRITEBYTECODE``: a user's Python keeps the bytecode of the
+    modules it imports, as pip did for the floors' numpy, scipy and matplotlib at
+    their install; with it set (as in some sandboxes) every run would compile
+    quadcrawler's own modules again (~0.1 s a ``simulate``) and the floors not.
+    """
+    env = dict(os.environ, **extra)
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
+    return env
+
+
 def _wall_s(args: list[str], env: dict[str, str] | None = None) -> float:
-    """Wall time of one subprocess run, s (its output discarded; a failure raises)."""
+    """Wall time of one subprocess run, s (its output discarded; a failure raises).
+
+    ``env`` defaults to :func:`_user_env`."""
     t0 = time.perf_counter()
-    subprocess.run(args, env=env, check=True, stdout=subprocess.DEVNULL,
-                   stderr=subprocess.DEVNULL)
+    subprocess.run(args, env=_user_env() if env is None else env, check=True,
+                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     return time.perf_counter() - t0
 
 
@@ -255,7 +270,7 @@ def startup_figures(repeat: int = 3, *, cold: bool = True) -> dict[str, Any]:
     built, why = _compiled.install_build()
     out["compile_path"] = "aot" if built else f"jit ({why})"
     with tempfile.TemporaryDirectory(prefix="qc-bench-") as tmp:
-        env = dict(os.environ, NUMBA_CACHE_DIR=str(Path(tmp) / "numba-cache"))
+        env = _user_env(NUMBA_CACHE_DIR=str(Path(tmp) / "numba-cache"))
         env.pop(_compiled.ENV_JIT, None)
         cmd = [py, "-m", "quadcrawler", "simulate", "pitch", "--quiet", "--out"]
         if cold:
@@ -299,7 +314,7 @@ def reproduce_figures() -> dict[str, Any]:
     py = sys.executable
     with tempfile.TemporaryDirectory(prefix="qc-bench-repro-") as tmp:
         base = Path(tmp)
-        env = dict(os.environ, NUMBA_CACHE_DIR=str(base / "numba-cache"))
+        env = _user_env(NUMBA_CACHE_DIR=str(base / "numba-cache"))
         repro = [py, "-m", "quadcrawler", "reproduce", "--out"]
         sim = [py, "-m", "quadcrawler", "simulate", "pitch", "--quiet", "--out"]
         cold = _wall_s([*repro, str(base / "r-cold")], env)
