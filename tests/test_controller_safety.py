@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import math
+import pickle
 import tracemalloc
 
 import numpy as np
@@ -36,13 +37,15 @@ GOOD = {"gyro": np.zeros(3), "accel": np.array([0.0, 0.0, G]), "alpha": ST0.alph
         "stroke": np.full(4, 0.2), "beta": np.zeros(4), "pressure": np.full((4, 2), 5e6),
         "drive": np.zeros(4)}
 
-# per channel: how it is spoiled, drawn as one integer (cheaper examples than a tuple of
-# three: hypothesis' drawing was half of each example's time) that encodes the mode
-# (0 good, 1 one entry bad, 2 all bad, 3 offset), which entry (0-7) and which bad
-# value; and how far off. A stale timestamp (dt) is per frame; the six validity flags
-# are the bits of one integer.
+# per channel: how it is spoiled and how far off, drawn as one integer (hypothesis'
+# drawing was over half of each example's time; one draw a channel instead of an
+# integer and a float halves it) that encodes the mode (0 good, 1 one entry bad, 2 all
+# bad, 3 offset), which entry (0-7), which bad value and, in its high bits, the offset
+# (one of 2**16 steps over [-1e3, 1e3], both ends included). A stale timestamp (dt) is
+# per frame; the six validity flags are the bits of one integer.
 _N_HOW = 4 * 8 * BAD.size
-_channel = st.tuples(st.integers(0, _N_HOW - 1), st.floats(-1e3, 1e3, allow_nan=False))
+_N_OFF = 2 ** 16
+_channel = st.integers(0, _N_HOW * _N_OFF - 1)
 _frame_parts = st.tuples(
     st.one_of(st.just(0.005), st.floats(-1.0, 1.0), st.sampled_from(list(BAD))),
     *[_channel] * len(GOOD),
@@ -51,9 +54,10 @@ _frame_parts = st.tuples(
                  "valid": tuple(bool(t[-1] >> i & 1) for i in range(6))})
 
 
-def _spoil(good: np.ndarray, how: tuple[int, float]) -> np.ndarray:
-    code, off = how
+def _spoil(good: np.ndarray, how: int) -> np.ndarray:
+    code, step = how % _N_HOW, how // _N_HOW
     mode, k, b = code // (8 * BAD.size), code // BAD.size % 8, code % BAD.size
+    off = -1e3 + 2e3 * step / (_N_OFF - 1)
     x = np.array(good, dtype=float)
     if mode == 1:
         x.flat[k % x.size] = BAD[b]
@@ -76,6 +80,8 @@ for _k in range(81):  # a good start: the estimator levelled and ready
                                       np.full((4, 2), 5e6)), 0.005 * (_k + 1))
 """The estimator after 81 good frames, and its last estimate (each example starts from
 copies of both: the good frames are the same in every example, so they run once)."""
+EST0_PICKLED = pickle.dumps((EST0, EST0_LAST))
+"""Both pickled: each example unpickles its copies (half the time of ``copy.deepcopy``)."""
 
 
 def _bounded(cmd) -> None:
@@ -94,10 +100,8 @@ pytest-xdist spreads them over the workers; seeds fixed, so every run draws the 
 
 def _check_frames(parts, speed, yaw):
     # a good start (the estimator levelled and ready), then four arbitrary frames
-    import copy
-
     CTRL.reset()
-    EST, est = copy.deepcopy((EST0, EST0_LAST))
+    EST, est = pickle.loads(EST0_PICKLED)
     t = EST.t
     assert est.status == "ok"
     ref = Reference(height=1.0, forward_speed=speed, yaw_rate=yaw)

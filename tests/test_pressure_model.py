@@ -584,6 +584,41 @@ def test_compiled_oil_drive_matches_its_reference(hyd):
     np.testing.assert_allclose(drives[0].legs.S, drives[1].legs.S, rtol=1e-9, atol=1e-6)
 
 
+def test_compiled_kinematic_bank_step_matches_its_reference(machine, hyd):
+    """The kinematic bank's one-kernel step (bank_step) against its NumPy path: the same
+    joint rates, piston speeds, pump flows and chamber states over random commands,
+    loads fading with the support, a leg driven into its joint limit and a jammed piston."""
+    from quadcrawler.pressure_model import PressureCylinderBank
+
+    rng = np.random.default_rng(11)
+    limits = (machine.alpha_lower, machine.alpha_upper)
+    alpha0 = np.radians(rng.uniform(35.0, 65.0, 4))
+    banks = [PressureCylinderBank(machine, hyd, limits, 0.002, alpha0, compiled=c)
+             for c in (True, False)]
+    assert banks[0].legs.compiled and not banks[1].legs.compiled
+    a = alpha0.copy()
+    a[2] = machine.alpha_upper[2]  # at its limit: extending is stopped
+    for k in range(300):
+        if k == 150:
+            for b in banks:
+                b.legs.set_jammed(1)
+        if k % 10 == 0:
+            support = rng.uniform(0.0, 1.0, 4) if k % 20 else None
+            for b in banks:
+                b.set_load(a, support)
+        cmd = rng.uniform(-0.3, 0.3, 4) if k % 7 else np.zeros(4)
+        cmd[2] = abs(cmd[2])
+        rates = [b.step(a, cmd) for b in banks]
+        np.testing.assert_allclose(rates[0], rates[1], rtol=1e-9, atol=1e-12)
+        for name in ("speed", "flow"):
+            np.testing.assert_allclose(getattr(banks[0], name), getattr(banks[1], name),
+                                       rtol=1e-9, atol=1e-15)
+        np.testing.assert_allclose(banks[0].legs.S, banks[1].legs.S, rtol=1e-9, atol=1e-6)
+        a = np.clip(a + 0.002 * rates[1], machine.alpha_lower, machine.alpha_upper)
+    assert rates[0][1] == 0.0 and banks[0].speed[2] <= 0.0  # jammed; held at the limit
+    assert np.any(np.abs(rates[0]) > 1e-3)  # the others moved
+
+
 def test_pump_share_falls_to_zero_at_the_pressure_cut_off():
     # default circuit: cut-off 340 bar, compensator drop 14 bar, laminar 1 bar, margin
     # 20 bar, 30 kW, 70 L/min. By hand: f(dp) = dp / sqrt(dp + 1 bar)

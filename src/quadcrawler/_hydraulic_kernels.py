@@ -275,3 +275,90 @@ def drive_step(PL, PG, S, PS, O, queue, head, u_cmd, lin, qpos, qvel, qfrc, iq, 
         t = (O[i, O_FORCE] - fric * S[i, S_V]) * g[i]
         qfrc[idof[i]] = t
         torque[i] = t
+
+
+NB = 7
+B_A, B_C, B_THETA0, B_LMIN, B_QMAX, B_KVALVE, B_SPARE = range(NB)
+"""``BP`` (per leg, the kinematic bank's linkage and inverse valve), shape (4, :data:`NB`):
+linkage sides a and c (m), theta0 (rad), closed length (m), the valve's rated flow
+(m^3/s), its orifice coefficient at the compensator's drop ``max_flow / orifice(dp_r)``."""
+NBG = 6
+BG_PUMP, BG_DPR, BG_PLAM, BG_DEAD, BG_EXP, BG_HYST = range(NBG)
+"""``BG`` (global): the circuit's pump cut-off (Pa), the compensator's drop (Pa), the
+laminar pressure (Pa), the spool overlap, the flow-gain exponent, the hysteresis."""
+
+
+@njit(**_JIT)
+def bank_step(BP, BG, min_share, alpha, rate_cmd, lower, upper, PL, PG, S, PS, queue, head,
+              load, mass, jammed, dt, n_sub, O, out):
+    """One step of the kinematic engine's cylinders on the pressure model (in place).
+
+    The compiled :meth:`quadcrawler.pressure_model.PressureCylinderBank.step`: the
+    joint-rate commands become spool commands (the inverse valve model of
+    ``spool_for_rates`` with the chamber pressures in ``S``), the pistons are placed
+    at the angles ``alpha``, the dead-time ring ``queue`` (``head``: shape (1,) int)
+    takes the command, :func:`hydraulic_step` integrates the pistons against ``load``
+    with ``mass`` (a jammed leg stands: no speed, an infinite mass), and a piston at a
+    joint limit moving past it is stopped. ``out``, shape (3, 4): the joint rates
+    (rad/s), the piston speeds (m/s) and the pump flows into the cylinders (m^3/s,
+    + extending).
+    """
+    nq = queue.shape[0]
+    h0 = head[0]
+    h1 = (h0 + 1) % nq
+    dead = BG[BG_DEAD]
+    plam = BG[BG_PLAM]
+    inv_n = 1.0 / BG[BG_EXP]
+    g = out[2]  # scratch until the flows are written
+    m_eff = out[1]
+    for i in range(4):
+        a = BP[i, B_A]
+        c = BP[i, B_C]
+        th = BP[i, B_THETA0] + alpha[i]
+        length = np.sqrt(a * a + c * c - 2.0 * a * c * np.cos(th))
+        gi = a * c * np.sin(th) / length
+        g[i] = gi
+        speed = gi * rate_cmd[i]
+        if speed >= 0.0:
+            q = PL[i, L_AA] * speed
+            p_load = S[i, S_PA]
+        else:
+            q = PL[i, L_AB] * speed
+            p_load = S[i, S_PB]
+        qmax_rated = BP[i, B_QMAX]
+        dp = BG[BG_PUMP] - p_load
+        if dp < 0.0:
+            dp = 0.0
+        elif dp > BG[BG_DPR]:
+            dp = BG[BG_DPR]
+        q_max = BP[i, B_KVALVE] * orifice(dp, plam)
+        if q_max < 1e-12 * qmax_rated:
+            q_max = 1e-12 * qmax_rated
+        share = abs(q) / q_max
+        if share < 0.0:
+            share = 0.0
+        elif share > 1.0:
+            share = 1.0
+        xs = dead + (1.0 - dead) * share ** inv_n + 0.5 * BG[BG_HYST]
+        if xs > 1.0:
+            xs = 1.0
+        if abs(q) > min_share * qmax_rated:
+            queue[h0, i] = xs if q > 0.0 else -xs
+        else:
+            queue[h0, i] = 0.0
+        S[i, S_X] = length - BP[i, B_LMIN]  # the angles rule
+        if jammed[i]:
+            S[i, S_V] = 0.0
+            m_eff[i] = np.inf
+        else:
+            m_eff[i] = mass[i]
+    head[0] = h1
+    hydraulic_step(PL, PG, S, PS, queue[h1], load, m_eff, dt, n_sub, True, O)
+    for i in range(4):
+        v = S[i, S_V]
+        if (alpha[i] >= upper[i] and v > 0.0) or (alpha[i] <= lower[i] and v < 0.0):
+            v = 0.0
+            S[i, S_V] = 0.0
+        out[0, i] = v / g[i]
+        out[1, i] = v
+        out[2, i] = (1.0 if S[i, S_SPOOL] >= 0.0 else -1.0) * O[i, O_QIN]

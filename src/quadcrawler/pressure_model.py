@@ -606,6 +606,17 @@ class PressureCylinderBank:
         self.alpha_upper = np.asarray(alpha_limits[1], dtype=float)
         self.legs = HydraulicLegs(hyd, dt, compiled=compiled)
         self.alpha0 = np.asarray(alpha0, dtype=float).copy()
+        c = hyd.circuit
+        self._BP = np.zeros((4, hk.NB))  # the compiled step's linkage and inverse valve
+        self._BP[:, hk.B_A] = hyd.a
+        self._BP[:, hk.B_C] = hyd.c
+        self._BP[:, hk.B_THETA0] = hyd.theta0
+        self._BP[:, hk.B_LMIN] = hyd.length_min
+        self._BP[:, hk.B_QMAX] = hyd.max_flow
+        self._BP[:, hk.B_KVALVE] = hyd.max_flow / _orifice(np.array(c.valve_pressure_drop),
+                                                           c.laminar_pressure)
+        self._BG = np.array([c.pump_pressure, c.valve_pressure_drop, c.laminar_pressure,
+                             c.spool_deadband, c.flow_gain_exponent, c.spool_hysteresis])
         self.reset()
 
     def reset(self) -> None:
@@ -662,9 +673,24 @@ class PressureCylinderBank:
         self.mass = s * held + (1.0 - s) * hanging
 
     def step(self, alpha: np.ndarray, alpha_rate_cmd: np.ndarray) -> np.ndarray:
-        """Advance one step from joint angles ``alpha``; return the joint rates, rad/s (4,)."""
-        hyd = self.hyd
+        """Advance one step from joint angles ``alpha``; return the joint rates, rad/s (4,).
+
+        Compiled legs take the whole step in one kernel call
+        (:func:`._hydraulic_kernels.bank_step`); the NumPy path below is its reference.
+        """
         legs = self.legs
+        if legs.compiled:
+            out = np.empty((3, 4))
+            hk.bank_step(self._BP, self._BG, SPOOL_MIN_FLOW_SHARE,
+                         np.asarray(alpha, dtype=float), np.asarray(alpha_rate_cmd, dtype=float),
+                         self.alpha_lower, self.alpha_upper, legs.PL, legs.PG, legs.S,
+                         legs.PS, legs.queue, legs.head, np.asarray(self.load, dtype=float),
+                         np.asarray(self.mass, dtype=float), legs.jammed, legs.dt, legs.n_sub,
+                         legs.O, out)
+            self.speed = out[1]
+            self.flow = out[2]
+            return out[0]
+        hyd = self.hyd
         g = stroke_jacobian(hyd, alpha)
         spool = spool_for_rates(hyd, alpha, alpha_rate_cmd, legs.p_cap, legs.p_rod)
         legs.S[:, hk.S_X] = stroke_length(hyd, alpha) - hyd.length_min  # the angles rule

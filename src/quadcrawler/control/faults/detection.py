@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from ...rotations import expm_so3, rpy_to_matrix, wrap_angle
+from ...rotations import cross_rows, expm_so3, rpy_to_matrix, wrap_angle
 from ..ground_inputs import track_gauge
 from .spec import STOP_KINDS
 
@@ -200,6 +200,9 @@ stopped track that skids leaves the truth between the two)."""
 UPRIGHT_ATTITUDE_DEG = 20.0
 """A run counts as upright only if |roll| and |pitch| stayed under this, deg (the
 default crawler itself rolls onto its edge at 33.7 deg; docs/stability.md)."""
+
+_OTHERS = np.array([[j for j in range(4) if j != i] for i in range(4)])
+"""Row ``i``: the three legs other than ``i`` (the plane each sprocket is held to)."""
 
 MODEL_SUBSTEPS = 5
 """Substeps per control period of the monitor's valve model (2 ms at 100 Hz)."""
@@ -674,15 +677,17 @@ class FaultMonitor:
         full = len(self._load_win) == self._load_win.maxlen and fresh
         load = np.mean(np.array(self._load_win), axis=0) if full else np.zeros(4)
         self.residuals["crawler_load_mean_n"] = load
-        for i in range(4):
-            o = p[np.arange(4) != i]
-            n = np.cross(o[1] - o[0], o[2] - o[0])
-            n = n / max(float(np.linalg.norm(n)), 1e-12) * (1.0 if n[2] >= 0.0 else -1.0)
-            below_all[i] = float(n @ (o[0] - p[i]))  # sprocket i below the others' plane, m
+        # each sprocket against the plane of the other three (all four at once)
+        o = p[_OTHERS]  # (4, 3, 3): the others of each sprocket
+        u, v = o[:, 1] - o[:, 0], o[:, 2] - o[:, 0]
+        n = cross_rows(u, v)
+        scale = np.maximum(np.sqrt(np.einsum("ij,ij->i", n, n)), 1e-12)
+        scale = np.where(n[:, 2] >= 0.0, scale, -scale)
+        below_all[:] = np.einsum("ij,ij->i", n, o[:, 0] - p) / scale  # below the others' plane, m
         for i in range(4):
             below = float(below_all[i])
             reaching = bool(below > HANG_M)
-            rocking = bool(np.max(np.delete(below_all, i)) > 0.5 * HANG_M)
+            rocking = bool(max(below_all[j] for j in range(4) if j != i) > 0.5 * HANG_M)
             unloaded = bool(full and not rocking
                             and load[i] < LOST_LOAD_FRACTION * float(np.mean(load)))
             if self._contact_p[i].update(reaching or unloaded):
