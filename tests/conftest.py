@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 import tomllib
 from importlib import resources
 from typing import Any
@@ -11,7 +12,15 @@ from typing import Any
 import numpy as np
 import pytest
 
-from quadcrawler import Machine, State, load_machine, machine_from_dict
+# Bytecode caches even where PYTHONDONTWRITEBYTECODE is set (as on this machine): without
+# them every pytest-xdist worker compiles the package and re-runs pytest's assertion
+# rewriting of every test module at each run, ~4 s of CPU a worker of the ~7 s it takes to
+# collect (2.5-3 s with the caches). They go where numba's kernel caches already go
+# (__pycache__ folders, ignored by git); a fresh checkout writes them on its first run.
+# Set before the package is first imported (the next line).
+sys.dont_write_bytecode = False
+
+from quadcrawler import Machine, State, load_machine, machine_from_dict  # noqa: E402
 
 
 def default_machine_dict() -> dict[str, Any]:

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-import copy
 import functools
 import math
+import pickle
 from dataclasses import replace
 
 import numpy as np
@@ -365,10 +365,13 @@ def bad_frames(draw, t0):
 
 
 WARM = warm_estimator()
+WARM_PICKLED = pickle.dumps(WARM)
+"""Each example of the property unpickles its copy of the warm estimator (cheaper than
+``copy.deepcopy``)."""
 
 
 def check_bounded(data) -> None:
-    est = copy.deepcopy(WARM)
+    est = pickle.loads(WARM_PICKLED)
     t = 1.5
     n = data.draw(st.integers(1, 6))
     for _ in range(n):
