@@ -516,6 +516,50 @@ def test_relief_stuck_open_drops_its_corner(hydraulic_fault_runs):
     assert np.max(run.relief_flow[k + 5:, i]) > 0.0
 
 
+def test_standing_problem_is_static_loads_at_each_angle():
+    """The check every machine load runs (the angles stacked) against static_loads angle by
+    angle, on random machines with cylinders small enough for some not to stand."""
+    from quadcrawler.hydraulic_statics import standing_problem, static_loads
+
+    from conftest import random_machine_dict
+
+    def by_angle(m, n_angles=27):
+        relief, worst = m.hydraulics.circuit.relief, None
+        for a in np.linspace(float(np.max(m.alpha_lower)), float(np.min(m.alpha_upper)),
+                             n_angles):
+            st = static_loads(m, np.full(4, a))
+            if np.any(st.ground_force < 0.0):
+                continue
+            for chamber, p in (("cap", st.cap_pressure), ("rod", st.rod_pressure)):
+                i = int(np.argmax(p))
+                if p[i] > relief and (worst is None or p[i] > worst[2]):
+                    worst = (i, chamber, float(p[i]), relief, float(a))
+        return worst
+
+    rng = np.random.default_rng(5)
+    found = 0
+    for k in range(40):
+        data = random_machine_dict(rng)
+        data["payload"] = {"mass": float(rng.uniform(0.0, 30000.0)),
+                           "position": [float(x) for x in rng.uniform(-1.0, 1.0, 3)]}
+        if k % 2:
+            data["hydraulics"] = {"cylinder": {"bore": float(rng.uniform(0.04, 0.1))}}
+        try:
+            m = machine_from_dict(data)
+        except InputError:
+            data.pop("hydraulics", None)
+            m = machine_from_dict(data)
+            data["hydraulics"] = {"cylinder": {"bore": 0.05}}
+        for hyd in (m.hydraulics, None):
+            ref, fast = by_angle(m), standing_problem(m, hyd)
+            assert (ref is None) == (fast is None), (ref, fast)
+            if ref is not None:
+                found += 1
+                assert fast[:2] == ref[:2] and fast[3:] == ref[3:]
+                assert fast[2] == pytest.approx(ref[2], rel=1e-9)
+    assert found >= 4  # machines that cannot stand were among them
+
+
 def test_a_heavy_payload_inside_the_polygon_is_refused_one_outside_is_a_stability_matter():
     data = default_machine_dict()
     data["payload"] = {"mass": 60000.0, "position": [0.0, 0.0, 0.5]}

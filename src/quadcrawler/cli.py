@@ -9,6 +9,7 @@ when complete, so nothing partial is left behind.
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import sys
 import warnings
@@ -195,11 +196,19 @@ def _build_parser() -> argparse.ArgumentParser:
     return p
 
 
+@functools.cache
+def _parser() -> argparse.ArgumentParser:
+    """The parser, built once a process (parsing does not change it; building one costs
+    about 7 ms, mostly argparse's message catalogue look-ups, which the tests that run the
+    command in-process paid at every call)."""
+    return _build_parser()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit status."""
     # MuJoCo picks its GL backend at first import: headless EGL unless the user chose
     os.environ.setdefault("MUJOCO_GL", "egl")
-    args = _build_parser().parse_args(argv)
+    args = _parser().parse_args(argv)
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")

@@ -282,13 +282,36 @@ def standing_problem(machine, hyd: HydraulicSystem | None = None, n_angles: int 
     lo = float(np.max(machine.alpha_lower))
     hi = float(np.min(machine.alpha_upper))
     relief = hyd.circuit.relief
+    angles = np.linspace(lo, hi, n_angles) if hi > lo else np.array([lo])
+    # :func:`static_loads` of all four legs at each angle, the angles stacked (the same
+    # formulas; every machine file loaded is checked, so this is on the load path)
+    alpha = np.repeat(angles[:, None], 4, axis=1)  # (n, 4)
+    lc = machine.link_lengths * np.cos(alpha)
+    s = np.empty((len(angles), 4, 3))
+    s[..., 0] = machine.hips_b[:, 0] + machine.directions * lc
+    s[..., 1] = machine.hips_b[:, 1] + machine.sides * machine.outriggers
+    s[..., 2] = machine.hips_b[:, 2] - machine.link_lengths * np.sin(alpha)
+    link_cg = machine.hips_b + 0.5 * (s - machine.hips_b)
+    m_c = np.array([leg.crawler_mass for leg in machine.legs])
+    m_l = np.array([leg.link_mass for leg in machine.legs])
+    fixed = (machine.payload_mass * np.asarray(machine.payload_position_b, dtype=float))
+    total = machine.platform_mass + machine.payload_mass + float(np.sum(m_c) + np.sum(m_l))
+    cg = (fixed + np.einsum("i,nij->nj", m_c, s) + np.einsum("i,nij->nj", m_l, link_cg)) / total
+    A = np.stack([np.ones((len(angles), 4)), s[..., 0], s[..., 1]], axis=1)  # (n, 3, 4)
+    b = total * GRAVITY * np.stack([np.ones(len(angles)), cg[:, 0], cg[:, 1]], axis=1)
+    N = np.einsum("nij,nj->ni", np.linalg.pinv(A), b)  # the minimum-norm reactions
+    g = stroke_jacobian(hyd, alpha)
+    F = (N - m_c * GRAVITY - 0.5 * m_l * GRAVITY) * lc / g
+    pt = hyd.circuit.tank_pressure
+    push = F >= 0.0
+    p_cap = np.where(push, (F + pt * hyd.rod_area) / hyd.cap_area, pt)
+    p_rod = np.where(push, pt, (pt * hyd.cap_area - F) / hyd.rod_area)
     worst = None
-    for alpha in np.linspace(lo, hi, n_angles) if hi > lo else [lo]:
-        st = static_loads(machine, np.full(4, alpha), None, hyd)
-        if np.any(st.ground_force < 0.0):
+    for k, a in enumerate(angles):
+        if np.any(N[k] < 0.0):
             continue  # the centre of gravity is off the four legs: it tips, a stability matter
-        for chamber, p in (("cap", st.cap_pressure), ("rod", st.rod_pressure)):
+        for chamber, p in (("cap", p_cap[k]), ("rod", p_rod[k])):
             i = int(np.argmax(p))
             if p[i] > relief and (worst is None or p[i] > worst[2]):
-                worst = (i, chamber, float(p[i]), relief, float(alpha))
+                worst = (i, chamber, float(p[i]), relief, float(a))
     return worst
