@@ -28,7 +28,7 @@ MACHINE = qc.load_machine("default")
 @pytest.fixture(scope="module")
 def trajectories():
     return {name: qc.simulate(qc.load_scenario(name)).trajectory
-            for name in ("pitch", "roll", "slope", "turn")}
+            for name in ("pitch", "roll", "slope", "turn", "step")}
 
 
 @pytest.fixture(scope="module")

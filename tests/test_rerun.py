@@ -62,7 +62,8 @@ def pitch_run(tmp_path_factory) -> tuple[Path, Path]:
     """``simulate pitch --rerun`` through the command: (output folder, recording)."""
     base = tmp_path_factory.mktemp("rerun")
     out, rrd = base / "pitch", base / "pitch.rrd"
-    assert main(["simulate", "pitch", "--out", str(out), "--rerun", str(rrd), "--quiet"]) == 0
+    assert main(["simulate", "pitch", "--out", str(out), "--rerun", str(rrd), "--quiet",
+                 "--no-plots"]) == 0  # no figure is checked here
     return out, rrd
 
 
