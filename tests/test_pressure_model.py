@@ -516,6 +516,50 @@ def test_relief_stuck_open_drops_its_corner(hydraulic_fault_runs):
     assert np.max(run.relief_flow[k + 5:, i]) > 0.0
 
 
+def test_standing_problem_is_static_loads_at_each_angle():
+    """The check every machine load runs (the angles stacked) against static_loads angle by
+    angle, on random machines with cylinders small enough for some not to stand."""
+    from quadcrawler.hydraulic_statics import standing_problem, static_loads
+
+    from conftest import random_machine_dict
+
+    def by_angle(m, n_angles=27):
+        relief, worst = m.hydraulics.circuit.relief, None
+        for a in np.linspace(float(np.max(m.alpha_lower)), float(np.min(m.alpha_upper)),
+                             n_angles):
+            st = static_loads(m, np.full(4, a))
+            if np.any(st.ground_force < 0.0):
+                continue
+            for chamber, p in (("cap", st.cap_pressure), ("rod", st.rod_pressure)):
+                i = int(np.argmax(p))
+                if p[i] > relief and (worst is None or p[i] > worst[2]):
+                    worst = (i, chamber, float(p[i]), relief, float(a))
+        return worst
+
+    rng = np.random.default_rng(5)
+    found = 0
+    for k in range(40):
+        data = random_machine_dict(rng)
+        data["payload"] = {"mass": float(rng.uniform(0.0, 30000.0)),
+                           "position": [float(x) for x in rng.uniform(-1.0, 1.0, 3)]}
+        if k % 2:
+            data["hydraulics"] = {"cylinder": {"bore": float(rng.uniform(0.04, 0.1))}}
+        try:
+            m = machine_from_dict(data)
+        except InputError:
+            data.pop("hydraulics", None)
+            m = machine_from_dict(data)
+            data["hydraulics"] = {"cylinder": {"bore": 0.05}}
+        for hyd in (m.hydraulics, None):
+            ref, fast = by_angle(m), standing_problem(m, hyd)
+            assert (ref is None) == (fast is None), (ref, fast)
+            if ref is not None:
+                found += 1
+                assert fast[:2] == ref[:2] and fast[3:] == ref[3:]
+                assert fast[2] == pytest.approx(ref[2], rel=1e-9)
+    assert found >= 4  # machines that cannot stand were among them
+
+
 def test_a_heavy_payload_inside_the_polygon_is_refused_one_outside_is_a_stability_matter():
     data = default_machine_dict()
     data["payload"] = {"mass": 60000.0, "position": [0.0, 0.0, 0.5]}
@@ -582,6 +626,41 @@ def test_compiled_oil_drive_matches_its_reference(hyd):
         for data in datas:
             data.qpos[plant.hip_qpos] += 0.002 * rate
     np.testing.assert_allclose(drives[0].legs.S, drives[1].legs.S, rtol=1e-9, atol=1e-6)
+
+
+def test_compiled_kinematic_bank_step_matches_its_reference(machine, hyd):
+    """The kinematic bank's one-kernel step (bank_step) against its NumPy path: the same
+    joint rates, piston speeds, pump flows and chamber states over random commands,
+    loads fading with the support, a leg driven into its joint limit and a jammed piston."""
+    from quadcrawler.pressure_model import PressureCylinderBank
+
+    rng = np.random.default_rng(11)
+    limits = (machine.alpha_lower, machine.alpha_upper)
+    alpha0 = np.radians(rng.uniform(35.0, 65.0, 4))
+    banks = [PressureCylinderBank(machine, hyd, limits, 0.002, alpha0, compiled=c)
+             for c in (True, False)]
+    assert banks[0].legs.compiled and not banks[1].legs.compiled
+    a = alpha0.copy()
+    a[2] = machine.alpha_upper[2]  # at its limit: extending is stopped
+    for k in range(300):
+        if k == 150:
+            for b in banks:
+                b.legs.set_jammed(1)
+        if k % 10 == 0:
+            support = rng.uniform(0.0, 1.0, 4) if k % 20 else None
+            for b in banks:
+                b.set_load(a, support)
+        cmd = rng.uniform(-0.3, 0.3, 4) if k % 7 else np.zeros(4)
+        cmd[2] = abs(cmd[2])
+        rates = [b.step(a, cmd) for b in banks]
+        np.testing.assert_allclose(rates[0], rates[1], rtol=1e-9, atol=1e-12)
+        for name in ("speed", "flow"):
+            np.testing.assert_allclose(getattr(banks[0], name), getattr(banks[1], name),
+                                       rtol=1e-9, atol=1e-15)
+        np.testing.assert_allclose(banks[0].legs.S, banks[1].legs.S, rtol=1e-9, atol=1e-6)
+        a = np.clip(a + 0.002 * rates[1], machine.alpha_lower, machine.alpha_upper)
+    assert rates[0][1] == 0.0 and banks[0].speed[2] <= 0.0  # jammed; held at the limit
+    assert np.any(np.abs(rates[0]) > 1e-3)  # the others moved
 
 
 def test_pump_share_falls_to_zero_at_the_pressure_cut_off():
