@@ -37,27 +37,28 @@ GOOD = {"gyro": np.zeros(3), "accel": np.array([0.0, 0.0, G]), "alpha": ST0.alph
         "stroke": np.full(4, 0.2), "beta": np.zeros(4), "pressure": np.full((4, 2), 5e6),
         "drive": np.zeros(4)}
 
-# per channel: how it is spoiled and how far off, drawn as one integer (hypothesis'
-# drawing was over half of each example's time; one draw a channel instead of an
-# integer and a float halves it) that encodes the mode (0 good, 1 one entry bad, 2 all
-# bad, 3 offset), which entry (0-7), which bad value and, in its high bits, the offset
-# (one of 2**16 steps over [-1e3, 1e3], both ends included). A stale timestamp (dt) is
-# per frame; the six validity flags are the bits of one integer.
+# per channel: how it is spoiled and how far off, three bytes of one byte string a frame
+# (hypothesis' drawing was over half of each example's time as an integer and a float a
+# channel; one draw a frame for all seven channels is a third of that), read as an
+# integer that encodes the mode (0 good, 1 one entry bad, 2 all bad, 3 offset), which
+# entry (0-7), which bad value and, above those, the offset (one of _N_STEP + 1 steps
+# over [-1e3, 1e3], both ends included). A stale timestamp (dt) is per frame; the six
+# validity flags are the bits of one integer.
 _N_HOW = 4 * 8 * BAD.size
-_N_OFF = 2 ** 16
-_channel = st.integers(0, _N_HOW * _N_OFF - 1)
+_N_STEP = (2 ** 24 - 1) // _N_HOW
 _frame_parts = st.tuples(
     st.one_of(st.just(0.005), st.floats(-1.0, 1.0), st.sampled_from(list(BAD))),
-    *[_channel] * len(GOOD),
+    st.binary(min_size=3 * len(GOOD), max_size=3 * len(GOOD)),
     st.integers(0, 2 ** 6 - 1),
-).map(lambda t: {"dt": t[0], **dict(zip(GOOD, t[1:-1], strict=True)),
-                 "valid": tuple(bool(t[-1] >> i & 1) for i in range(6))})
+).map(lambda t: {"dt": t[0], **{name: int.from_bytes(t[1][3 * j:3 * j + 3], "little")
+                                for j, name in enumerate(GOOD)},
+                 "valid": tuple(bool(t[2] >> i & 1) for i in range(6))})
 
 
 def _spoil(good: np.ndarray, how: int) -> np.ndarray:
     code, step = how % _N_HOW, how // _N_HOW
     mode, k, b = code // (8 * BAD.size), code // BAD.size % 8, code % BAD.size
-    off = -1e3 + 2e3 * step / (_N_OFF - 1)
+    off = -1e3 + 2e3 * step / _N_STEP
     x = np.array(good, dtype=float)
     if mode == 1:
         x.flat[k % x.size] = BAD[b]
