@@ -8,7 +8,7 @@ import sys
 import textwrap
 from pathlib import Path
 
-from quadcrawler.viz.plot_worker import PlotWorker
+from quadcrawler.viz.plot_worker import FIGURE_GROUPS, PlotWorker
 
 # in a fresh interpreter: the test process may run threads (pytest-xdist), and the
 # worker forks only from a single-threaded one
@@ -114,3 +114,49 @@ def test_the_default_split_draws_every_figure_once(monkeypatch):
         groups = plot_worker.default_groups()
         assert len(groups) == children
         assert sorted(f for g in groups for f in g) == sorted(RUN_FIGURES)
+
+
+_EARLY_CLOSE = textwrap.dedent("""
+    import json, os, sys, time
+    from pathlib import Path
+    import quadcrawler.viz.plots as plots
+    from quadcrawler.viz.plot_worker import FIGURE_GROUPS, PlotWorker
+
+    out = Path(sys.argv[1])
+
+    def slow_drawing(traj, folder, name, figures):  # the children inherit it (fork)
+        time.sleep(1.5)
+        for f in figures:
+            (Path(folder) / f"{f}.png").write_text("written after a pause")
+        return [Path(folder) / f"{f}.png" for f in figures]
+
+    plots.write_run_plots = slow_drawing
+    w = PlotWorker(groups=FIGURE_GROUPS)
+    pid = [p for _, p in w._children][0].pid
+    w.submit({"a": "trajectory"}, out, "slow")
+    kids = []
+    for _ in range(200):  # the child imports matplotlib, then forks its drawer
+        kids = [int(x) for x in open(f"/proc/{pid}/task/{pid}/children").read().split()]
+        if kids:
+            break
+        time.sleep(0.02)
+    time.sleep(0.3)  # both drawing
+    t0 = time.perf_counter()
+    w.close()  # as after an error in the parent: the drawers must be gone when it returns
+    close_s = time.perf_counter() - t0
+    alive = [k for k in kids if os.path.exists(f"/proc/{k}")]
+    time.sleep(2.0)  # past the drawing's pause
+    print(json.dumps({"drawers": len(kids), "alive": alive, "close_s": close_s,
+                      "written": sorted(p.name for p in out.iterdir())}))
+""")
+
+
+def test_an_early_close_ends_the_drawers_before_it_returns(tmp_path):
+    run = subprocess.run([sys.executable, "-c", _EARLY_CLOSE, str(tmp_path)],
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    report = json.loads(run.stdout)
+    assert report["drawers"] == len(FIGURE_GROUPS) - 1  # matplotlib imported once, then split
+    assert report["alive"] == []  # ended and reaped before close() returned
+    assert report["written"] == []  # and nothing written after it
+    assert report["close_s"] < 1.0

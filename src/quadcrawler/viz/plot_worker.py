@@ -3,15 +3,17 @@
 Drawing the four run figures costs a warm ``simulate`` about as much as everything
 else together (matplotlib's import, its tick and text objects, the PNG encoding),
 and it needs only the finished trajectory. So a command that will plot starts the
-worker first: a forked child imports matplotlib while the parent imports numba
+worker first: a forked child imports matplotlib while the parent loads the run
 and simulates, then draws the figures into the output folder while the parent
-writes the CSV and the metrics. The figures are split over two children
-(:data:`FIGURE_GROUPS`) where the process may use two cores or more. Since the
-simulator's kernels are compiled at install (the parent no longer imports numba,
-~0.4 s for the whole parent), the two children are the critical path and halve the
-drawing: a warm ``simulate pitch`` took 0.90-1.01 s with two against 1.14-1.31 s
-with one (interleaved, 4 rounds, load 2.6 on this 2-core machine). Before that
-change one child was faster in the median under load, so it was the default then.
+writes the CSV and the metrics. Where the process may use two cores or more, the
+figures are split in two (:data:`FIGURE_GROUPS`): the child imports matplotlib once,
+then forks a drawer for the second half, which shares the imported modules, and
+draws the first half itself. The job goes to the children from a thread, so this
+process writes its CSV while they still import (a pipe holds 64 kB, and a
+trajectory is megabytes). Traced (a warm ``simulate pitch``, the machine idle): the
+parent is done at 0.26 s, matplotlib imported at 0.41 s, the figures drawn at
+0.74-0.76 s; with two children that each imported matplotlib and a job sent in line,
+1.0 s, and with one child 1.1-1.3 s.
 
 The children are forked only from a single-threaded process on a platform with
 ``fork`` (a fork of a threaded process may inherit a held lock); otherwise, and
@@ -39,14 +41,14 @@ from .plots import RUN_FIGURES
 __all__ = ["FIGURE_GROUPS", "PlotWorker", "default_groups"]
 
 FIGURE_GROUPS = (("twist", "joints"), ("pose", "inputs"))
-"""A split of the figures over two children with about equal drawing times (six and
-three axes against six and two); ``PlotWorker(groups=FIGURE_GROUPS)``."""
+"""A split of the figures in two with about equal drawing times (six and three axes
+against six and two); ``PlotWorker(groups=FIGURE_GROUPS)``."""
 
 
 
 def default_groups() -> tuple[tuple[str, ...], ...]:
-    """:data:`FIGURE_GROUPS` (two children) where this process may run on two or more
-    cores, else one child drawing every figure."""
+    """:data:`FIGURE_GROUPS` (two drawers) where this process may run on two or more
+    cores, else one drawing every figure."""
     try:
         cores = len(os.sched_getaffinity(0))
     except AttributeError:  # not on Linux
@@ -58,14 +60,68 @@ JOIN_TIMEOUT_S = 5.0
 """How long :meth:`PlotWorker.close` waits for a child that has replied to exit, s."""
 
 
-def _serve(conn: Any, figures: tuple[str, ...]) -> None:
-    """A child: import matplotlib, take one job, draw its figures, send back paths or error."""
+def _serve(conns: tuple[Any, ...], groups: tuple[tuple[str, ...], ...]) -> None:
+    """The child: import matplotlib once, fork a drawer per further group, draw the first.
+
+    The drawers share the imported modules (copy on write), so matplotlib is imported
+    once whatever the split. Each drawer answers on its own connection. This child
+    outlives its drawers: it reaps them before it ends, and ends them when the parent
+    ends it (SIGTERM), so once the parent has joined it no figure is being written.
+    """
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides; it ends us on Ctrl-C
     for name in ("matplotlib.figure", "matplotlib.backends.backend_agg"):
         importlib.import_module(name)  # now, while the parent simulates
 
     from . import plots
 
+    drawers: list[int] = []
+
+    def end_drawers(signum: int, frame: Any) -> None:
+        for pid in drawers:
+            try:
+                os.kill(pid, signal.SIGKILL)
+                os.waitpid(pid, 0)
+            except (ProcessLookupError, ChildProcessError):
+                pass
+        os._exit(128 + signum)
+
+    signal.signal(signal.SIGTERM, end_drawers)
+    mine = list(range(len(conns)))
+    if threading.active_count() == 1:  # a fork of a threaded process may inherit a held lock
+        for k in range(1, len(conns)):
+            signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM})
+            try:
+                pid = os.fork()
+                if pid == 0:  # a drawer
+                    status = 1
+                    try:
+                        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+                        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM})
+                        for j, other in enumerate(conns):
+                            if j != k:
+                                other.close()
+                        _draw(conns[k], groups[k], plots)
+                        status = 0
+                    finally:
+                        os._exit(status)
+                drawers.append(pid)
+            finally:
+                signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM})
+            conns[k].close()
+            mine.remove(k)
+    try:
+        for k in mine:  # the first group, or every group where no drawer could be forked
+            _draw(conns[k], groups[k], plots)
+    finally:
+        for pid in drawers:
+            try:
+                os.waitpid(pid, 0)
+            except ChildProcessError:
+                pass
+
+
+def _draw(conn: Any, figures: tuple[str, ...], plots: Any) -> None:
+    """Take one job from ``conn``, draw ``figures``, send back their paths or the error."""
     try:
         traj, folder, name = pickle.loads(conn.recv_bytes())
     except (EOFError, OSError):  # the parent gave up (bad input, an error, Ctrl-C)
@@ -111,20 +167,21 @@ class PlotWorker:
         self._children: list[tuple[Any, Any]] = []  # (connection, process)
         self._done: list[Path] | None = None
         self._replied = False
+        self._sender: threading.Thread | None = None
         if not _can_fork():
             return
         ctx = multiprocessing.get_context("fork")
-        for figures in groups:
-            parent, child = ctx.Pipe()
-            proc = ctx.Process(target=_serve, args=(child, tuple(figures)), daemon=True,
-                               name="quadcrawler-plots")
-            try:
-                proc.start()
-            except OSError:  # no process to spare: draw here
+        pipes = [ctx.Pipe() for _ in groups]
+        proc = ctx.Process(target=_serve, daemon=True, name="quadcrawler-plots",
+                           args=(tuple(c for _, c in pipes), tuple(tuple(g) for g in groups)))
+        try:
+            proc.start()
+        except OSError:  # no process to spare: draw here
+            for parent, child in pipes:
                 parent.close()
                 child.close()
-                self.close()
-                return
+            return
+        for parent, child in pipes:
             child.close()
             self._children.append((parent, proc))
 
@@ -141,8 +198,18 @@ class PlotWorker:
             self._done = plots.write_run_plots(traj, folder, name)
             return
         job = pickle.dumps((traj, Path(folder), name), protocol=pickle.HIGHEST_PROTOCOL)
-        for conn, _ in self._children:
-            conn.send_bytes(job)
+        conns = [conn for conn, _ in self._children]
+
+        def send() -> None:  # a pipe holds 64 kB: each write waits for its child to read
+            for conn in conns:
+                try:
+                    conn.send_bytes(job)
+                except OSError:  # that child is gone or closed: result() says so
+                    pass
+
+        # so this process writes its CSV while the children still import matplotlib
+        self._sender = threading.Thread(target=send, name="quadcrawler-plot-job", daemon=True)
+        self._sender.start()
 
     def result(self) -> list[Path]:
         """The figures' paths once all are written (in ``RUN_FIGURES`` order).
@@ -153,6 +220,8 @@ class PlotWorker:
             if self._done is None:
                 raise RuntimeError("PlotWorker.result() before submit()")
             return self._done
+        if self._sender is not None:
+            self._sender.join()
         paths: list[Path] = []
         error: BaseException | None = None
         for conn, proc in self._children:
@@ -182,13 +251,17 @@ class PlotWorker:
         So after an error in the parent no figure is being written into a folder
         that is about to be removed.
         """
-        for conn, proc in self._children:
-            conn.close()
+        for proc in {id(p): p for _, p in self._children}.values():
             if self._replied:
                 proc.join(JOIN_TIMEOUT_S)
             if proc.is_alive():
-                proc.terminate()
+                proc.terminate()  # it ends its drawers first (_serve)
                 proc.join()
+        for conn, _ in self._children:  # their readers are gone: a pending write fails
+            conn.close()
+        if self._sender is not None:
+            self._sender.join(JOIN_TIMEOUT_S)
+            self._sender = None
         self._children = []
 
     def __enter__(self) -> PlotWorker:
