@@ -125,7 +125,7 @@ _EARLY_CLOSE = textwrap.dedent("""
     out = Path(sys.argv[1])
 
     def slow_drawing(traj, folder, name, figures):  # the children inherit it (fork)
-        time.sleep(1.5)
+        time.sleep(0.6)
         for f in figures:
             (Path(folder) / f"{f}.png").write_text("written after a pause")
         return [Path(folder) / f"{f}.png" for f in figures]
@@ -140,12 +140,12 @@ _EARLY_CLOSE = textwrap.dedent("""
         if kids:
             break
         time.sleep(0.02)
-    time.sleep(0.3)  # both drawing
+    time.sleep(0.2)  # both drawing (or about to)
     t0 = time.perf_counter()
     w.close()  # as after an error in the parent: the drawers must be gone when it returns
     close_s = time.perf_counter() - t0
     alive = [k for k in kids if os.path.exists(f"/proc/{k}")]
-    time.sleep(2.0)  # past the drawing's pause
+    time.sleep(0.9)  # past the drawing's pause
     print(json.dumps({"drawers": len(kids), "alive": alive, "close_s": close_s,
                       "written": sorted(p.name for p in out.iterdir())}))
 """)
