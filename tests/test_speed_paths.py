@@ -51,17 +51,17 @@ def test_no_plots_writes_the_canonical_outputs_only(tmp_path):
 
 def test_compile_notice_speaks_once_and_only_while_compiling():
     stream = io.StringIO()
-    notice = CompileNotice(after_s=0.05, stream=stream)
+    notice = CompileNotice(after_s=0.02, stream=stream)
     notice.on_start(None)
-    time.sleep(0.3)
+    time.sleep(0.15)
     notice.on_end(None)
     notice.on_start(None)  # a second, later compile: no second line
-    time.sleep(0.3)
+    time.sleep(0.15)
     notice.on_end(None)
     assert stream.getvalue() == MESSAGE + "\n"
     quiet = io.StringIO()
-    short = CompileNotice(after_s=0.2, stream=quiet)
+    short = CompileNotice(after_s=0.1, stream=quiet)
     short.on_start(None)
     short.on_end(None)  # done before the timer fires
-    time.sleep(0.4)
+    time.sleep(0.25)
     assert quiet.getvalue() == ""
