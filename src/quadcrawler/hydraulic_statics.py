@@ -80,6 +80,16 @@ class StaticLoads:
     residual: float
 
 
+
+def _chamber_pressures(hyd, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Cap and rod pressures (Pa) that hold cylinder forces ``F`` (N, + pushes), the
+    other chamber at tank pressure."""
+    pt = hyd.circuit.tank_pressure
+    push = F >= 0.0
+    p_cap = np.where(push, (F + pt * hyd.rod_area) / hyd.cap_area, pt)
+    p_rod = np.where(push, pt, (pt * hyd.cap_area - F) / hyd.rod_area)
+    return p_cap, p_rod
+
 def static_loads(machine, alpha: np.ndarray, support: np.ndarray | None = None,
                  hyd: HydraulicSystem | None = None) -> StaticLoads:
     """Static leg loads on level ground with the platform level.
@@ -130,10 +140,7 @@ def static_loads(machine, alpha: np.ndarray, support: np.ndarray | None = None,
     residual = float(np.linalg.norm(A @ sol - b))
     g = stroke_jacobian(hyd, alpha)
     F = (N - m_c * GRAVITY - 0.5 * m_l * GRAVITY) * lc / g
-    pt = hyd.circuit.tank_pressure
-    push = F >= 0.0
-    p_a = np.where(push, (F + pt * hyd.rod_area) / hyd.cap_area, pt)
-    p_b = np.where(push, pt, (pt * hyd.cap_area - F) / hyd.rod_area)
+    p_a, p_b = _chamber_pressures(hyd, F)
     l2 = machine.link_lengths**2
     held = np.maximum(N / GRAVITY - m_c - m_l, 0.0) * lc**2 + m_l * l2 / 3.0
     hanging = (m_c + m_l / 3.0) * l2
@@ -302,10 +309,7 @@ def standing_problem(machine, hyd: HydraulicSystem | None = None, n_angles: int 
     N = np.einsum("nij,nj->ni", np.linalg.pinv(A), b)  # the minimum-norm reactions
     g = stroke_jacobian(hyd, alpha)
     F = (N - m_c * GRAVITY - 0.5 * m_l * GRAVITY) * lc / g
-    pt = hyd.circuit.tank_pressure
-    push = F >= 0.0
-    p_cap = np.where(push, (F + pt * hyd.rod_area) / hyd.cap_area, pt)
-    p_rod = np.where(push, pt, (pt * hyd.cap_area - F) / hyd.rod_area)
+    p_cap, p_rod = _chamber_pressures(hyd, F)
     worst = None
     for k, a in enumerate(angles):
         if np.any(N[k] < 0.0):
