@@ -132,7 +132,7 @@ _EARLY_CLOSE = textwrap.dedent("""
 
     plots.write_run_plots = slow_drawing
     w = PlotWorker(groups=FIGURE_GROUPS)
-    pid = [p for _, p in w._children][0].pid
+    pid = w._proc.pid
     w.submit({"a": "trajectory"}, out, "slow")
     kids = []
     for _ in range(200):  # the child imports matplotlib, then forks its drawer

@@ -164,7 +164,8 @@ class PlotWorker:
     def __init__(self, groups: Sequence[Sequence[str]] | None = None) -> None:
         if groups is None:
             groups = default_groups()
-        self._children: list[tuple[Any, Any]] = []  # (connection, process)
+        self._conns: list[Any] = []  # one per group of figures, all served by _proc
+        self._proc: Any = None
         self._done: list[Path] | None = None
         self._replied = False
         self._sender: threading.Thread | None = None
@@ -183,22 +184,23 @@ class PlotWorker:
             return
         for parent, child in pipes:
             child.close()
-            self._children.append((parent, proc))
+            self._conns.append(parent)
+        self._proc = proc
 
     @property
     def forked(self) -> bool:
         """Whether the figures are drawn in child processes."""
-        return bool(self._children)
+        return bool(self._conns)
 
     def submit(self, traj: Trajectory, folder: str | Path, name: str = "") -> None:
         """Hand over the run's trajectory; the figures go into ``folder``."""
-        if not self._children:
+        if not self._conns:
             from . import plots
 
             self._done = plots.write_run_plots(traj, folder, name)
             return
         job = pickle.dumps((traj, Path(folder), name), protocol=pickle.HIGHEST_PROTOCOL)
-        conns = [conn for conn, _ in self._children]
+        conns = list(self._conns)
 
         def send() -> None:  # a pipe holds 64 kB: each write waits for its child to read
             for conn in conns:
@@ -216,7 +218,7 @@ class PlotWorker:
 
         Raises the first child's error, if any.
         """
-        if not self._children:
+        if not self._conns:
             if self._done is None:
                 raise RuntimeError("PlotWorker.result() before submit()")
             return self._done
@@ -224,7 +226,8 @@ class PlotWorker:
             self._sender.join()
         paths: list[Path] = []
         error: BaseException | None = None
-        for conn, proc in self._children:
+        proc = self._proc
+        for conn in self._conns:
             try:
                 status, value = conn.recv()
             except EOFError:
@@ -251,18 +254,20 @@ class PlotWorker:
         So after an error in the parent no figure is being written into a folder
         that is about to be removed.
         """
-        for proc in {id(p): p for _, p in self._children}.values():
+        proc = self._proc
+        if proc is not None:
             if self._replied:
                 proc.join(JOIN_TIMEOUT_S)
             if proc.is_alive():
                 proc.terminate()  # it ends its drawers first (_serve)
                 proc.join()
-        for conn, _ in self._children:  # their readers are gone: a pending write fails
+        for conn in self._conns:  # their readers are gone: a pending write fails
             conn.close()
         if self._sender is not None:
             self._sender.join(JOIN_TIMEOUT_S)
             self._sender = None
-        self._children = []
+        self._conns = []
+        self._proc = None
 
     def __enter__(self) -> PlotWorker:
         return self
