@@ -166,12 +166,12 @@ def test_export_write_failure_leaves_nothing(tmp_path, monkeypatch):
     """A permission error while writing (after the checks) is exit 2, no temp file."""
     import errno
 
-    import quadcrawler.plant
+    import quadcrawler.engines.mujoco
 
     def refuse(machine, path, **kw):
         raise PermissionError(errno.EACCES, "Permission denied", str(path))
 
-    monkeypatch.setattr(quadcrawler.plant, "export_mjcf", refuse)
+    monkeypatch.setattr(quadcrawler.engines.mujoco, "export_mjcf", refuse)
     out = tmp_path / "sub" / "m.xml"
     code, _, err = run_cli(["export-mjcf", "default", "-o", str(out)])
     assert code == 2
@@ -201,7 +201,7 @@ def _stale(folder: Path, name: str, *files: str) -> Path:
 
 def test_stale_temporary_folders_are_cleaned_by_the_next_run(tmp_path):
     """What a killed run left beside --out goes with the next run; others' stay."""
-    from quadcrawler.viz.outputs import MARKER
+    from quadcrawler.app.output import MARKER
 
     sp = tmp_path / "s.toml"
     sp.write_text(dump_toml(short_scenario_dict()))
@@ -321,7 +321,7 @@ def test_identify_well_formed_csv_still_fits(tmp_path):
 
 def test_read_trajectory_csv_round_trip(tmp_path):
     """What the simulator writes reads back, extra columns included."""
-    from quadcrawler.sim import simulate
+    from quadcrawler.engines.kinematic import simulate
 
     result = simulate(load_scenario(tmp_path_scenario(tmp_path)), progress=False)
     path = tmp_path / "t.csv"
@@ -486,7 +486,7 @@ def test_no_solve_raises_within_the_bounds(rates, sprockets, speeds, rpy, link, 
     Through the Python API (the CLI's plots make it 2 s an example);
     ``test_rates_at_the_bounds_run`` covers the command with its plots.
     """
-    from quadcrawler.sim import simulate
+    from quadcrawler.engines.kinematic import simulate
 
     machine = default_machine_dict()
     machine.pop("hydraulics")  # defaults fitted to whatever links are drawn

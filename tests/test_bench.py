@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import quadcrawler.bench as bench
+import quadcrawler.app.bench as bench
 
 
 def test_reproduce_figures_run_cold_then_first_simulate_then_warm_in_one_cache(monkeypatch):

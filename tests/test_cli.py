@@ -28,7 +28,7 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from quadcrawler import load_machine, load_scenario
-from quadcrawler.cli import main
+from quadcrawler.app.cli import main
 from quadcrawler.errors import InputError
 
 from conftest import default_machine_dict, dump_toml, get_path, key_paths, table_paths

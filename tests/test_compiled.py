@@ -57,7 +57,7 @@ def test_the_install_built_the_extension(monkeypatch):
 
 
 def _run(kernels, scenario, monkeypatch):
-    from quadcrawler.sim import simulate
+    from quadcrawler.engines.kinematic import simulate
 
     monkeypatch.setattr(_compiled, "_loaded", kernels)
     return simulate(scenario)
@@ -121,7 +121,7 @@ def test_the_terrain_queries_and_margins_agree_with_the_jit(monkeypatch):
 def test_a_simulate_with_the_extension_never_imports_numba():
     _aot()
     code = ("import sys; from quadcrawler.scenario import load_scenario; "
-            "from quadcrawler.sim import simulate; "
+            "from quadcrawler.engines.kinematic import simulate; "
             "r = simulate(load_scenario('step')); r.metrics(); "
             "print(sorted(m for m in ('numba', 'llvmlite', 'scipy') if m in sys.modules))")
     env = {k: v for k, v in __import__("os").environ.items() if k != _compiled.ENV_JIT}

@@ -8,14 +8,14 @@ import json
 import numpy as np
 import pytest
 
-from quadcrawler.cli import main
+from quadcrawler.app.cli import main
 from quadcrawler.contact import initial_state
 from quadcrawler.control import Controller, ControllerSettings
 from quadcrawler.control.closed_loop import ControlConfig, control_config, run_closed_loop
 from quadcrawler.control.course import course_heightmap
 from quadcrawler.control.timing import controller_step_timing
 from quadcrawler.errors import InputError
-from quadcrawler.hydraulics import stroke_jacobian
+from quadcrawler.hydraulics.system import stroke_jacobian
 from quadcrawler.scenario import load_scenario, scenario_from_dict
 from quadcrawler.state import State
 
@@ -58,7 +58,7 @@ def test_command_never_violates_the_qp_bounds(slope_run):
     assert np.all(run.alpha_rate_cmd >= run.lower - 1e-12)
     assert np.max(run.pump_excess) <= 1e-9 * hyd.pump_flow
     # the bounds themselves keep within each valve's flow and the slew limit
-    from quadcrawler.hydraulics import flow_demand
+    from quadcrawler.hydraulics.system import flow_demand
 
     g = stroke_jacobian(hyd, run.trajectory.alpha)
     q = flow_demand(hyd, g * run.alpha_rate_cmd)
@@ -187,7 +187,7 @@ def test_course_heightmap_is_bit_identical_on_the_same_machine():
 @pytest.mark.mujoco
 def test_mujoco_plant_steps_through_the_cylinders():
     pytest.importorskip("mujoco")
-    from quadcrawler.plant.closed_loop import ClosedLoopPlant
+    from quadcrawler.engines.mujoco.closed_loop import ClosedLoopPlant
 
     sc = load_scenario("slope")
     plant = ClosedLoopPlant(sc)

@@ -22,8 +22,8 @@ from hypothesis import strategies as st
 from quadcrawler.contact import initial_state
 from quadcrawler.control import Controller, ControllerSettings, Reference
 from quadcrawler.control.estimator import Estimator, EstimatorSettings, estimate_from
-from quadcrawler.control.sensors import SensorFrame
 from quadcrawler.scenario import load_scenario
+from quadcrawler.sensors import SensorFrame
 
 SC = load_scenario("course")
 M = SC.machine

@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 
 from quadcrawler.constants import GRAVITY
 from quadcrawler.control.estimator import crawler_loads
-from quadcrawler.hydraulics import stroke_length
+from quadcrawler.hydraulics.system import stroke_length
 from quadcrawler.kinematics import sprocket_positions
 from quadcrawler.machine import machine_hydraulics
 from quadcrawler.scenario import load_scenario
@@ -82,7 +82,7 @@ def test_plant_drive_torques_take_a_turns_thrust_out_of_the_loads():
     from pressures and drive torques against the contact's normal forces, warp part."""
     pytest.importorskip("mujoco")
     from quadcrawler.control.closed_loop import skid_steer_rates
-    from quadcrawler.plant.closed_loop import ClosedLoopPlant
+    from quadcrawler.engines.mujoco.closed_loop import ClosedLoopPlant
 
     sc = load_scenario("turn")
     plant = ClosedLoopPlant(sc, drive="oil")
@@ -113,7 +113,7 @@ def test_plant_drive_torques_take_a_turns_thrust_out_of_the_loads():
 def test_estimator_uses_drive_torques_only_while_fresh():
     from quadcrawler.contact import initial_state
     from quadcrawler.control.estimator import Estimator, EstimatorSettings
-    from quadcrawler.control.sensors import SensorFrame
+    from quadcrawler.sensors import SensorFrame
 
     alpha = initial_state(load_scenario("course")).alpha
     est = Estimator(MACHINE, EstimatorSettings(drive_max_age=5))

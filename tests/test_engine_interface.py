@@ -1,4 +1,4 @@
-"""The one stepping interface of both engines (quadcrawler.control.engine_interface).
+"""The one stepping interface of both engines (quadcrawler.engines.interface).
 
 The closed loop and the ECU's plant step the kinematic engine and the MuJoCo
 plant only through ``write(JointCommand)``, ``advance(dt)`` and ``read()``;
@@ -10,15 +10,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from quadcrawler.control.engine_interface import (
+from quadcrawler.engines.interface import (
     ENGINES,
     EngineInterface,
     JointCommand,
     SimulatedEngine,
 )
-from quadcrawler.control.sensors import SensorFrame, SensorModel
 from quadcrawler.hardware.engines import EngineHardware
 from quadcrawler.scenario import load_scenario
+from quadcrawler.sensors import SensorFrame, SensorModel
 
 SLOPE = load_scenario("slope")
 

@@ -17,10 +17,10 @@ from quadcrawler.constants import GRAVITY
 from quadcrawler.control.estimator import Estimator, EstimatorSettings, roll_pitch_jacobian
 from quadcrawler.control.estimator_check import NEES_BAND_2DOF, estimator_consistency
 from quadcrawler.control.guards import check_frame, guard_limits
-from quadcrawler.control.sensors import SensorFrame, SensorModel, frames_from_trajectory
 from quadcrawler.kinematics import sprocket_positions
 from quadcrawler.rotations import expm_so3, matrix_to_rpy, rpy_to_matrix
 from quadcrawler.sensor_spec import SensorSpec
+from quadcrawler.sensors import SensorFrame, SensorModel, frames_from_trajectory
 
 MACHINE = qc.load_machine("default")
 

@@ -57,7 +57,7 @@ def test_cylinder_and_track_faults_act_from_t_start():
 
 
 def _frame(t: float, gyro_x: float, alpha0: float = 1.0):
-    from quadcrawler.control.sensors import SensorFrame
+    from quadcrawler.sensors import SensorFrame
 
     return SensorFrame(t, np.array([gyro_x, 0.0, 0.0]), np.array([0.0, 0.0, 9.80665]),
                        np.full(4, alpha0), np.zeros(4), np.zeros(4), np.zeros((4, 2)))
@@ -335,8 +335,8 @@ def test_old_cylinder_faults_act_physically_in_the_oil():
     """On the pressure model a stuck cylinder is a jammed piston (the valve's flow builds
     pressure against it) and a pressure loss a cap-to-tank orifice sized at its onset:
     the leg sags at ``sag_rate`` under the load it carries then."""
-    from quadcrawler.hydraulics import BAR, stroke_jacobian, stroke_length
-    from quadcrawler.pressure_model import PressureCylinderBank
+    from quadcrawler.hydraulics.pressure import PressureCylinderBank
+    from quadcrawler.hydraulics.system import BAR, stroke_jacobian, stroke_length
 
     sc = load_scenario("course")
     m = sc.machine

@@ -1,7 +1,7 @@
 """One fuzz test per command (issue 12): bad files in, exit 2 and one line out.
 
 Each test mutates the files its command reads (machine, scenario, sweep,
-height map, trajectory CSV) and runs ``quadcrawler.cli.main`` in-process. A
+height map, trajectory CSV) and runs ``quadcrawler.app.cli.main`` in-process. A
 mutation is invalid *by construction*, and the test knows which file and key
 it broke without asking the package: a value of the wrong type, NaN or
 infinite, 1e300 (beyond every accepted range), an unknown key, a required key
@@ -698,7 +698,7 @@ def test_fuzz_controller(case):
 
 
 def test_fuzz_covers_every_command():
-    from quadcrawler.cli import _build_parser
+    from quadcrawler.app.cli import _build_parser
 
     verbs = set(_build_parser()._subparsers._group_actions[0].choices)
     tested = {n[len("test_fuzz_"):].replace("_", "-") for n in globals()

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from quadcrawler import InputError, load_machine
-from quadcrawler.cli import main
+from quadcrawler.app.cli import main
 from quadcrawler.hardware import FakeHydraulicPlant
 from quadcrawler.hardware.can_bus import open_bus
 from quadcrawler.hardware.node import HoldPostureController, ScriptedOperator

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from quadcrawler import InputError
-from quadcrawler.cli import main
+from quadcrawler.app.cli import main
 from quadcrawler.hardware.codec import AliveMonitor, FrameCodec, load_database
 from quadcrawler.hardware.dbc import (
     CHECKSUM_START,

@@ -139,7 +139,7 @@ def test_engine_maps_spools_back_to_the_joint_rates_the_controller_asked_for():
 def test_cli_sil_scenario_then_replay_with_its_controller(tmp_path, capsys):
     import json
 
-    from quadcrawler.cli import main
+    from quadcrawler.app.cli import main
 
     out = tmp_path / "sil"
     assert main(["sil", "slope", "--engine", "kinematic", "--duration", "1", "--out",

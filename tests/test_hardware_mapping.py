@@ -105,8 +105,8 @@ def test_frames_are_frozen_with_shapes():
         cmd.safe = True
     with pytest.raises(ValueError):
         ActuatorCommand(np.ones(3), np.zeros(4))
-    from quadcrawler.control.sensors import SensorFrame as ControlFrame
     from quadcrawler.hardware import empty_frame
+    from quadcrawler.sensors import SensorFrame as ControlFrame
 
     assert SensorFrame is ControlFrame  # one sensor-frame type: the estimator reads the bus's
     frame = empty_frame()

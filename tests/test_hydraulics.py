@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from quadcrawler.errors import InputError
-from quadcrawler.hydraulics import (
+from quadcrawler.hydraulics.system import (
     LPM,
     CylinderBank,
     alpha_of_length,

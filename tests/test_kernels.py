@@ -119,7 +119,7 @@ def test_vertical_leg_on_level_ground_gives_the_minimum_norm_rates(default_machi
 
 def test_pinocchio_forward_solve_matches_ours(machine_and_rng):
     pytest.importorskip("pinocchio")
-    from quadcrawler.bench import PinocchioForwardModel
+    from quadcrawler.app.bench import PinocchioForwardModel
 
     machine, rng = machine_and_rng
     pm = PinocchioForwardModel(machine)
@@ -167,9 +167,9 @@ def test_skipping_simulator_matches_the_reference():
     """Mirrored legs, coordinated sprockets (every stage skips the forward solve)."""
     import dataclasses
 
+    from quadcrawler.engines.kinematic.reference import simulate_reference
+    from quadcrawler.engines.kinematic.simulator import simulate
     from quadcrawler.scenario import load_scenario
-    from quadcrawler.sim.engine import simulate
-    from quadcrawler.sim.reference import simulate_reference
 
     sc = dataclasses.replace(load_scenario("pitch"), duration=2.5, dt=0.01)
     fast = simulate(sc).trajectory
@@ -210,7 +210,7 @@ def test_ldl5_matches_cholesky_including_a_zeroed_pivot():
 
 
 def _run_in_chunks(sc, chunk):
-    import quadcrawler.sim.engine as sim
+    import quadcrawler.engines.kinematic.simulator as sim
     from quadcrawler.contact import initial_state
 
     n = sc.n_steps + 1
@@ -229,8 +229,8 @@ def test_simulator_does_not_depend_on_its_chunking():
     that period give the same run bit for bit, any other chunking agrees to round-off."""
     import dataclasses
 
+    from quadcrawler.engines.kinematic.simulator import _CHUNK
     from quadcrawler.scenario import load_scenario
-    from quadcrawler.sim.engine import _CHUNK
 
     assert _CHUNK % K.SINCOS_EXACT_EVERY == 0
     sc = dataclasses.replace(load_scenario("pitch"), duration=2.5)

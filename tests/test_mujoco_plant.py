@@ -15,12 +15,12 @@ mujoco = pytest.importorskip("mujoco")
 
 pytestmark = pytest.mark.mujoco
 
+from quadcrawler.engines.kinematic.simulator import simulate  # noqa: E402
+from quadcrawler.engines.mujoco.build import build_plant, export_mjcf, rest_state  # noqa: E402
+from quadcrawler.engines.mujoco.run import simulate_mujoco  # noqa: E402
 from quadcrawler.kinematics import sprocket_positions  # noqa: E402
 from quadcrawler.machine import load_machine  # noqa: E402
-from quadcrawler.plant.build import build_plant, export_mjcf, rest_state  # noqa: E402
-from quadcrawler.plant.run import simulate_mujoco  # noqa: E402
 from quadcrawler.scenario import scenario_from_dict  # noqa: E402
-from quadcrawler.sim.engine import simulate  # noqa: E402
 from quadcrawler.state import State  # noqa: E402
 from quadcrawler.verification.comparison import NRMSE_TARGET, compare_runs  # noqa: E402
 
@@ -140,7 +140,7 @@ def test_exported_mjcf_loads_in_plain_mujoco(tmp_path: Path):
 
 
 def test_one_frame_renders_headless(tmp_path: Path):
-    from quadcrawler.plant.render import gl_backend_available, render_video
+    from quadcrawler.engines.mujoco.render import gl_backend_available, render_video
 
     backend = gl_backend_available()
     if backend is None:

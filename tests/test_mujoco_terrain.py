@@ -13,14 +13,14 @@ mujoco = pytest.importorskip("mujoco")
 pytestmark = pytest.mark.mujoco
 
 from quadcrawler.contact import initial_state  # noqa: E402
+from quadcrawler.engines.kinematic.simulator import simulate  # noqa: E402
+from quadcrawler.engines.mujoco.build import build_plant, export_mjcf, terrain_rest_state  # noqa: E402
+from quadcrawler.engines.mujoco.ground import ground_heights  # noqa: E402
+from quadcrawler.engines.mujoco.run import simulate_mujoco  # noqa: E402
+from quadcrawler.engines.mujoco.settings import PlantSettings  # noqa: E402
 from quadcrawler.kinematics import sprocket_positions  # noqa: E402
 from quadcrawler.machine import load_machine  # noqa: E402
-from quadcrawler.plant.build import build_plant, export_mjcf, terrain_rest_state  # noqa: E402
-from quadcrawler.plant.ground import ground_heights  # noqa: E402
-from quadcrawler.plant.run import simulate_mujoco  # noqa: E402
-from quadcrawler.plant.settings import PlantSettings  # noqa: E402
 from quadcrawler.scenario import scenario_from_dict  # noqa: E402
-from quadcrawler.sim.engine import simulate  # noqa: E402
 from quadcrawler.terrain import (  # noqa: E402
     HeightmapTerrain,
     SlopeTerrain,

@@ -11,20 +11,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from quadcrawler import _hydraulic_kernels as hk
 from quadcrawler.constants import GRAVITY
 from quadcrawler.errors import InputError
-from quadcrawler.hydraulic_sheet import hydraulic_sheet, lowering_test, stall_test, step_test
-from quadcrawler.hydraulic_statics import (
-    ISO_BORES_MM,
-    SIZING_RELIEF_SHARE,
-    size_bore,
-    static_loads,
-    worst_static_pressure,
-)
-from quadcrawler.hydraulics import BAR, stroke_jacobian, stroke_length
-from quadcrawler.machine import load_machine, machine_from_dict
-from quadcrawler.pressure_model import (
+from quadcrawler.hydraulics import _kernels as hk
+from quadcrawler.hydraulics.pressure import (
     HydraulicLegs,
     chamber_volumes,
     natural_frequency,
@@ -33,6 +23,16 @@ from quadcrawler.pressure_model import (
     reference_step,
     spool_opening,
 )
+from quadcrawler.hydraulics.sheet import hydraulic_sheet, lowering_test, stall_test, step_test
+from quadcrawler.hydraulics.statics import (
+    ISO_BORES_MM,
+    SIZING_RELIEF_SHARE,
+    size_bore,
+    static_loads,
+    worst_static_pressure,
+)
+from quadcrawler.hydraulics.system import BAR, stroke_jacobian, stroke_length
+from quadcrawler.machine import load_machine, machine_from_dict
 
 from conftest import default_machine_dict
 
@@ -298,7 +298,7 @@ def test_spool_rate_limit_and_pump_limits(hyd):
 
 @pytest.mark.slow
 def test_sheet_and_command(tmp_path, machine):
-    from quadcrawler.cli import main
+    from quadcrawler.app.cli import main
 
     out = tmp_path / "sheet"
     assert main(["hydraulics", "default", "--out", str(out)]) == 0
@@ -323,7 +323,7 @@ def test_sheet_and_command(tmp_path, machine):
 
 
 def test_command_bad_input_exits_2(tmp_path, capsys):
-    from quadcrawler.cli import main
+    from quadcrawler.app.cli import main
 
     bad = tmp_path / "m.toml"
     data = default_machine_dict()
@@ -346,7 +346,7 @@ def test_spool_command_inverts_the_flow_gain_curve(share):
     # (below 95 %: the last half-hysteresis of the stroke is not reachable, the spool
     # saturates at its end and passes 98 % of the rated flow)
     # the spool commanded for a flow passes that flow once the hysteresis is taken up
-    from quadcrawler.pressure_model import spool_command
+    from quadcrawler.hydraulics.pressure import spool_command
 
     hyd = load_machine("default").hydraulics
     c = hyd.circuit
@@ -363,7 +363,7 @@ def test_spool_command_inverts_the_flow_gain_curve(share):
 
 
 def test_kinematic_bank_moves_as_the_oil_allows(machine, hyd):
-    from quadcrawler.pressure_model import PressureCylinderBank
+    from quadcrawler.hydraulics.pressure import PressureCylinderBank
 
     alpha = np.full(4, math.radians(50.0))
     bank = PressureCylinderBank(machine, hyd, (machine.alpha_lower, machine.alpha_upper),
@@ -390,7 +390,7 @@ def test_kinematic_bank_moves_as_the_oil_allows(machine, hyd):
 
 @pytest.mark.mujoco
 def test_mujoco_hips_on_oil_hold_and_move():
-    from quadcrawler.plant.closed_loop import ClosedLoopPlant
+    from quadcrawler.engines.mujoco.closed_loop import ClosedLoopPlant
     from quadcrawler.scenario import load_scenario
 
     sc = load_scenario("slope")
@@ -519,7 +519,7 @@ def test_relief_stuck_open_drops_its_corner(hydraulic_fault_runs):
 def test_standing_problem_is_static_loads_at_each_angle():
     """The check every machine load runs (the angles stacked) against static_loads angle by
     angle, on random machines with cylinders small enough for some not to stand."""
-    from quadcrawler.hydraulic_statics import standing_problem, static_loads
+    from quadcrawler.hydraulics.statics import standing_problem, static_loads
 
     from conftest import random_machine_dict
 
@@ -574,7 +574,7 @@ def test_pump_bound_follows_the_measured_pressures():
     from quadcrawler.contact import initial_state
     from quadcrawler.control.controller import Controller, ControllerSettings, Reference
     from quadcrawler.control.estimator import estimate_from
-    from quadcrawler.hydraulics import available_pump_share
+    from quadcrawler.hydraulics.system import available_pump_share
     from quadcrawler.scenario import load_scenario
 
     sc = load_scenario("course")
@@ -600,7 +600,7 @@ def test_compiled_oil_drive_matches_its_reference(hyd):
     # the plant's actuator without MuJoCo: hips as plain arrays
     from types import SimpleNamespace
 
-    from quadcrawler.plant.oil_drive import OilDrive
+    from quadcrawler.engines.mujoco.oil_drive import OilDrive
 
     rng = np.random.default_rng(7)
     model = SimpleNamespace(actuator_gainprm=np.ones((8, 10)), actuator_biasprm=np.ones((8, 10)))
@@ -632,7 +632,7 @@ def test_compiled_kinematic_bank_step_matches_its_reference(machine, hyd):
     """The kinematic bank's one-kernel step (bank_step) against its NumPy path: the same
     joint rates, piston speeds, pump flows and chamber states over random commands,
     loads fading with the support, a leg driven into its joint limit and a jammed piston."""
-    from quadcrawler.pressure_model import PressureCylinderBank
+    from quadcrawler.hydraulics.pressure import PressureCylinderBank
 
     rng = np.random.default_rng(11)
     limits = (machine.alpha_lower, machine.alpha_upper)
@@ -666,7 +666,7 @@ def test_compiled_kinematic_bank_step_matches_its_reference(machine, hyd):
 def test_pump_share_falls_to_zero_at_the_pressure_cut_off():
     # default circuit: cut-off 340 bar, compensator drop 14 bar, laminar 1 bar, margin
     # 20 bar, 30 kW, 70 L/min. By hand: f(dp) = dp / sqrt(dp + 1 bar)
-    from quadcrawler.hydraulics import available_pump_share
+    from quadcrawler.hydraulics.system import available_pump_share
 
     hyd = load_machine("default").hydraulics
     c = hyd.circuit

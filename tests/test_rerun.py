@@ -19,10 +19,10 @@ import pytest
 import rerun  # noqa: F401  (the test extra installs rerun-sdk: fail loudly without it)
 
 from quadcrawler import load_scenario
-from quadcrawler.cli import main
+from quadcrawler.app.cli import main
+from quadcrawler.engines.kinematic import simulate
 from quadcrawler.kinematics import sprocket_positions
 from quadcrawler.rotations import rpy_to_matrix
-from quadcrawler.sim import simulate
 from quadcrawler.terrain import StepTerrain, rough_terrain
 from quadcrawler.viz.rerun import (
     SCALAR_RATE_HZ,
@@ -172,7 +172,7 @@ def test_plant_crawlers_are_drawn_as_the_plant_measured_them(tmp_path):
     """A plant run carries each crawler's measured attitude; the scene draws that one."""
     import dataclasses
 
-    from quadcrawler.plant import simulate_mujoco
+    from quadcrawler.engines.mujoco import simulate_mujoco
     from quadcrawler.trajectory import CRAWLER_COLUMNS
 
     sc = dataclasses.replace(load_scenario("slope"), duration=1.0)
@@ -198,7 +198,7 @@ def test_plant_crawlers_are_drawn_as_the_plant_measured_them(tmp_path):
     np.testing.assert_allclose(cols["crawler_pitch2"], tr.crawler_rpy_a[:, 1, 1], atol=1e-9)
 
 
-@pytest.mark.filterwarnings("ignore::quadcrawler.result.ContactWarning")
+@pytest.mark.filterwarnings("ignore::quadcrawler.engines.result.ContactWarning")
 def test_scene_polygon_and_margins_agree_with_the_stability_package():
     """The vectorised patch corners and hull give support_polygon's vertices (rough ground)."""
     from quadcrawler.stability import stability_analysis, support_polygon

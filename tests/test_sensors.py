@@ -13,18 +13,18 @@ import numpy as np
 import pytest
 
 from quadcrawler import load_machine, machine_from_dict
-from quadcrawler.cli import main
+from quadcrawler.app.cli import main
 from quadcrawler.constants import GRAVITY
-from quadcrawler.control.sensors import (
+from quadcrawler.errors import InputError
+from quadcrawler.rotations import expm_so3, rpy_to_matrix
+from quadcrawler.sensor_spec import SENSOR_KEYS, SensorSpec
+from quadcrawler.sensors import (
     SensorModel,
     frames_from_trajectory,
     imu_truth_from_trajectory,
     log_so3,
     quantize,
 )
-from quadcrawler.errors import InputError
-from quadcrawler.rotations import expm_so3, rpy_to_matrix
-from quadcrawler.sensor_spec import SENSOR_KEYS, SensorSpec
 from quadcrawler.trajectory import Trajectory
 
 from conftest import dump_toml

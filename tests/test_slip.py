@@ -10,7 +10,7 @@ import pytest
 
 from quadcrawler import State, forward_twist, pack_rates, scenario_from_dict, simulate
 from quadcrawler.constants import GRAVITY
-from quadcrawler.sim.reference import simulate_reference
+from quadcrawler.engines.kinematic.reference import simulate_reference
 from quadcrawler.slip import ForwardModel, contact_loads, forward_twist_model
 from quadcrawler.stability import center_of_gravity_b
 
@@ -145,7 +145,7 @@ def test_identification_recovers_known_parameters(tmp_path):
 @pytest.mark.slow
 def test_identify_command(tmp_path):
     from quadcrawler import load_scenario
-    from quadcrawler.cli import main
+    from quadcrawler.app.cli import main
 
     scenario = dataclasses.replace(load_scenario("turn"), duration=2.0,
                                    forward_model=ForwardModel("slip", 0.02, 2.0))

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from quadcrawler.cli import main
+from quadcrawler.app.cli import main
 from quadcrawler.constants import GRAVITY
 from quadcrawler.machine import load_machine
 from quadcrawler.soil import NAMED_SOILS, RIGID, gradeability, static_sinkage
@@ -188,7 +188,12 @@ def test_shear_law_is_janosi_hanamoto_under_steady_slip():
     """One segment sliding at constant speed: z = K (1 - exp(-u t / K)) exactly, and the
     force is tau_max (z/K + t_s dz/dt / K) a: the compiled kernel and its Python source
     agree to round-off."""
-    from quadcrawler.plant.track_contact import BELT_FORCE, LAW_SIZE, TRACK_OUT, track_forces
+    from quadcrawler.engines.mujoco.track_contact import (
+        BELT_FORCE,
+        LAW_SIZE,
+        TRACK_OUT,
+        track_forces,
+    )
 
     nb = 6
     xpos = np.zeros((nb, 3))
@@ -261,9 +266,9 @@ def test_roll_constant_speed_does_not_chatter():
     """The issue's case: HF (> 3 Hz) RMS of vz <= 0.5 mm/s and of wx <= 0.5 mrad/s with the
     shear law; MuJoCo's friction on the same inputs chatters well above both (so the
     measure can fail)."""
-    from quadcrawler.plant import PlantSettings, simulate_mujoco
+    from quadcrawler.engines.kinematic.simulator import simulate
+    from quadcrawler.engines.mujoco import PlantSettings, simulate_mujoco
     from quadcrawler.scenario import load_scenario
-    from quadcrawler.sim.engine import simulate
     from quadcrawler.verification.scenarios import constant_sprocket_scenario
 
     sc = constant_sprocket_scenario(load_scenario("roll"))
@@ -282,7 +287,7 @@ def test_shear_law_costs_no_more_than_frictionless_contacts():
     """bench's mujoco_contact_overhead_ratio: the shear-law plant runs at least 0.8x as
     fast as the same plant on frictionless condim-1 MuJoCo contacts (same process,
     alternating runs)."""
-    from quadcrawler.bench import contact_overhead
+    from quadcrawler.app.bench import contact_overhead
     from quadcrawler.scenario import load_scenario
 
     figures = contact_overhead(load_scenario("pitch"), 1)
@@ -296,7 +301,7 @@ def test_payload_is_a_body_and_the_plant_reports_measured_rates(tmp_path):
     *_cmd columns."""
     from importlib.resources import files
 
-    from quadcrawler.plant import build_plant, simulate_mujoco
+    from quadcrawler.engines.mujoco import build_plant, simulate_mujoco
     from quadcrawler.scenario import load_scenario
     from quadcrawler.trajectory import COMMAND_COLUMNS
 
@@ -335,9 +340,9 @@ def test_user_machine_heave_pitch_and_forward_motion_within_0_05(tmp_path):
     """The issue's check: a user's machine (other hips, links and leg directions) with
     heave, pitch and forward motion; the plant on the shear law within nrmse 0.05 of the
     model on every judged channel."""
+    from quadcrawler.engines.kinematic.simulator import simulate
+    from quadcrawler.engines.mujoco import simulate_mujoco
     from quadcrawler.kinematics import sprocket_positions
-    from quadcrawler.plant import simulate_mujoco
-    from quadcrawler.sim.engine import simulate
     from quadcrawler.verification.comparison import compare_runs
     from test_mujoco_plant import _USER_MACHINE, _scenario
 

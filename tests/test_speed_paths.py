@@ -8,7 +8,7 @@ import time
 import numpy as np
 
 from quadcrawler._notice import MESSAGE, CompileNotice
-from quadcrawler.cli import main
+from quadcrawler.app.cli import main
 from quadcrawler.viz.plots import envelope
 
 

@@ -18,6 +18,7 @@ from scipy.spatial import ConvexHull
 
 from quadcrawler import State, load_machine, machine_from_dict, sprocket_positions
 from quadcrawler._files import read_toml, resolve
+from quadcrawler.app.stability_report import format_table, stability_report
 from quadcrawler.constants import GRAVITY
 from quadcrawler.rotations import rpy_to_matrix
 from quadcrawler.stability.analysis import (
@@ -28,7 +29,6 @@ from quadcrawler.stability.analysis import (
 )
 from quadcrawler.stability.fast import stability_margins
 from quadcrawler.stability.measures import ExternalForce, tilted_gravity
-from quadcrawler.stability.report import format_table, stability_report
 from quadcrawler.stability.support import (
     DIRECTIONS,
     center_of_gravity_b,

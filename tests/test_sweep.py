@@ -28,7 +28,7 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from quadcrawler import sweep as sw
-from quadcrawler.cli import main
+from quadcrawler.app.cli import main
 from quadcrawler.errors import InputError
 from quadcrawler.sweep import case as sweep_case
 from quadcrawler.sweep import run_sweep

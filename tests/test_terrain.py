@@ -16,7 +16,7 @@ from quadcrawler import (
     scenario_from_dict,
     simulate,
 )
-from quadcrawler.cli import main
+from quadcrawler.app.cli import main
 from quadcrawler.kinematics import contact_gaps
 from quadcrawler.terrain import HeightmapTerrain, rough_terrain
 

@@ -21,8 +21,8 @@ from here):
 
 The domains with heavy or optional dependencies are subpackages, loaded on
 first use (``import quadcrawler`` imports none of mujoco, dask, distributed,
-pyarrow or matplotlib): :mod:`quadcrawler.sim` (the kinematic simulator),
-:mod:`quadcrawler.plant` (the MuJoCo plant), :mod:`quadcrawler.control`
+pyarrow or matplotlib): :mod:`quadcrawler.engines.kinematic` (the kinematic simulator),
+:mod:`quadcrawler.engines.mujoco` (the MuJoCo plant), :mod:`quadcrawler.control`
 (posture control and faults), :mod:`quadcrawler.stability`,
 :mod:`quadcrawler.sweep`, :mod:`quadcrawler.verification` and
 :mod:`quadcrawler.viz`. Conventions (frames, signs, leg order) are in
@@ -67,22 +67,23 @@ __version__ = "0.1.0"
 
 _LAZY = {
     # name: module that defines it (imported on first access, PEP 562)
-    "ContactWarning": ".result",
-    "JointLimitEvent": ".result",
-    "JointLimitWarning": ".result",
-    "SimulationResult": ".result",
+    "ContactWarning": ".engines.result",
+    "JointLimitEvent": ".engines.result",
+    "JointLimitWarning": ".engines.result",
+    "SimulationResult": ".engines.result",
     "initial_state": ".contact",
-    "simulate": ".sim",
-    "simulate_reference": ".sim",
+    "simulate": ".engines.kinematic",
+    "simulate_reference": ".engines.kinematic",
     "ExternalForce": ".stability",
     "StabilityMargins": ".stability",
     "StabilityResult": ".stability",
-    "format_table": ".stability",
+    "format_table": ".app.stability_report",
     "stability_analysis": ".stability",
     "stability_margins": ".stability",
-    "stability_report": ".stability",
+    "stability_report": ".app.stability_report",
 }
-_SUBPACKAGES = ("control", "plant", "sim", "stability", "sweep", "verification", "viz")
+_SUBPACKAGES = ("app", "control", "engines", "hardware", "hydraulics", "stability", "sweep",
+                "verification", "viz")
 
 
 def __getattr__(name: str) -> Any:

@@ -38,7 +38,7 @@ SOURCES = (
     "_params.py",
     "_terrain_kernels.py",
     "_kernels.py",
-    "stability/_kernels.py",
+    "_stability_kernels.py",
 )
 """Package files the install-time build compiles from (paths inside the package)."""
 
@@ -58,7 +58,7 @@ JIT_HOMES = {
     "patch_plane": "quadcrawler._terrain_kernels",
     "batch_height_normal": "quadcrawler._terrain_kernels",
     "batch_patch_plane": "quadcrawler._terrain_kernels",
-    "margins_kernel": "quadcrawler.stability._kernels",
+    "margins_kernel": "quadcrawler._stability_kernels",
 }
 
 _PACKAGE = Path(__file__).resolve().parent

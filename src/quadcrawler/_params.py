@@ -12,7 +12,7 @@ R_ab row-major (9), alpha (4).
 These are the one packing of the machine for all compiled code: the simulator's
 kernels (``_kernels.py``, also compiled ahead of time at install, ``_aot_build.py``),
 the controller's step (``control/_kernels.py``) and the stability margins
-(``stability/_kernels.py``). They live apart from the kernels so that a command
+(``_stability_kernels.py``). They live apart from the kernels so that a command
 that runs only the install-time compiled kernels never imports numba. The kernels
 read the index constants as compile-time globals: numba's on-disk cache keys on the
 kernel's own file, so an edit of a layout here must come with a change of

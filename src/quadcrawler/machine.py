@@ -22,7 +22,7 @@ from ._files import read_toml, resolve
 from ._validate import Table
 from .constants import MAX_LENGTH, MAX_MASS, MIN_LENGTH, MIN_MASS
 from .errors import InputError
-from .hydraulics import HydraulicSystem, hydraulics_from_tables
+from .hydraulics.system import HydraulicSystem, hydraulics_from_tables
 from .sensor_spec import SensorSpec, sensor_spec_from_table
 
 __all__ = [
@@ -143,7 +143,7 @@ class Machine:
     margin_threshold : float, m
         Static stability margin below which the stability interlock acts.
     hydraulics : HydraulicSystem or None
-        The leg cylinders, pump and valves (:mod:`quadcrawler.hydraulics`):
+        The leg cylinders, pump and valves (:mod:`quadcrawler.hydraulics.system`):
         the file's ``[hydraulics]`` and ``[leg.cylinder]`` tables, the
         shipped defaults where absent. None for a machine built in memory
         without them, or whose file has none and whose joint limits the
@@ -333,7 +333,7 @@ def machine_from_dict(data: dict[str, Any], *, file: str | Path = "<dict>") -> M
 
 def _check_can_stand(machine: Machine, leg_tables: list[Table], file: str | Path) -> None:
     """Refuse a machine a leg of which needs more than relief to stand on level ground."""
-    from .hydraulic_statics import standing_problem
+    from .hydraulics.statics import standing_problem
 
     problem = standing_problem(machine)
     if problem is None:

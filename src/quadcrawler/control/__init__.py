@@ -11,17 +11,17 @@
   ``estimator_check.py``: its NEES consistency on a seeded run;
 * ``closed_loop.py``: :func:`run_closed_loop` against the kinematic engine or
   the MuJoCo plant, and the run's record :class:`ControlRun`;
-* ``engine_interface.py``: the one stepping interface of both engines
+* ``engines/interface.py``: the one stepping interface of both engines
   (``SimulatedEngine``: ``write(JointCommand)``, ``advance(dt)``, ``read()``
   -> sensor frames; the truth apart), which the closed loop and the bus's
   ECU plant step;
 * ``metrics.py``: :func:`control_metrics` (controlled against passive);
-* ``report.py``: the outputs of ``quadcrawler control`` (:func:`run_control`);
 * ``course.py``: the shipped course's height map (:func:`course_heightmap`);
 * ``timing.py``: the controller step's timing for the benchmark;
 * ``faults/``: fault specification, injection, detection and outcome.
 """
 
+from ..sensors import CHANNELS, SensorFrame, SensorModel, frames_from_trajectory
 from .closed_loop import ENGINES, ControlConfig, ControlRun, control_config, run_closed_loop
 from .controller import (
     QP_SOLVERS,
@@ -38,8 +38,6 @@ from .estimator_check import ConsistencyResult, estimator_consistency
 from .guards import GuardLimits, check_frame, guard_limits
 from .measurement import SensorNoise
 from .metrics import control_metrics, run_metrics
-from .report import run_control, write_control_outputs
-from .sensors import CHANNELS, SensorFrame, SensorModel, frames_from_trajectory
 
 __all__ = [
     "CHANNELS",
@@ -69,8 +67,6 @@ __all__ = [
     "frames_from_trajectory",
     "guard_limits",
     "run_closed_loop",
-    "run_control",
     "run_metrics",
-    "write_control_outputs",
     "write_course_heightmap",
 ]

@@ -19,7 +19,7 @@ from numba import njit
 
 from .. import _terrain_kernels as _tk
 from .._kernels import P_CLEN, P_CWID, P_DIR, P_HI, P_HIP, P_LEN, P_LO, P_RAD, P_SIDE
-from ..stability._kernels import margins_kernel
+from .._stability_kernels import margins_kernel
 
 
 @njit(cache=True, inline="always")

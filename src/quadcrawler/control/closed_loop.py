@@ -6,7 +6,7 @@ against
 
 - the **kinematic engine**: the paper's model advanced in fixed inner steps
   (``inner_dt``, 2 ms by default) with the joint rates the cylinders deliver
-  (:class:`~quadcrawler.hydraulics.CylinderBank`) and the commanded sprocket
+  (:class:`~quadcrawler.hydraulics.system.CylinderBank`) and the commanded sprocket
   rates, the twist from the forward model (least squares, paper eq. 7),
   the attitude integrated on SO(3), and the pose put back on the ground
   once per control step (:func:`quadcrawler.contact.project_to_contact`,
@@ -15,7 +15,7 @@ against
   whose hips follow the same cylinder model.
 
 Either engine is stepped only through
-:class:`~quadcrawler.control.engine_interface.SimulatedEngine` (``write``
+:class:`~quadcrawler.engines.interface.SimulatedEngine` (``write``
 the joint-rate and sprocket-rate commands, ``advance`` one control period,
 ``read`` the period's sensor frames); the ground truth recorded for scoring
 comes from its separate ``truth()``.
@@ -42,10 +42,11 @@ import numpy as np
 
 from .._validate import Table
 from ..contact import project_to_contact
-from ..hydraulics import CylinderBank, stroke_length
+from ..engines.interface import ENGINES, JointCommand, SimulatedEngine
+from ..hydraulics.pressure import PressureCylinderBank, support_weights
+from ..hydraulics.system import CylinderBank, stroke_length
 from ..kinematics import contact_gaps
 from ..machine import machine_hydraulics
-from ..pressure_model import PressureCylinderBank, support_weights
 from ..rotations import expm_so3
 from ..scenario import Scenario
 from ..sensor_spec import SensorSpec
@@ -59,7 +60,6 @@ from .controller import (
     InterlockEvent,
     Reference,
 )
-from .engine_interface import ENGINES, JointCommand, SimulatedEngine
 from .ground_inputs import no_slip_rows, track_gauge, track_offsets
 from .measurement import SensorNoise
 
@@ -141,9 +141,9 @@ class ControlConfig:
         Integration step of the kinematic engine.
     hydraulics : str
         Kinematic engine's cylinders: ``"pressure"`` (the pressure model,
-        :class:`~quadcrawler.pressure_model.PressureCylinderBank`: spools,
+        :class:`~quadcrawler.hydraulics.pressure.PressureCylinderBank`: spools,
         chamber pressures, pistons against their static loads) or ``"flow"``
-        (the ideal flow source :class:`~quadcrawler.hydraulics.CylinderBank`).
+        (the ideal flow source :class:`~quadcrawler.hydraulics.system.CylinderBank`).
     """
 
     settings: ControllerSettings = field(default_factory=ControllerSettings)
@@ -333,7 +333,7 @@ class KinematicEngine:
     """The paper's model stepped with the cylinders' rates (see the module docstring).
 
     It also gives what the machine's sensors see (:attr:`samples`, one
-    :class:`~quadcrawler.plant.SensorTruth`-like record every ``sample_every``
+    :class:`~quadcrawler.engines.mujoco.SensorTruth`-like record every ``sample_every``
     inner steps): the gyro from the attitude's change over the sample period
     (so it holds the contact correction's rotation too), the specific force
     from the change of the model's velocity in {A} over it plus gravity, the hip
@@ -341,7 +341,7 @@ class KinematicEngine:
     pressures (against the legs' static loads with four crawlers down: the
     kinematic engine's pressures carry no warp, so its warp feedback reads none;
     over a hole each crawler's share fades with its contact gap,
-    :func:`~quadcrawler.pressure_model.support_weights`).
+    :func:`~quadcrawler.hydraulics.pressure.support_weights`).
     """
 
     def __init__(self, scenario: Scenario, inner_dt: float, controller: Controller,
@@ -385,7 +385,7 @@ class KinematicEngine:
 
     def _sample(self) -> None:
         from ..sensor_spec import SensorTruth
-        from .sensors import G_A, log_so3
+        from ..sensors import G_A, log_so3
 
         dt = self.sample_every * self.inner_dt
         v_a = self.R @ self.twist[:3]
@@ -523,7 +523,7 @@ def run_closed_loop(
 
     The controller sees only sensors: each control period the engine gives
     the true values at the sensor sample times (``sensors.imu_rate_hz``), a
-    seeded :class:`~quadcrawler.control.sensors.SensorModel` turns them into
+    seeded :class:`~quadcrawler.sensors.SensorModel` turns them into
     readings, the :class:`~quadcrawler.control.estimator.Estimator` folds
     them in, and :meth:`Controller.step` reads its
     :class:`~quadcrawler.control.estimator.Estimate` and the operator's
@@ -573,8 +573,8 @@ def run_closed_loop(
     -------
     ControlRun
     """
+    from ..sensors import SensorModel
     from .estimator import Estimator
-    from .sensors import SensorModel
 
     if engine not in ENGINES:
         raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")

@@ -49,7 +49,7 @@ import numpy as np
 from .. import _terrain_kernels as _tk
 from .._kernels import machine_params, mass_params
 from ..constants import GRAVITY
-from ..hydraulics import (
+from ..hydraulics.system import (
     HydraulicSystem,
     pump_share_at,
     stroke_jacobian,
@@ -616,7 +616,7 @@ class Controller:
         return None
 
     def _pump_share(self, p_load: float) -> float:
-        """:func:`quadcrawler.hydraulics.pump_share_at` the highest pressure ``p_load``
+        """:func:`quadcrawler.hydraulics.system.pump_share_at` the highest pressure ``p_load``
         (Pa); none of the pump for a non-finite reading."""
         return pump_share_at(self.hyd, p_load) if math.isfinite(p_load) else 0.0
 

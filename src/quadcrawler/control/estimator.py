@@ -86,7 +86,7 @@ from .._kernels import X_SIZE, forward_state, machine_params
 from .._terrain_kernels import SLOPE
 from ..batch import FALLBACK_COND
 from ..constants import GRAVITY
-from ..hydraulics import stroke_jacobian
+from ..hydraulics.system import stroke_jacobian
 from ..kinematics import (
     ContactJacobians,
     alpha_jacobians,
@@ -97,10 +97,10 @@ from ..machine import Machine, machine_hydraulics
 from ..model import forward_twist, leg_flags
 from ..rotations import cross3, expm_so3, rpy_to_matrix, skew
 from ..sensor_spec import SensorSpec
+from ..sensors import CHANNELS, SensorFrame
 from ..state import State, pack_rates
 from ..terrain import plane_params
 from .guards import GuardLimits, check_frame, guard_limits
-from .sensors import CHANNELS, SensorFrame
 
 __all__ = [
     "Estimate",
@@ -217,7 +217,7 @@ class Estimate:
     covariance : ndarray, shape (5, 5)
         Of (roll, pitch, b_gx, b_gy, b_gz): rad^2, rad^2/s, rad^2/s^2.
     accepted : tuple of bool
-        Channels accepted this step (:data:`~quadcrawler.control.sensors.CHANNELS`).
+        Channels accepted this step (:data:`~quadcrawler.sensors.CHANNELS`).
     consecutive_rejects : tuple of int
         Per channel.
     accel_gated : int
@@ -300,7 +300,7 @@ def crawler_loads(machine: Machine, alpha: np.ndarray, pressure: np.ndarray,
     ground's force on the crawler, which reaches the link at the axle (the
     crawler's pitch hinge): the load N along z_B and the track's thrust
     ``T = tau / r`` along x_B (``tau`` the drive torque). By virtual work on the
-    joint angle (as :func:`quadcrawler.hydraulic_statics.static_loads`; the axle
+    joint angle (as :func:`quadcrawler.hydraulics.statics.static_loads`; the axle
     at ``(d l cos alpha, -l sin alpha)`` from the hip, d = +1 forward, -1 backward),
     ``F dL/dalpha = l cos alpha N + d l sin alpha T``, so
     ``N = (F dL/dalpha - d l sin alpha T) / (l cos alpha) + m_crawler g + m_link g / 2``.

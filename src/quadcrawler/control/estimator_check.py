@@ -1,7 +1,7 @@
 """The estimator's consistency on a seeded run: error RMS and NEES against ground truth.
 
 :func:`estimator_consistency` runs a kinematic scenario, turns its trajectory
-into sensor readings (:func:`~quadcrawler.control.sensors.frames_from_trajectory`,
+into sensor readings (:func:`~quadcrawler.sensors.frames_from_trajectory`,
 seeded), runs the :class:`~quadcrawler.control.estimator.Estimator` over
 them and scores it against the truth:
 
@@ -24,8 +24,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..rotations import matrix_to_rpy
+from ..sensors import frames_from_trajectory
 from .estimator import Estimator, EstimatorSettings
-from .sensors import frames_from_trajectory
 
 __all__ = ["NEES_BAND_2DOF", "NEES_UPPER_95_2DOF", "ConsistencyResult", "estimator_consistency"]
 
@@ -114,8 +114,8 @@ def estimator_consistency(
     -------
     ConsistencyResult
     """
+    from ..engines.kinematic import simulate
     from ..scenario import load_scenario
-    from ..sim import simulate
 
     sc = load_scenario(scenario)
     machine = sc.machine

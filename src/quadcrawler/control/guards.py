@@ -1,7 +1,7 @@
 """Measurement guards: is a sensor sample fit to use? (:func:`check_frame`, :class:`GuardLimits`).
 
-Each channel group of a :class:`~quadcrawler.control.sensors.SensorFrame`
-(:data:`~quadcrawler.control.sensors.CHANNELS`) is accepted only if
+Each channel group of a :class:`~quadcrawler.sensors.SensorFrame`
+(:data:`~quadcrawler.sensors.CHANNELS`) is accepted only if
 
 * the device marks it valid,
 * every value is finite,
@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..machine import Machine
-from .sensors import SensorFrame
+from ..sensors import SensorFrame
 
 __all__ = ["GuardLimits", "check_frame", "guard_limits"]
 
@@ -136,7 +136,7 @@ def check_frame(
     -------
     tuple of bool
         Accepted per channel, in the order of
-        :data:`~quadcrawler.control.sensors.CHANNELS`.
+        :data:`~quadcrawler.sensors.CHANNELS`.
     """
     t = frame.t
     fresh = (isinstance(t, float | int) and math.isfinite(t) and math.isfinite(t_now)

@@ -1,7 +1,7 @@
 """The ``[control]`` table's legacy sensor-noise keys (:class:`SensorNoise`).
 
 The controller and the fault monitor read the sensor model's frames and the
-estimate (:mod:`quadcrawler.control.sensors`, :mod:`quadcrawler.control.estimator`);
+estimate (:mod:`quadcrawler.sensors`, :mod:`quadcrawler.control.estimator`);
 the truth-based measurement that this module made once is gone.
 """
 

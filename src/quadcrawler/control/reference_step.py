@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import _terrain_kernels as _tk
-from ..hydraulics import available_pump_share, pump_flow_rows, stroke_jacobian, stroke_length
+from ..hydraulics.system import available_pump_share, pump_flow_rows, stroke_jacobian, stroke_length
 from ..machine import Machine, machine_hydraulics
 from ..rotations import cross_rows, roll_pitch, rpy_to_matrix
 from ..state import State

@@ -5,7 +5,7 @@ so importing this package loads neither):
 
 * the ros2_control-style interface: :class:`SensorFrame`, :class:`ActuatorCommand`,
   :class:`HardwareInterface`, :class:`SimulatedHardware` (``SensorFrame`` is
-  :class:`quadcrawler.control.sensors.SensorFrame`), and the in-memory
+  :class:`quadcrawler.sensors.SensorFrame`), and the in-memory
   :class:`FakeHydraulicPlant` (``interface.py``);
 * the actuator mapping, joint rate -> cylinder speed -> flow -> spool % and back,
   :class:`ValveParams` (``actuators.py``);

@@ -18,7 +18,7 @@ within ``K Q_r`` (the spool then lies outside the deadband), and
 ``forward(inverse(u)) = u`` for every ``d < |u| <= 100``. Flows smaller than
 ``zero_flow`` are commanded as a closed valve (no jump to the deadband edge
 for noise). The cylinder geometry (areas, ``dL/dalpha``) comes from a
-:class:`~quadcrawler.hydraulics.HydraulicSystem` given as an argument, so the
+:class:`~quadcrawler.hydraulics.system.HydraulicSystem` given as an argument, so the
 hydraulics' own valve model can take this one's place.
 
 Drives: the sprocket rate command (rad/s) is sent as it is, held to
@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from .._validate import Table
-from ..hydraulics import LPM, HydraulicSystem, flow_demand, stroke_jacobian
+from ..hydraulics.system import LPM, HydraulicSystem, flow_demand, stroke_jacobian
 
 __all__ = [
     "ValveParams",

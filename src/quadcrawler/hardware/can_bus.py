@@ -10,7 +10,7 @@ decodes feedback and operator frames, checks their checksums and alive
 counters, tracks the freshness of every message in controller cycles, unwraps
 the sprocket angles (sent wrapped to [0, 2 pi): the estimator differences
 them), builds the :class:`BusFeedback` (the
-:class:`~quadcrawler.control.sensors.SensorFrame` the estimator reads, with
+:class:`~quadcrawler.sensors.SensorFrame` the estimator reads, with
 the ECU's state and what is wrong beside it), and encodes an
 :class:`~quadcrawler.hardware.interface.ActuatorCommand` into the two
 command frames. :class:`CanHardware` puts it on a bus.
@@ -41,7 +41,7 @@ _CHANNEL_MESSAGES = (("ImuValid", ("IMU_GYRO", "IMU_ACCEL")), ("HipValid", ("HIP
                      ("StrokeValid", ("STROKE",)), ("SprocketValid", ("SPROCKET_ENC",)),
                      ("PressureValid", ("PRESSURE_CAP", "PRESSURE_ROD")),
                      ("DriveValid", ("DRIVE_TORQUE",)))
-"""Per channel of :data:`~quadcrawler.control.sensors.CHANNELS`: its ``ECU_STATUS`` flag and
+"""Per channel of :data:`~quadcrawler.sensors.CHANNELS`: its ``ECU_STATUS`` flag and
 the feedback messages that carry it."""
 _ESSENTIAL = (0, 1, 3)
 """Channels the estimate rests on (IMU, hip, sprocket): without one the node stops."""
@@ -96,7 +96,7 @@ class BusFeedback:
     Attributes
     ----------
     frame : SensorFrame
-        The readings (:class:`quadcrawler.control.sensors.SensorFrame`; ``t`` the
+        The readings (:class:`quadcrawler.sensors.SensorFrame`; ``t`` the
         ECU's clock, ``beta`` unwrapped). A channel is valid when the ECU flags
         it valid and each of its messages was received and is fresh.
     ecu_state : str

@@ -255,7 +255,7 @@ def write_dbc(path: str | Path) -> Path:
     Path
         The path written.
     """
-    from ..viz.outputs import atomic_output_file, check_output_file
+    from ..app.output import atomic_output_file, check_output_file
 
     out = check_output_file(path)
     text = build_database().as_dbc_string()

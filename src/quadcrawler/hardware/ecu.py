@@ -209,7 +209,7 @@ class EcuEmulator:
 
     # -- feedback -------------------------------------------------------------------------
     def _feedback_values(self) -> dict[str, dict[str, float]]:
-        f = self.plant.read()  # a quadcrawler.control.sensors.SensorFrame
+        f = self.plant.read()  # a quadcrawler.sensors.SensorFrame
         v: dict[str, dict[str, float]] = {
             "IMU_GYRO": dict(zip(("GyroX", "GyroY", "GyroZ"), f.gyro_b.tolist(), strict=True)),
             "IMU_ACCEL": dict(zip(("AccelX", "AccelY", "AccelZ"), f.accel_b.tolist(), strict=True)),

@@ -1,9 +1,9 @@
 """The two engines behind the hardware interface: the kinematic engine and the MuJoCo plant.
 
 :class:`EngineHardware` puts the joint-level stepping interface the closed loop
-uses (:class:`~quadcrawler.control.engine_interface.SimulatedEngine`, over a
+uses (:class:`~quadcrawler.engines.interface.SimulatedEngine`, over a
 :class:`~quadcrawler.control.closed_loop.KinematicEngine` or a
-:class:`~quadcrawler.plant.closed_loop.ClosedLoopPlant`) behind the bus's
+:class:`~quadcrawler.engines.mujoco.closed_loop.ClosedLoopPlant`) behind the bus's
 :class:`~quadcrawler.hardware.interface.SimulatedHardware`, so the ECU
 emulator steps either the same way:
 
@@ -16,7 +16,7 @@ emulator steps either the same way:
   model by default) then deliver what the oil gives;
 - :meth:`~EngineHardware.advance` steps the engine for ``dt``;
 - :meth:`~EngineHardware.read` returns the readings of a seeded
-  :class:`~quadcrawler.control.sensors.SensorModel` at the engine's sensor
+  :class:`~quadcrawler.sensors.SensorModel` at the engine's sensor
   samples (``machine.sensors.imu_rate_hz``, 200 Hz): every sample is drawn
   (so the noise and bias processes are those of the direct closed loop), and
   the frame of one period carries the **mean** gyro and accelerometer reading
@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from ..control.engine_interface import ENGINES
+from ..engines.interface import ENGINES
 from .actuators import ValveParams, joint_rate_from_spool
 from .interface import ActuatorCommand, SensorFrame, SimulatedHardware
 
@@ -94,9 +94,9 @@ class EngineHardware(SimulatedHardware):
                  plant_settings: Any = None, trace_cycles: int = 10_000) -> None:
         from ..control.closed_loop import control_config
         from ..control.controller import Controller
-        from ..control.engine_interface import SimulatedEngine
-        from ..control.sensors import SensorModel
+        from ..engines.interface import SimulatedEngine
         from ..machine import machine_hydraulics
+        from ..sensors import SensorModel
 
         if engine not in ENGINES:
             raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
@@ -164,7 +164,7 @@ class EngineHardware(SimulatedHardware):
 
     def advance(self, dt: float) -> None:
         """Step the engine ``dt`` s with the last written command."""
-        from ..control.engine_interface import JointCommand
+        from ..engines.interface import JointCommand
         from ..rotations import matrix_to_rpy
 
         self.sim.write(JointCommand(self._ar_cmd, self._br_cmd))
@@ -198,5 +198,5 @@ class EngineHardware(SimulatedHardware):
                            last.pressure, (imu_ok, *last.valid[1:]), last.drive_torque)
 
     def read(self) -> SensorFrame:
-        """The latest period's readings (:class:`~quadcrawler.control.sensors.SensorFrame`)."""
+        """The latest period's readings (:class:`~quadcrawler.sensors.SensorFrame`)."""
         return self._frame

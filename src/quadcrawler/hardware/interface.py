@@ -1,7 +1,7 @@
 """The hardware interface (ros2_control style) and an in-memory machine behind it.
 
 A controller talks to a machine only through :meth:`HardwareInterface.read`
-(a timestamped :class:`~quadcrawler.control.sensors.SensorFrame`, the one
+(a timestamped :class:`~quadcrawler.sensors.SensorFrame`, the one
 sensor-frame type of the package: the estimator reads the same object) and
 :meth:`HardwareInterface.write` (an :class:`ActuatorCommand`), so the same controller runs against a
 simulator, a mock or the CAN bus (:class:`~quadcrawler.hardware.can_bus.CanHardware`).
@@ -26,8 +26,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..constants import GRAVITY
-from ..control.sensors import SensorFrame
-from ..hydraulics import HydraulicSystem, stroke_length
+from ..hydraulics.system import HydraulicSystem, stroke_length
+from ..sensors import SensorFrame
 from .actuators import ValveParams, joint_rate_from_spool
 
 __all__ = [

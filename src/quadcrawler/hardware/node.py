@@ -43,7 +43,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..hydraulics import HydraulicSystem
+from ..hydraulics.system import HydraulicSystem
 from .actuators import ValveParams, drive_command, spool_from_joint_rate
 from .can_bus import CanHardware, ControllerEndpoint, OperatorInput
 from .interface import ActuatorCommand, SensorFrame

@@ -4,7 +4,7 @@
 (instead of the stand-in :class:`~quadcrawler.hardware.node.HoldPostureController`):
 
 - every new feedback cycle (:meth:`PostureController.observe`) folds the
-  :class:`~quadcrawler.control.sensors.SensorFrame` decoded from the bus into
+  :class:`~quadcrawler.sensors.SensorFrame` decoded from the bus into
   the :class:`~quadcrawler.control.estimator.Estimator`, on the ECU's clock;
 - each controller cycle (:meth:`PostureController.__call__`) steps the
   :class:`~quadcrawler.control.Controller` on the latest estimate and the

@@ -174,7 +174,7 @@ def replay_log(path: str | Path, controller: Controller,
 
 def write_replay(result: ReplayResult, out: Path, title: str = "") -> None:
     """``metrics.json`` and ``commands.png`` (the replayed commands) into folder ``out``."""
-    from ..viz.outputs import write_json
+    from ..app.output import write_json
     from ..viz.plots import pyplot
 
     write_json(out / "metrics.json", result.metrics())

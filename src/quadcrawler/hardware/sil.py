@@ -542,7 +542,7 @@ def _estimator_error(truth, estimates: list) -> dict:
 def write_engine_run(run: EngineRun, out: Path) -> None:
     """``metrics.json``, ``truth.csv`` (the engine's true pose and the node's estimate per
     cycle) and ``attitude.png`` into folder ``out``."""
-    from ..viz.outputs import write_json
+    from ..app.output import write_json
     from ..viz.plots import pyplot
 
     write_json(out / "metrics.json", run.metrics)

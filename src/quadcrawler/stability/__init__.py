@@ -5,7 +5,6 @@
 * ``analysis.py``: :func:`stability_analysis` (all of them for one state),
   sweeps over tilt and outrigger, :func:`rest_on_terrain`, :func:`start_state`;
 * ``fast.py``: :func:`stability_margins`, compiled for control loops;
-* ``report.py``: plots, ``stability.json`` and the terminal table.
 
 Definitions and references are in ``docs/stability.md``.
 """
@@ -35,7 +34,6 @@ from .measures import (
     tilted_gravity,
     tipover_angles,
 )
-from .report import format_table, stability_report
 from .support import (
     DIRECTIONS,
     SUPPORTS,
@@ -64,14 +62,12 @@ __all__ = [
     "center_of_gravity_b",
     "energy_stability_margin",
     "force_angle_stability",
-    "format_table",
     "heading_frame",
     "mass_model",
     "outrigger_sweep",
     "rest_on_terrain",
     "stability_analysis",
     "stability_margins",
-    "stability_report",
     "start_state",
     "static_margin",
     "support_polygon",

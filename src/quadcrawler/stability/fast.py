@@ -1,7 +1,7 @@
 """Compiled stability margins for control loops: :func:`stability_margins`.
 
 The same mathematics as the plain path (``measures.py``), held to it by the
-tests. The kernels are in ``stability/_kernels.py`` (also called from the
+tests. The kernels are in ``_stability_kernels.py`` (also called from the
 controller's compiled step, ``control/_kernels.py``); this module calls them
 through :mod:`quadcrawler._compiled`, so it imports numba only when the
 install-time build is absent or out of date.

@@ -123,10 +123,10 @@ def case_scenario(base: CaseBase, params: dict[str, Any], *, build_terrain: bool
 def _simulate(scenario, engine: str):
     """Run one scenario on one engine (a seam the tests replace)."""
     if engine == "mujoco":
-        from ..plant.run import simulate_mujoco
+        from ..engines.mujoco.run import simulate_mujoco
 
         return simulate_mujoco(scenario)
-    from ..sim.engine import simulate
+    from ..engines.kinematic.simulator import simulate
 
     return simulate(scenario)
 

@@ -62,7 +62,7 @@ def check_sweep_dir(out: str | Path, sweep: Sweep) -> tuple[Path, dict[str, Any]
         elif any(out.iterdir()):
             raise InputError("exists, is not empty and holds no sweep manifest; remove it or "
                              "choose another output folder", file=str(out))
-    from ..viz.outputs import check_creatable
+    from ..app.output import check_creatable
 
     check_creatable(out / MANIFEST if out.is_dir() else out)  # probed, not os.access
     return out, manifest
@@ -80,7 +80,7 @@ def atomic_write(path: Path, data: bytes) -> None:
 
 
 def json_bytes(data: Any) -> bytes:
-    from ..viz.outputs import to_jsonable
+    from ..app.output import to_jsonable
 
     return (json.dumps(to_jsonable(data), indent=2, allow_nan=False) + "\n").encode()
 

@@ -5,7 +5,6 @@
 * ``slip_study.py``: how much the slip-aware forward models narrow the gap;
 * ``tipover.py``: tip-over angles measured on the plant against the prediction;
 * ``soil.py``: the plant's sinkage and gradeability on soils against the closed forms;
-* ``report.py``: :func:`reproduce`, the figures, ``metrics.json`` and ``report.html``.
 """
 
 from .comparison import (
@@ -17,7 +16,6 @@ from .comparison import (
     channel_metrics,
     compare_runs,
 )
-from .report import reproduce
 from .scenarios import constant_sprocket_scenario
 from .slip_study import SlipStudy, slip_study
 from .soil import SoilValidation, validate_soils
@@ -35,7 +33,6 @@ __all__ = [
     "channel_metrics",
     "compare_runs",
     "constant_sprocket_scenario",
-    "reproduce",
     "slip_study",
     "validate_soils",
     "validate_tipover",

@@ -8,8 +8,8 @@ from typing import Any
 
 import numpy as np
 
+from ..engines.result import SimulationResult
 from ..model import TWIST_NAMES
-from ..result import SimulationResult
 from ..trajectory import HF_CUTOFF_HZ, twist_hf_rms
 
 __all__ = [

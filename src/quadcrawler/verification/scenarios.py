@@ -75,7 +75,7 @@ def creep_speed(settings: Any = None, grade_deg: float = CREEP_GRADE_DEG,
     grade_deg : float, deg
     duration : float, s
     """
-    from ..plant import simulate_mujoco
+    from ..engines.mujoco import simulate_mujoco
 
     zero = [0.0, 0.0, 0.0, 0.0]
     sc = scenario_from_dict({

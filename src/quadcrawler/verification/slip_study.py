@@ -25,11 +25,11 @@ from typing import Any
 
 import numpy as np
 
+from ..engines.kinematic.simulator import simulate
+from ..engines.result import SimulationResult
 from ..identify import CHANNEL_FLOOR, IdentificationResult, Measurements, identify_slip
 from ..model import TWIST_NAMES
-from ..result import SimulationResult
 from ..scenario import Scenario, load_scenario, scenario_from_dict
-from ..sim.engine import simulate
 from ..slip import FORWARD_MODELS, ForwardModel
 
 __all__ = [
@@ -125,7 +125,7 @@ def _measurements(run: SimulationResult) -> Measurements:
 
 
 def _plant(scenario: Scenario, progress: bool) -> SimulationResult:
-    from ..plant.run import simulate_mujoco
+    from ..engines.mujoco.run import simulate_mujoco
 
     kin = simulate(scenario).trajectory
     return simulate_mujoco(scenario, progress=progress, alpha_profile=kin.alpha_rate,

@@ -1,7 +1,7 @@
 """The plant on soil against Bekker's and Janosi-Hanamoto's closed forms.
 
 Two checks, both on the MuJoCo plant with the shear-law track contact
-(:mod:`quadcrawler.plant.track_contact`) and the soils of :mod:`quadcrawler.soil`:
+(:mod:`quadcrawler.engines.mujoco.track_contact`) and the soils of :mod:`quadcrawler.soil`:
 
 - **static sinkage**: a level machine at rest on a soil sinks, per track,
   ``z = (p / (k_c/b + k_phi))^(1/n)`` with p the track's static load over its
@@ -116,7 +116,7 @@ def plant_static_sinkage(soil: str, machine: str = "default", duration: float = 
         (the plant's own mean normal force of that track, which for a
         symmetric machine is a quarter of its weight).
     """
-    from ..plant import simulate_mujoco
+    from ..engines.mujoco import simulate_mujoco
 
     sc = _scenario(machine, soil, 0.0, 0.0, duration)
     res = simulate_mujoco(sc)
@@ -145,7 +145,7 @@ def climbs(soil: str, grade_deg: float, machine: str = "default") -> tuple[bool,
 
 def _climb(soil: str, grade_deg: float, machine: str) -> tuple[bool, float, Any]:
     """:func:`climbs`, and the run (its ``SimulationResult``)."""
-    from ..plant import simulate_mujoco
+    from ..engines.mujoco import simulate_mujoco
 
     sc = _scenario(machine, soil, grade_deg, CLIMB_SPROCKET_RATE, CLIMB_DURATION)
     res = simulate_mujoco(sc)

@@ -113,8 +113,8 @@ def plant_tipover_angles(machine: Machine, alpha_deg: float = 60.0,
                          friction: float = VALIDATION_FRICTION) -> dict[str, float]:
     """Tip-over angle in each direction measured on the plant, deg."""
     from ..constants import GRAVITY
-    from ..plant.build import build_plant, rest_state
-    from ..plant.settings import PlantSettings
+    from ..engines.mujoco.build import build_plant, rest_state
+    from ..engines.mujoco.settings import PlantSettings
 
     state = rest_state(machine, np.radians([alpha_deg] * 4))
     plant = build_plant(machine, state, PlantSettings(friction=friction, contact_model="friction"))
@@ -136,7 +136,7 @@ def plant_tipover_angles(machine: Machine, alpha_deg: float = 60.0,
 
 def validate_tipover(machine: Machine, alpha_deg: float = 60.0) -> TipoverValidation:
     """Measure on the plant and predict with the stability module, for the same stance."""
-    from ..plant.build import rest_state
+    from ..engines.mujoco.build import rest_state
 
     state = rest_state(machine, np.radians([alpha_deg] * 4))
     pred = {}

@@ -1,12 +1,9 @@
-"""Figures and output folders.
+"""Figures, 3D scenes and recordings of runs (drawing only; the run folders are ``app/``).
 
 * ``plots.py``: the run plots (twist, pose, inputs, joints) and :func:`pyplot`,
   matplotlib's pyplot on the headless Agg backend, imported on first use;
 * ``plot_worker.py``: those plots drawn in a forked child while the command
   simulates and writes its CSV (``simulate``), in-process where it cannot fork;
-* ``outputs.py``: atomic output folders and files (written to a temporary
-  folder or file and renamed; leftovers of killed runs cleaned), the checks
-  every command runs on its output paths before any work, JSON writing.
 * ``scene.py``: the 3D scene of a run from its trajectory columns (legs,
   crawlers on the support plane, contacts, support polygon, margins) and the
   per-track slip, in plain NumPy;
@@ -18,27 +15,6 @@ The Rerun modules are imported from their own names
 (``from quadcrawler.viz.rerun import write_recording``), not here.
 """
 
-from .outputs import (
-    atomic_output_dir,
-    atomic_output_file,
-    check_creatable,
-    check_output_dir,
-    check_output_file,
-    clean_stale,
-    to_jsonable,
-    write_json,
-)
 from .plots import pyplot, write_run_plots
 
-__all__ = [
-    "atomic_output_dir",
-    "atomic_output_file",
-    "check_creatable",
-    "check_output_dir",
-    "check_output_file",
-    "clean_stale",
-    "pyplot",
-    "to_jsonable",
-    "write_json",
-    "write_run_plots",
-]
+__all__ = ["pyplot", "write_run_plots"]

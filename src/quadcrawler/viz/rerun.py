@@ -222,7 +222,7 @@ def check_recording_path(path: str | Path, key: str = "--rerun", *,
 
 
 def track_from_result(result: Any, root: str = "run", **kwargs: Any) -> Track:
-    """A :class:`Track` from a :class:`~quadcrawler.result.SimulationResult` (in memory).
+    """A :class:`Track` from a :class:`~quadcrawler.engines.result.SimulationResult` (in memory).
 
     The columns are those ``trajectory.csv`` would hold, so a recording made
     here and one made from the written folder (``quadcrawler view``) agree.
@@ -239,7 +239,7 @@ def comparison_tracks(cases: Sequence[tuple[str, Any, Any]]) -> list[Track]:
     Parameters
     ----------
     cases : sequence of (name, model result, plant result)
-        :class:`~quadcrawler.result.SimulationResult` pairs; each case gets a
+        :class:`~quadcrawler.engines.result.SimulationResult` pairs; each case gets a
         lane of its own along -y, model and plant at the same place (the
         recording shows them in two 3D views side by side).
     """

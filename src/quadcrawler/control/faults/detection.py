@@ -1,7 +1,7 @@
 """Fault detection from the machine's own signals: :class:`FaultMonitor` and its events.
 
 The monitor reads, once per control step, what a machine has: the sensor
-samples of the step (:class:`~quadcrawler.control.sensors.SensorFrame`: IMU,
+samples of the step (:class:`~quadcrawler.sensors.SensorFrame`: IMU,
 hip encoders, strokes, sprocket encoders, chamber pressures), the estimator's
 :class:`~quadcrawler.control.estimator.Estimate` (attitude, gyro bias, support
 plane, no-slip twist, contact flags and crawler loads from the pressures, the
@@ -292,9 +292,9 @@ class FaultMonitor:
     """
 
     def __init__(self, machine: Any, settings: Any, hydraulics: str = "pressure") -> None:
-        from ...hydraulics import CylinderBank
+        from ...hydraulics.pressure import PressureCylinderBank
+        from ...hydraulics.system import CylinderBank
         from ...machine import machine_hydraulics
-        from ...pressure_model import PressureCylinderBank
 
         self.m = machine
         self.period = settings.period
@@ -328,7 +328,7 @@ class FaultMonitor:
         # step by the measured strokes from the measured pressures
         self.oil = None
         if self.pressure:
-            from ...pressure_model import HydraulicLegs
+            from ...hydraulics.pressure import HydraulicLegs
 
             self.oil = HydraulicLegs(self.hyd, self.period)
         self.unload_pump = False  # the reaction to a valve stuck open (RUNAWAY_RAD)
@@ -401,7 +401,7 @@ class FaultMonitor:
             pressures = p if np.all(np.isfinite(p)) else None
         stroke_alpha = None
         if frame.valid[2]:
-            from ...hydraulics import alpha_of_length
+            from ...hydraulics.system import alpha_of_length
 
             st = np.asarray(frame.stroke, dtype=float)
             if np.all(np.isfinite(st)):
@@ -471,7 +471,7 @@ class FaultMonitor:
                    alpha_rate_cmd: np.ndarray, t_frame: float) -> None:
         """The oil balance of each chamber over the last step, from the sensors only.
 
-        The valve model (:class:`~quadcrawler.pressure_model.HydraulicLegs`: spool
+        The valve model (:class:`~quadcrawler.hydraulics.pressure.HydraulicLegs`: spool
         dead time, lag, hysteresis, orifices, pump, counterbalance and relief
         valves, the monitor's own copy, its spools fed with the commands) starts
         from the chamber pressures read at the last step and is driven by the
@@ -487,8 +487,8 @@ class FaultMonitor:
         10 on the MuJoCo plant), and a valve passing 10 % longer than modelled
         reads as 10 % of its flow missing.
         """
-        from ...hydraulics import stroke_jacobian, stroke_length
-        from ...pressure_model import SPOOL_SUBSTEP, chamber_volumes, spool_for_rates
+        from ...hydraulics.pressure import SPOOL_SUBSTEP, chamber_volumes, spool_for_rates
+        from ...hydraulics.system import stroke_jacobian, stroke_length
 
         prev = self._prev
         p0 = prev["pressures"]
@@ -631,7 +631,7 @@ class FaultMonitor:
         step: the residual is what the accelerometer turned the estimate by in the
         last seconds that the gyro did not see.
         """
-        from ..sensors import log_so3
+        from ...sensors import log_so3
 
         ok = imu_fresh and est.status == "ok"
         if not ok or self._R_gyro is None:

@@ -136,12 +136,12 @@ class FaultInjector:
     def hydraulics(self, t: float, legs: Any) -> None:
         """Set the physical faults active at ``t`` into ``legs``' parameters (in place).
 
-        ``legs`` is a :class:`quadcrawler.pressure_model.HydraulicLegs`; its
+        ``legs`` is a :class:`quadcrawler.hydraulics.pressure.HydraulicLegs`; its
         nominal parameters are restored first, so a fault with a duration ends.
         The two older cylinder faults act physically here too:
 
         - a **stuck cylinder** is a jammed piston
-          (:meth:`~quadcrawler.pressure_model.HydraulicLegs.set_jammed`): the leg
+          (:meth:`~quadcrawler.hydraulics.pressure.HydraulicLegs.set_jammed`): the leg
           stands, the valve's flow builds pressure against the jam;
         - a **pressure loss** is a leak from the cap chamber to tank, an orifice
           sized at the fault's onset so that the leg, carrying the load it carries
@@ -171,7 +171,7 @@ class FaultInjector:
         """The leak's flow at 100 bar (m^3/s): ``sag_rate`` at the onset's cap pressure."""
         q100 = self._leaks.get(f.name)
         if q100 is None:
-            from ...hydraulics import BAR, alpha_of_length, stroke_jacobian
+            from ...hydraulics.system import BAR, alpha_of_length, stroke_jacobian
 
             hyd = legs.hyd
             c = hyd.circuit
@@ -198,7 +198,7 @@ class FaultInjector:
         return out
 
     def frame(self, frame: Any) -> Any:
-        """The :class:`~quadcrawler.control.sensors.SensorFrame` the faulty sensors give.
+        """The :class:`~quadcrawler.sensors.SensorFrame` the faulty sensors give.
 
         An IMU bias tilts the IMU's axes by the bias (roll about x, then pitch
         about y), so the attitude the estimator levels to is off by it (its

@@ -27,7 +27,7 @@ kind                injected (both engines unless said)
                     that track's surface speed 0)
 ==================  =============================================================
 
-Physical faults of the pressure model (:mod:`quadcrawler.pressure_model`, which
+Physical faults of the pressure model (:mod:`quadcrawler.hydraulics.pressure`, which
 every run uses unless ``[control] hydraulics = "flow"``; these four need it), set
 in its parameter arrays from ``t_start``:
 

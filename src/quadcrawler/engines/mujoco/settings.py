@@ -11,7 +11,7 @@ TRACK_MODELS = ("surfacevel", "rollers")
 """Track drive models: an ideal belt (geom ``surfacevel``), or rollers."""
 
 CONTACT_MODELS = ("shear", "friction", "frictionless")
-"""Track-ground contact: the shear law of :mod:`quadcrawler.plant.track_contact`
+"""Track-ground contact: the shear law of :mod:`quadcrawler.engines.mujoco.track_contact`
 (default), MuJoCo's soft Coulomb friction (condim 3), or frictionless MuJoCo
 contacts (condim 1, normal force only; the speed baseline)."""
 
@@ -143,7 +143,7 @@ class PlantSettings:
         One of :data:`CONTACT_MODELS`. With ``"shear"`` the track boxes do
         not collide in MuJoCo; the track-ground forces (normal and shear,
         per segment) come from
-        :class:`quadcrawler.plant.track_contact.ShearContact` between
+        :class:`quadcrawler.engines.mujoco.track_contact.ShearContact` between
         ``mj_step1`` and ``mj_step2``, and the belt speed enters the shear
         law (``track_model`` is then unused).
     shear : ShearLawSettings

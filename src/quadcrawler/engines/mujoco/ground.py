@@ -11,8 +11,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..rotations import vector_quat
-from ..terrain import FlatTerrain, HeightmapTerrain, SlopeTerrain, StepTerrain, Terrain
+from ...rotations import vector_quat
+from ...terrain import FlatTerrain, HeightmapTerrain, SlopeTerrain, StepTerrain, Terrain
 from .settings import PlantSettings
 
 if TYPE_CHECKING:

@@ -37,10 +37,10 @@ in L/min.
 
 The **pressure model** (issue 14) builds on these: its parameters are
 :class:`Circuit` (the ``[hydraulics]`` table, read here), its step and state
-live in :mod:`quadcrawler.pressure_model` (compiled kernel
-:mod:`quadcrawler._hydraulic_kernels`), the statics and the sizing rule in
-:mod:`quadcrawler.hydraulic_statics`, the sizing sheet in
-:mod:`quadcrawler.hydraulic_sheet`; equations and parameter sources in
+live in :mod:`quadcrawler.hydraulics.pressure` (compiled kernel
+:mod:`quadcrawler.hydraulics._kernels`), the statics and the sizing rule in
+:mod:`quadcrawler.hydraulics.statics`, the sizing sheet in
+:mod:`quadcrawler.hydraulics.sheet`; equations and parameter sources in
 ``docs/control.md`` ("Pressure model").
 """
 
@@ -51,7 +51,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .constants import MAX_LENGTH, MIN_LENGTH
+from ..constants import MAX_LENGTH, MIN_LENGTH
 
 __all__ = [
     "BAR",
@@ -272,7 +272,7 @@ class HydraulicSystem:
         Dead time before a valve answers its command.
     circuit : Circuit
         The pressure model's parameters (valves, pump, reliefs,
-        counterbalance valves, oil): :mod:`quadcrawler.hydraulics` section
+        counterbalance valves, oil): :mod:`quadcrawler.hydraulics.system` section
         "Pressure model".
 
     Notes
@@ -661,7 +661,7 @@ def available_pump_share(hyd: HydraulicSystem, pressures: np.ndarray | None) -> 
       (``dp_r`` the compensator's drop, ``valve_pressure_drop``): 1 while
       ``p_load <= p_max - dp_r``, falling to 0 as ``p_load`` reaches ``p_max``
       (the pump destrokes; the same law as the pressure model's meter-in edge,
-      :func:`quadcrawler.pressure_model.reference_step`);
+      :func:`quadcrawler.hydraulics.pressure.reference_step`);
 
     as a share of ``Q_max``. ``pressures`` None: 1.
 

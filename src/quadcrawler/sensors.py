@@ -39,11 +39,11 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ..constants import GRAVITY
-from ..hydraulics import stroke_length
-from ..machine import Machine
-from ..sensor_spec import SensorSpec
-from ..trajectory import Trajectory
+from .constants import GRAVITY
+from .hydraulics.system import stroke_length
+from .machine import Machine
+from .sensor_spec import SensorSpec
+from .trajectory import Trajectory
 
 __all__ = [
     "CHANNELS",
@@ -339,7 +339,7 @@ def frames_from_trajectory(
     """Sensor readings along a kinematic trajectory, and the truth at their times.
 
     Strokes come from the hip angles through the cylinder linkage
-    (:func:`quadcrawler.hydraulics.stroke_length`) when the machine has
+    (:func:`quadcrawler.hydraulics.system.stroke_length`) when the machine has
     hydraulics; the kinematic engine has no chamber pressures, so that
     channel is invalid.
 

@@ -5,14 +5,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..contact import initial_state, project_to_contact
-from ..kinematics import contact_gaps
-from ..model import coordinated_sprocket_rates, forward_twist
-from ..scenario import Scenario
-from ..slip import forward_twist_model
-from ..state import State, pack_rates
-from ..trajectory import Trajectory
-from .engine import allocate_outputs
+from ...contact import initial_state, project_to_contact
+from ...kinematics import contact_gaps
+from ...model import coordinated_sprocket_rates, forward_twist
+from ...scenario import Scenario
+from ...slip import forward_twist_model
+from ...state import State, pack_rates
+from ...trajectory import Trajectory
+from .simulator import allocate_outputs
 
 __all__ = ["simulate_reference"]
 

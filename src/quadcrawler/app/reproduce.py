@@ -20,7 +20,7 @@ import numpy as np
 from ..model import TWIST_NAMES
 from ..scenario import load_scenario
 from ..trajectory import HF_CUTOFF_HZ, twist_hf_rms
-from .comparison import (
+from ..verification.comparison import (
     ANGULAR_GATE,
     LINEAR_GATE,
     NRMSE_TARGET,
@@ -28,7 +28,7 @@ from .comparison import (
     CaseComparison,
     compare_runs,
 )
-from .scenarios import (
+from ..verification.scenarios import (
     CREEP_GRADE_DEG,
     CREEP_LIMIT,
     FRICTION_CONTACT,
@@ -347,8 +347,8 @@ def _soils_and_tipover() -> tuple[Any, Any]:
     """:func:`~.tipover.validate_tipover` of the pitch case's machine and
     :func:`~.soil.validate_soils` of the default machine: the MuJoCo runs of
     ``reproduce`` that need none of the comparison's."""
-    from .soil import validate_soils
-    from .tipover import validate_tipover
+    from ..verification.soil import validate_soils
+    from ..verification.tipover import validate_tipover
 
     return validate_tipover(load_scenario("pitch").machine), validate_soils("default")
 
@@ -360,9 +360,9 @@ def _case_figures(cases: list[CaseComparison], out: Path) -> dict[str, list[Path
 def _reproduce(out_dir: str | Path, side: Any, *, progress: bool,
                recording: str | Path | None) -> dict[str, Any]:
     from .._forked import ForkedCall
-    from ..plant.run import simulate_mujoco
-    from ..sim.engine import simulate
-    from ..viz.outputs import atomic_output_dir, write_json
+    from ..engines.kinematic.simulator import simulate
+    from ..engines.mujoco.run import simulate_mujoco
+    from .output import atomic_output_dir, write_json
 
     cases: list[CaseComparison] = []
     for name in ("pitch", "roll"):
@@ -394,8 +394,8 @@ def _reproduce(out_dir: str | Path, side: Any, *, progress: bool,
             _report_html(cases, figures, metrics["notes"], slip_html), encoding="utf-8")
         write_json(tmp / "metrics.json", metrics)
         if recording is not None:  # in the folder (written with it) or beside it
-            from ..viz.outputs import inside
             from ..viz.rerun import comparison_tracks, write_recording
+            from .output import inside
 
             target = tmp / Path(recording).name if inside(recording, out_dir) else recording
             write_recording(target, comparison_tracks(
@@ -415,8 +415,8 @@ def _measure(cases: list[CaseComparison], side: Any, progress: bool
     study, tipover, soils
         The slip study, tip-over and soil results (their report sections).
     """
-    from ..plant.run import simulate_mujoco
-    from ..plant.settings import PlantSettings
+    from ..engines.mujoco.run import simulate_mujoco
+    from ..engines.mujoco.settings import PlantSettings
 
     # The same cases on MuJoCo's own soft friction (the contact before the shear law).
     friction = PlantSettings(**FRICTION_CONTACT)
@@ -443,7 +443,7 @@ def _measure(cases: list[CaseComparison], side: Any, progress: bool
     # install loads everything from the cache (2 s more on a cold cache, ~0.1 s warm).
     cases[0].kinematic.metrics()
 
-    from .slip_study import slip_study
+    from ..verification.slip_study import slip_study
 
     study = slip_study({c.name: c.mujoco for c in cases if c.kind == "constant_speed"},
                        progress=progress)
@@ -508,7 +508,7 @@ def _tipover_conclusion(v: Any) -> str:
 
 def _notes(cases: list[CaseComparison], sensitivity: dict[str, Any]) -> list[str]:
     """Plain-language observations drawn from the runs."""
-    from ..plant.settings import PlantSettings
+    from ..engines.mujoco.settings import PlantSettings
 
     notes = []
     for c in cases:

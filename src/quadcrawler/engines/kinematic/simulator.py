@@ -19,8 +19,10 @@ from typing import Any
 
 import numpy as np
 
-from .. import _compiled, _params
-from ..contact import ALPHA_WEIGHT, initial_state
+from ... import _compiled, _params
+from ...contact import ALPHA_WEIGHT, initial_state
+from ...scenario import Scenario
+from ...trajectory import Trajectory
 from ..result import (
     ContactWarning,
     JointLimitWarning,
@@ -28,8 +30,6 @@ from ..result import (
     alpha_correction_deg,
     limit_events,
 )
-from ..scenario import Scenario
-from ..trajectory import Trajectory
 
 __all__ = ["simulate"]
 

@@ -2,7 +2,7 @@
 
 :class:`OilDrive` is the plant's hydraulic actuator (issue 14). Each plant step
 it reads the hip angles and rates, advances the pressure model
-(:class:`quadcrawler.pressure_model.HydraulicLegs` with the pistons driven by the
+(:class:`quadcrawler.hydraulics.pressure.HydraulicLegs` with the pistons driven by the
 multibody state) with the spool commands, and applies to each hip the
 generalised force of its cylinder, ``tau = (p_A A_A - p_B A_B - b xdot) dL/dalpha``
 (virtual work on the joint angle), as ``qfrc_applied``. The hip position and
@@ -17,9 +17,9 @@ from typing import Any
 
 import numpy as np
 
-from .. import _hydraulic_kernels as hk
-from ..hydraulics import HydraulicSystem, stroke_jacobian, stroke_length
-from ..pressure_model import HydraulicLegs
+from ...hydraulics import _kernels as hk
+from ...hydraulics.pressure import HydraulicLegs
+from ...hydraulics.system import HydraulicSystem, stroke_jacobian, stroke_length
 
 __all__ = ["OilDrive"]
 
@@ -77,7 +77,7 @@ class OilDrive:
     def apply(self, data: Any, spool_cmd: np.ndarray) -> np.ndarray:
         """Advance the oil one plant step and set the hips' forces; returns them, N m (4,).
 
-        One compiled call (:func:`quadcrawler._hydraulic_kernels.drive_step`:
+        One compiled call (:func:`quadcrawler.hydraulics._kernels.drive_step`:
         linkage, dead time, the pressure model, the forces), held to
         :meth:`apply_reference` by the tests.
 

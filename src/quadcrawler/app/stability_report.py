@@ -10,11 +10,7 @@ from typing import Any
 import numpy as np
 
 from ..machine import Machine
-from ..state import State
-from ..terrain import Terrain
-from ..viz.outputs import atomic_output_dir, check_output_dir, write_json
-from ..viz.plots import pyplot
-from .analysis import (
+from ..stability.analysis import (
     OutriggerSweep,
     StabilityResult,
     TiltSweep,
@@ -22,14 +18,18 @@ from .analysis import (
     stability_analysis,
     tilt_sweep,
 )
-from .measures import (
+from ..stability.measures import (
     CriticalEdge,
     ExternalForce,
     check_force_vector,
     critical_edge_of,
     tipover_angles,
 )
-from .support import DIRECTIONS
+from ..stability.support import DIRECTIONS
+from ..state import State
+from ..terrain import Terrain
+from ..viz.plots import pyplot
+from .output import atomic_output_dir, check_output_dir, write_json
 
 __all__ = [
     "format_table",

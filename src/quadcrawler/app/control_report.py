@@ -9,11 +9,11 @@ from typing import Any
 
 import numpy as np
 
+from ..control.closed_loop import ControlConfig, ControlRun, control_config, run_closed_loop
+from ..control.metrics import control_metrics
 from ..errors import InputError
 from ..scenario import Scenario
-from ..viz.outputs import atomic_output_dir, check_output_dir
-from .closed_loop import ControlConfig, ControlRun, control_config, run_closed_loop
-from .metrics import control_metrics
+from .output import atomic_output_dir, check_output_dir
 
 __all__ = ["run_control", "write_control_outputs"]
 
@@ -103,8 +103,8 @@ def plot_control(controlled: ControlRun, passive: ControlRun, folder: Path,
 def plot_estimator(run: ControlRun, folder: Path, title: str = "") -> Path:
     """estimator.png: the estimated roll and pitch against the truth, their errors with
     the estimator's own 2-sigma band, and the operator's yaw rate against the true one."""
+    from ..control.metrics import true_yaw_rate
     from ..viz.plots import pyplot
-    from .metrics import true_yaw_rate
 
     plt = pyplot()
     tr, e = run.trajectory, run.estimate
@@ -140,7 +140,7 @@ def plot_estimator(run: ControlRun, folder: Path, title: str = "") -> Path:
 def write_control_outputs(folder: Path, controlled: ControlRun, passive: ControlRun,
                           scenario: Scenario, config: ControlConfig) -> dict[str, Any]:
     """Write every output of a control run into ``folder`` (an existing folder)."""
-    from ..viz.outputs import write_json
+    from .output import write_json
 
     metrics = control_metrics(controlled, passive, scenario, config)
     controlled.write_csv(folder / "trajectory.csv")
@@ -153,7 +153,7 @@ def write_control_outputs(folder: Path, controlled: ControlRun, passive: Control
 
 
 # ---------------------------------------------------------------------------
-# The command (wired by cli.py as ``quadcrawler control``)
+# The command (wired by app/cli.py as ``quadcrawler control``)
 
 
 def run_control(

@@ -46,8 +46,8 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-from .._terrain_kernels import height_grad
-from ..soil import RIGID, Soil, static_sinkage
+from ..._terrain_kernels import height_grad
+from ...soil import RIGID, Soil, static_sinkage
 from .settings import ShearLawSettings
 
 __all__ = [

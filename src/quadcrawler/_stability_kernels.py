@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .._params import (
+from ._params import (
     M_G,
     M_PAY,
     M_PAYB,

@@ -17,8 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .constants import GRAVITY
-from .hydraulics import HydraulicSystem, stroke_jacobian
+from ..constants import GRAVITY
+from .system import HydraulicSystem, stroke_jacobian
 
 __all__ = [
     "BUCKLING_SAFETY",

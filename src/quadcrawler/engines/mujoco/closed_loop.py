@@ -9,9 +9,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..sensor_spec import SensorTruth
-from ..state import State
-from ..terrain import FlatTerrain
+from ...sensor_spec import SensorTruth
+from ...state import State
+from ...terrain import FlatTerrain
 from .build import build_plant
 from .oil_drive import OilDrive
 from .run import set_friction
@@ -19,7 +19,7 @@ from .settings import SURFACEVEL_SEED, PlantSettings
 from .track_contact import BELT_FORCE
 
 if TYPE_CHECKING:
-    from ..scenario import Scenario
+    from ...scenario import Scenario
 
 __all__ = ["ClosedLoopPlant", "PlantReading"]
 
@@ -75,7 +75,7 @@ class ClosedLoopPlant:
     """The MuJoCo plant of a scenario, stepped command by command.
 
     Each hip is a servo on the position of its hydraulic cylinder: the
-    cylinder model (:class:`quadcrawler.hydraulics.CylinderBank`: valve dead
+    cylinder model (:class:`quadcrawler.hydraulics.system.CylinderBank`: valve dead
     time and lag, per-valve and shared pump flow, stroke ends) turns the
     joint-rate command into the rate the oil delivers; the hip servo follows
     the cylinder's position (the integral of that rate, within the stroke and
@@ -86,7 +86,7 @@ class ClosedLoopPlant:
     With ``drive="oil"`` (issue 14) the hips are instead driven by the
     cylinder forces of the pressure model (:class:`.oil_drive.OilDrive`):
     the joint-rate command becomes spool commands through the inverse valve
-    model (:func:`quadcrawler.pressure_model.spool_for_rates`, with the measured
+    model (:func:`quadcrawler.hydraulics.pressure.spool_for_rates`, with the measured
     chamber pressures), and the oil column, not a servo, holds and moves the legs.
 
     Build, settle (:func:`simulate_mujoco`'s settling phase: servos holding
@@ -106,9 +106,9 @@ class ClosedLoopPlant:
                  drive: str = "servo") -> None:
         import mujoco
 
-        from ..contact import initial_state
-        from ..hydraulics import CylinderBank
-        from ..machine import machine_hydraulics
+        from ...contact import initial_state
+        from ...hydraulics.system import CylinderBank
+        from ...machine import machine_hydraulics
 
         self.scenario = scenario
         self.settings = (PlantSettings(hfield_min_cell=CLOSED_LOOP_MIN_CELL) if settings is None
@@ -237,7 +237,7 @@ class ClosedLoopPlant:
 
     def _step_oil(self, cmd: np.ndarray, n: int) -> PlantReading:
         """``n`` plant steps with the hips on oil (the spools set once per command)."""
-        from ..pressure_model import spool_for_rates
+        from ...hydraulics.pressure import spool_for_rates
 
         plant, data, oil = self.plant, self.data, self.oil
         legs = oil.legs
@@ -290,7 +290,7 @@ class ClosedLoopPlant:
         self._imu_n += 1
         if data.time >= self._next_sample - 0.5 * self.h:
             self._next_sample += self.sample_period
-            from ..hydraulics import stroke_length
+            from ...hydraulics.system import stroke_length
 
             mean = self._imu_sum / self._imu_n
             drive = (None if contact is None
@@ -321,8 +321,8 @@ class ClosedLoopPlant:
         """The plant's current reading."""
         import mujoco
 
-        from ..hydraulics import stroke_length
-        from ..rotations import cross_rows
+        from ...hydraulics.system import stroke_length
+        from ...rotations import cross_rows
 
         plant, data, m = self.plant, self.data, self.machine
         sl = plant.sensor_slices

@@ -7,7 +7,7 @@ machine), the cylinder speeds and joint rates the valve and the pump allow, the
 hydraulic natural frequency of each leg from the pressure model (a small force
 step, valve centred) beside the closed form, a stall test against the relief,
 and a lowering test through the counterbalance valve. Everything is computed
-with :mod:`quadcrawler.pressure_model` and :mod:`quadcrawler.hydraulic_statics`;
+with :mod:`quadcrawler.hydraulics.pressure` and :mod:`quadcrawler.hydraulics.statics`;
 the numbers in the terminal table, the plots and ``hydraulics.json`` come from
 the same :class:`HydraulicSheet`.
 """
@@ -21,9 +21,9 @@ from typing import Any
 
 import numpy as np
 
-from .hydraulic_statics import DIAGONALS, SIZING_RELIEF_SHARE, size_bore, static_loads
-from .hydraulics import BAR, stroke_jacobian, stroke_length
-from .pressure_model import HydraulicLegs, natural_frequency
+from .pressure import HydraulicLegs, natural_frequency
+from .statics import DIAGONALS, SIZING_RELIEF_SHARE, size_bore, static_loads
+from .system import BAR, stroke_jacobian, stroke_length
 
 __all__ = [
     "HydraulicSheet",
@@ -340,7 +340,7 @@ def hydraulic_sheet(machine, alpha_ref: float | None = None, *, compiled: bool =
     compiled : bool
         Run the tests with the compiled kernel (else the NumPy reference).
     """
-    from .machine import machine_hydraulics
+    from ..machine import machine_hydraulics
 
     hyd = machine_hydraulics(machine)
     c = hyd.circuit
@@ -460,7 +460,7 @@ def format_sheet(sheet: HydraulicSheet) -> str:
 
 
 def _plots(sheet: HydraulicSheet, out: Path) -> list[Path]:
-    from .viz.plots import pyplot
+    from ..viz.plots import pyplot
 
     plt = pyplot()
     files = []
@@ -535,7 +535,7 @@ def _plots(sheet: HydraulicSheet, out: Path) -> list[Path]:
 
 def write_hydraulic_sheet(sheet: HydraulicSheet, out_dir: str | Path) -> dict[str, Any]:
     """Write ``hydraulics.json`` and the plots into ``out_dir`` (atomically); return the JSON."""
-    from .viz.outputs import atomic_output_dir, write_json
+    from ..app.output import atomic_output_dir, write_json
 
     data = sheet.as_json()
     with atomic_output_dir(out_dir) as tmp:
@@ -553,7 +553,7 @@ def sheet_alpha(machine, alpha_deg: float | None) -> float | None:
     InputError
         Not finite, or outside the joint range all legs share.
     """
-    from .errors import InputError
+    from ..errors import InputError
 
     if alpha_deg is None:
         return None

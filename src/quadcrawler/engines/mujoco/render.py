@@ -24,8 +24,8 @@ import numpy as np
 from ..result import SimulationResult
 
 if TYPE_CHECKING:
-    from ..scenario import Scenario
-    from ..trajectory import Trajectory
+    from ...scenario import Scenario
+    from ...trajectory import Trajectory
 
 __all__ = ["GL_BACKENDS", "RenderResult", "gl_backend_available", "render_frames", "render_video"]
 
@@ -125,7 +125,7 @@ def _qpos_rows(plant: Any, traj: Trajectory, rows: np.ndarray) -> np.ndarray:
     """Plant qpos for the given trajectory rows (crawlers level on the ground)."""
     import mujoco
 
-    from ..rotations import axis_angle_matrix
+    from ...rotations import axis_angle_matrix
 
     model = plant.model
     m = plant.machine
@@ -179,7 +179,7 @@ def render_frames(
     """
     import mujoco
 
-    from ..state import State
+    from ...state import State
     from .build import build_plant
 
     traj = result.trajectory

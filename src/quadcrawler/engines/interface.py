@@ -3,7 +3,7 @@
 The closed loop (:func:`~quadcrawler.control.closed_loop.run_closed_loop`) and
 the ECU emulator's plant (:class:`~quadcrawler.hardware.engines.EngineHardware`)
 step the kinematic engine (:class:`~quadcrawler.control.closed_loop.KinematicEngine`)
-and the MuJoCo plant (:class:`~quadcrawler.plant.closed_loop.ClosedLoopPlant`)
+and the MuJoCo plant (:class:`~quadcrawler.engines.mujoco.closed_loop.ClosedLoopPlant`)
 through :class:`SimulatedEngine` alone, in the manner of a ros2_control
 hardware interface with joint-velocity command interfaces:
 
@@ -12,10 +12,10 @@ hardware interface with joint-velocity command interfaces:
   unloaded or not);
 - :meth:`SimulatedEngine.advance` steps the engine for ``dt`` with it;
 - :meth:`SimulatedEngine.read` returns the
-  :class:`~quadcrawler.control.sensors.SensorFrame` readings of the sensor
+  :class:`~quadcrawler.sensors.SensorFrame` readings of the sensor
   samples taken since the last read (one per ``machine.sensors.imu_rate_hz``
   sample; before the first advance one reading of the machine at rest), drawn
-  by a seeded :class:`~quadcrawler.control.sensors.SensorModel` and passed
+  by a seeded :class:`~quadcrawler.sensors.SensorModel` and passed
   through the fault injector's sensor faults.
 
 The engine's true state is kept apart, for recording and scoring only
@@ -37,11 +37,11 @@ from typing import Any
 import numpy as np
 
 from ..constants import GRAVITY
-from ..hydraulics import stroke_length
+from ..hydraulics.system import stroke_length
 from ..machine import machine_hydraulics
 from ..sensor_spec import SensorTruth
+from ..sensors import SensorFrame, SensorModel
 from ..state import State
-from .sensors import SensorFrame, SensorModel
 
 __all__ = ["ENGINES", "EngineInterface", "EngineTruth", "JointCommand", "SimulatedEngine"]
 
@@ -181,7 +181,7 @@ class SimulatedEngine(EngineInterface):
         self._kin: Any = None
         self._plant: Any = None
         if engine == "mujoco":
-            from ..plant.closed_loop import ClosedLoopPlant
+            from .mujoco.closed_loop import ClosedLoopPlant
 
             sc = scenario if ground is scenario.terrain else dataclasses.replace(
                 scenario, terrain=ground)
@@ -194,8 +194,8 @@ class SimulatedEngine(EngineInterface):
             self._oil = None if self._plant.oil is None else self._plant.oil.legs
         else:
             from ..contact import initial_state as rest_pose
-            from .closed_loop import KinematicEngine
-            from .controller import Controller, ControllerSettings
+            from ..control.closed_loop import KinematicEngine
+            from ..control.controller import Controller, ControllerSettings
 
             st0 = rest_pose(scenario) if initial_state is None else initial_state
             ctrl = controller or Controller(self.machine, ControllerSettings())

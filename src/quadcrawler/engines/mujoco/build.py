@@ -40,13 +40,13 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..constants import GRAVITY
-from ..kinematics import sprocket_positions
-from ..machine import Machine
-from ..rotations import axis_angle_matrix, axis_angle_quat, matrix_to_quat
-from ..soil import RIGID, Soil
-from ..state import State
-from ..terrain import FlatTerrain, Terrain
+from ...constants import GRAVITY
+from ...kinematics import sprocket_positions
+from ...machine import Machine
+from ...rotations import axis_angle_matrix, axis_angle_quat, matrix_to_quat
+from ...soil import RIGID, Soil
+from ...state import State
+from ...terrain import FlatTerrain, Terrain
 from .ground import add_ground
 from .settings import SURFACEVEL_SEED, PlantSettings
 from .track_contact import ShearContact
@@ -54,7 +54,7 @@ from .track_contact import ShearContact
 if TYPE_CHECKING:
     import mujoco
 
-    from ..scenario import Scenario
+    from ...scenario import Scenario
 
 __all__ = ["MujocoPlant", "build_plant", "export_mjcf", "rest_state", "terrain_rest_state"]
 
@@ -173,7 +173,7 @@ def _servo_gains(machine: Machine, s: PlantSettings) -> tuple[np.ndarray, ...]:
 
 def _crawler_frames(machine: Machine, state: State, terrain: Terrain) -> np.ndarray:
     """Contact frames {C_i} in {A} of the four patches at ``state``, shape (4, 3, 3)."""
-    from ..kinematics import contact_planes
+    from ...kinematics import contact_planes
 
     _, _, normals = contact_planes(machine, state, terrain)
     x_b = state.R_ab[:, 0]
@@ -208,7 +208,7 @@ def terrain_rest_state(
     xy_a : (float, float), m
         Where {B} stands.
     """
-    from ..contact import SETTLE_ITERATIONS, SETTLE_TOL, project_to_contact
+    from ...contact import SETTLE_ITERATIONS, SETTLE_TOL, project_to_contact
 
     st = rest_state(machine, alpha)
     s_b = sprocket_positions(machine, st.alpha, st.outrigger)
@@ -386,7 +386,7 @@ def _build_spec(
         cr.add_geom(name=f"sprocket_disc{n}", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
                     size=[0.6 * r, 0.5 * W + 0.02, 0], quat=[0.7071068, 0.7071068, 0.0, 0.0],
                     contype=0, conaffinity=0, rgba=[0.75, 0.2, 0.15, 1.0])
-        if s.contact_model == "shear":  # forces from quadcrawler.plant.track_contact
+        if s.contact_model == "shear":  # forces from quadcrawler.engines.mujoco.track_contact
             box.contype = 0
             box.conaffinity = 0
         elif s.contact_model == "frictionless" and s.track_model == "surfacevel":
@@ -566,7 +566,7 @@ def export_mjcf(
     settings : PlantSettings, optional
         Default: the plant's settings with ``contact_model="friction"``: the
         shear-law track contact is computed outside MuJoCo
-        (:mod:`quadcrawler.plant.track_contact`), so a standalone file
+        (:mod:`quadcrawler.engines.mujoco.track_contact`), so a standalone file
         carries MuJoCo's Coulomb friction on the track boxes instead.
     state : State, optional
         Default: :func:`quadcrawler.simulate.initial_state` of ``scenario``;
@@ -589,7 +589,7 @@ def export_mjcf(
         terrain = scenario.terrain
     if state is None:
         if scenario is not None:
-            from ..contact import initial_state
+            from ...contact import initial_state
 
             state = initial_state(scenario)
         elif terrain is not None and not isinstance(terrain, FlatTerrain):

@@ -21,16 +21,16 @@ from typing import Any
 
 import numpy as np
 
-from . import _kernels
-from .batch import forward_twist_batch
-from .contact import initial_state
-from .kinematics import constraint_jacobians
-from .machine import Machine
-from .model import forward_twist
-from .scenario import load_scenario
-from .sim.engine import simulate
-from .state import State, pack_rates
-from .terrain import Terrain
+from .. import _kernels
+from ..batch import forward_twist_batch
+from ..contact import initial_state
+from ..engines.kinematic.simulator import simulate
+from ..kinematics import constraint_jacobians
+from ..machine import Machine
+from ..model import forward_twist
+from ..scenario import load_scenario
+from ..state import State, pack_rates
+from ..terrain import Terrain
 
 __all__ = [
     "PinocchioForwardModel",
@@ -171,7 +171,7 @@ class PinocchioForwardModel:
 
 def _mujoco_run(name: str) -> float:
     """One plant run of a shipped scenario (worker): simulated seconds."""
-    from .plant.run import simulate_mujoco
+    from ..engines.mujoco.run import simulate_mujoco
 
     scenario = load_scenario(name)
     kin = simulate(scenario).trajectory
@@ -202,7 +202,7 @@ def mujoco_batch_throughput(runs: int = 4, workers: int | None = None,
 
 def _controller_timing() -> dict[str, Any]:
     try:
-        from .control.timing import controller_step_timing
+        from ..control.timing import controller_step_timing
 
         t = controller_step_timing()
         return {"controller_step_us_median": round(float(t["median_us"]), 2),
@@ -265,7 +265,7 @@ def startup_figures(repeat: int = 3, *, cold: bool = True) -> dict[str, Any]:
         "import_over_floor_s": round(import_s - floor_core, 3),
         "plot_import_floor_s": round(floor_plot, 3),
     }
-    from . import _compiled
+    from .. import _compiled
 
     built, why = _compiled.install_build()
     out["compile_path"] = "aot" if built else f"jit ({why})"
@@ -372,7 +372,7 @@ def rerun_overhead(repeat: int = 5) -> dict[str, Any]:
             a.append(wall(plain))
             b.append(wall(with_rr))
         size = rrd.stat().st_size
-        from .viz.rerun import track_from_result, write_recording
+        from ..viz.rerun import track_from_result, write_recording
 
         result = simulate(load_scenario("pitch"))
         write_s = statistics.median(
@@ -394,7 +394,7 @@ def hydraulics_timing(repeat: int = 7, *, mujoco: bool = True, n_commands: int =
                       ) -> dict[str, Any]:
     """Cost of the pressure model per plant step, alone and as a share of the closed loop.
 
-    ``hydraulics_step_us``: one :meth:`quadcrawler.plant.oil_drive.OilDrive.apply`
+    ``hydraulics_step_us``: one :meth:`quadcrawler.engines.mujoco.oil_drive.OilDrive.apply`
     (read the hips, advance the four legs' oil one 2 ms plant step in its
     substeps with the compiled kernel, set the hip forces), median over
     repeats; ``hydraulics_kernel_us`` the kernel call alone;
@@ -402,8 +402,8 @@ def hydraulics_timing(repeat: int = 7, *, mujoco: bool = True, n_commands: int =
     plant step on the oil (``course``, ``ClosedLoopPlant.step`` with a
     levelling command), None without MuJoCo.
     """
-    from . import _hydraulic_kernels as hk
-    from .pressure_model import HydraulicLegs
+    from ..hydraulics import _kernels as hk
+    from ..hydraulics.pressure import HydraulicLegs
 
     scenario = load_scenario("course")
     hyd = scenario.machine.hydraulics
@@ -423,7 +423,7 @@ def hydraulics_timing(repeat: int = 7, *, mujoco: bool = True, n_commands: int =
     if not mujoco:
         out.update(hydraulics_step_us=None, hydraulics_overhead_ratio=None)
         return out
-    from .plant.closed_loop import ClosedLoopPlant
+    from ..engines.mujoco.closed_loop import ClosedLoopPlant
 
     plant = ClosedLoopPlant(scenario, drive="oil")
     oil, data = plant.oil, plant.data
@@ -557,7 +557,7 @@ def bus_figures(duration: float = 5.0) -> dict[str, Any]:
     Targets (issue 16): ``bus_deadline_misses`` 0 on an idle core and
     ``bus_latency_p99_ms`` (feedback frame in -> command frame out) at most 5.
     """
-    from .hardware.sil import run_fake_sil
+    from ..hardware.sil import run_fake_sil
 
     m = run_fake_sil(duration, None).metrics()
     out = {f"bus_{k}": (round(v, 4) if isinstance(v, float) else v) for k, v in m.items()
@@ -572,7 +572,7 @@ def bus_figures(duration: float = 5.0) -> dict[str, Any]:
 def contact_overhead(scenario: Any, repeat: int = 3) -> dict[str, Any]:
     """The plant with the shear-law track contact against frictionless MuJoCo contacts.
 
-    Runs :func:`~quadcrawler.plant.run.plant_realtime_factor` on ``scenario``
+    Runs :func:`~quadcrawler.engines.mujoco.run.plant_realtime_factor` on ``scenario``
     alternately with the default settings (shear law) and with
     ``contact_model="frictionless"`` (condim-1 MuJoCo contacts on the track
     boxes, no tangential force), ``repeat`` times each, in this process.
@@ -584,8 +584,8 @@ def contact_overhead(scenario: Any, repeat: int = 3) -> dict[str, Any]:
         ``mujoco_frictionless_realtime_factor`` and their ratio
         ``mujoco_contact_overhead_ratio`` (>= 1: the shear law is the faster).
     """
-    from .plant.run import plant_realtime_factor
-    from .plant.settings import PlantSettings
+    from ..engines.mujoco.run import plant_realtime_factor
+    from ..engines.mujoco.settings import PlantSettings
 
     bare = PlantSettings(contact_model="frictionless")
     shear, base = [], []
@@ -607,7 +607,7 @@ def course_realtime_factor(duration: float | None = None) -> dict[str, Any]:
     duration : float, s, optional
         Default the scenario's (85 s).
     """
-    from .control.closed_loop import run_closed_loop
+    from ..control.closed_loop import run_closed_loop
 
     sc = load_scenario("course")
     T = sc.duration if duration is None else float(duration)

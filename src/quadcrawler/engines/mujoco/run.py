@@ -10,15 +10,15 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ...terrain import FlatTerrain
+from ...trajectory import HF_CUTOFF_HZ, twist_hf_rms
 from ..result import SimulationResult
-from ..terrain import FlatTerrain
-from ..trajectory import HF_CUTOFF_HZ, twist_hf_rms
 from .build import MujocoPlant, build_plant
 from .settings import SURFACEVEL_SEED, PlantSettings
 from .track_contact import ShearContact
 
 if TYPE_CHECKING:
-    from ..scenario import Scenario
+    from ...scenario import Scenario
 
 __all__ = ["plant_realtime_factor", "simulate_mujoco"]
 
@@ -93,9 +93,9 @@ def simulate_mujoco(
     """
     import mujoco
 
-    from ..contact import initial_state
+    from ...contact import initial_state
+    from ..kinematic.simulator import simulate
     from ..result import SimulationResult
-    from ..sim.engine import simulate
 
     s = PlantSettings() if settings is None else settings
     m = scenario.machine
@@ -355,8 +355,8 @@ def _trajectory_from_sensors(
     """
     from scipy.spatial.transform import Rotation, Slerp
 
-    from ..rotations import matrix_to_rpy
-    from ..trajectory import Trajectory
+    from ...rotations import matrix_to_rpy
+    from ...trajectory import Trajectory
 
     m = plant.machine
     sl = plant.sensor_slices
@@ -470,8 +470,8 @@ def plant_realtime_factor(
         ``(settling + duration) / wall time`` of the stepping loop, settling
         phase included, model compilation and the kinematic pre-run excluded.
     """
-    from ..scenario import load_scenario
-    from ..sim.engine import simulate
+    from ...scenario import load_scenario
+    from ..kinematic.simulator import simulate
 
     scenario = load_scenario("pitch") if scenario is None else scenario
     s = PlantSettings() if settings is None else settings

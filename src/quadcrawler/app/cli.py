@@ -17,7 +17,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import NoReturn
 
-from .errors import InputError
+from ..errors import InputError
 
 __all__ = ["main"]
 
@@ -226,8 +226,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _simulate(args: argparse.Namespace) -> int:
-    from .viz.outputs import atomic_output_dir, check_output_dir, inside, write_json
-    from .viz.plot_worker import PlotWorker
+    from ..viz.plot_worker import PlotWorker
+    from .output import atomic_output_dir, check_output_dir, inside, write_json
 
     check_output_dir(args.out)
     rerun = _check_rerun(args.rerun, args.out)
@@ -235,18 +235,18 @@ def _simulate(args: argparse.Namespace) -> int:
     # numba and simulates, and draws the figures while this one writes the CSV
     plots = None if args.no_plots else PlotWorker()
     try:
-        from .scenario import load_scenario
+        from ..scenario import load_scenario
 
         scenario = load_scenario(args.scenario)
         if args.engine == "mujoco":
-            from .plant import simulate_mujoco
+            from ..engines.mujoco import simulate_mujoco
 
             result = simulate_mujoco(scenario, progress=not args.quiet)
         else:
             if args.video:
                 raise InputError("--video needs --engine mujoco", file="<argument>",
                                  key="--video")
-            from .sim import simulate
+            from ..engines.kinematic import simulate
 
             result = simulate(scenario, progress=not args.quiet)
         with atomic_output_dir(args.out) as tmp:
@@ -261,11 +261,11 @@ def _simulate(args: argparse.Namespace) -> int:
                 if plots is not None:  # before the folder is committed or removed
                     plots.close()
             if args.video:
-                from .plant.render import render_video
+                from ..engines.mujoco.render import render_video
 
                 render_video(result, tmp / "run.mp4", tmp / "run.png")
             if rerun is not None:
-                from .viz.rerun import track_from_result, write_recording
+                from ..viz.rerun import track_from_result, write_recording
 
                 target = tmp / rerun.name if inside(rerun, args.out) else rerun
                 rec = write_recording(target, [track_from_result(result)])
@@ -286,8 +286,8 @@ def _simulate(args: argparse.Namespace) -> int:
 
 
 def _reproduce(args: argparse.Namespace) -> int:
-    from .verification import reproduce
-    from .viz.outputs import check_output_dir
+    from .output import check_output_dir
+    from .reproduce import reproduce
 
     check_output_dir(args.out)
     rerun = _check_rerun(args.rerun, args.out)
@@ -321,9 +321,9 @@ def _reproduce(args: argparse.Namespace) -> int:
 
 
 def _export(args: argparse.Namespace) -> int:
-    from .machine import load_machine
-    from .plant import export_mjcf
-    from .viz.outputs import atomic_output_file, check_output_file
+    from ..engines.mujoco import export_mjcf
+    from ..machine import load_machine
+    from .output import atomic_output_file, check_output_file
 
     out = check_output_file(args.output)
     machine = load_machine(args.machine)
@@ -331,7 +331,7 @@ def _export(args: argparse.Namespace) -> int:
     if args.scenario is not None:
         import dataclasses
 
-        from .scenario import load_scenario
+        from ..scenario import load_scenario
 
         scenario = dataclasses.replace(load_scenario(args.scenario), machine=machine)
     with atomic_output_file(out) as tmp:
@@ -371,10 +371,11 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def _stability(args: argparse.Namespace) -> int:
-    from .machine import load_machine
-    from .scenario import load_scenario
-    from .stability import format_table, stability_analysis, stability_report, start_state
-    from .viz.outputs import check_output_dir
+    from ..machine import load_machine
+    from ..scenario import load_scenario
+    from ..stability import stability_analysis, start_state
+    from .output import check_output_dir
+    from .stability_report import format_table, stability_report
 
     check_output_dir(args.out)
     machine = load_machine(args.machine)
@@ -394,17 +395,17 @@ def _stability(args: argparse.Namespace) -> int:
 
 
 def _control(args: argparse.Namespace) -> int:
-    from .control import run_control
-    from .scenario import load_scenario
-    from .viz.outputs import check_output_dir
+    from ..scenario import load_scenario
+    from .control_report import run_control
+    from .output import check_output_dir
 
     check_output_dir(args.out)
     rerun = _check_rerun(args.rerun, args.out)
     scenario = load_scenario(args.scenario)
     metrics = run_control(scenario, args.out, args.engine, duration=args.duration)
     if rerun is not None:
-        from .viz.rerun import write_recording
-        from .viz.run_folder import load_run_folder
+        from ..viz.rerun import write_recording
+        from ..viz.run_folder import load_run_folder
 
         rec = write_recording(rerun, load_run_folder(args.out, scenario))
         if not args.quiet:
@@ -430,8 +431,8 @@ def _check_rerun(path: Path | None, out: Path) -> Path | None:
     """
     if path is None:
         return None
-    from .viz.outputs import inside
-    from .viz.rerun import check_recording_path, require_rerun
+    from ..viz.rerun import check_recording_path, require_rerun
+    from .output import inside
 
     require_rerun("--rerun")
     if inside(path, out):
@@ -443,8 +444,8 @@ def _check_rerun(path: Path | None, out: Path) -> Path | None:
 
 
 def _view(args: argparse.Namespace) -> int:
-    from .viz.rerun import check_recording_path, open_viewer, require_rerun, write_recording
-    from .viz.run_folder import load_run_folder
+    from ..viz.rerun import check_recording_path, open_viewer, require_rerun, write_recording
+    from ..viz.run_folder import load_run_folder
 
     require_rerun("view")
     if args.open and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
@@ -462,8 +463,8 @@ def _view(args: argparse.Namespace) -> int:
 
 
 def _sweep(args: argparse.Namespace) -> int:
-    from .sweep import check_sweep_dir, connect, load_sweep, run_sweep
-    from .sweep.runner import check_workers
+    from ..sweep import check_sweep_dir, connect, load_sweep, run_sweep
+    from ..sweep.runner import check_workers
 
     check_workers(args.workers, args.scheduler)
     sweep = load_sweep(args.sweep)
@@ -493,9 +494,9 @@ def _sweep(args: argparse.Namespace) -> int:
 
 
 def _hydraulics(args: argparse.Namespace) -> int:
-    from .hydraulic_sheet import format_sheet, hydraulic_sheet, sheet_alpha, write_hydraulic_sheet
-    from .machine import load_machine
-    from .viz.outputs import check_output_dir
+    from ..hydraulics.sheet import format_sheet, hydraulic_sheet, sheet_alpha, write_hydraulic_sheet
+    from ..machine import load_machine
+    from .output import check_output_dir
 
     check_output_dir(args.out)
     machine = load_machine(args.machine)
@@ -507,9 +508,9 @@ def _hydraulics(args: argparse.Namespace) -> int:
 
 
 def _identify(args: argparse.Namespace) -> int:
-    from .identify import identify_slip, load_measurements
-    from .scenario import load_scenario
-    from .viz.outputs import atomic_output_dir, check_output_dir, write_json
+    from ..identify import identify_slip, load_measurements
+    from ..scenario import load_scenario
+    from .output import atomic_output_dir, check_output_dir, write_json
 
     check_output_dir(args.out)
     scenario = load_scenario(args.scenario)
@@ -534,7 +535,7 @@ def _identify(args: argparse.Namespace) -> int:
 
 
 def _dbc(args: argparse.Namespace) -> int:
-    from .hardware.dbc import write_dbc
+    from ..hardware.dbc import write_dbc
 
     print(f"wrote {write_dbc(args.output)}")
     return 0
@@ -543,20 +544,20 @@ def _dbc(args: argparse.Namespace) -> int:
 def _bus_controller(scenario_name: str | None, machine_name: str):
     """The controller a bus command runs: the scenario's posture controller, or the stand-in."""
     if scenario_name is not None:
-        from .hardware.posture import PostureController
-        from .scenario import load_scenario
+        from ..hardware.posture import PostureController
+        from ..scenario import load_scenario
 
         return PostureController(load_scenario(scenario_name))
-    from .hardware.node import HoldPostureController
-    from .machine import load_machine
+    from ..hardware.node import HoldPostureController
+    from ..machine import load_machine
 
     return HoldPostureController.for_machine(load_machine(machine_name))
 
 
 def _replay(args: argparse.Namespace) -> int:
-    from .hardware.codec import load_database
-    from .hardware.replay import read_log, replay_log, write_replay
-    from .viz.outputs import atomic_output_dir, check_output_dir
+    from ..hardware.codec import load_database
+    from ..hardware.replay import read_log, replay_log, write_replay
+    from .output import atomic_output_dir, check_output_dir
 
     check_output_dir(args.out)
     db = load_database(args.dbc)  # a malformed DBC or log: exit 2 before any work
@@ -571,8 +572,8 @@ def _replay(args: argparse.Namespace) -> int:
 
 
 def _sil(args: argparse.Namespace) -> int:
-    from .hardware.can_bus import open_bus
-    from .viz.outputs import atomic_output_dir, check_output_dir, write_json
+    from ..hardware.can_bus import open_bus
+    from .output import atomic_output_dir, check_output_dir, write_json
 
     check_output_dir(args.out)
     if args.duration is not None and not 0.1 <= args.duration <= 3600.0:
@@ -585,7 +586,7 @@ def _sil(args: argparse.Namespace) -> int:
         open_bus(args.bus, args.channel).shutdown()
     if args.scenario is not None:
         return _sil_engine(args)
-    from .hardware.sil import run_fake_sil
+    from ..hardware.sil import run_fake_sil
 
     with atomic_output_dir(args.out) as tmp:
         run = run_fake_sil(10.0 if args.duration is None else args.duration,
@@ -604,9 +605,9 @@ def _sil(args: argparse.Namespace) -> int:
 
 
 def _sil_engine(args: argparse.Namespace) -> int:
-    from .hardware.sil import run_engine_sil, write_engine_run
-    from .scenario import load_scenario
-    from .viz.outputs import atomic_output_dir
+    from ..hardware.sil import run_engine_sil, write_engine_run
+    from ..scenario import load_scenario
+    from .output import atomic_output_dir
 
     scenario = load_scenario(args.scenario)
     with atomic_output_dir(args.out) as tmp:
@@ -630,9 +631,9 @@ def _sil_engine(args: argparse.Namespace) -> int:
 
 
 def _controller(args: argparse.Namespace) -> int:
-    from .hardware.can_bus import open_bus
-    from .hardware.sil import run_controller_side
-    from .viz.outputs import atomic_output_dir, check_output_dir, write_json
+    from ..hardware.can_bus import open_bus
+    from ..hardware.sil import run_controller_side
+    from .output import atomic_output_dir, check_output_dir, write_json
 
     check_output_dir(args.out)
     if not 0.1 <= args.duration <= 86400.0:
@@ -655,7 +656,7 @@ def _controller(args: argparse.Namespace) -> int:
 
 
 def _list(args: argparse.Namespace) -> int:
-    from ._files import shipped_names
+    from .._files import shipped_names
 
     print("machines: " + ", ".join(shipped_names("machine")))
     print("scenarios: " + ", ".join(shipped_names("scenario")))

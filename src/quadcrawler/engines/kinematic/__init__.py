@@ -5,20 +5,20 @@
 * :func:`simulate_reference`: the plain NumPy simulator it is tested against
   (``reference.py``).
 
-Both return a :class:`~quadcrawler.result.SimulationResult`, the run-result
+Both return a :class:`~quadcrawler.engines.result.SimulationResult`, the run-result
 type the MuJoCo plant returns too; both start from
 :func:`~quadcrawler.contact.initial_state`.
 """
 
-from ..contact import initial_state
+from ...contact import initial_state
 from ..result import (
     ContactWarning,
     JointLimitEvent,
     JointLimitWarning,
     SimulationResult,
 )
-from .engine import simulate
 from .reference import simulate_reference
+from .simulator import simulate
 
 __all__ = [
     "ContactWarning",

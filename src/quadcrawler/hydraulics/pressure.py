@@ -5,7 +5,7 @@ plus line volumes, a proportional 4/3 spool valve (overlap, flow-gain curve,
 hysteresis, lag and rate limit) with post-compensated meter-in and orifice
 meter-out edges, a load-sensing pump (flow, pressure and power limits, swash
 lag), reliefs, anti-cavitation checks and counterbalance valves (the
-parameters: :class:`quadcrawler.hydraulics.Circuit`, the ``[hydraulics]``
+parameters: :class:`quadcrawler.hydraulics.system.Circuit`, the ``[hydraulics]``
 table). :func:`reference_step` is the plain NumPy step, held by the tests to
 the compiled one (:mod:`._hydraulic_kernels`); :class:`HydraulicLegs` is the
 mutable state; :func:`natural_frequency` the closed form;
@@ -20,10 +20,10 @@ import math
 
 import numpy as np
 
-from . import _hydraulic_kernels as hk
-from .constants import GRAVITY
-from .hydraulic_statics import static_loads
-from .hydraulics import (
+from ..constants import GRAVITY
+from . import _kernels as hk
+from .statics import static_loads
+from .system import (
     BAR,
     HydraulicSystem,
     flow_demand,

@@ -1,6 +1,6 @@
-"""Compiled per-step kernel (numba) of the pressure model of :mod:`quadcrawler.pressure_model`.
+"""Compiled per-step kernel (numba) of the pressure model of :mod:`quadcrawler.hydraulics.pressure`.
 
-The plain NumPy reference is :func:`quadcrawler.pressure_model.reference_step`; the
+The plain NumPy reference is :func:`quadcrawler.hydraulics.pressure.reference_step`; the
 tests hold this kernel to it on random states and commands. The step works on
 preallocated flat arrays only (no allocation, fixed number of substeps).
 
@@ -244,7 +244,7 @@ def drive_step(PL, PG, S, PS, O, queue, head, u_cmd, lin, qpos, qvel, qfrc, iq, 
 
     Reads each hip angle ``qpos[iq[i]]`` and rate ``qvel[idof[i]]``, sets the
     pistons (``x = L(alpha) - closed``, ``xdot = L' alpha_dot``, triangle law of
-    :func:`quadcrawler.hydraulics.stroke_length`), pushes the spool command
+    :func:`quadcrawler.hydraulics.system.stroke_length`), pushes the spool command
     into the dead-time ring ``queue`` (``head``: shape (1,) int), advances
     :func:`hydraulic_step` with the pistons held, and writes the hips'
     generalised forces ``tau = (p_A A_A - p_B A_B - fric xdot) L'`` into
@@ -293,7 +293,7 @@ def bank_step(BP, BG, min_share, alpha, rate_cmd, lower, upper, PL, PG, S, PS, q
               load, mass, jammed, dt, n_sub, O, out):
     """One step of the kinematic engine's cylinders on the pressure model (in place).
 
-    The compiled :meth:`quadcrawler.pressure_model.PressureCylinderBank.step`: the
+    The compiled :meth:`quadcrawler.hydraulics.pressure.PressureCylinderBank.step`: the
     joint-rate commands become spool commands (the inverse valve model of
     ``spool_for_rates`` with the chamber pressures in ``S``), the pistons are placed
     at the angles ``alpha``, the dead-time ring ``queue`` (``head``: shape (1,) int)

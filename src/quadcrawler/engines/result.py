@@ -1,8 +1,8 @@
 """The result of a run, shared by both engines: trajectory, events, metrics.
 
 :class:`SimulationResult` is what the kinematic simulator
-(:func:`quadcrawler.sim.simulate`) and the MuJoCo plant
-(:func:`quadcrawler.plant.simulate_mujoco`) both return, so neither engine
+(:func:`quadcrawler.engines.kinematic.simulate`) and the MuJoCo plant
+(:func:`quadcrawler.engines.mujoco.simulate_mujoco`) both return, so neither engine
 imports the other's types.
 """
 
@@ -15,10 +15,10 @@ from typing import Any
 
 import numpy as np
 
-from .machine import Machine
-from .scenario import Scenario
-from .state import State
-from .trajectory import Trajectory
+from ..machine import Machine
+from ..scenario import Scenario
+from ..state import State
+from ..trajectory import Trajectory
 
 __all__ = ["ContactWarning", "JointLimitEvent", "JointLimitWarning", "SimulationResult"]
 
@@ -141,7 +141,7 @@ def margin_metrics(scenario: Scenario, tr: Trajectory) -> dict[str, Any]:
     1 / :data:`MARGIN_RATE_HZ` s; and how long the static margin stayed
     below the machine's ``margin_threshold``.
     """
-    from .stability.fast import stability_margins
+    from ..stability.fast import stability_margins
 
     m = scenario.machine
     if tr.t.size < 2:
