@@ -16,13 +16,12 @@ from quadcrawler import load_machine, machine_from_dict
 from quadcrawler.app.cli import main
 from quadcrawler.constants import GRAVITY
 from quadcrawler.errors import InputError
-from quadcrawler.rotations import expm_so3, rpy_to_matrix
+from quadcrawler.rotations import expm_so3, log_so3, rpy_to_matrix
 from quadcrawler.sensor_spec import SENSOR_KEYS, SensorSpec
 from quadcrawler.sensors import (
     SensorModel,
     frames_from_trajectory,
     imu_truth_from_trajectory,
-    log_so3,
     quantize,
 )
 from quadcrawler.trajectory import Trajectory

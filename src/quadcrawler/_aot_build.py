@@ -30,7 +30,7 @@ def signatures() -> dict[str, Any]:
 
     They are the types the package's callers pass: C-contiguous float64 (and
     int64) arrays, writable, except the margins' read-only inputs
-    (``stability.fast._readonly``).
+    (``_arrays.readonly_view``).
     """
     from numba import types as nt
 

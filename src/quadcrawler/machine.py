@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from ._arrays import frozen
 from ._files import read_toml, resolve
 from ._validate import Table
 from .constants import MAX_LENGTH, MAX_MASS, MIN_LENGTH, MIN_MASS
@@ -68,10 +69,6 @@ _COORD = {"low": -MAX_LENGTH, "high": MAX_LENGTH}  # m, a coordinate in {B}
 _MASS = {"low": MIN_MASS, "high": MAX_MASS}  # kg, a machine part
 
 
-def _frozen(a: Any) -> np.ndarray:
-    out = np.array(a, dtype=float)
-    out.setflags(write=False)
-    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -167,7 +164,7 @@ class Machine:
     platform_inertia_b: np.ndarray
     legs: tuple[Leg, Leg, Leg, Leg]
     payload_mass: float = 0.0
-    payload_position_b: np.ndarray = field(default_factory=lambda: _frozen([0.0, 0.0, 0.0]))
+    payload_position_b: np.ndarray = field(default_factory=lambda: frozen([0.0, 0.0, 0.0]))
     margin_threshold: float = _DEFAULT_MARGIN_THRESHOLD
     hydraulics: HydraulicSystem | None = None
     sensors: SensorSpec = field(default_factory=SensorSpec)
@@ -185,16 +182,16 @@ class Machine:
 
     def __post_init__(self) -> None:
         put = object.__setattr__
-        put(self, "hips_b", _frozen([leg.hip_b for leg in self.legs]))
-        put(self, "link_lengths", _frozen([leg.link_length for leg in self.legs]))
-        put(self, "directions", _frozen([leg.direction for leg in self.legs]))
-        put(self, "sides", _frozen([leg.side for leg in self.legs]))
-        put(self, "outriggers", _frozen([leg.outrigger for leg in self.legs]))
-        put(self, "sprocket_radii", _frozen([leg.sprocket_radius for leg in self.legs]))
-        put(self, "alpha_lower", _frozen([leg.alpha_limits[0] for leg in self.legs]))
-        put(self, "alpha_upper", _frozen([leg.alpha_limits[1] for leg in self.legs]))
-        put(self, "crawler_lengths", _frozen([leg.crawler_length for leg in self.legs]))
-        put(self, "crawler_widths", _frozen([leg.crawler_width for leg in self.legs]))
+        put(self, "hips_b", frozen([leg.hip_b for leg in self.legs]))
+        put(self, "link_lengths", frozen([leg.link_length for leg in self.legs]))
+        put(self, "directions", frozen([leg.direction for leg in self.legs]))
+        put(self, "sides", frozen([leg.side for leg in self.legs]))
+        put(self, "outriggers", frozen([leg.outrigger for leg in self.legs]))
+        put(self, "sprocket_radii", frozen([leg.sprocket_radius for leg in self.legs]))
+        put(self, "alpha_lower", frozen([leg.alpha_limits[0] for leg in self.legs]))
+        put(self, "alpha_upper", frozen([leg.alpha_limits[1] for leg in self.legs]))
+        put(self, "crawler_lengths", frozen([leg.crawler_length for leg in self.legs]))
+        put(self, "crawler_widths", frozen([leg.crawler_width for leg in self.legs]))
 
     @property
     def total_mass(self) -> float:
@@ -316,11 +313,11 @@ def machine_from_dict(data: dict[str, Any], *, file: str | Path = "<dict>") -> M
     machine = Machine(
         name=name,
         platform_mass=mass,
-        platform_size=_frozen(size),
-        platform_inertia_b=_frozen(inertia),
+        platform_size=frozen(size),
+        platform_inertia_b=frozen(inertia),
         legs=legs,  # type: ignore[arg-type]
         payload_mass=payload_mass,
-        payload_position_b=_frozen(payload_position),
+        payload_position_b=frozen(payload_position),
         margin_threshold=threshold,
         hydraulics=hydraulics,
         sensors=sensors,
@@ -389,7 +386,7 @@ def _read_leg(t: Table, index: int, crawler: dict[str, float]) -> Leg:
         )
     return Leg(
         name=name,
-        hip_b=_frozen(hip),
+        hip_b=frozen(hip),
         link_length=link_length,
         direction=1 if direction == "forward" else -1,
         side=_SIDES[index],

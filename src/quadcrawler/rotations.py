@@ -17,6 +17,7 @@ __all__ = [
     "cross3",
     "cross_rows",
     "expm_so3",
+    "log_so3",
     "matrix_to_quat",
     "matrix_to_rpy",
     "roll_pitch",
@@ -179,3 +180,18 @@ def cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
     out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
     return out
+
+
+def log_so3(R: np.ndarray) -> np.ndarray:
+    """Rotation vectors of rotation matrices (the inverse of ``expm_so3``), (..., 3, 3) -> (..., 3).
+
+    Valid for angles below pi (the sample-to-sample rotations here are tiny).
+    """
+    vee = 0.5 * np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0],
+                          R[..., 1, 0] - R[..., 0, 1]], axis=-1)
+    s = np.linalg.norm(vee, axis=-1)
+    c = 0.5 * (np.trace(R, axis1=-2, axis2=-1) - 1.0)
+    th = np.arctan2(s, c)
+    small = s < 1e-8
+    scale = np.where(small, 1.0 + th**2 / 6.0, th / np.where(small, 1.0, s))
+    return vee * scale[..., None]

@@ -38,11 +38,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields, replace
 
-import numpy as np
-
 from ._validate import Table
 
-__all__ = ["SENSOR_KEYS", "SensorSpec", "SensorTruth", "sensor_spec_from_table"]
+__all__ = ["SENSOR_KEYS", "SensorSpec", "sensor_spec_from_table"]
 
 
 @dataclass(frozen=True)
@@ -188,37 +186,3 @@ def sensor_spec_from_table(t: Table) -> SensorSpec:
     if values["accel_range"] <= 9.80665:  # type: ignore[operator]
         raise t.error("accel_range", "must exceed 1 g (9.80665 m/s^2)", values["accel_range"])
     return SensorSpec(**values)  # type: ignore[arg-type]
-
-
-@dataclass(frozen=True, eq=False)
-class SensorTruth:
-    """The true values the machine's sensors see at one sample instant.
-
-    Attributes
-    ----------
-    t : float, s
-    gyro_b : ndarray, shape (3,), rad/s
-        Angular velocity of {B} in {B} (MuJoCo's ``gyro`` at the {B} origin).
-    specific_force_b : ndarray, shape (3,), m/s^2
-        Specific force ``R_ab^T (a_a - g_a)`` there (MuJoCo's ``accelerometer``; +g up at rest).
-    alpha : ndarray, shape (4,), rad
-        Hip joint angles.
-    beta : ndarray, shape (4,), rad
-        Sprocket angles: the integral of the drive's rate (the track's belt).
-    stroke : ndarray, shape (4,), m
-    pressure : ndarray, shape (4, 2), Pa, or None
-        Chamber pressures (cap, rod) of the pressure model (None without one).
-    drive_torque : ndarray, shape (4,), N m, or None
-        Torque each track drive applies to its sprocket (+ driving the machine
-        forward): the sprocket radius times the track's longitudinal ground force
-        (None where the engine has no such force).
-    """
-
-    t: float
-    gyro_b: np.ndarray
-    specific_force_b: np.ndarray
-    alpha: np.ndarray
-    beta: np.ndarray
-    stroke: np.ndarray
-    pressure: np.ndarray | None
-    drive_torque: np.ndarray | None = None

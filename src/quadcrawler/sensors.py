@@ -42,6 +42,7 @@ import numpy as np
 from .constants import GRAVITY
 from .hydraulics.system import stroke_length
 from .machine import Machine
+from .rotations import log_so3
 from .sensor_spec import SensorSpec
 from .trajectory import Trajectory
 
@@ -50,9 +51,9 @@ __all__ = [
     "ImuTruth",
     "SensorFrame",
     "SensorModel",
+    "SensorTruth",
     "frames_from_trajectory",
     "imu_truth_from_trajectory",
-    "log_so3",
     "quantize",
 ]
 
@@ -61,6 +62,40 @@ CHANNELS = ("imu", "hip", "stroke", "sprocket", "pressure", "drive")
 
 G_A = np.array([0.0, 0.0, -GRAVITY])
 """Gravitational acceleration in {A}, m/s^2."""
+
+
+@dataclass(frozen=True, eq=False)
+class SensorTruth:
+    """The true values the machine's sensors see at one sample instant.
+
+    Attributes
+    ----------
+    t : float, s
+    gyro_b : ndarray, shape (3,), rad/s
+        Angular velocity of {B} in {B} (MuJoCo's ``gyro`` at the {B} origin).
+    specific_force_b : ndarray, shape (3,), m/s^2
+        Specific force ``R_ab^T (a_a - g_a)`` there (MuJoCo's ``accelerometer``; +g up at rest).
+    alpha : ndarray, shape (4,), rad
+        Hip joint angles.
+    beta : ndarray, shape (4,), rad
+        Sprocket angles: the integral of the drive's rate (the track's belt).
+    stroke : ndarray, shape (4,), m
+    pressure : ndarray, shape (4, 2), Pa, or None
+        Chamber pressures (cap, rod) of the pressure model (None without one).
+    drive_torque : ndarray, shape (4,), N m, or None
+        Torque each track drive applies to its sprocket (+ driving the machine
+        forward): the sprocket radius times the track's longitudinal ground force
+        (None where the engine has no such force).
+    """
+
+    t: float
+    gyro_b: np.ndarray
+    specific_force_b: np.ndarray
+    alpha: np.ndarray
+    beta: np.ndarray
+    stroke: np.ndarray
+    pressure: np.ndarray | None
+    drive_torque: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -261,21 +296,6 @@ class ImuTruth:
     beta: np.ndarray
     gyro_bias_constant_b: np.ndarray | None = None
     accel_bias_constant_b: np.ndarray | None = None
-
-
-def log_so3(R: np.ndarray) -> np.ndarray:
-    """Rotation vectors of rotation matrices (the inverse of ``expm_so3``), (..., 3, 3) -> (..., 3).
-
-    Valid for angles below pi (the sample-to-sample rotations here are tiny).
-    """
-    vee = 0.5 * np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0],
-                          R[..., 1, 0] - R[..., 0, 1]], axis=-1)
-    s = np.linalg.norm(vee, axis=-1)
-    c = 0.5 * (np.trace(R, axis1=-2, axis2=-1) - 1.0)
-    th = np.arctan2(s, c)
-    small = s < 1e-8
-    scale = np.where(small, 1.0 + th**2 / 6.0, th / np.where(small, 1.0, s))
-    return vee * scale[..., None]
 
 
 def _attitude_rates(R_ab: np.ndarray, dt: float) -> np.ndarray:

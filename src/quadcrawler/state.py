@@ -6,16 +6,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ._arrays import frozen
 from .machine import Machine
 from .rotations import matrix_to_rpy, rpy_to_matrix
 
 __all__ = ["State", "pack_rates", "unpack_rates"]
 
 
-def _ro(a: np.ndarray | list[float], shape: tuple[int, ...]) -> np.ndarray:
-    out = np.array(a, dtype=float).reshape(shape)
-    out.setflags(write=False)
-    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -44,11 +41,11 @@ class State:
 
     def __post_init__(self) -> None:
         put = object.__setattr__
-        put(self, "position_a", _ro(self.position_a, (3,)))
-        put(self, "R_ab", _ro(self.R_ab, (3, 3)))
-        put(self, "alpha", _ro(self.alpha, (4,)))
-        put(self, "beta", _ro(self.beta, (4,)))
-        put(self, "outrigger", _ro(self.outrigger, (4,)))
+        put(self, "position_a", frozen(self.position_a, (3,)))
+        put(self, "R_ab", frozen(self.R_ab, (3, 3)))
+        put(self, "alpha", frozen(self.alpha, (4,)))
+        put(self, "beta", frozen(self.beta, (4,)))
+        put(self, "outrigger", frozen(self.outrigger, (4,)))
 
     @classmethod
     def from_rpy(

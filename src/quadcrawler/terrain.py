@@ -32,6 +32,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from ._arrays import frozen
 from ._params import FLAT, GRID, SLOPE, STEP
 from ._validate import Table
 from .constants import MAX_POSITION, MAX_TERRAIN_HEIGHT
@@ -256,8 +257,7 @@ class HeightmapTerrain(_KernelTerrain):
     _params: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        z = np.array(self.heights, dtype=float)
-        z.setflags(write=False)
+        z = frozen(self.heights)
         object.__setattr__(self, "heights", z)
         ny, nx = z.shape
         params = np.concatenate([[self.origin[0], self.origin[1], self.cell, nx, ny], z.ravel()])

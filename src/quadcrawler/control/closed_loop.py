@@ -333,7 +333,7 @@ class KinematicEngine:
     """The paper's model stepped with the cylinders' rates (see the module docstring).
 
     It also gives what the machine's sensors see (:attr:`samples`, one
-    :class:`~quadcrawler.engines.mujoco.SensorTruth`-like record every ``sample_every``
+    :class:`~quadcrawler.sensors.SensorTruth`-like record every ``sample_every``
     inner steps): the gyro from the attitude's change over the sample period
     (so it holds the contact correction's rotation too), the specific force
     from the change of the model's velocity in {A} over it plus gravity, the hip
@@ -384,8 +384,8 @@ class KinematicEngine:
         return State(self.p, self.R, self.alpha, self.beta, self.e)
 
     def _sample(self) -> None:
-        from ..sensor_spec import SensorTruth
-        from ..sensors import G_A, log_so3
+        from ..rotations import log_so3
+        from ..sensors import G_A, SensorTruth
 
         dt = self.sample_every * self.inner_dt
         v_a = self.R @ self.twist[:3]

@@ -36,11 +36,11 @@ from typing import Any
 
 import numpy as np
 
+from .._arrays import frozen
 from ..constants import GRAVITY
 from ..hydraulics.system import stroke_length
 from ..machine import machine_hydraulics
-from ..sensor_spec import SensorTruth
-from ..sensors import SensorFrame, SensorModel
+from ..sensors import SensorFrame, SensorModel, SensorTruth
 from ..state import State
 
 __all__ = ["ENGINES", "EngineInterface", "EngineTruth", "JointCommand", "SimulatedEngine"]
@@ -48,10 +48,6 @@ __all__ = ["ENGINES", "EngineInterface", "EngineTruth", "JointCommand", "Simulat
 ENGINES = ("kinematic", "mujoco")
 
 
-def _frozen(x: Any) -> np.ndarray:
-    out = np.array(x, dtype=float).reshape(4)
-    out.setflags(write=False)
-    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -74,8 +70,8 @@ class JointCommand:
     unload_pump: bool = False
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "alpha_rate", _frozen(self.alpha_rate))
-        object.__setattr__(self, "sprocket_rate", _frozen(self.sprocket_rate))
+        object.__setattr__(self, "alpha_rate", frozen(self.alpha_rate, (4,)))
+        object.__setattr__(self, "sprocket_rate", frozen(self.sprocket_rate, (4,)))
 
 
 @dataclass(frozen=True, eq=False)

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .._arrays import frozen
 from ..constants import GRAVITY
 from ..hydraulics.system import HydraulicSystem, stroke_length
 from ..sensors import SensorFrame
@@ -40,10 +41,6 @@ __all__ = [
 ]
 
 
-def _frozen(x: np.ndarray | list[float], shape: tuple[int, ...]) -> np.ndarray:
-    out = np.array(x, dtype=float).reshape(shape)
-    out.setflags(write=False)
-    return out
 
 
 def empty_frame() -> SensorFrame:
@@ -77,8 +74,8 @@ class ActuatorCommand:
     safe: bool = False
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "spool_percent", _frozen(self.spool_percent, (4,)))
-        object.__setattr__(self, "drive_rad_s", _frozen(self.drive_rad_s, (4,)))
+        object.__setattr__(self, "spool_percent", frozen(self.spool_percent, (4,)))
+        object.__setattr__(self, "drive_rad_s", frozen(self.drive_rad_s, (4,)))
         if not (np.all(np.isfinite(self.spool_percent)) and np.all(np.isfinite(self.drive_rad_s))):
             raise ValueError("an actuator command must be finite (the controller node stops "
                              f"instead): spool {self.spool_percent}, drive {self.drive_rad_s}")

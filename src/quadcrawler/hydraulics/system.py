@@ -51,6 +51,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .._arrays import frozen
 from ..constants import MAX_LENGTH, MIN_LENGTH
 
 __all__ = [
@@ -298,24 +299,20 @@ class HydraulicSystem:
     def __post_init__(self) -> None:
         put = object.__setattr__
 
-        def ro(x: list[float]) -> np.ndarray:
-            out = np.array(x, dtype=float)
-            out.setflags(write=False)
-            return out
 
         cyl = self.cylinders
-        put(self, "a", ro([math.hypot(*c.platform_pin) for c in cyl]))
-        put(self, "c", ro([math.hypot(*c.leg_pin) for c in cyl]))
-        put(self, "theta0", ro([
+        put(self, "a", frozen([math.hypot(*c.platform_pin) for c in cyl]))
+        put(self, "c", frozen([math.hypot(*c.leg_pin) for c in cyl]))
+        put(self, "theta0", frozen([
             math.atan2(c.platform_pin[1], c.platform_pin[0]) - math.atan2(c.leg_pin[1],
                                                                           c.leg_pin[0])
             for c in cyl
         ]))
-        put(self, "length_min", ro([c.closed_length for c in cyl]))
-        put(self, "length_max", ro([c.closed_length + c.stroke for c in cyl]))
-        put(self, "cap_area", ro([c.cap_area for c in cyl]))
-        put(self, "rod_area", ro([c.rod_area for c in cyl]))
-        put(self, "max_flow", ro([c.max_flow for c in cyl]))
+        put(self, "length_min", frozen([c.closed_length for c in cyl]))
+        put(self, "length_max", frozen([c.closed_length + c.stroke for c in cyl]))
+        put(self, "cap_area", frozen([c.cap_area for c in cyl]))
+        put(self, "rod_area", frozen([c.rod_area for c in cyl]))
+        put(self, "max_flow", frozen([c.max_flow for c in cyl]))
 
 
     @property

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import _compiled
+from .._arrays import readonly_view as ro
 from .._params import machine_params, mass_params
 from ..kinematics import contact_planes, sprocket_positions
 from ..machine import Machine
@@ -85,9 +86,9 @@ def stability_margins(
     verts = np.empty((16, 3))
     hull_idx = np.empty(16, dtype=np.int64)
     ssm, fasm, nesm, i_s, i_f, i_n, k = _compiled.kernels().margins_kernel(
-        _readonly(state.position_a), _readonly(state.R_ab), _readonly(s_b), _readonly(s_a),
-        _readonly(normals), _readonly(machine_params(machine, state.outrigger)),
-        _readonly(mass_params(machine)), _readonly(acc), COLLINEAR_TOL_M, TIE_TOL, verts, hull_idx,
+        ro(state.position_a), ro(state.R_ab), ro(s_b), ro(s_a), ro(normals),
+        ro(machine_params(machine, state.outrigger)), ro(mass_params(machine)), ro(acc),
+        COLLINEAR_TOL_M, TIE_TOL, verts, hull_idx,
     )
     j = (i_s + 1) % k
     edge = CriticalEdge(int(i_s), verts[i_s], verts[j],
@@ -99,17 +100,3 @@ _ZERO3 = np.zeros(3)
 _ZERO3.setflags(write=False)
 
 
-def _readonly(a: np.ndarray) -> np.ndarray:
-    """``a`` as a read-only C-contiguous float array (a view when it is one already).
-
-    numba compiles one specialization per argument type, and a read-only array is
-    another type than a writable one: the states of a run are read-only, a caller's
-    acceleration or a fresh ``machine_params`` writable. Passing every input
-    read-only keeps ``margins_kernel`` at one specialization (one compile on a
-    cold cache, one cached object to load), whoever calls.
-    """
-    a = np.ascontiguousarray(a, dtype=float)
-    if a.flags.writeable:
-        a = a.view()
-        a.flags.writeable = False
-    return a

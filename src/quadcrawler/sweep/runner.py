@@ -5,12 +5,12 @@ from __future__ import annotations
 
 import os
 import shutil
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from .._progress import progress_bar
 from ..errors import InputError
 from .case import error_text, run_case
 from .spec import FAULT_COLUMNS, METRIC_COLUMNS, Case, Sweep
@@ -170,10 +170,8 @@ def _run_cases(client, sweep: Sweep, todo: list[Case], out: Path,
     }
     bar = None
     if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(sweep.cases), initial=len(sweep.cases) - len(todo), unit="case",
-                   desc=f"sweep {sweep.name}", file=sys.stderr, dynamic_ncols=True)
+        bar = progress_bar(f"sweep {sweep.name}", len(sweep.cases),
+                           initial=len(sweep.cases) - len(todo), unit="case", transient=False)
     n = 0
     try:
         for future in as_completed(futures):

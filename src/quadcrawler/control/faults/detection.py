@@ -631,7 +631,7 @@ class FaultMonitor:
         step: the residual is what the accelerometer turned the estimate by in the
         last seconds that the gyro did not see.
         """
-        from ...sensors import log_so3
+        from ...rotations import log_so3
 
         ok = imu_fresh and est.status == "ok"
         if not ok or self._R_gyro is None:

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from ... import _compiled, _params
+from ..._progress import progress_bar
 from ...contact import ALPHA_WEIGHT, initial_state
 from ...scenario import Scenario
 from ...trajectory import Trajectory
@@ -135,13 +136,13 @@ def simulate(scenario: Scenario, *, progress: bool = False) -> SimulationResult:
             if progress and bar is None and k1 < n:
                 elapsed = _time.perf_counter() - start
                 if elapsed * n / k1 > 1.0:
-                    bar = _progress_bar(n)
+                    bar = progress_bar("simulating", n)
             if bar is not None:
-                bar[0].update(bar[1], completed=k1)
+                bar.update(k1 - bar.n)
             k = k1
     finally:
         if bar is not None:
-            bar[0].stop()
+            bar.close()
     wall = _time.perf_counter() - start
     traj = Trajectory(
         t=np.arange(n) * scenario.dt,
@@ -192,13 +193,3 @@ def simulate(scenario: Scenario, *, progress: bool = False) -> SimulationResult:
         )
     return SimulationResult(scenario, traj, tuple(events), wall)
 
-
-def _progress_bar(total: int):
-    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
-
-    bar = Progress(
-        TextColumn("simulating"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
-        TimeRemainingColumn(), transient=True,
-    )
-    bar.start()
-    return bar, bar.add_task("sim", total=total)

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ...sensor_spec import SensorTruth
+from ...sensors import SensorTruth
 from ...state import State
 from ...terrain import FlatTerrain
 from .build import build_plant
@@ -258,7 +258,7 @@ class ClosedLoopPlant:
         return self.read()
 
     def start_sampling(self, period: float) -> None:
-        """Record a :class:`~quadcrawler.sensor_spec.SensorTruth` every ``period`` s from now."""
+        """Record a :class:`~quadcrawler.sensors.SensorTruth` every ``period`` s from now."""
         self.sample_period = float(period)
         self._next_sample = float(self.data.time) + self.sample_period
         self._imu_sum[:] = 0.0

@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ..._progress import progress_bar
 from ...terrain import FlatTerrain
 from ...trajectory import HF_CUTOFF_HZ, twist_hf_rms
 from ..result import SimulationResult
@@ -224,11 +225,11 @@ def simulate_mujoco(
         solver_stats(n_settle + j)
         if progress and j % 2000 == 1999:
             if bar is None and (_time.perf_counter() - start) * n_plant / j > 1.0:
-                bar = _progress(n_plant)
+                bar = progress_bar("mujoco", n_plant)
             if bar is not None:
-                bar[0].update(bar[1], completed=j)
+                bar.update(j - bar.n)
     if bar is not None:
-        bar[0].stop()
+        bar.close()
     wall = _time.perf_counter() - start
 
     warn_counts = {
@@ -442,15 +443,6 @@ def _trajectory_from_sensors(
         "min_align": align.min(axis=0),
     }
     return traj, info
-
-
-def _progress(total: int):
-    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
-
-    bar = Progress(TextColumn("mujoco"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
-                   TimeRemainingColumn(), transient=True)
-    bar.start()
-    return bar, bar.add_task("plant", total=total)
 
 
 def plant_realtime_factor(
