@@ -39,7 +39,7 @@ Madgwick/complementary filter) and ``ahrs.filters.Mahony`` estimate a gyro
 offset but report no covariance; ``ahrs.filters.EKF`` has no bias state and
 keeps the covariance of quaternion components. The estimator must report a
 covariance of roll, pitch and bias that NEES can test, so it is written here
-(about 80 lines of NumPy); ``imufusion`` (a dependency, C, z-up NWU like {A})
+(about 80 lines of NumPy); ``imufusion`` (a test dependency, C, z-up NWU like {A})
 is the independent check of its frames and signs in the tests.
 
 **Support plane and height** (no terrain map): the sprocket centres
