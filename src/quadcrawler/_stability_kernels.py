@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from ._jit_cache import ensure_fresh
 from ._params import (
     M_G,
     M_PAY,
@@ -24,6 +25,8 @@ from ._params import (
     P_MLINK,
     P_RAD,
 )
+
+ensure_fresh()  # numba's cache as fresh as every kernel source (quadcrawler._jit_cache)
 
 __all__ = ["hull_chain", "kernel_first_min", "margins_kernel"]
 

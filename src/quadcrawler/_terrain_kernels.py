@@ -20,10 +20,12 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from ._jit_cache import ensure_fresh
 from ._notice import install as _install_compile_notice
 from ._params import FLAT, GRID, SLOPE, STEP  # noqa: F401 (re-exported)
 
-_install_compile_notice()  # every compiled module imports this one
+ensure_fresh()  # numba's cache as fresh as every kernel source (every compiled module
+_install_compile_notice()  # imports this one, or calls ensure_fresh itself)
 
 PATCH_U = (-0.5, -0.25, 0.0, 0.25, 0.5)  # sample positions along the patch, fraction of length
 PATCH_V = (-0.5, 0.0, 0.5)  # across the patch, fraction of width

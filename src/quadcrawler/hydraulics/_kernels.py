@@ -26,6 +26,10 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from .._jit_cache import ensure_fresh
+
+ensure_fresh()  # numba's cache as fresh as every kernel source (quadcrawler._jit_cache)
+
 _JIT = {"cache": True, "boundscheck": False, "fastmath": False, "error_model": "numpy"}
 
 NPL = 8
