@@ -14,8 +14,8 @@ import ast
 import re
 import subprocess
 import sys
-from collections.abc import Iterator
 from dataclasses import dataclass
+from functools import cache
 from pathlib import Path
 
 import pytest
@@ -308,47 +308,50 @@ def _is_import_module(call: ast.Call) -> bool:
 
 
 def _walk_imports(module: str, path: Path, modules: dict[str, Path],
-                  collections: _Collections) -> Iterator[tuple[str | None, int, bool | str]]:
+                  collections: _Collections) -> list[tuple[str | None, int, bool | str]]:
     """(target, line, lazy) for every import the module can run; (None, line, source) for a
     dynamic import the test cannot resolve."""
     tree = ast.parse(path.read_text())
     pkg = _package_of(module, path)
 
-    def visit(node: ast.AST, parents: list[ast.AST]) -> Iterator:
+    found: list[tuple[str | None, int, bool | str]] = []
+
+    def visit(node: ast.AST, parents: list[ast.AST], lazy: bool) -> None:
+        """``lazy``: inside a function or method (runs when called)."""
         if isinstance(node, ast.If) and _is_type_checking(node.test):
             # ``if TYPE_CHECKING:``: type-only imports, they never run: exempt (the ``else``
             # branch does run)
             for child in node.orelse:
-                yield from visit(child, parents)
+                visit(child, parents, lazy)
             return
-        lazy = any(isinstance(p, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda))
-                   for p in parents)
         if isinstance(node, ast.Import):
             for alias in node.names:
-                yield alias.name, node.lineno, lazy
+                found.append((alias.name, node.lineno, lazy))
         elif isinstance(node, ast.ImportFrom):
             base = _resolve_from(node, pkg)
-            yield base, node.lineno, lazy
+            found.append((base, node.lineno, lazy))
             for alias in node.names:  # ``from . import _kernels``: a module is imported too
                 if f"{base}.{alias.name}" in modules or f"{base}.{alias.name}".removeprefix(
                         f"{PACKAGE}.") in EXTENSION_MODULES:
-                    yield f"{base}.{alias.name}", node.lineno, lazy
+                    found.append((f"{base}.{alias.name}", node.lineno, lazy))
                 elif base == PACKAGE:  # a lazy name of the root: its home is imported
                     home = collections.of(PACKAGE).get("_LAZY")
                     if home and alias.name in home[0]:
                         target = home[1][home[0].index(alias.name)]
-                        yield _resolve_relative(target, [PACKAGE]), node.lineno, lazy
+                        found.append((_resolve_relative(target, [PACKAGE]), node.lineno, lazy))
         elif isinstance(node, ast.Call) and _is_import_module(node):
             targets = _dynamic_targets(node, module, tree, parents, collections)
             if targets is None:
-                yield None, node.lineno, ast.unparse(node.args[0]) if node.args else ""
+                found.append((None, node.lineno, ast.unparse(node.args[0]) if node.args else ""))
             else:
                 for target in targets:
-                    yield target, node.lineno, lazy
+                    found.append((target, node.lineno, lazy))
+        inner = lazy or isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda))
         for child in ast.iter_child_nodes(node):
-            yield from visit(child, [*parents, node])
+            visit(child, [*parents, node], inner)
 
-    yield from visit(tree, [])
+    visit(tree, [], False)
+    return found
 
 
 def _ancestors(name: str) -> list[str]:
@@ -371,6 +374,7 @@ class Graph:
         return out
 
 
+@cache
 def import_graph() -> Graph:
     modules = _modules()
     known = set(modules) | {f"{PACKAGE}.{m}" for m in EXTENSION_MODULES}

@@ -21,12 +21,18 @@ from here):
 
 The domains with heavy or optional dependencies are subpackages, loaded on
 first use (``import quadcrawler`` imports none of mujoco, dask, distributed,
-pyarrow or matplotlib): :mod:`quadcrawler.engines.kinematic` (the kinematic simulator),
-:mod:`quadcrawler.engines.mujoco` (the MuJoCo plant), :mod:`quadcrawler.control`
-(posture control and faults), :mod:`quadcrawler.stability`,
-:mod:`quadcrawler.sweep`, :mod:`quadcrawler.verification` and
-:mod:`quadcrawler.viz`. Conventions (frames, signs, leg order) are in
-``docs/conventions.md``.
+pyarrow, matplotlib or numba): :mod:`quadcrawler.hydraulics`,
+:mod:`quadcrawler.engines` (:mod:`quadcrawler.engines.kinematic`, the kinematic
+simulator; :mod:`quadcrawler.engines.mujoco`, the MuJoCo plant),
+:mod:`quadcrawler.control` (posture control, the estimator and faults),
+:mod:`quadcrawler.stability`, :mod:`quadcrawler.hardware` (the machine on a CAN
+bus), :mod:`quadcrawler.sweep`, :mod:`quadcrawler.verification`,
+:mod:`quadcrawler.viz` and :mod:`quadcrawler.app` (the command and its reports).
+
+This module is the facade of ``docs/architecture.md``: it imports only the
+descriptions and the model (layers 0-4) when it is imported; every other name
+(``_LAZY``) and subpackage (``_SUBPACKAGES``) is imported on first access
+(PEP 562). Conventions (frames, signs, leg order) are in ``docs/conventions.md``.
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 A :class:`Soil` is the ground's mechanical description (rigid, or a
 deformable terrain with Bekker's and Janosi-Hanamoto's parameters). The
-MuJoCo plant's track-ground contact (:mod:`quadcrawler.track_contact`) uses
+MuJoCo plant's track-ground contact (:mod:`quadcrawler.engines.mujoco.track_contact`) uses
 it per track segment; the closed forms here (static sinkage, compaction
 resistance, gradeability, the pitch capacity of a hinged track) are what the
 plant is checked against.
