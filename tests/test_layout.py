@@ -98,11 +98,11 @@ def layer_table(path: Path = ARCHITECTURE) -> list[Layer]:
     return rows
 
 
-def _modules() -> dict[str, Path]:
+def _modules(root: Path = ROOT) -> dict[str, Path]:
     """Every module of the package: dotted name -> file (a package's is its ``__init__``)."""
     out = {}
-    for path in sorted(ROOT.rglob("*.py")):
-        parts = list(path.relative_to(ROOT.parent).with_suffix("").parts)
+    for path in sorted(root.rglob("*.py")):
+        parts = list(path.relative_to(root.parent).with_suffix("").parts)
         if parts[-1] == "__init__":
             parts = parts[:-1]
         out[".".join(parts)] = path
@@ -205,6 +205,20 @@ class _Collections:
                     if items is not None:
                         self._cache[module][target.id] = (items, items)
         return self._cache[module]
+
+    @cache  # noqa: B019 (one instance per graph)
+    def root_homes(self) -> dict[str, str]:
+        """Name the root ``__init__`` offers -> the module that defines it."""
+        out = {}
+        for node in ast.parse(self.modules[PACKAGE].read_text()).body:
+            if isinstance(node, ast.ImportFrom) and node.level:
+                home = _resolve_from(node, [PACKAGE])
+                out.update({alias.asname or alias.name: home for alias in node.names})
+        lazy = self.of(PACKAGE).get("_LAZY")
+        if lazy is not None:
+            out.update({name: _resolve_relative(home, [PACKAGE])
+                        for name, home in zip(*lazy, strict=True)})
+        return out
 
     def lookup(self, module: str, name: str,
                tree: ast.Module) -> tuple[list[str], list[str]] | None:
@@ -334,11 +348,10 @@ def _walk_imports(module: str, path: Path, modules: dict[str, Path],
                 if f"{base}.{alias.name}" in modules or f"{base}.{alias.name}".removeprefix(
                         f"{PACKAGE}.") in EXTENSION_MODULES:
                     found.append((f"{base}.{alias.name}", node.lineno, lazy))
-                elif base == PACKAGE:  # a lazy name of the root: its home is imported
-                    home = collections.of(PACKAGE).get("_LAZY")
-                    if home and alias.name in home[0]:
-                        target = home[1][home[0].index(alias.name)]
-                        found.append((_resolve_relative(target, [PACKAGE]), node.lineno, lazy))
+                elif base == PACKAGE and alias.name in collections.root_homes():
+                    # a name of the facade: the module that defines it is imported (a lazy
+                    # name's on access, an eager one's with the root)
+                    found.append((collections.root_homes()[alias.name], node.lineno, lazy))
         elif isinstance(node, ast.Call) and _is_import_module(node):
             targets = _dynamic_targets(node, module, tree, parents, collections)
             if targets is None:
@@ -375,8 +388,9 @@ class Graph:
 
 
 @cache
-def import_graph() -> Graph:
-    modules = _modules()
+def import_graph(root: Path = ROOT) -> Graph:
+    """The graph of the package at ``root`` (a folder named ``quadcrawler``), read, not run."""
+    modules = _modules(root)
     known = set(modules) | {f"{PACKAGE}.{m}" for m in EXTENSION_MODULES}
     collections = _Collections(modules)
     imports, external, unresolved = [], [], []
@@ -400,7 +414,10 @@ def import_graph() -> Graph:
 
 
 def _rel(path: Path) -> str:
-    return str(path.relative_to(ROOT.parent))
+    for parent in path.parents:
+        if parent.name == PACKAGE:
+            return str(path.relative_to(parent.parent))
+    return str(path)
 
 
 def _describe(imp: Import, graph: Graph) -> str:
@@ -703,3 +720,36 @@ def test_the_paths_the_architecture_names_exist():
         text.index("Where to look"):]) if "/" in name.rstrip("/") and _PATH.match(name)
         and not any((base / name.rstrip("/")).exists() for base in (ROOT, ROOT.parent, repo))})
     assert not missing, f"{ARCHITECTURE.name} names paths that do not exist: {missing}"
+
+
+def test_the_graph_counts_every_import_that_can_run(tmp_path):
+    # a small package of the same name, read by the same code as the real one
+    files = {
+        "__init__.py": "from .low import A\n_LAZY = {'B': '.high'}\n"
+                       "def __getattr__(name):\n    import importlib\n"
+                       "    return importlib.import_module(_LAZY[name], __name__)\n",
+        "low.py": "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n"
+                  "    from .high import B  # types only: exempt\nelse:\n    from . import other\n"
+                  "A = 1\ndef f():\n    try:\n        from .pkg.deep import x\n"
+                  "    except ImportError:\n        pass\n",
+        "other.py": "",
+        "high.py": "B = 2\nclass K:\n    def m(self):\n        from quadcrawler import low\n",
+        "dyn.py": "import importlib\ndef g(name):\n    return importlib.import_module(name)\n",
+        "pkg/__init__.py": "", "pkg/deep.py": "x = 1\n",
+    }
+    root = tmp_path / PACKAGE
+    for rel, text in files.items():
+        (root / rel).parent.mkdir(parents=True, exist_ok=True)
+        (root / rel).write_text(text)
+    graph = import_graph(root)
+    got = {(i.source, i.target, i.lazy) for i in graph.imports}
+    q = PACKAGE
+    assert (f"{q}.low", f"{q}.other", False) in got  # in the else branch of TYPE_CHECKING
+    assert not any(s == f"{q}.low" and t == f"{q}.high" for s, t, _ in got)  # type only
+    assert (f"{q}.low", f"{q}.pkg.deep", True) in got  # inside a function, in a try block
+    assert (f"{q}.low", f"{q}.pkg", True) in got  # importing pkg.deep runs pkg/__init__
+    assert (f"{q}.high", f"{q}.low", True) in got  # in a method, an absolute import
+    assert (q, f"{q}.high", True) in got and (q, f"{q}.low", False) in got  # lazy and eager
+    assert [u.split(": ", 1)[1] for u in graph.unresolved] == ["import_module(name)"]
+    cycles = [c for c in _strongly_connected(graph.edges()) if len(c) > 1]
+    assert cycles == []  # low -> high is type-only, high -> low is not: no cycle
