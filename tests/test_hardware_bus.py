@@ -19,7 +19,7 @@ from quadcrawler.hardware import FakeHydraulicPlant
 from quadcrawler.hardware.can_bus import open_bus
 from quadcrawler.hardware.node import HoldPostureController, ScriptedOperator
 from quadcrawler.hardware.replay import read_log, replay_log
-from quadcrawler.hardware.sil import run_bus
+from quadcrawler.hardware.sil import BusEvents, BusSetup, run_bus
 
 MACHINE = load_machine("default")
 
@@ -46,7 +46,7 @@ def _run(duration: float, **kw):
 def test_a_run_counts_its_frames_and_replays_bit_for_bit(tmp_path, suffix):
     log = tmp_path / f"bus.{suffix}"
     # a channel name ending in digits: python-can would log it as channel 12345678
-    run = _run(1.5, operator=_operator(), log_path=log, channel="qc-test-12345678")
+    run = _run(1.5, operator=_operator(), bus=BusSetup(log_path=log, channel="qc-test-12345678"))
     m = run.metrics()
     assert m["log_errors"] == 0, m["log_error"]
     c = m["cycles"]
@@ -89,7 +89,7 @@ def test_a_run_counts_its_frames_and_replays_bit_for_bit(tmp_path, suffix):
 
 @pytest.mark.slow  # real-time bus run (wall clock)
 def test_controller_going_silent_closes_the_valves_and_stops_the_tracks(tmp_path):
-    run = _run(1.6, operator=_operator(), controller_silent_after=1.0)
+    run = _run(1.6, operator=_operator(), events=BusEvents(controller_silent_after=1.0))
     ecu = run.ecu
     t, state = ecu.trace_t[:ecu.k], ecu.trace_state[:ecu.k]
     t_last = ecu.last_command_at
@@ -119,7 +119,7 @@ def test_deadman_release_stops_the_tracks_within_the_stated_deceleration():
 
 
 def test_bus_shut_down_under_the_controller_is_a_clear_error_and_a_safe_state():
-    run = _run(1.5, operator=_operator(), shutdown_controller_bus_at=0.7)
+    run = _run(1.5, operator=_operator(), events=BusEvents(bus_off_at=("controller", 0.7)))
     m = run.metrics()
     assert m["latched"] == "bus_error"
     assert m["error"].startswith("CAN bus error on the controller side")

@@ -20,7 +20,7 @@ from quadcrawler.hardware.can_bus import ControllerEndpoint
 from quadcrawler.hardware.codec import FrameCodec
 from quadcrawler.hardware.posture import PostureController
 from quadcrawler.hardware.replay import replay_log
-from quadcrawler.hardware.sil import run_engine_sil
+from quadcrawler.hardware.sil import BusEvents, BusSetup, run_engine_sil
 from quadcrawler.scenario import load_scenario
 
 MACHINE = load_machine("default")
@@ -32,7 +32,7 @@ SETTLED = 5.0  # s: the slope scenario starts 6 deg nose up and levels in the fi
 @pytest.fixture(scope="module")
 def slope_run(tmp_path_factory):
     log = tmp_path_factory.mktemp("sil") / "bus.blf"
-    return run_engine_sil(SLOPE, "kinematic", duration=T_SLOPE, log_path=log)
+    return run_engine_sil(SLOPE, "kinematic", duration=T_SLOPE, bus=BusSetup(log_path=log))
 
 
 @pytest.mark.slow  # 8 s simulated on the bus, 8 s direct
@@ -76,7 +76,8 @@ def test_the_logged_engine_run_replays_bit_for_bit(slope_run):
 @pytest.mark.slow  # 3 s simulated
 def test_controller_node_stopping_mid_run_closes_the_valves_and_stops_the_tracks():
     course = load_scenario("course")
-    run = run_engine_sil(course, "kinematic", duration=3.5, controller_silent_after=2.5)
+    run = run_engine_sil(course, "kinematic", duration=3.5,
+                         events=BusEvents(controller_silent_after=2.5))
     ecu = run.ecu
     t, state = ecu.trace_t[:ecu.k], ecu.trace_state[:ecu.k]
     t_last = ecu.last_command_at
@@ -183,7 +184,7 @@ def test_a_faulty_feedback_frame_from_the_engine_is_detected_and_survived(kind, 
     from quadcrawler.hardware.ecu import FeedbackFault
 
     run = run_engine_sil(COURSE, "kinematic", duration=T_FAULT,
-                         fault=FeedbackFault(kind, cycle=K_FAULT))
+                         events=BusEvents(feedback_fault=FeedbackFault(kind, cycle=K_FAULT)))
     m = run.metrics
     assert detected(m), (kind, m)
     # survived: nothing latched on either side, the controller kept stepping, the machine level
@@ -202,7 +203,8 @@ def test_a_faulty_feedback_frame_from_the_engine_is_detected_and_survived(kind, 
 @pytest.mark.slow
 def test_deadman_released_stops_the_engine_within_the_stated_deceleration():
     release = 2.0
-    run = run_engine_sil(COURSE, "kinematic", duration=T_FAULT, deadman_release=release)
+    run = run_engine_sil(COURSE, "kinematic", duration=T_FAULT,
+                         events=BusEvents(deadman_release=release))
     m, ecu = run.metrics, run.ecu
     t, drive = ecu.trace_t[:ecu.k], np.abs(ecu.trace_drive[:ecu.k])
     v0 = np.max(drive[t < release][-1])
@@ -220,7 +222,8 @@ def test_deadman_released_stops_the_engine_within_the_stated_deceleration():
 
 @pytest.mark.slow
 def test_the_controller_bus_failing_is_a_clear_error_and_the_ecu_makes_the_machine_safe():
-    run = run_engine_sil(COURSE, "kinematic", duration=T_FAULT, bus_off_at=("controller", 2.0))
+    run = run_engine_sil(COURSE, "kinematic", duration=T_FAULT,
+                         events=BusEvents(bus_off_at=("controller", 2.0)))
     m, ecu = run.metrics, run.ecu
     assert m["error"].startswith("CAN bus error on the controller side")
     assert len(m["error"].splitlines()) == 1
@@ -238,7 +241,8 @@ def test_the_controller_bus_failing_is_a_clear_error_and_the_ecu_makes_the_machi
 
 @pytest.mark.slow
 def test_the_ecu_bus_failing_is_a_clear_error_and_the_node_latches_safe():
-    run = run_engine_sil(COURSE, "kinematic", duration=T_FAULT, bus_off_at=("ecu", 2.0))
+    run = run_engine_sil(COURSE, "kinematic", duration=T_FAULT,
+                         events=BusEvents(bus_off_at=("ecu", 2.0)))
     m = run.metrics
     assert m["ecu"]["error"].startswith("CAN bus error on the ECU side")
     assert run.ecu.state == "SAFE_CMD_TIMEOUT"

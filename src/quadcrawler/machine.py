@@ -23,7 +23,7 @@ from ._files import read_toml, resolve
 from ._validate import Table
 from .constants import MAX_LENGTH, MAX_MASS, MIN_LENGTH, MIN_MASS
 from .errors import InputError
-from .hydraulics.system import HydraulicSystem, hydraulics_from_tables
+from .hydraulics.system import HydraulicSystem, hydraulics_from_tables, hydraulics_of
 from .sensor_spec import SensorSpec, sensor_spec_from_table
 
 __all__ = [
@@ -203,6 +203,8 @@ class Machine:
 def machine_hydraulics(machine: Machine) -> HydraulicSystem:
     """The machine's hydraulics, or the shipped defaults for its legs when it has none.
 
+    (:func:`quadcrawler.hydraulics.system.hydraulics_of`, which builds the defaults.)
+
     Raises
     ------
     InputError
@@ -210,13 +212,7 @@ def machine_hydraulics(machine: Machine) -> HydraulicSystem:
         (the linkage must lengthen monotonically over them): give a
         ``[hydraulics]`` table.
     """
-    if machine.hydraulics is not None:
-        return machine.hydraulics
-    return hydraulics_from_tables(
-        Table({}, machine.source, "hydraulics"),
-        [Table({}, machine.source, f"leg[{i + 1}].cylinder") for i in range(4)],
-        [leg.link_length for leg in machine.legs], [leg.alpha_limits for leg in machine.legs],
-    )
+    return hydraulics_of(machine)
 
 
 def box_inertia(mass: float, size: np.ndarray) -> np.ndarray:

@@ -333,7 +333,9 @@ def rerun_overhead(repeat: int = 5) -> dict[str, Any]:
     """Wall time of a warm ``quadcrawler simulate pitch`` with ``--rerun`` over without.
 
     Both run in this process, alternately (after one warm-up of each), the
-    median of ``repeat`` each; the target is at most 1.2 (issue 18).
+    median of ``repeat`` each, as the command runs them
+    (:func:`~quadcrawler.app.simulate_report.run_simulate`, quiet); the
+    target is at most 1.2 (issue 18).
 
     Returns
     -------
@@ -348,7 +350,7 @@ def rerun_overhead(repeat: int = 5) -> dict[str, Any]:
     import tempfile
     from pathlib import Path
 
-    from .cli import main
+    from .simulate_report import run_simulate
 
     try:
         import rerun  # noqa: F401
@@ -356,14 +358,12 @@ def rerun_overhead(repeat: int = 5) -> dict[str, Any]:
         return {"rerun_overhead_ratio": None, "rerun_reason": f"rerun-sdk not installed: {exc}"}
     with tempfile.TemporaryDirectory(prefix="qc-bench-rerun-") as tmp:
         base = Path(tmp)
-        plain = ["simulate", "pitch", "--out", str(base / "plain"), "--quiet"]
         rrd = base / "pitch.rrd"
-        with_rr = ["simulate", "pitch", "--out", str(base / "rr"), "--quiet", "--rerun", str(rrd)]
+        plain, with_rr = (base / "plain", None), (base / "rr", rrd)
 
-        def wall(argv: list[str]) -> float:
+        def wall(run: tuple[Path, Path | None]) -> float:
             t0 = time.perf_counter()
-            if main(argv) != 0:
-                raise RuntimeError(f"quadcrawler {' '.join(argv)} failed")
+            run_simulate("pitch", run[0], progress=False, rerun=run[1])
             return time.perf_counter() - t0
 
         wall(plain), wall(with_rr)  # warm-up: kernels, imports

@@ -38,162 +38,222 @@ def _build_parser() -> argparse.ArgumentParser:
         "machines (posture control).",
     )
     sub = p.add_subparsers(dest="verb", required=True, parser_class=_Parser)
+    _add_simulate(sub)
+    _add_reproduce(sub)
+    _add_export(sub)
+    _add_bench(sub)
+    _add_stability(sub)
+    _add_hydraulics(sub)
+    _add_identify(sub)
+    _add_control(sub)
+    _add_view(sub)
+    _add_sweep(sub)
+    _add_dbc(sub)
+    _add_replay(sub)
+    _add_sil(sub)
+    _add_controller(sub)
+    _add_list(sub)
+    return p
 
-    s = sub.add_parser("simulate", help="run a scenario; write trajectory.csv, metrics.json, plots")
-    s.add_argument("scenario", help="scenario file, or a shipped name (pitch, roll, heave, drive)")
-    s.add_argument("--engine", choices=("kinematic", "mujoco"), default="kinematic")
-    s.add_argument("--out", required=True, type=Path, help="output folder (replaced)")
-    s.add_argument("--video", action="store_true", help="also render an MP4 and a still (mujoco)")
-    s.add_argument("--no-plots", action="store_true",
+
+def _add_simulate(sub: argparse._SubParsersAction) -> None:
+    """The ``simulate`` subcommand's arguments."""
+    p = sub.add_parser("simulate", help="run a scenario; write trajectory.csv, metrics.json, plots")
+    p.add_argument("scenario", help="scenario file, or a shipped name (pitch, roll, heave, drive)")
+    p.add_argument("--engine", choices=("kinematic", "mujoco"), default="kinematic")
+    p.add_argument("--out", required=True, type=Path, help="output folder (replaced)")
+    p.add_argument("--video", action="store_true", help="also render an MP4 and a still (mujoco)")
+    p.add_argument("--no-plots", action="store_true",
                    help="write trajectory.csv and metrics.json only (scripted use)")
-    s.add_argument("--quiet", action="store_true", help="no progress bar or summary")
-    s.add_argument("--rerun", type=Path, metavar="FILE.rrd",
+    p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    p.add_argument("--rerun", type=Path, metavar="FILE.rrd",
                    help="also write a Rerun recording of the run (3D scene and plots)")
-    s.set_defaults(func=_simulate)
+    p.set_defaults(func=_simulate)
 
-    r = sub.add_parser("reproduce", help="the paper's verification: model against MuJoCo")
-    r.add_argument("--out", required=True, type=Path, help="output folder (replaced)")
-    r.add_argument("--quiet", action="store_true")
-    r.add_argument("--rerun", type=Path, metavar="FILE.rrd",
+
+def _add_reproduce(sub: argparse._SubParsersAction) -> None:
+    """The ``reproduce`` subcommand's arguments."""
+    p = sub.add_parser("reproduce", help="the paper's verification: model against MuJoCo")
+    p.add_argument("--out", required=True, type=Path, help="output folder (replaced)")
+    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--rerun", type=Path, metavar="FILE.rrd",
                    help="also write a Rerun recording: model and plant of every case, on "
                    "two entity trees")
-    r.set_defaults(func=_reproduce)
+    p.set_defaults(func=_reproduce)
 
-    e = sub.add_parser("export-mjcf", help="write the MuJoCo model (MJCF) of a machine")
-    e.add_argument("machine", help="machine file, or a shipped name (default)")
-    e.add_argument("-o", "--output", required=True, type=Path, help="MJCF file to write")
-    e.add_argument("--scenario", help="also write this scenario's terrain and initial pose")
-    e.set_defaults(func=_export)
 
-    b = sub.add_parser("bench", help="benchmark the model and the simulator")
-    b.add_argument("--json", action="store_true", help="print the figures as JSON")
-    b.add_argument("--markdown", action="store_true",
+def _add_export(sub: argparse._SubParsersAction) -> None:
+    """The ``export-mjcf`` subcommand's arguments."""
+    p = sub.add_parser("export-mjcf", help="write the MuJoCo model (MJCF) of a machine")
+    p.add_argument("machine", help="machine file, or a shipped name (default)")
+    p.add_argument("-o", "--output", required=True, type=Path, help="MJCF file to write")
+    p.add_argument("--scenario", help="also write this scenario's terrain and initial pose")
+    p.set_defaults(func=_export)
+
+
+def _add_bench(sub: argparse._SubParsersAction) -> None:
+    """The ``bench`` subcommand's arguments."""
+    p = sub.add_parser("bench", help="benchmark the model and the simulator")
+    p.add_argument("--json", action="store_true", help="print the figures as JSON")
+    p.add_argument("--markdown", action="store_true",
                    help="print the figures as a Markdown table, ratios first (for the docs)")
-    b.add_argument("--from-json", type=Path, metavar="FILE",
+    p.add_argument("--from-json", type=Path, metavar="FILE",
                    help="format the figures of an earlier 'bench --json' run instead of running")
-    b.add_argument("--repeat", type=int, default=7, help="timing repeats (median is reported)")
-    b.set_defaults(func=_bench)
+    p.add_argument("--repeat", type=int, default=7, help="timing repeats (median is reported)")
+    p.set_defaults(func=_bench)
 
-    st = sub.add_parser("stability", help="rollover stability: margins, tip-over angles, plots")
-    st.add_argument("machine", help="machine file, or a shipped name (default)")
-    st.add_argument("--scenario", help="take terrain and initial pose from this scenario")
-    st.add_argument("--alpha-deg", type=float, nargs=4, metavar="A",
-                    help="leg joint angles, deg (default: the scenario's, else 60)")
-    st.add_argument("--rpy-deg", type=float, nargs=3, metavar=("R", "P", "Y"),
-                    help="roll, pitch, yaw of the platform, deg (default 0)")
-    st.add_argument("--outrigger", type=float, nargs=4, metavar="E",
-                    help="outrigger extensions, m (default: the machine's)")
-    st.add_argument("--out", required=True, type=Path, help="output folder (replaced)")
-    st.set_defaults(func=_stability)
 
-    hy = sub.add_parser("hydraulics", help="hydraulic sizing sheet: static pressures, speeds, "
-                        "natural frequencies, stall")
-    hy.add_argument("machine", help="machine file, or a shipped name (default)")
-    hy.add_argument("--alpha-deg", type=float,
-                    help="leg angle of the model tests, deg (default 60, within the limits)")
-    hy.add_argument("--out", required=True, type=Path, help="output folder (replaced)")
-    hy.set_defaults(func=_hydraulics)
+def _add_stability(sub: argparse._SubParsersAction) -> None:
+    """The ``stability`` subcommand's arguments."""
+    p = sub.add_parser("stability", help="rollover stability: margins, tip-over angles, plots")
+    p.add_argument("machine", help="machine file, or a shipped name (default)")
+    p.add_argument("--scenario", help="take terrain and initial pose from this scenario")
+    p.add_argument("--alpha-deg", type=float, nargs=4, metavar="A",
+                   help="leg joint angles, deg (default: the scenario's, else 60)")
+    p.add_argument("--rpy-deg", type=float, nargs=3, metavar=("R", "P", "Y"),
+                   help="roll, pitch, yaw of the platform, deg (default 0)")
+    p.add_argument("--outrigger", type=float, nargs=4, metavar="E",
+                   help="outrigger extensions, m (default: the machine's)")
+    p.add_argument("--out", required=True, type=Path, help="output folder (replaced)")
+    p.set_defaults(func=_stability)
 
-    i = sub.add_parser("identify", help="fit the slip model to a measured trajectory CSV")
-    i.add_argument("trajectory", type=Path,
+
+def _add_hydraulics(sub: argparse._SubParsersAction) -> None:
+    """The ``hydraulics`` subcommand's arguments."""
+    p = sub.add_parser("hydraulics", help="hydraulic sizing sheet: static pressures, speeds, "
+                       "natural frequencies, stall")
+    p.add_argument("machine", help="machine file, or a shipped name (default)")
+    p.add_argument("--alpha-deg", type=float,
+                   help="leg angle of the model tests, deg (default 60, within the limits)")
+    p.add_argument("--out", required=True, type=Path, help="output folder (replaced)")
+    p.set_defaults(func=_hydraulics)
+
+
+def _add_identify(sub: argparse._SubParsersAction) -> None:
+    """The ``identify`` subcommand's arguments."""
+    p = sub.add_parser("identify", help="fit the slip model to a measured trajectory CSV")
+    p.add_argument("trajectory", type=Path,
                    help="trajectory.csv (columns of docs/conventions.md, 'Trajectory CSV')")
-    i.add_argument("--scenario", required=True,
+    p.add_argument("--scenario", required=True,
                    help="the scenario it was driven in (machine, terrain, outriggers)")
-    i.add_argument("--out", required=True, type=Path, help="output folder (replaced)")
-    i.set_defaults(func=_identify)
+    p.add_argument("--out", required=True, type=Path, help="output folder (replaced)")
+    p.set_defaults(func=_identify)
 
-    c = sub.add_parser("control", help="closed-loop posture control")
-    c.add_argument("scenario", help="scenario file, or a shipped name (course, slope, ...)")
-    c.add_argument("--engine", choices=("kinematic", "mujoco"), default="mujoco",
+
+def _add_control(sub: argparse._SubParsersAction) -> None:
+    """The ``control`` subcommand's arguments."""
+    p = sub.add_parser("control", help="closed-loop posture control")
+    p.add_argument("scenario", help="scenario file, or a shipped name (course, slope, ...)")
+    p.add_argument("--engine", choices=("kinematic", "mujoco"), default="mujoco",
                    help="plant the controller runs against (default mujoco)")
-    c.add_argument("--out", required=True, type=Path, help="output folder")
-    c.add_argument("--duration", type=float, default=None,
+    p.add_argument("--out", required=True, type=Path, help="output folder")
+    p.add_argument("--duration", type=float, default=None,
                    help="run only this long (s; default the scenario's duration)")
-    c.add_argument("--quiet", action="store_true", help="print nothing on success")
-    c.add_argument("--rerun", type=Path, metavar="FILE.rrd",
+    p.add_argument("--quiet", action="store_true", help="print nothing on success")
+    p.add_argument("--rerun", type=Path, metavar="FILE.rrd",
                    help="also write a Rerun recording (controlled and passive machine)")
-    c.set_defaults(func=_control)
+    p.set_defaults(func=_control)
 
-    v = sub.add_parser("view", help="turn a run's output folder into a Rerun recording")
-    v.add_argument("run_dir", type=Path,
+
+def _add_view(sub: argparse._SubParsersAction) -> None:
+    """The ``view`` subcommand's arguments."""
+    p = sub.add_parser("view", help="turn a run's output folder into a Rerun recording")
+    p.add_argument("run_dir", type=Path,
                    help="output folder of simulate or control (trajectory.csv, metrics.json)")
-    v.add_argument("-o", "--output", type=Path, metavar="FILE.rrd",
+    p.add_argument("-o", "--output", type=Path, metavar="FILE.rrd",
                    help="recording to write (default RUN_DIR/run.rrd)")
-    v.add_argument("--scenario",
+    p.add_argument("--scenario",
                    help="the scenario the run used (default: the one metrics.json names)")
-    v.add_argument("--open", action="store_true",
+    p.add_argument("--open", action="store_true",
                    help="open the native Rerun viewer afterwards (needs a display)")
-    v.add_argument("--web", action="store_true",
+    p.add_argument("--web", action="store_true",
                    help="serve the recording to the Rerun web viewer afterwards (blocks)")
-    v.set_defaults(func=_view)
+    p.set_defaults(func=_view)
 
-    w = sub.add_parser("sweep", help="design sweeps on Dask (resumable)")
-    w.add_argument("sweep", help="sweep file, or a shipped name (design)")
-    w.add_argument("--out", required=True, type=Path,
+
+def _add_sweep(sub: argparse._SubParsersAction) -> None:
+    """The ``sweep`` subcommand's arguments."""
+    p = sub.add_parser("sweep", help="design sweeps on Dask (resumable)")
+    p.add_argument("sweep", help="sweep file, or a shipped name (design)")
+    p.add_argument("--out", required=True, type=Path,
                    help="output folder (created; a rerun resumes into it)")
-    w.add_argument("--scheduler", metavar="ADDRESS",
+    p.add_argument("--scheduler", metavar="ADDRESS",
                    help="run on an existing Dask cluster (tcp://host:port); default a "
                    "local cluster, one worker process per core")
-    w.add_argument("--workers", type=int, metavar="N",
+    p.add_argument("--workers", type=int, metavar="N",
                    help="workers of the local cluster (default: one per core)")
-    w.add_argument("--retry-failed", action="store_true",
+    p.add_argument("--retry-failed", action="store_true",
                    help="run again the cases recorded as failed")
-    w.add_argument("--quiet", action="store_true", help="no progress bar or summary")
-    w.set_defaults(func=_sweep)
+    p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    p.set_defaults(func=_sweep)
 
-    d = sub.add_parser("dbc", help="write the machine's CAN database (DBC file)")
-    d.add_argument("-o", "--output", required=True, type=Path, help="DBC file to write")
-    d.set_defaults(func=_dbc)
 
-    rp = sub.add_parser("replay", help="replay a logged bus run; compare the command frames")
-    rp.add_argument("log", type=Path, help="bus log of a run (.blf or .asc)")
-    rp.add_argument("--out", required=True, type=Path, help="output folder (replaced)")
-    rp.add_argument("--scenario", default=None,
-                    help="the scenario of a 'sil SCENARIO' run (its posture controller); "
-                    "absent: the stand-in controller of a fake-plant run")
-    rp.add_argument("--machine", default="default",
-                    help="machine the run's controller was made for (default: default)")
-    rp.add_argument("--dbc", type=Path, default=None,
-                    help="CAN database of the run (default: the shipped one)")
-    rp.set_defaults(func=_replay)
+def _add_dbc(sub: argparse._SubParsersAction) -> None:
+    """The ``dbc`` subcommand's arguments."""
+    p = sub.add_parser("dbc", help="write the machine's CAN database (DBC file)")
+    p.add_argument("-o", "--output", required=True, type=Path, help="DBC file to write")
+    p.set_defaults(func=_dbc)
 
-    sl = sub.add_parser("sil", help="both sides of the CAN bus: a scenario's engine behind the "
-                        "ECU emulator, the posture controller on the node (docs/hardware.md)")
-    sl.add_argument("scenario", nargs="?", default=None,
-                    help="scenario file or shipped name (course, slope, ...); absent: the "
-                    "fake plant with the stand-in controller")
-    sl.add_argument("--engine", choices=("kinematic", "mujoco"), default="mujoco",
-                    help="plant behind the ECU for a scenario (default mujoco)")
-    sl.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep",
-                    help="a scenario's run: both sides stepped in turn on the simulated clock "
-                    "(default), or two threads on the wall clock")
-    sl.add_argument("--plant", choices=("fake",), default="fake",
-                    help="plant behind the ECU without a scenario (the fake plant)")
-    sl.add_argument("--bus", default="virtual", help="python-can interface (default virtual)")
-    sl.add_argument("--channel", default=None,
-                    help="python-can channel (default: a fresh virtual channel)")
-    sl.add_argument("--duration", type=float, default=None,
-                    help="run length, s (default: the scenario's; 10 for the fake plant)")
-    sl.add_argument("--log-format", choices=("blf", "asc"), default="blf")
-    sl.add_argument("--out", required=True, type=Path, help="output folder (replaced)")
-    sl.set_defaults(func=_sil)
 
-    ct = sub.add_parser("controller", help="the controller node alone on a CAN bus "
-                        "(docs/hardware.md)")
-    ct.add_argument("--bus", required=True, help="python-can interface (socketcan, virtual, ...)")
-    ct.add_argument("--channel", required=True, help="python-can channel (can0, ...)")
-    ct.add_argument("--scenario", default=None,
-                    help="run the posture controller of this scenario (its machine and "
-                    "[control] table); absent: the stand-in controller of --machine")
-    ct.add_argument("--machine", default="default", help="machine (default: default)")
-    ct.add_argument("--duration", type=float, default=10.0, help="run length, s (default 10)")
-    ct.add_argument("--log-format", choices=("blf", "asc"), default="blf")
-    ct.add_argument("--out", required=True, type=Path, help="output folder (replaced)")
-    ct.set_defaults(func=_controller)
+def _add_replay(sub: argparse._SubParsersAction) -> None:
+    """The ``replay`` subcommand's arguments."""
+    p = sub.add_parser("replay", help="replay a logged bus run; compare the command frames")
+    p.add_argument("log", type=Path, help="bus log of a run (.blf or .asc)")
+    p.add_argument("--out", required=True, type=Path, help="output folder (replaced)")
+    p.add_argument("--scenario", default=None,
+                   help="the scenario of a 'sil SCENARIO' run (its posture controller); "
+                   "absent: the stand-in controller of a fake-plant run")
+    p.add_argument("--machine", default="default",
+                   help="machine the run's controller was made for (default: default)")
+    p.add_argument("--dbc", type=Path, default=None,
+                   help="CAN database of the run (default: the shipped one)")
+    p.set_defaults(func=_replay)
 
+
+def _add_sil(sub: argparse._SubParsersAction) -> None:
+    """The ``sil`` subcommand's arguments."""
+    p = sub.add_parser("sil", help="both sides of the CAN bus: a scenario's engine behind the "
+                       "ECU emulator, the posture controller on the node (docs/hardware.md)")
+    p.add_argument("scenario", nargs="?", default=None,
+                   help="scenario file or shipped name (course, slope, ...); absent: the "
+                   "fake plant with the stand-in controller")
+    p.add_argument("--engine", choices=("kinematic", "mujoco"), default="mujoco",
+                   help="plant behind the ECU for a scenario (default mujoco)")
+    p.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep",
+                   help="a scenario's run: both sides stepped in turn on the simulated clock "
+                   "(default), or two threads on the wall clock")
+    p.add_argument("--plant", choices=("fake",), default="fake",
+                   help="plant behind the ECU without a scenario (the fake plant)")
+    p.add_argument("--bus", default="virtual", help="python-can interface (default virtual)")
+    p.add_argument("--channel", default=None,
+                   help="python-can channel (default: a fresh virtual channel)")
+    p.add_argument("--duration", type=float, default=None,
+                   help="run length, s (default: the scenario's; 10 for the fake plant)")
+    p.add_argument("--log-format", choices=("blf", "asc"), default="blf")
+    p.add_argument("--out", required=True, type=Path, help="output folder (replaced)")
+    p.set_defaults(func=_sil)
+
+
+def _add_controller(sub: argparse._SubParsersAction) -> None:
+    """The ``controller`` subcommand's arguments."""
+    p = sub.add_parser("controller", help="the controller node alone on a CAN bus "
+                       "(docs/hardware.md)")
+    p.add_argument("--bus", required=True, help="python-can interface (socketcan, virtual, ...)")
+    p.add_argument("--channel", required=True, help="python-can channel (can0, ...)")
+    p.add_argument("--scenario", default=None,
+                   help="run the posture controller of this scenario (its machine and "
+                   "[control] table); absent: the stand-in controller of --machine")
+    p.add_argument("--machine", default="default", help="machine (default: default)")
+    p.add_argument("--duration", type=float, default=10.0, help="run length, s (default 10)")
+    p.add_argument("--log-format", choices=("blf", "asc"), default="blf")
+    p.add_argument("--out", required=True, type=Path, help="output folder (replaced)")
+    p.set_defaults(func=_controller)
+
+
+def _add_list(sub: argparse._SubParsersAction) -> None:
+    """The ``list`` subcommand (no arguments)."""
     sub.add_parser("list", help="list the shipped machines and scenarios").set_defaults(
         func=_list)
-    return p
 
 
 @functools.cache
@@ -226,58 +286,16 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _simulate(args: argparse.Namespace) -> int:
-    from ..viz.plot_worker import PlotWorker
-    from .output import atomic_output_dir, check_output_dir, inside, write_json
+    from .simulate_report import run_simulate
 
-    check_output_dir(args.out)
-    rerun = _check_rerun(args.rerun, args.out)
-    # started first: the child imports matplotlib while this process loads the scenario,
-    # numba and simulates, and draws the figures while this one writes the CSV
-    plots = None if args.no_plots else PlotWorker()
-    try:
-        from ..scenario import load_scenario
-
-        scenario = load_scenario(args.scenario)
-        if args.engine == "mujoco":
-            from ..engines.mujoco import simulate_mujoco
-
-            result = simulate_mujoco(scenario, progress=not args.quiet)
-        else:
-            if args.video:
-                raise InputError("--video needs --engine mujoco", file="<argument>",
-                                 key="--video")
-            from ..engines.kinematic import simulate
-
-            result = simulate(scenario, progress=not args.quiet)
-        with atomic_output_dir(args.out) as tmp:
-            try:
-                if plots is not None:
-                    plots.submit(result.trajectory, tmp, scenario.name)
-                result.trajectory.write_csv(tmp / "trajectory.csv")
-                write_json(tmp / "metrics.json", result.metrics())
-                if plots is not None:
-                    plots.result()
-            finally:
-                if plots is not None:  # before the folder is committed or removed
-                    plots.close()
-            if args.video:
-                from ..engines.mujoco.render import render_video
-
-                render_video(result, tmp / "run.mp4", tmp / "run.png")
-            if rerun is not None:
-                from ..viz.rerun import track_from_result, write_recording
-
-                target = tmp / rerun.name if inside(rerun, args.out) else rerun
-                rec = write_recording(target, [track_from_result(result)])
-    finally:
-        if plots is not None:
-            plots.close()
-    if rerun is not None and not args.quiet:
-        print(rec.one_line())
+    run = run_simulate(args.scenario, args.out, engine=args.engine, video=args.video,
+                       plots=not args.no_plots, progress=not args.quiet, rerun=args.rerun)
+    if run.recording is not None and not args.quiet:
+        print(run.recording.one_line())
     if not args.quiet:
-        m = result.metrics()
+        m = run.result.metrics()
         print(
-            f"{scenario.name} ({m['engine']}): {m['rows']} rows over {m['duration_s']:g} s; "
+            f"{run.scenario.name} ({m['engine']}): {m['rows']} rows over {m['duration_s']:g} s; "
             f"max |roll| {m['max_abs_roll_deg']:.3f} deg, max |pitch| "
             f"{m['max_abs_pitch_deg']:.3f} deg, max residual {m['max_residual_m_s']:.3g} m/s; "
             f"{m['realtime_factor']:.0f}x real time -> {args.out}"
@@ -286,38 +304,43 @@ def _simulate(args: argparse.Namespace) -> int:
 
 
 def _reproduce(args: argparse.Namespace) -> int:
-    from .output import check_output_dir
+    from .output import check_output_dir, check_rerun
     from .reproduce import reproduce
 
     check_output_dir(args.out)
-    rerun = _check_rerun(args.rerun, args.out)
+    rerun = check_rerun(args.rerun, args.out)
     summary = reproduce(args.out, progress=not args.quiet, recording=rerun)
     if not args.quiet:
-        for case, data in summary.get("cases", {}).items():
-            if data.get("kind") == "coordinated":
-                print(f"{case}: verified={data.get('verified')}")
-            else:
-                print(f"{case}: reported, no pass threshold (inputs that need slip)")
-        tip = summary.get("tipover_validation", {})
-        if tip:
-            print(f"tip-over angles, plant against prediction: within 1 deg = "
-                  f"{tip.get('agrees_within_1_deg')}")
-        soil = summary.get("soil", {})
-        if soil:
-            errs = soil.get("gradeability_errors_deg", {})
-            print(f"soil: sinkage on {soil.get('sinkage_soil')} within "
-                  f"{100 * soil.get('sinkage_max_relative_error', float('nan')):.2f} % of Bekker; "
-                  "gradeability plant - closed form (deg): "
-                  + ", ".join(f"{k} {v:+.2f}" for k, v in errs.items()))
-        for case, data in summary.get("cases", {}).items():
-            hf = data.get("hf_rms", {}).get("mujoco", {})
-            if hf:
-                print(f"{case}: HF (> {data['hf_rms']['cutoff_hz']:g} Hz) RMS vz "
-                      f"{1e3 * hf['vz']:.3f} mm/s, wx {1e3 * hf['wx']:.3f} mrad/s")
+        _print_reproduce_summary(summary)
         print(f"report: {args.out / 'report.html'}")
         if rerun is not None:
             print(f"recording: {rerun}")
     return 0
+
+
+def _print_reproduce_summary(summary: dict) -> None:
+    """The verification's verdicts, one line each: cases, tip-over angles, soil, HF content."""
+    for case, data in summary.get("cases", {}).items():
+        if data.get("kind") == "coordinated":
+            print(f"{case}: verified={data.get('verified')}")
+        else:
+            print(f"{case}: reported, no pass threshold (inputs that need slip)")
+    tip = summary.get("tipover_validation", {})
+    if tip:
+        print(f"tip-over angles, plant against prediction: within 1 deg = "
+              f"{tip.get('agrees_within_1_deg')}")
+    soil = summary.get("soil", {})
+    if soil:
+        errs = soil.get("gradeability_errors_deg", {})
+        print(f"soil: sinkage on {soil.get('sinkage_soil')} within "
+              f"{100 * soil.get('sinkage_max_relative_error', float('nan')):.2f} % of Bekker; "
+              "gradeability plant - closed form (deg): "
+              + ", ".join(f"{k} {v:+.2f}" for k, v in errs.items()))
+    for case, data in summary.get("cases", {}).items():
+        hf = data.get("hf_rms", {}).get("mujoco", {})
+        if hf:
+            print(f"{case}: HF (> {data['hf_rms']['cutoff_hz']:g} Hz) RMS vz "
+                  f"{1e3 * hf['vz']:.3f} mm/s, wx {1e3 * hf['wx']:.3f} mrad/s")
 
 
 def _export(args: argparse.Namespace) -> int:
@@ -397,10 +420,10 @@ def _stability(args: argparse.Namespace) -> int:
 def _control(args: argparse.Namespace) -> int:
     from ..scenario import load_scenario
     from .control_report import run_control
-    from .output import check_output_dir
+    from .output import check_output_dir, check_rerun
 
     check_output_dir(args.out)
-    rerun = _check_rerun(args.rerun, args.out)
+    rerun = check_rerun(args.rerun, args.out)
     scenario = load_scenario(args.scenario)
     metrics = run_control(scenario, args.out, args.engine, duration=args.duration)
     if rerun is not None:
@@ -421,26 +444,6 @@ def _control(args: argparse.Namespace) -> int:
             f"event(s) -> {args.out}"
         )
     return 0
-
-
-def _check_rerun(path: Path | None, out: Path) -> Path | None:
-    """Check a ``--rerun`` file before any work; rerun-sdk must be installed.
-
-    The file may lie directly in the output folder ``out`` (it is then written
-    with the folder's other files, and replaced with them).
-    """
-    if path is None:
-        return None
-    from ..viz.rerun import check_recording_path, require_rerun
-    from .output import inside
-
-    require_rerun("--rerun")
-    if inside(path, out):
-        if path.absolute().parent != out.absolute():
-            raise InputError("inside the output folder, the recording must lie directly in it",
-                             file="<argument>", key="--rerun", value=str(path))
-        return check_recording_path(path, in_output=True)
-    return check_recording_path(path)
 
 
 def _view(args: argparse.Namespace) -> int:
@@ -494,8 +497,9 @@ def _sweep(args: argparse.Namespace) -> int:
 
 
 def _hydraulics(args: argparse.Namespace) -> int:
-    from ..hydraulics.sheet import format_sheet, hydraulic_sheet, sheet_alpha, write_hydraulic_sheet
+    from ..hydraulics.sheet import hydraulic_sheet, sheet_alpha
     from ..machine import load_machine
+    from .hydraulics_sheet import format_sheet, write_hydraulic_sheet
     from .output import check_output_dir
 
     check_output_dir(args.out)
@@ -535,7 +539,7 @@ def _identify(args: argparse.Namespace) -> int:
 
 
 def _dbc(args: argparse.Namespace) -> int:
-    from ..hardware.dbc import write_dbc
+    from .bus_report import write_dbc
 
     print(f"wrote {write_dbc(args.output)}")
     return 0
@@ -556,7 +560,8 @@ def _bus_controller(scenario_name: str | None, machine_name: str):
 
 def _replay(args: argparse.Namespace) -> int:
     from ..hardware.codec import load_database
-    from ..hardware.replay import read_log, replay_log, write_replay
+    from ..hardware.replay import read_log, replay_log
+    from .bus_report import write_replay
     from .output import atomic_output_dir, check_output_dir
 
     check_output_dir(args.out)
@@ -605,15 +610,16 @@ def _sil(args: argparse.Namespace) -> int:
 
 
 def _sil_engine(args: argparse.Namespace) -> int:
-    from ..hardware.sil import run_engine_sil, write_engine_run
+    from ..hardware.sil import BusSetup, run_engine_sil
     from ..scenario import load_scenario
+    from .bus_report import write_engine_run
     from .output import atomic_output_dir
 
     scenario = load_scenario(args.scenario)
     with atomic_output_dir(args.out) as tmp:
-        run = run_engine_sil(scenario, args.engine, duration=args.duration,
-                             log_path=tmp / f"bus.{args.log_format}", interface=args.bus,
-                             channel=args.channel, clock=args.clock)
+        bus = BusSetup(args.bus, args.channel, tmp / f"bus.{args.log_format}")
+        run = run_engine_sil(scenario, args.engine, duration=args.duration, bus=bus,
+                             clock=args.clock)
         m = run.metrics
         m["log"] = str(args.out / f"bus.{args.log_format}")
         m["replay_command"] = (f"quadcrawler replay {m['log']} --scenario {args.scenario} "

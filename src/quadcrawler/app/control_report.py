@@ -25,7 +25,7 @@ __all__ = ["run_control", "write_control_outputs"]
 def plot_control(controlled: ControlRun, passive: ControlRun, folder: Path,
                  title: str = "", threshold: float | None = None) -> list[Path]:
     """attitude.png, height.png, cylinders.png, margin.png (and estimator.png) into ``folder``."""
-    from ..viz.plots import pyplot
+    from .._pyplot import pyplot
 
     plt = pyplot()
     legs = ("1 front-left", "2 front-right", "3 rear-left", "4 rear-right")
@@ -103,8 +103,8 @@ def plot_control(controlled: ControlRun, passive: ControlRun, folder: Path,
 def plot_estimator(run: ControlRun, folder: Path, title: str = "") -> Path:
     """estimator.png: the estimated roll and pitch against the truth, their errors with
     the estimator's own 2-sigma band, and the operator's yaw rate against the true one."""
+    from .._pyplot import pyplot
     from ..control.metrics import true_yaw_rate
-    from ..viz.plots import pyplot
 
     plt = pyplot()
     tr, e = run.trajectory, run.estimate

@@ -7,13 +7,14 @@ Every output path is checked before any work (:func:`check_output_dir`,
 target (an existing target is replaced as a whole). On any error the
 temporary is removed, and what a killed run left behind is removed by the
 next write to the same target (:func:`clean_stale`).
+
+The file primitives beneath (:func:`check_creatable`, :func:`to_jsonable`,
+the JSON encoding) are the core's (:mod:`quadcrawler._files`), re-exported here.
 """
 
 from __future__ import annotations
 
 import errno
-import json
-import math
 import os
 import shutil
 import tempfile
@@ -22,8 +23,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
+from .._files import check_creatable, json_bytes, to_jsonable
 from ..errors import InputError
 
 __all__ = [
@@ -32,6 +32,7 @@ __all__ = [
     "check_creatable",
     "check_output_dir",
     "check_output_file",
+    "check_rerun",
     "clean_stale",
     "inside",
     "to_jsonable",
@@ -47,34 +48,6 @@ _WRITE_ERRNOS = frozenset(
 )
 """OSErrors that, raised while writing an output, mean the output path cannot be
 written (reported as bad input, exit 2) rather than a bug."""
-
-
-def check_creatable(path: str | Path) -> Path:
-    """Refuse an output path whose nearest existing ancestor cannot take new entries.
-
-    The check creates (and removes) a probe folder there, so it holds for
-    every cause (permissions, a read-only or pseudo file system such as
-    ``/proc``, running as root, where :func:`os.access` says yes to
-    everything). Missing parents are fine: they are created with the output.
-
-    Raises
-    ------
-    InputError
-        Naming ``path``.
-    """
-    out = Path(path)
-    ancestor = out.absolute().parent
-    while not ancestor.exists():  # missing parents are created when the output is written
-        ancestor = ancestor.parent
-    if not ancestor.is_dir():
-        raise InputError(f"cannot create the output: {ancestor} is not a folder", file=str(out))
-    try:
-        probe = tempfile.mkdtemp(prefix=".quadcrawler-probe-", dir=ancestor)
-    except OSError as exc:
-        raise InputError(f"cannot create the output: {ancestor} is not writable "
-                         f"({exc.strerror or exc})", file=str(out)) from None
-    os.rmdir(probe)
-    return out
 
 
 def check_output_dir(path: str | Path) -> Path:
@@ -288,21 +261,36 @@ def inside(path: str | Path, folder: str | Path) -> bool:
     return f == p.parent or f in p.parents
 
 
-def to_jsonable(value: Any) -> Any:
-    """Arrays to lists, numpy scalars to floats, inf/NaN to None (strict JSON)."""
-    if isinstance(value, dict):
-        return {str(k): to_jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [to_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return to_jsonable(value.tolist())
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
+def check_rerun(path: Path | None, out: Path) -> Path | None:
+    """Check a ``--rerun`` recording file before any work; rerun-sdk must be installed.
+
+    The file may lie directly in the output folder ``out`` (it is then written
+    with the folder's other files, and replaced with them).
+
+    Returns
+    -------
+    Path or None
+        The checked path (None when ``path`` is None).
+
+    Raises
+    ------
+    InputError
+        Naming ``--rerun``: rerun-sdk missing, a file deeper inside ``out``,
+        or a path that cannot be written.
+    """
+    if path is None:
         return None
-    return value
+    from ..viz.rerun import check_recording_path, require_rerun
+
+    require_rerun("--rerun")
+    if inside(path, out):
+        if path.absolute().parent != out.absolute():
+            raise InputError("inside the output folder, the recording must lie directly in it",
+                             file="<argument>", key="--rerun", value=str(path))
+        return check_recording_path(path, in_output=True)
+    return check_recording_path(path)
 
 
 def write_json(path: str | Path, data: Any) -> None:
-    """Write ``data`` as indented, strict JSON."""
-    Path(path).write_text(json.dumps(to_jsonable(data), indent=2, allow_nan=False) + "\n")
+    """Write ``data`` as indented, strict JSON (:func:`~quadcrawler._files.json_bytes`)."""
+    Path(path).write_bytes(json_bytes(data))

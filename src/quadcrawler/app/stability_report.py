@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from .._pyplot import pyplot
 from ..machine import Machine
 from ..stability.analysis import (
     OutriggerSweep,
@@ -28,7 +29,6 @@ from ..stability.measures import (
 from ..stability.support import DIRECTIONS
 from ..state import State
 from ..terrain import Terrain
-from ..viz.plots import pyplot
 from .output import atomic_output_dir, check_output_dir, write_json
 
 __all__ = [

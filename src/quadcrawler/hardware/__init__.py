@@ -20,6 +20,9 @@ so importing this package loads neither):
   scripted operator (``node.py``), the fixed-rate loop (``loop.py``), a run of
   both sides on one bus (``sil.py``) and the replay of a logged run (``replay.py``).
 
+What a command writes of these runs (the replay's and a scenario run's folders, the
+DBC file) is the application's (:mod:`quadcrawler.app.bus_report`).
+
 docs/hardware.md describes the frames, the watchdogs and how to run on ``socketcan``.
 """
 
@@ -34,7 +37,7 @@ from .actuators import (
 )
 from .can_bus import CanHardware, ControllerEndpoint, OperatorInput, open_bus
 from .codec import FrameCodec, load_database
-from .dbc import build_database, write_dbc
+from .dbc import build_database
 from .ecu import EcuEmulator, EcuSettings, FeedbackFault
 from .engines import EngineHardware, TruthTrace
 from .interface import (
@@ -49,23 +52,34 @@ from .loop import LoopStats, paused_gc, run_fixed_rate
 from .node import (
     ControllerNode,
     ControllerRun,
-    ControllerSettings,
     HoldPostureController,
+    NodeController,
+    NodeSettings,
     ScriptedOperator,
     run_controller,
 )
 from .posture import PostureController
-from .replay import ReplayResult, read_log, replay_log, write_replay
-from .sil import BusRun, EngineRun, run_bus, run_engine_sil, run_fake_sil, scenario_operator
+from .replay import ReplayResult, read_log, replay_log
+from .sil import (
+    BusEvents,
+    BusRun,
+    BusSetup,
+    EngineRun,
+    run_bus,
+    run_engine_sil,
+    run_fake_sil,
+    scenario_operator,
+)
 
 __all__ = [
     "ActuatorCommand",
+    "BusEvents",
     "BusRun",
+    "BusSetup",
     "CanHardware",
     "ControllerEndpoint",
     "ControllerNode",
     "ControllerRun",
-    "ControllerSettings",
     "EcuEmulator",
     "EcuSettings",
     "EngineHardware",
@@ -76,6 +90,8 @@ __all__ = [
     "HardwareInterface",
     "HoldPostureController",
     "LoopStats",
+    "NodeController",
+    "NodeSettings",
     "OperatorInput",
     "PostureController",
     "ReplayResult",
@@ -101,6 +117,4 @@ __all__ = [
     "scenario_operator",
     "spool_from_flow",
     "spool_from_joint_rate",
-    "write_dbc",
-    "write_replay",
 ]

@@ -47,7 +47,6 @@ __all__ = [
     "crc8_j1850",
     "frame_id",
     "shipped_dbc_path",
-    "write_dbc",
 ]
 
 COUNTER_START = 52
@@ -240,25 +239,3 @@ def build_database() -> Database:
 def shipped_dbc_path() -> Path:
     """Path of the DBC file shipped with the package (``data/can/quadcrawler.dbc``)."""
     return Path(__file__).resolve().parent.parent / "data" / "can" / "quadcrawler.dbc"
-
-
-def write_dbc(path: str | Path) -> Path:
-    """Write the database as a DBC file, atomically (bad path: :class:`InputError`).
-
-    Parameters
-    ----------
-    path : str or Path
-        File to write (replaced when it exists).
-
-    Returns
-    -------
-    Path
-        The path written.
-    """
-    from ..app.output import atomic_output_file, check_output_file
-
-    out = check_output_file(path)
-    text = build_database().as_dbc_string()
-    with atomic_output_file(out) as tmp:
-        tmp.write_text(text)
-    return out

@@ -38,8 +38,8 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 
@@ -52,18 +52,35 @@ from .loop import latency_summary, paused_gc
 __all__ = [
     "ControllerNode",
     "ControllerRun",
-    "ControllerSettings",
     "HoldPostureController",
+    "NodeController",
+    "NodeSettings",
     "ScriptedOperator",
     "run_controller",
 ]
 
-Controller = Callable[[SensorFrame, OperatorInput], ActuatorCommand]
+class NodeController(Protocol):
+    """What the controller node runs each cycle: ``controller(frame, operator) -> command``.
+
+    Any callable of this shape (:class:`HoldPostureController`,
+    :class:`~quadcrawler.hardware.posture.PostureController`); the node also
+    calls ``latch(reason)`` and ``observe(frame)`` when the controller has
+    them (see the module docstring). Not the posture law itself
+    (:class:`quadcrawler.control.controller.Controller`), which a
+    ``PostureController`` wraps.
+    """
+
+    def __call__(self, frame: SensorFrame, operator: OperatorInput, /) -> ActuatorCommand:
+        ...
 
 
 @dataclass(frozen=True)
-class ControllerSettings:
-    """Controller-node timing and supervisor settings (s, cycles, rad/s^2)."""
+class NodeSettings:
+    """Controller-node timing and supervisor settings (s, cycles, rad/s^2).
+
+    Not the posture controller's settings
+    (:class:`quadcrawler.control.controller.ControllerSettings`).
+    """
 
     period: float = 0.01
     stale_cycles: int = 10
@@ -125,12 +142,12 @@ class ControllerNode:
         ``controller(frame, operator) -> ActuatorCommand``; called only with
         usable feedback while not latched. Optional methods: ``observe(frame)``
         (every new feedback cycle) and ``latch(reason)`` (the node latched).
-    settings : ControllerSettings, optional
+    settings : NodeSettings, optional
     """
 
-    def __init__(self, controller: Controller, settings: ControllerSettings | None = None) -> None:
+    def __init__(self, controller: NodeController, settings: NodeSettings | None = None) -> None:
         self.controller = controller
-        self.settings = settings or ControllerSettings()
+        self.settings = settings or NodeSettings()
         self.latched: str | None = None
         self.events: list[tuple[int, str]] = []
         self.drive = np.zeros(4)

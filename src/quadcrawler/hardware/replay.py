@@ -28,13 +28,13 @@ import numpy as np
 
 from ..errors import InputError
 from .can_bus import ControllerEndpoint
-from .node import Controller, ControllerNode, ControllerSettings
+from .node import ControllerNode, NodeController, NodeSettings
 
 if TYPE_CHECKING:  # annotations only: python-can and cantools load when a bus is used
     import can
     from cantools.database.can import Database
 
-__all__ = ["ReplayResult", "read_log", "replay_log", "write_replay"]
+__all__ = ["ReplayResult", "read_log", "replay_log"]
 
 
 def read_log(path: str | Path) -> list[can.Message]:
@@ -101,8 +101,8 @@ class ReplayResult:
                 "latched": self.latched}
 
 
-def replay_log(path: str | Path, controller: Controller,
-               settings: ControllerSettings | None = None,
+def replay_log(path: str | Path, controller: NodeController,
+               settings: NodeSettings | None = None,
                db: Database | None = None) -> ReplayResult:
     """Replay the log at ``path`` through ``controller`` (a fresh one, as in the run).
 
@@ -112,7 +112,7 @@ def replay_log(path: str | Path, controller: Controller,
         ``.blf`` or ``.asc`` log of a run.
     controller : callable
         ``controller(frame, operator) -> ActuatorCommand``, made as for the run.
-    settings : ControllerSettings, optional
+    settings : NodeSettings, optional
         The node's settings in the run.
     db : cantools database, optional
     """
@@ -120,7 +120,7 @@ def replay_log(path: str | Path, controller: Controller,
     # command sent in answer to a frame can be logged before it; the bus timestamps (taken
     # when sending on virtual, the kernel's receive times on socketcan) keep the causal order
     frames = sorted(read_log(path), key=lambda f: f.timestamp)
-    settings = settings or ControllerSettings()
+    settings = settings or NodeSettings()
     ep = ControllerEndpoint(db, stale_cycles=settings.stale_cycles)
     node = ControllerNode(controller, settings)
     valve_id = ep.codec.frame_ids["VALVE_CMD"]
@@ -170,26 +170,3 @@ def replay_log(path: str | Path, controller: Controller,
     return ReplayResult(len(frames), n, command_frames, mismatches, first,
                         np.array(spool).reshape(n, 4), np.array(drive).reshape(n, 4),
                         np.array(safe, dtype=bool), np.array(times), node.latched)
-
-
-def write_replay(result: ReplayResult, out: Path, title: str = "") -> None:
-    """``metrics.json`` and ``commands.png`` (the replayed commands) into folder ``out``."""
-    from ..app.output import write_json
-    from ..viz.plots import pyplot
-
-    write_json(out / "metrics.json", result.metrics())
-    plt = pyplot()
-    fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
-    for i in range(4):
-        axes[0].plot(result.time, result.spool_percent[:, i], label=f"leg {i + 1}")
-        axes[1].plot(result.time, result.drive_rad_s[:, i], label=f"leg {i + 1}")
-    axes[2].step(result.time, result.safe.astype(int), where="post")
-    axes[0].set_ylabel("spool, %")
-    axes[1].set_ylabel("drive, rad/s")
-    axes[2].set_ylabel("SafeStop")
-    axes[2].set_xlabel("log time, s")
-    axes[0].legend(loc="upper right", fontsize=8)
-    axes[0].set_title(title or f"replayed commands (identical: {result.commands_identical})")
-    fig.tight_layout()
-    fig.savefig(out / "commands.png", dpi=100)
-    plt.close(fig)

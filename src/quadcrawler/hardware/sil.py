@@ -33,6 +33,7 @@ does; a bus that fails under one side (``bus_off_at``) leaves the other running
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import threading
 import uuid
@@ -50,10 +51,10 @@ from .ecu import EcuEmulator, EcuSettings, FeedbackFault
 from .interface import SimulatedHardware
 from .loop import LoopStats, paused_gc, run_fixed_rate
 from .node import (
-    Controller,
     ControllerNode,
     ControllerRun,
-    ControllerSettings,
+    NodeController,
+    NodeSettings,
     ScriptedOperator,
     run_controller,
 )
@@ -61,8 +62,67 @@ from .node import (
 if TYPE_CHECKING:  # annotations only
     import can
 
-__all__ = ["BusRun", "EngineRun", "run_bus", "run_controller_side", "run_engine_sil",
-           "run_fake_sil", "scenario_operator", "write_engine_run"]
+__all__ = ["BusEvents", "BusRun", "BusSetup", "EngineRun", "run_bus", "run_controller_side",
+           "run_engine_sil", "run_fake_sil", "scenario_operator"]
+
+
+@dataclass(frozen=True)
+class BusSetup:
+    """Where a run's nodes meet, what is logged, how the threads share the interpreter.
+
+    Attributes
+    ----------
+    interface : str
+        python-can interface (default ``virtual``).
+    channel : str, optional
+        python-can channel (default: a fresh virtual channel name).
+    log_path : str or Path, optional
+        ``.blf`` or ``.asc`` file the bus is logged to.
+    switch_interval : float, s
+        Python's thread switch interval during a run of two threads (default
+        0.2 ms, not 5 ms): the nodes share one interpreter, and a node woken by
+        a frame otherwise waits up to the interval for the thread holding the GIL.
+    """
+
+    interface: str = "virtual"
+    channel: str | None = None
+    log_path: str | Path | None = None
+    switch_interval: float = 2e-4
+
+
+@dataclass(frozen=True)
+class BusEvents:
+    """What happens to a run on the bus, and when (s from the start); all off by default.
+
+    Attributes
+    ----------
+    deadman_release : float, s, optional
+        The operator releases the deadman (a scenario's operator,
+        :func:`run_engine_sil`; :func:`run_bus` takes its operator whole).
+    controller_silent_after : float, s, optional
+        The controller node stops sending (its application hangs).
+    feedback_fault : FeedbackFault, optional
+        A fault the ECU puts on its feedback frames.
+    bus_off_at : (str, float), optional
+        ``("controller", t)`` or ``("ecu", t)``: that side's bus object is shut
+        down under it at ``t`` s (an interface failure; :func:`run_bus`: the
+        controller's only).
+
+    Raises
+    ------
+    ValueError
+        ``bus_off_at`` naming another side.
+    """
+
+    deadman_release: float | None = None
+    controller_silent_after: float | None = None
+    feedback_fault: FeedbackFault | None = None
+    bus_off_at: tuple[str, float] | None = None
+
+    def __post_init__(self) -> None:
+        if self.bus_off_at is not None and self.bus_off_at[0] not in ("controller", "ecu"):
+            raise ValueError(f"bus_off_at names 'controller' or 'ecu', got "
+                             f"{self.bus_off_at[0]!r}")
 
 
 @dataclass
@@ -134,44 +194,49 @@ class _Forward:
         pass
 
 
-def run_bus(plant: SimulatedHardware, controller: Controller, duration: float, *,
-            operator: ScriptedOperator | None = None, interface: str = "virtual",
-            channel: str | None = None, log_path: str | Path | None = None,
-            fault: FeedbackFault | None = None, ecu_settings: EcuSettings | None = None,
-            settings: ControllerSettings | None = None,
-            controller_silent_after: float | None = None,
-            shutdown_controller_bus_at: float | None = None,
-            switch_interval: float = 2e-4) -> BusRun:
+def run_bus(plant: SimulatedHardware, controller: NodeController, duration: float, *,
+            operator: ScriptedOperator | None = None, bus: BusSetup | None = None,
+            events: BusEvents | None = None, ecu_settings: EcuSettings | None = None,
+            settings: NodeSettings | None = None) -> BusRun:
     """Run the machine side and the controller side on one bus for ``duration`` s.
 
     Parameters
     ----------
     plant : SimulatedHardware
         The machine behind the ECU.
-    controller : callable
+    controller : NodeController
         ``controller(frame, operator) -> ActuatorCommand``.
     duration : float, s
     operator : ScriptedOperator, optional
         Default: deadman held, standing still.
-    interface, channel : str
-        python-can interface and channel (default ``virtual`` on a fresh channel name).
-    log_path : str or Path, optional
-        ``.blf`` or ``.asc`` file the bus is logged to.
-    fault : FeedbackFault, optional
-        A fault the ECU puts on its feedback frames.
-    controller_silent_after : float, s, optional
-        The controller stops sending after this long.
-    shutdown_controller_bus_at : float, s, optional
-        The controller's bus object is shut down under it after this long
-        (an interface failure).
-    switch_interval : float, s
-        Python's thread switch interval during the run (default 0.2 ms, not
-        5 ms): the nodes share one interpreter, and a node woken by a frame
-        otherwise waits up to the interval for the thread holding the GIL.
+    bus : BusSetup, optional
+        Interface, channel, log file, thread switch interval (default
+        ``virtual`` on a fresh channel name, no log).
+    events : BusEvents, optional
+        A feedback fault of the ECU, the controller falling silent, its bus
+        object shut down under it (``bus_off_at=("controller", t)``).
+    ecu_settings : EcuSettings, optional
+    settings : NodeSettings, optional
+        The controller node's.
+
+    Raises
+    ------
+    ValueError
+        ``events`` with a deadman release (give it in ``operator``) or the
+        ECU's bus failing (:func:`run_engine_sil`).
     """
     import can
 
-    channel = channel or f"quadcrawler-{uuid.uuid4().hex[:8]}"
+    bus = bus or BusSetup()
+    events = events or BusEvents()
+    if events.deadman_release is not None:
+        raise ValueError("run_bus takes the deadman in its operator, not in events")
+    if events.bus_off_at is not None and events.bus_off_at[0] != "controller":
+        raise ValueError("run_bus shuts down the controller's bus only (bus_off_at)")
+    shutdown_controller_bus_at = None if events.bus_off_at is None else events.bus_off_at[1]
+    controller_silent_after = events.controller_silent_after
+    interface, log_path = bus.interface, bus.log_path
+    channel = bus.channel or f"quadcrawler-{uuid.uuid4().hex[:8]}"
     operator = operator or ScriptedOperator(np.array([0.0]), np.array([0.0]), np.array([0.0]),
                                             np.array([True]))
     buses = [open_bus(interface, channel) for _ in range(4)]
@@ -183,7 +248,7 @@ def run_bus(plant: SimulatedHardware, controller: Controller, duration: float, *
             logger = can.Logger(str(log))
             forward = _Forward(logger)
             notifier = can.Notifier(log_bus, [forward], timeout=0.05)
-        ecu = EcuEmulator(plant, ecu_bus, ecu_settings, fault,
+        ecu = EcuEmulator(plant, ecu_bus, ecu_settings, events.feedback_fault,
                           trace_cycles=int(duration / 0.01) + 10)
         op_codec = FrameCodec()
         node = ControllerNode(controller, settings)
@@ -211,7 +276,7 @@ def run_bus(plant: SimulatedHardware, controller: Controller, duration: float, *
             if not stop.wait(shutdown_controller_bus_at):
                 ctl_bus.shutdown()
 
-        with paused_gc(), _switch_interval(switch_interval):
+        with paused_gc(), _switch_interval(bus.switch_interval):
             threads = [threading.Thread(target=controller_thread, name="controller")]
             if shutdown_controller_bus_at is not None:
                 threads.append(threading.Thread(target=killer, name="bus-failure", daemon=True))
@@ -257,12 +322,12 @@ def run_fake_sil(duration: float, log_path: str | Path | None, *, interface: str
                                 np.array([0.0, 0.05, 0.05]), np.array([True, True, False]))
     return run_bus(FakeHydraulicPlant.for_machine(machine),
                    HoldPostureController.for_machine(machine), duration, operator=operator,
-                   interface=interface, channel=channel, log_path=log_path)
+                   bus=BusSetup(interface, channel, log_path))
 
 
-def run_controller_side(controller: Controller, duration: float, *, interface: str,
+def run_controller_side(controller: NodeController, duration: float, *, interface: str,
                         channel: str, log_path: str | Path | None = None,
-                        settings: ControllerSettings | None = None) -> tuple[ControllerRun, dict]:
+                        settings: NodeSettings | None = None) -> tuple[ControllerRun, dict]:
     """The controller node alone on a bus (a machine's ECU, or an emulator elsewhere).
 
     Opens two bus objects on ``interface``/``channel`` (the node's and the
@@ -353,12 +418,9 @@ def _logged(log_bus, log_path: Path | None) -> Iterator[_Forward | None]:
 
 
 def run_engine_sil(scenario, engine: str = "kinematic", *, duration: float | None = None,
-                   log_path: str | Path | None = None, interface: str = "virtual",
-                   channel: str | None = None, clock: str = "lockstep",
-                   controller_silent_after: float | None = None,
-                   deadman_release: float | None = None, plant_settings=None,
-                   hydraulics: str | None = None, fault: FeedbackFault | None = None,
-                   bus_off_at: tuple[str, float] | None = None) -> EngineRun:
+                   bus: BusSetup | None = None, clock: str = "lockstep",
+                   events: BusEvents | None = None, plant_settings=None,
+                   hydraulics: str | None = None) -> EngineRun:
     """A scenario's engine behind the ECU, the posture controller on the node, over one bus.
 
     Parameters
@@ -368,26 +430,20 @@ def run_engine_sil(scenario, engine: str = "kinematic", *, duration: float | Non
         ``"kinematic"`` or ``"mujoco"``.
     duration : float, s, optional
         Default the scenario's.
-    log_path : str or Path, optional
-        ``.blf`` or ``.asc`` bus log.
-    interface, channel : str
-        python-can interface and channel (default ``virtual``, a fresh channel).
+    bus : BusSetup, optional
+        python-can interface and channel (default ``virtual``, a fresh
+        channel), the ``.blf`` or ``.asc`` bus log (default none).
     clock : str
         ``"lockstep"`` (simulated clock, see the module docstring) or ``"realtime"``.
-    controller_silent_after : float, s, optional
-        The controller node stops sending after this long (its application hangs).
-    deadman_release : float, s, optional
-        The operator releases the deadman at this time.
+    events : BusEvents, optional
+        The operator releasing the deadman, the controller node falling silent
+        (its application hangs), a fault the ECU puts on its feedback frames
+        (lockstep only), one side's bus object shut down under it (lockstep
+        only). The other side runs on: after the controller's bus failed the
+        ECU's watchdog acts; after the ECU's, the node runs until it latched.
     plant_settings : PlantSettings, optional
     hydraulics : str, optional
         The engine's cylinders, ``"pressure"`` or ``"flow"``.
-    fault : FeedbackFault, optional
-        A fault the ECU puts on its feedback frames (lockstep only).
-    bus_off_at : (str, float), optional
-        ``("controller", t)`` or ``("ecu", t)``: that side's bus object is shut
-        down under it at ``t`` s (an interface failure; lockstep only). The
-        other side runs on: after the controller's failure the ECU's watchdog
-        acts; after the ECU's, the node runs until it latched.
 
     Returns
     -------
@@ -401,12 +457,13 @@ def run_engine_sil(scenario, engine: str = "kinematic", *, duration: float | Non
     from .engines import EngineHardware
     from .posture import PostureController
 
+    bus = bus or BusSetup()
+    events = events or BusEvents()
     if clock not in ("lockstep", "realtime"):
         raise ValueError(f"clock must be 'lockstep' or 'realtime', got {clock!r}")
-    if clock == "realtime" and (fault is not None or bus_off_at is not None):
+    if clock == "realtime" and (events.feedback_fault is not None
+                                or events.bus_off_at is not None):
         raise ValueError("fault and bus_off_at are for the lockstep clock")
-    if bus_off_at is not None and bus_off_at[0] not in ("controller", "ecu"):
-        raise ValueError(f"bus_off_at names 'controller' or 'ecu', got {bus_off_at[0]!r}")
     period = 0.01
     T = float(scenario.duration if duration is None else duration)
     n = int(round(T / period))
@@ -415,29 +472,37 @@ def run_engine_sil(scenario, engine: str = "kinematic", *, duration: float | Non
     plant = EngineHardware(scenario, engine, seed=cfg.seed, hydraulics=hydraulics,
                            plant_settings=plant_settings, trace_cycles=n + 10)
     ctrl = PostureController(scenario, valve=plant.valve, period=period)
-    operator = scenario_operator(scenario, T, period, deadman_release)
-    log = None if log_path is None else Path(log_path)
+    operator = scenario_operator(scenario, T, period, events.deadman_release)
+    log = None if bus.log_path is None else Path(bus.log_path)
+    bus = dataclasses.replace(bus, log_path=log)
     setup_s = time.perf_counter() - wall0
     if clock == "realtime":
-        run = run_bus(plant, ctrl, T, operator=operator, interface=interface, channel=channel,
-                      log_path=log, controller_silent_after=controller_silent_after)
+        run = run_bus(plant, ctrl, T, operator=operator, bus=bus, events=BusEvents(
+            controller_silent_after=events.controller_silent_after))
         m = run.metrics()
         m["clock"] = "realtime"
         node, ecu = run.node, run.ecu
     else:
-        node, ecu, m = _lockstep(plant, ctrl, operator, n, period, interface, channel, log,
-                                 controller_silent_after, fault, bus_off_at)
+        node, ecu, m = _lockstep(plant, ctrl, operator, n, period, bus, events)
     wall = time.perf_counter() - wall0
-    m = _engine_metrics(m, scenario, engine, plant, ctrl, node, T, wall, setup_s)
+    m = _engine_metrics(m, scenario, engine, plant, ctrl, node, T)
+    m["wall_time_s"] = wall
+    m["setup_time_s"] = setup_s
+    m["realtime_factor"] = T / max(wall - setup_s, 1e-9)
     return EngineRun(m, ecu, node, plant, ctrl, log)
 
 
-def _lockstep(plant, ctrl, operator, n, period, interface, channel, log, silent_after,
-              fault=None, bus_off_at=None):
+def _lockstep(plant: SimulatedHardware, ctrl: NodeController, operator: ScriptedOperator,
+              n: int, period: float, bus: BusSetup, events: BusEvents
+              ) -> tuple[ControllerNode, EcuEmulator, dict]:
+    """Both sides stepped in turn on the simulated clock, ``n`` cycles of ``period`` s."""
     import time
 
-    channel = channel or f"quadcrawler-{uuid.uuid4().hex[:8]}"
-    buses = [open_bus(interface, channel) for _ in range(4)]
+    log = None if bus.log_path is None else Path(bus.log_path)
+    silent_after, fault, bus_off_at = (events.controller_silent_after, events.feedback_fault,
+                                       events.bus_off_at)
+    channel = bus.channel or f"quadcrawler-{uuid.uuid4().hex[:8]}"
+    buses = [open_bus(bus.interface, channel) for _ in range(4)]
     ecu_bus, op_bus, ctl_bus, log_bus = buses
     latency = np.empty(n)
     work = np.empty(n)
@@ -539,37 +604,6 @@ def _estimator_error(truth, estimates: list) -> dict:
             "estimator_pitch_error_max_deg": float(np.max(np.abs(d[:, 1])))}
 
 
-def write_engine_run(run: EngineRun, out: Path) -> None:
-    """``metrics.json``, ``truth.csv`` (the engine's true pose and the node's estimate per
-    cycle) and ``attitude.png`` into folder ``out``."""
-    from ..app.output import write_json
-    from ..viz.plots import pyplot
-
-    write_json(out / "metrics.json", run.metrics)
-    tr = run.plant.truth
-    n = tr.t.size
-    est = np.full((n, 2), np.nan)
-    e = run.controller.estimates[:n]
-    if e:
-        arr = np.array(e, dtype=float).reshape(len(e), 4)
-        est[:len(e)] = np.where(arr[:, 3:4] > 0.5, arr[:, 1:3], np.nan)
-    table = np.column_stack([tr.t, np.degrees(tr.rpy), tr.position_a, np.degrees(est)])
-    np.savetxt(out / "truth.csv", table, delimiter=",", comments="", fmt="%.8g",
-               header="t,roll_deg,pitch_deg,yaw_deg,x,y,z,roll_est_deg,pitch_est_deg")
-    plt = pyplot()
-    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
-    for ax, j, name in ((axes[0], 0, "roll"), (axes[1], 1, "pitch")):
-        ax.plot(tr.t, np.degrees(tr.rpy[:, j]), label=f"{name} (truth)")
-        ax.plot(tr.t, np.degrees(est[:, j]), label=f"{name} (node's estimate)", lw=0.8)
-        ax.set_ylabel(f"{name}, deg")
-        ax.legend(loc="upper right", fontsize=8)
-    axes[1].set_xlabel("t, s")
-    axes[0].set_title(f"{run.metrics['scenario']} on the bus ({run.metrics['engine']})")
-    fig.tight_layout()
-    fig.savefig(out / "attitude.png", dpi=100)
-    plt.close(fig)
-
-
 def can_error() -> type[Exception]:
     """python-can's ``CanError`` (loaded when a bus is used)."""
     import can
@@ -577,9 +611,9 @@ def can_error() -> type[Exception]:
     return can.CanError
 
 
-def _engine_metrics(m: dict, scenario, engine: str, plant, ctrl, node, T: float, wall: float,
-                    setup_s: float) -> dict:
-    """The course targets (truth-scored roll and pitch) and the bus figures, JSON-ready."""
+def _engine_metrics(m: dict, scenario, engine: str, plant, ctrl, node, T: float) -> dict:
+    """The course targets (truth-scored roll and pitch) and the bus figures, JSON-ready
+    (the caller adds the wall times)."""
     truth = plant.truth_metrics()
     targets = {"roll_pitch_rms_deg": 0.5, "roll_pitch_max_deg": 2.0, "latency_p99_ms": 5.0,
                "deadline_misses": 0, "checksum_errors": 0}
@@ -599,7 +633,4 @@ def _engine_metrics(m: dict, scenario, engine: str, plant, ctrl, node, T: float,
     out["controller_status_counts"] = dict(ctrl.status_counts)
     out.update(_estimator_error(plant.truth, ctrl.estimates))
     out["targets"] = targets
-    out["wall_time_s"] = wall
-    out["setup_time_s"] = setup_s
-    out["realtime_factor"] = T / max(wall - setup_s, 1e-9)
     return out

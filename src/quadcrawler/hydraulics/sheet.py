@@ -1,40 +1,42 @@
 """The hydraulic sizing sheet of a machine: statics, speeds, natural frequencies, stall.
 
-``quadcrawler hydraulics MACHINE --out DIR`` (:func:`hydraulic_sheet`,
-:func:`write_hydraulic_sheet`): per leg and leg angle the static cylinder force
-and holding pressures (level ground, and one diagonal carrying the whole
-machine), the cylinder speeds and joint rates the valve and the pump allow, the
-hydraulic natural frequency of each leg from the pressure model (a small force
-step, valve centred) beside the closed form, a stall test against the relief,
-and a lowering test through the counterbalance valve. Everything is computed
-with :mod:`quadcrawler.hydraulics.pressure` and :mod:`quadcrawler.hydraulics.statics`;
+``quadcrawler hydraulics MACHINE --out DIR`` (:func:`hydraulic_sheet`): per leg
+and leg angle the static cylinder force and holding pressures (level ground,
+and one diagonal carrying the whole machine), the cylinder speeds and joint
+rates the valve and the pump allow, the hydraulic natural frequency of each leg
+from the pressure model (a small force step, valve centred) beside the closed
+form, a stall test against the relief, and a lowering test through the
+counterbalance valve. Everything is computed with
+:mod:`quadcrawler.hydraulics.pressure` and :mod:`quadcrawler.hydraulics.statics`;
 the numbers in the terminal table, the plots and ``hydraulics.json`` come from
-the same :class:`HydraulicSheet`.
+the same :class:`HydraulicSheet`, written by :mod:`quadcrawler.app.hydraulics_sheet`.
+The machine is seen as a type only.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ..errors import InputError
 from .pressure import HydraulicLegs, natural_frequency
-from .statics import DIAGONALS, SIZING_RELIEF_SHARE, size_bore, static_loads
-from .system import BAR, stroke_jacobian, stroke_length
+from .statics import DIAGONALS, SIZING_RELIEF_SHARE, Sizing, size_bore, static_loads
+from .system import BAR, HydraulicSystem, hydraulics_of, stroke_jacobian, stroke_length
+
+if TYPE_CHECKING:  # the machine is a type here; machine.py builds on the hydraulics
+    from ..machine import Machine
 
 __all__ = [
     "HydraulicSheet",
     "LegTest",
-    "format_sheet",
     "hydraulic_sheet",
     "lowering_test",
     "sheet_alpha",
     "stall_test",
     "step_test",
-    "write_hydraulic_sheet",
 ]
 
 SHEET_DT = 1e-3
@@ -57,9 +59,6 @@ LOWERING_TIME = 3.0
 
 LOWERING_FINAL_WINDOW = 0.3
 """The lowering test's final speed is the mean over this long before the stroke end, s."""
-
-LEG_LABELS = ("1 front-left", "2 front-right", "3 rear-left", "4 rear-right")
-"""Leg labels of the plots and the table, in leg order."""
 
 ANGLE_STEP_DEG = 5.0
 """Spacing of the sheet's leg-angle grid, deg (the joint limits always included)."""
@@ -119,8 +118,8 @@ def _oscillation_frequency(t: np.ndarray, y: np.ndarray) -> float:
     return float((len(tp) - 1) / (tp[-1] - tp[0]))
 
 
-def step_test(machine, alpha: np.ndarray, hyd=None, *, compiled: bool = True
-              ) -> tuple[np.ndarray, np.ndarray, LegTest]:
+def step_test(machine: Machine, alpha: np.ndarray, hyd: HydraulicSystem | None = None, *,
+              compiled: bool = True) -> tuple[np.ndarray, np.ndarray, LegTest]:
     """Natural frequency of each leg from the model: a small load step, valve centred.
 
     The legs start holding their level-ground static load (:func:`static_loads`)
@@ -145,7 +144,8 @@ def step_test(machine, alpha: np.ndarray, hyd=None, *, compiled: bool = True
     return model, closed, hist
 
 
-def stall_test(machine, alpha: np.ndarray, hyd=None) -> tuple[np.ndarray, np.ndarray, LegTest]:
+def stall_test(machine: Machine, alpha: np.ndarray, hyd: HydraulicSystem | None = None
+               ) -> tuple[np.ndarray, np.ndarray, LegTest]:
     """Stall force of each leg: piston blocked, spool fully open to extend.
 
     Returns
@@ -164,8 +164,8 @@ def stall_test(machine, alpha: np.ndarray, hyd=None) -> tuple[np.ndarray, np.nda
     return hist.force[-1].copy(), relief, hist
 
 
-def lowering_test(machine, alpha: np.ndarray, hyd=None, *, compiled: bool = True
-                  ) -> tuple[dict[str, Any], LegTest]:
+def lowering_test(machine: Machine, alpha: np.ndarray, hyd: HydraulicSystem | None = None, *,
+                  compiled: bool = True) -> tuple[dict[str, Any], LegTest]:
     """Lower legs loaded as one diagonal carrying the machine, spool fully open to retract.
 
     The rod side fills from the pump; its pressure pilots the counterbalance
@@ -255,7 +255,7 @@ class HydraulicSheet:
     natural_frequency_hz: dict[str, np.ndarray]
     stall_force_n: dict[str, np.ndarray]
     lowering: dict[str, Any]
-    sizing: Any
+    sizing: Sizing
     relief_bar: float
     pump_pressure_bar: float
     bore_m: np.ndarray
@@ -327,22 +327,21 @@ def _angle_grid(lo: float, hi: float) -> np.ndarray:
     return np.unique(np.concatenate([[lo], inner[inner > lo + 1e-9], [hi]]))
 
 
-def hydraulic_sheet(machine, alpha_ref: float | None = None, *, compiled: bool = True
+def hydraulic_sheet(machine: Machine, alpha_ref: float | None = None, *, compiled: bool = True
                     ) -> HydraulicSheet:
     """Compute the sizing sheet of ``machine`` (see the module docstring).
 
     Parameters
     ----------
     machine : Machine
-        With hydraulics (:func:`quadcrawler.machine.machine_hydraulics` gives the defaults).
+        Its hydraulics, or the defaults for its legs
+        (:func:`~quadcrawler.hydraulics.system.hydraulics_of`).
     alpha_ref : float, rad, optional
         Leg angle of the model tests; default 60 deg held to the joint limits.
     compiled : bool
         Run the tests with the compiled kernel (else the NumPy reference).
     """
-    from ..machine import machine_hydraulics
-
-    hyd = machine_hydraulics(machine)
+    hyd = hydraulics_of(machine)
     c = hyd.circuit
     k = max(len(_angle_grid(lg.alpha_limits[0], lg.alpha_limits[1])) for lg in machine.legs)
     grid = np.zeros((4, k))
@@ -404,148 +403,7 @@ def hydraulic_sheet(machine, alpha_ref: float | None = None, *, compiled: bool =
     )
 
 
-def format_sheet(sheet: HydraulicSheet) -> str:
-    """The sheet as a terminal table (rich, plain text)."""
-    from io import StringIO
-
-    from rich.console import Console
-    from rich.table import Table
-
-    names = LEG_LABELS
-    t = Table(title=f"Hydraulic sizing sheet: {sheet.machine_name} "
-                    f"(relief {sheet.relief_bar:g} bar, pump cut-off "
-                    f"{sheet.pump_pressure_bar:g} bar)")
-    for col in ("leg", "bore/rod mm", "level cap bar (max)", "diagonal cap bar (max)",
-                "% relief", "ext/ret deg/s (alone)", "ext/ret deg/s (all)",
-                "f model Hz", "f closed Hz", "stall kN", "relief kN", "lowering m/s"):
-        t.add_column(col, justify="right")
-    rates = sheet.max_joint_rate_deg_s
-    for i in range(4):
-        dmax = float(np.max(sheet.diagonal["cap_bar"][i]))
-        t.add_row(
-            names[i], f"{sheet.bore_m[i] * 1e3:.0f}/{sheet.rod_m[i] * 1e3:.0f}",
-            f"{np.max(sheet.level['cap_bar'][i]):.1f}", f"{dmax:.1f}",
-            f"{100.0 * dmax / sheet.relief_bar:.0f}",
-            f"{rates['extend'][i]:.1f}/{rates['retract'][i]:.1f}",
-            f"{rates['extend_all'][i]:.1f}/{rates['retract_all'][i]:.1f}",
-            f"{sheet.natural_frequency_hz['model'][i]:.2f}",
-            f"{sheet.natural_frequency_hz['closed_form'][i]:.2f}",
-            f"{sheet.stall_force_n['model'][i] / 1e3:.1f}",
-            f"{sheet.stall_force_n['relief'][i] / 1e3:.1f}",
-            "-" if not np.isfinite(sheet.lowering["final_speed_m_s"][i])
-            else f"{sheet.lowering['final_speed_m_s'][i]:.3f}",
-        )
-    buf = StringIO()
-    Console(file=buf, width=200, force_terminal=False).print(t)
-    s = sheet.sizing
-    buf.write(
-        f"sizing: smallest ISO 3320 bore with the worst static case within "
-        f"{sheet.sizing_share:.0%} of relief is {s.bore * 1e3:.0f} mm "
-        f"({s.worst_pressure / BAR:.1f} bar = {100 * s.relief_share:.1f} % of relief, leg "
-        f"{s.worst_leg + 1} at alpha {math.degrees(s.worst_alpha):.1f} deg, {s.diagonal} "
-        f"carrying all); rod {s.rod * 1e3:.0f} mm (Euler buckling "
-        f"{s.buckling_force / 1e3:.0f} kN at full extension)\n")
-    low = sheet.lowering
-    legs = low["legs"]
-    buf.write(f"model tests at alpha {math.degrees(sheet.alpha_ref):.1f} deg; lowering legs "
-              + " and ".join(str(i) for i in legs) + " (carrying the machine) through their "
-              "counterbalance valves: final speed "
-              + ", ".join(f"{low['final_speed_m_s'][i - 1]:.3f}" for i in legs)
-              + " m/s, peak " + ", ".join(f"{low['peak_speed_m_s'][i - 1]:.3f}" for i in legs)
-              + " m/s, what the valve and pump feed the rod side "
-              + ", ".join(f"{low['supply_speed_m_s'][i - 1]:.3f}" for i in legs)
-              + " m/s, lowest rod pressure "
-              + ", ".join(f"{low['min_rod_pressure_bar'][i - 1]:.1f}" for i in legs) + " bar\n")
-    return buf.getvalue()
-
-
-def _plots(sheet: HydraulicSheet, out: Path) -> list[Path]:
-    from ..viz.plots import pyplot
-
-    plt = pyplot()
-    files = []
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharey=True)
-    for ax, (title, d) in zip(axes, (("level ground, four legs", sheet.level),
-                                     ("one diagonal carrying all", sheet.diagonal)),
-                              strict=True):
-        for i in range(4):
-            ax.plot(np.degrees(sheet.alpha_grid[i]), d["cap_bar"][i], label=LEG_LABELS[i])
-        ax.axhline(sheet.relief_bar, color="r", ls="--", label="relief")
-        ax.axhline(sheet.sizing_share * sheet.relief_bar, color="orange", ls=":",
-                   label=f"{sheet.sizing_share:.0%} of relief")
-        ax.set_title(title)
-        ax.set_xlabel("leg angle alpha, deg")
-    axes[0].set_ylabel("holding cap pressure, bar")
-    axes[1].legend(fontsize=8)
-    fig.tight_layout()
-    files.append(out / "static_pressure.png")
-    fig.savefig(files[-1], dpi=110)
-    plt.close(fig)
-
-    fig, ax = plt.subplots(figsize=(7, 4.2))
-    for i in range(4):
-        a = np.degrees(sheet.alpha_grid[i])
-        (line,) = ax.plot(a, sheet.joint_rate["extend_m_s"][i], label=f"{LEG_LABELS[i]} extend")
-        ax.plot(a, sheet.joint_rate["retract_m_s"][i], ls="--", color=line.get_color(),
-                label=f"{LEG_LABELS[i]} retract")
-        ax.plot(a, sheet.joint_rate["extend_all_m_s"][i], ls=":", color=line.get_color())
-    ax.set_xlabel("leg angle alpha, deg")
-    ax.set_ylabel("largest joint rate, deg/s")
-    ax.set_title("joint rates the valve and pump allow (dotted: all four legs extending)")
-    ax.legend(fontsize=7, ncol=2)
-    fig.tight_layout()
-    files.append(out / "joint_rates.png")
-    fig.savefig(files[-1], dpi=110)
-    plt.close(fig)
-
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
-    h = sheet.tests["step"]
-    for i in range(4):
-        axes[0].plot(h.t, 1e6 * (h.x[:, i] - h.x[0, i]),
-                     label=f"{LEG_LABELS[i]}: {sheet.natural_frequency_hz['model'][i]:.2f} Hz "
-                           f"(closed form {sheet.natural_frequency_hz['closed_form'][i]:.2f})")
-    axes[0].set_title("load step, valve centred")
-    axes[0].set_xlabel("t, s")
-    axes[0].set_ylabel("piston displacement, um")
-    axes[0].legend(fontsize=7)
-    h = sheet.tests["stall"]
-    for i in range(4):
-        axes[1].plot(h.t, h.p_cap[:, i] / BAR, label=LEG_LABELS[i])
-    axes[1].axhline(sheet.relief_bar, color="r", ls="--", label="relief")
-    axes[1].set_title("stall: piston blocked, spool open")
-    axes[1].set_xlabel("t, s")
-    axes[1].set_ylabel("cap pressure, bar")
-    axes[1].legend(fontsize=7)
-    h = sheet.tests["lowering"]
-    for i in (j - 1 for j in sheet.lowering["legs"]):
-        axes[2].plot(h.t, -h.v[:, i], label=LEG_LABELS[i])
-    sup = np.asarray(sheet.lowering["supply_speed_m_s"])
-    for v in np.unique(np.round(sup[np.isfinite(sup)], 9)):
-        axes[2].axhline(v, color="k", ls=":", label="fed flow / rod area")
-    axes[2].set_title("lowering through the counterbalance valve")
-    axes[2].set_xlabel("t, s")
-    axes[2].set_ylabel("retraction speed, m/s")
-    axes[2].legend(fontsize=7)
-    fig.tight_layout()
-    files.append(out / "tests.png")
-    fig.savefig(files[-1], dpi=110)
-    plt.close(fig)
-    return files
-
-
-def write_hydraulic_sheet(sheet: HydraulicSheet, out_dir: str | Path) -> dict[str, Any]:
-    """Write ``hydraulics.json`` and the plots into ``out_dir`` (atomically); return the JSON."""
-    from ..app.output import atomic_output_dir, write_json
-
-    data = sheet.as_json()
-    with atomic_output_dir(out_dir) as tmp:
-        files = _plots(sheet, tmp)
-        data["plots"] = [f.name for f in files]
-        write_json(tmp / "hydraulics.json", data)
-    return data
-
-
-def sheet_alpha(machine, alpha_deg: float | None) -> float | None:
+def sheet_alpha(machine: Machine, alpha_deg: float | None) -> float | None:
     """The model tests' leg angle from a user's ``--alpha-deg`` (deg), checked; rad or None.
 
     Raises
@@ -553,8 +411,6 @@ def sheet_alpha(machine, alpha_deg: float | None) -> float | None:
     InputError
         Not finite, or outside the joint range all legs share.
     """
-    from ..errors import InputError
-
     if alpha_deg is None:
         return None
     if not math.isfinite(alpha_deg):

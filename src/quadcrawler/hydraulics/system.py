@@ -48,11 +48,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .._arrays import frozen
+from .._validate import Table
 from ..constants import MAX_LENGTH, MIN_LENGTH
+
+if TYPE_CHECKING:  # the machine is a type here; machine.py builds on this module
+    from ..machine import Machine
 
 __all__ = [
     "BAR",
@@ -67,6 +72,7 @@ __all__ = [
     "default_cylinder_values",
     "flow_demand",
     "hydraulics_from_tables",
+    "hydraulics_of",
     "pump_flow_rows",
     "pump_share_at",
     "share_pump_flow",
@@ -590,6 +596,30 @@ def hydraulics_from_tables(top, leg_tables: list, link_lengths: list[float],
         _check_linkage(cyl, alpha_limits[i], lt if lt.data else shared)
         cylinders.append(cyl)
     return HydraulicSystem(tuple(cylinders), pump, tau, dead, circuit)  # type: ignore[arg-type]
+
+
+def hydraulics_of(machine: Machine) -> HydraulicSystem:
+    """The machine's hydraulics, or the shipped defaults for its legs when it has none.
+
+    The defaults are built as for a machine file with empty ``[hydraulics]``
+    and ``[leg.cylinder]`` tables, from the machine's attributes (``source``,
+    each leg's ``link_length`` and ``alpha_limits``);
+    :func:`quadcrawler.machine.machine_hydraulics` is this function.
+
+    Raises
+    ------
+    InputError
+        When the machine has none and the defaults don't fit its joint limits
+        (the linkage must lengthen monotonically over them): give a
+        ``[hydraulics]`` table.
+    """
+    if machine.hydraulics is not None:
+        return machine.hydraulics
+    return hydraulics_from_tables(
+        Table({}, machine.source, "hydraulics"),
+        [Table({}, machine.source, f"leg[{i + 1}].cylinder") for i in range(4)],
+        [leg.link_length for leg in machine.legs], [leg.alpha_limits for leg in machine.legs],
+    )
 
 
 def _circuit_from_table(top) -> Circuit:

@@ -12,6 +12,7 @@ import warnings
 from pathlib import Path
 from typing import Any
 
+from .._files import atomic_write, check_creatable, json_bytes
 from ..errors import InputError
 from .spec import Sweep
 
@@ -62,27 +63,8 @@ def check_sweep_dir(out: str | Path, sweep: Sweep) -> tuple[Path, dict[str, Any]
         elif any(out.iterdir()):
             raise InputError("exists, is not empty and holds no sweep manifest; remove it or "
                              "choose another output folder", file=str(out))
-    from ..app.output import check_creatable
-
     check_creatable(out / MANIFEST if out.is_dir() else out)  # probed, not os.access
     return out, manifest
-
-
-def atomic_write(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.tmp-", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def json_bytes(data: Any) -> bytes:
-    from ..app.output import to_jsonable
-
-    return (json.dumps(to_jsonable(data), indent=2, allow_nan=False) + "\n").encode()
 
 
 def code_sha256() -> str:

@@ -13,8 +13,8 @@ from typing import Any
 
 import numpy as np
 
+from .._files import atomic_write, json_bytes
 from .spec import FAULT_COLUMNS, METRIC_COLUMNS, PARAMETERS, Sweep
-from .store import atomic_write, json_bytes
 
 # --------------------------------------------------------------------------- tables
 
@@ -130,7 +130,7 @@ def _fault_summary(sweep: Sweep, rows: list[dict[str, Any]]) -> dict[str, Any]:
 
 def _plot_summary(sweep: Sweep, rows: list[dict[str, Any]], path: Path) -> None:
     """Max roll over the first two numeric parameters (mean over the others), rollover rate."""
-    from ..viz.plots import pyplot
+    from .._pyplot import pyplot
 
     plt = pyplot()
     numeric = [p for p in sweep.parameters if PARAMETERS[p].kind != "str"]

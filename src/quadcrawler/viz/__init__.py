@@ -1,7 +1,8 @@
 """Figures, 3D scenes and recordings of runs (drawing only; the run folders are ``app/``).
 
-* ``plots.py``: the run plots (twist, pose, inputs, joints) and :func:`pyplot`,
-  matplotlib's pyplot on the headless Agg backend, imported on first use;
+* ``plots.py``: the run plots (twist, pose, inputs, joints); :func:`pyplot`,
+  matplotlib's pyplot on the headless Agg backend imported on first use, is
+  the core's (:mod:`quadcrawler._pyplot`), re-exported;
 * ``plot_worker.py``: those plots drawn in a forked child while the command
   simulates and writes its CSV (``simulate``), in-process where it cannot fork;
 * ``scene.py``: the 3D scene of a run from its trajectory columns (legs,

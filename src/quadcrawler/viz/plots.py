@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._pyplot import pyplot
 from ..trajectory import Trajectory
 
 __all__ = [
@@ -106,16 +107,6 @@ def _save(fig, path: str | Path) -> None:
 def _columns(fig, cols: int) -> int:
     """Pixel columns of one axis of a figure with ``cols`` columns of axes."""
     return max(100, int(fig.get_figwidth() * FIGURE_DPI * 0.9 / cols))
-
-
-def pyplot():
-    """matplotlib's pyplot on the headless Agg backend (imported on first use)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
 
 
 def _floor_ylim(ax, floor: float) -> None:

@@ -1,0 +1,164 @@
+"""The hydraulic sizing sheet written out: the terminal table, the plots, ``hydraulics.json``.
+
+``quadcrawler hydraulics MACHINE --out DIR``: the sheet is computed by
+:func:`quadcrawler.hydraulics.sheet.hydraulic_sheet`; :func:`format_sheet`
+makes its terminal table and :func:`write_hydraulic_sheet` its run folder
+(``hydraulics.json``, ``static_pressure.png``, ``joint_rates.png``,
+``tests.png``), written atomically.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .._pyplot import pyplot
+from ..hydraulics.sheet import HydraulicSheet
+from ..hydraulics.system import BAR
+from .output import atomic_output_dir, write_json
+
+__all__ = ["LEG_LABELS", "format_sheet", "write_hydraulic_sheet"]
+
+LEG_LABELS = ("1 front-left", "2 front-right", "3 rear-left", "4 rear-right")
+"""Leg labels of the plots and the table, in leg order."""
+
+
+def format_sheet(sheet: HydraulicSheet) -> str:
+    """The sheet as a terminal table (rich, plain text)."""
+    from io import StringIO
+
+    from rich.console import Console
+    from rich.table import Table
+
+    names = LEG_LABELS
+    t = Table(title=f"Hydraulic sizing sheet: {sheet.machine_name} "
+                    f"(relief {sheet.relief_bar:g} bar, pump cut-off "
+                    f"{sheet.pump_pressure_bar:g} bar)")
+    for col in ("leg", "bore/rod mm", "level cap bar (max)", "diagonal cap bar (max)",
+                "% relief", "ext/ret deg/s (alone)", "ext/ret deg/s (all)",
+                "f model Hz", "f closed Hz", "stall kN", "relief kN", "lowering m/s"):
+        t.add_column(col, justify="right")
+    rates = sheet.max_joint_rate_deg_s
+    for i in range(4):
+        dmax = float(np.max(sheet.diagonal["cap_bar"][i]))
+        t.add_row(
+            names[i], f"{sheet.bore_m[i] * 1e3:.0f}/{sheet.rod_m[i] * 1e3:.0f}",
+            f"{np.max(sheet.level['cap_bar'][i]):.1f}", f"{dmax:.1f}",
+            f"{100.0 * dmax / sheet.relief_bar:.0f}",
+            f"{rates['extend'][i]:.1f}/{rates['retract'][i]:.1f}",
+            f"{rates['extend_all'][i]:.1f}/{rates['retract_all'][i]:.1f}",
+            f"{sheet.natural_frequency_hz['model'][i]:.2f}",
+            f"{sheet.natural_frequency_hz['closed_form'][i]:.2f}",
+            f"{sheet.stall_force_n['model'][i] / 1e3:.1f}",
+            f"{sheet.stall_force_n['relief'][i] / 1e3:.1f}",
+            "-" if not np.isfinite(sheet.lowering["final_speed_m_s"][i])
+            else f"{sheet.lowering['final_speed_m_s'][i]:.3f}",
+        )
+    buf = StringIO()
+    Console(file=buf, width=200, force_terminal=False).print(t)
+    s = sheet.sizing
+    buf.write(
+        f"sizing: smallest ISO 3320 bore with the worst static case within "
+        f"{sheet.sizing_share:.0%} of relief is {s.bore * 1e3:.0f} mm "
+        f"({s.worst_pressure / BAR:.1f} bar = {100 * s.relief_share:.1f} % of relief, leg "
+        f"{s.worst_leg + 1} at alpha {math.degrees(s.worst_alpha):.1f} deg, {s.diagonal} "
+        f"carrying all); rod {s.rod * 1e3:.0f} mm (Euler buckling "
+        f"{s.buckling_force / 1e3:.0f} kN at full extension)\n")
+    low = sheet.lowering
+    legs = low["legs"]
+    buf.write(f"model tests at alpha {math.degrees(sheet.alpha_ref):.1f} deg; lowering legs "
+              + " and ".join(str(i) for i in legs) + " (carrying the machine) through their "
+              "counterbalance valves: final speed "
+              + ", ".join(f"{low['final_speed_m_s'][i - 1]:.3f}" for i in legs)
+              + " m/s, peak " + ", ".join(f"{low['peak_speed_m_s'][i - 1]:.3f}" for i in legs)
+              + " m/s, what the valve and pump feed the rod side "
+              + ", ".join(f"{low['supply_speed_m_s'][i - 1]:.3f}" for i in legs)
+              + " m/s, lowest rod pressure "
+              + ", ".join(f"{low['min_rod_pressure_bar'][i - 1]:.1f}" for i in legs) + " bar\n")
+    return buf.getvalue()
+
+
+def _plots(sheet: HydraulicSheet, out: Path) -> list[Path]:
+    """Draw the sheet's three figures into folder ``out``; return their paths."""
+    plt = pyplot()
+    files = []
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharey=True)
+    for ax, (title, d) in zip(axes, (("level ground, four legs", sheet.level),
+                                     ("one diagonal carrying all", sheet.diagonal)),
+                              strict=True):
+        for i in range(4):
+            ax.plot(np.degrees(sheet.alpha_grid[i]), d["cap_bar"][i], label=LEG_LABELS[i])
+        ax.axhline(sheet.relief_bar, color="r", ls="--", label="relief")
+        ax.axhline(sheet.sizing_share * sheet.relief_bar, color="orange", ls=":",
+                   label=f"{sheet.sizing_share:.0%} of relief")
+        ax.set_title(title)
+        ax.set_xlabel("leg angle alpha, deg")
+    axes[0].set_ylabel("holding cap pressure, bar")
+    axes[1].legend(fontsize=8)
+    fig.tight_layout()
+    files.append(out / "static_pressure.png")
+    fig.savefig(files[-1], dpi=110)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    for i in range(4):
+        a = np.degrees(sheet.alpha_grid[i])
+        (line,) = ax.plot(a, sheet.joint_rate["extend_m_s"][i], label=f"{LEG_LABELS[i]} extend")
+        ax.plot(a, sheet.joint_rate["retract_m_s"][i], ls="--", color=line.get_color(),
+                label=f"{LEG_LABELS[i]} retract")
+        ax.plot(a, sheet.joint_rate["extend_all_m_s"][i], ls=":", color=line.get_color())
+    ax.set_xlabel("leg angle alpha, deg")
+    ax.set_ylabel("largest joint rate, deg/s")
+    ax.set_title("joint rates the valve and pump allow (dotted: all four legs extending)")
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    files.append(out / "joint_rates.png")
+    fig.savefig(files[-1], dpi=110)
+    plt.close(fig)
+
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
+    h = sheet.tests["step"]
+    for i in range(4):
+        axes[0].plot(h.t, 1e6 * (h.x[:, i] - h.x[0, i]),
+                     label=f"{LEG_LABELS[i]}: {sheet.natural_frequency_hz['model'][i]:.2f} Hz "
+                           f"(closed form {sheet.natural_frequency_hz['closed_form'][i]:.2f})")
+    axes[0].set_title("load step, valve centred")
+    axes[0].set_xlabel("t, s")
+    axes[0].set_ylabel("piston displacement, um")
+    axes[0].legend(fontsize=7)
+    h = sheet.tests["stall"]
+    for i in range(4):
+        axes[1].plot(h.t, h.p_cap[:, i] / BAR, label=LEG_LABELS[i])
+    axes[1].axhline(sheet.relief_bar, color="r", ls="--", label="relief")
+    axes[1].set_title("stall: piston blocked, spool open")
+    axes[1].set_xlabel("t, s")
+    axes[1].set_ylabel("cap pressure, bar")
+    axes[1].legend(fontsize=7)
+    h = sheet.tests["lowering"]
+    for i in (j - 1 for j in sheet.lowering["legs"]):
+        axes[2].plot(h.t, -h.v[:, i], label=LEG_LABELS[i])
+    sup = np.asarray(sheet.lowering["supply_speed_m_s"])
+    for v in np.unique(np.round(sup[np.isfinite(sup)], 9)):
+        axes[2].axhline(v, color="k", ls=":", label="fed flow / rod area")
+    axes[2].set_title("lowering through the counterbalance valve")
+    axes[2].set_xlabel("t, s")
+    axes[2].set_ylabel("retraction speed, m/s")
+    axes[2].legend(fontsize=7)
+    fig.tight_layout()
+    files.append(out / "tests.png")
+    fig.savefig(files[-1], dpi=110)
+    plt.close(fig)
+    return files
+
+
+def write_hydraulic_sheet(sheet: HydraulicSheet, out_dir: str | Path) -> dict[str, Any]:
+    """Write ``hydraulics.json`` and the plots into ``out_dir`` (atomically); return the JSON."""
+    data = sheet.as_json()
+    with atomic_output_dir(out_dir) as tmp:
+        files = _plots(sheet, tmp)
+        data["plots"] = [f.name for f in files]
+        write_json(tmp / "hydraulics.json", data)
+    return data
