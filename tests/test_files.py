@@ -984,3 +984,52 @@ def test_machine_huge_finite_values_give_finite_inertia():
             assert err.key is not None and err.key.startswith("platform")
             return
     assert np.all(np.isfinite(m.platform_inertia_b))
+
+
+# --------------------------------------------------------------------------- file primitives
+
+
+def test_json_bytes_is_strict_json_of_arrays_and_numpy_scalars():
+    from quadcrawler._files import json_bytes
+
+    data = {"a": np.array([1.0, np.nan]), "b": np.float32(0.5), 3: (np.int64(2), math.inf)}
+    assert json_bytes(data) == b'{\n  "a": [\n    1.0,\n    null\n  ],\n  "b": 0.5,\n  "3": [\n' \
+        b'    2,\n    null\n  ]\n}\n'
+
+
+def test_app_write_json_writes_the_core_json_bytes(tmp_path):
+    from quadcrawler._files import json_bytes
+    from quadcrawler.app.output import write_json
+
+    data = {"x": np.arange(3.0), "y": {"z": np.nan}}
+    write_json(tmp_path / "m.json", data)
+    assert (tmp_path / "m.json").read_bytes() == json_bytes(data)
+
+
+def test_atomic_write_replaces_whole_and_leaves_nothing_on_failure(tmp_path, monkeypatch):
+    import os
+
+    from quadcrawler._files import atomic_write
+
+    target = tmp_path / "t.bin"
+    atomic_write(target, b"first")
+    atomic_write(target, b"second")
+    assert target.read_bytes() == b"second"
+
+    def broken(src, dst):
+        raise OSError("disk gone")
+
+    monkeypatch.setattr(os, "replace", broken)
+    with pytest.raises(OSError, match="disk gone"):
+        atomic_write(target, b"third")
+    assert target.read_bytes() == b"second"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["t.bin"]
+
+
+def test_check_creatable_refuses_a_file_as_parent(tmp_path):
+    from quadcrawler._files import check_creatable
+
+    (tmp_path / "f").write_text("x")
+    with pytest.raises(InputError, match="is not a folder"):
+        check_creatable(tmp_path / "f" / "out")
+    assert check_creatable(tmp_path / "new" / "deeper") == tmp_path / "new" / "deeper"

@@ -204,3 +204,13 @@ def test_cli_controller_alone_against_an_ecu_elsewhere_on_the_bus(tmp_path, caps
     assert replay.commands_identical
     assert main(["controller", "--bus", "nosuch", "--channel", "x", "--out",
                  str(tmp_path / "c2")]) == 2
+
+
+def test_bus_events_name_a_side_and_run_bus_refuses_what_it_cannot_do():
+    with pytest.raises(ValueError, match="'controller' or 'ecu'"):
+        BusEvents(bus_off_at=("operator", 1.0))
+    plant = FakeHydraulicPlant.for_machine(MACHINE)
+    ctrl = HoldPostureController.for_machine(MACHINE)
+    for events in (BusEvents(bus_off_at=("ecu", 1.0)), BusEvents(deadman_release=1.0)):
+        with pytest.raises(ValueError, match="run_bus"):
+            run_bus(plant, ctrl, 1.0, events=events)

@@ -182,3 +182,17 @@ def test_bad_hydraulics_name_the_key(patch, key):
         machine_from_dict(data, file="m.toml")
     assert err.value.key == key
     assert "m.toml" in str(err.value)
+
+
+def test_hydraulics_of_a_machine_without_any_builds_the_defaults_from_its_legs(machine):
+    import dataclasses
+
+    from quadcrawler.hydraulics.system import hydraulics_of
+
+    bare = dataclasses.replace(machine, hydraulics=None)
+    hyd = hydraulics_of(bare)
+    assert machine_hydraulics(bare).cylinders == hyd.cylinders
+    a = np.radians([30.0, 45.0, 60.0, 75.0])
+    np.testing.assert_allclose(stroke_length(hyd, a), stroke_length(machine.hydraulics, a),
+                               atol=2e-4)
+    assert hydraulics_of(machine) is machine.hydraulics
