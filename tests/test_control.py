@@ -259,15 +259,16 @@ def test_controller_step_timing_reports_median_and_p99():
 @pytest.mark.parametrize("solver", ["daqp", "quadprog"])
 def test_compiled_step_matches_the_reference_step(solver):
     # the compiled QP build and the direct DAQP call against the plain NumPy step (the
-    # former implementation, kept as Controller._step_reference): same filters, interlock,
+    # former implementation, ReferenceController): same filters, interlock,
     # bounds and solution, over a sequence with a frozen leg, then a fault stop
     from quadcrawler.control import Degradation, Reference
     from quadcrawler.control.estimator import estimate_from
+    from quadcrawler.control.reference_step import ReferenceController
 
     sc = load_scenario("course")
     st0 = initial_state(sc)
     settings = ControllerSettings(solver=solver)
-    fast, ref_ctrl = Controller(sc.machine, settings), Controller(sc.machine, settings)
+    fast, ref_ctrl = Controller(sc.machine, settings), ReferenceController(sc.machine, settings)
     rng = np.random.default_rng(4)
     statuses = set()
     for k in range(120):
@@ -282,7 +283,7 @@ def test_compiled_step_matches_the_reference_step(solver):
                         yaw_rate=0.05)
         deg = None if k < 60 else Degradation(stop=k >= 100, frozen_legs=(False, True, False,
                                                                           False))
-        a, b = fast.step(meas, ref, deg), ref_ctrl._step_reference(meas, ref, deg)
+        a, b = fast.step(meas, ref, deg), ref_ctrl.step(meas, ref, deg)
         assert (a.status, a.interlock, a.fault_stop) == (b.status, b.interlock, b.fault_stop)
         statuses.add(a.status)
         for name in ("alpha_rate", "sprocket_rate", "twist_b", "lower", "upper", "pump_rows"):

@@ -574,6 +574,7 @@ def test_pump_bound_follows_the_measured_pressures():
     from quadcrawler.contact import initial_state
     from quadcrawler.control.controller import Controller, ControllerSettings, Reference
     from quadcrawler.control.estimator import estimate_from
+    from quadcrawler.control.reference_step import ReferenceController
     from quadcrawler.hydraulics.system import available_pump_share
     from quadcrawler.scenario import load_scenario
 
@@ -586,10 +587,11 @@ def test_pump_bound_follows_the_measured_pressures():
     share = available_pump_share(hyd, high)
     assert share == pytest.approx(c.pump_power / (c.pump_pressure * hyd.pump_flow))
     st0 = initial_state(sc)
-    fast, ref_ctrl = (Controller(sc.machine, ControllerSettings()) for _ in range(2))
+    fast = Controller(sc.machine, ControllerSettings())
+    ref_ctrl = ReferenceController(sc.machine, ControllerSettings())
     meas = estimate_from(0.0, 0.0, 0.0, 0.9, st0.alpha, pressure=high.T)
     ref = Reference(roll=0.05, height=0.9, forward_speed=0.3)
-    a, b = fast.step(meas, ref), ref_ctrl._step_reference(meas, ref)
+    a, b = fast.step(meas, ref), ref_ctrl.step(meas, ref)
     assert a.pump_bound == pytest.approx(b.pump_bound, rel=1e-12)
     assert a.pump_bound == pytest.approx(share * 0.95 * hyd.pump_flow, rel=1e-12)
     assert np.max(a.pump_rows @ a.alpha_rate) <= a.pump_bound * (1 + 1e-6)

@@ -26,7 +26,8 @@ from .errors import InputError
 from .machine import Machine
 from .model import TWIST_NAMES
 from .rotations import rpy_to_matrix
-from .slip import ForwardModel, forward_twist_model
+from .scenario import ForwardModel
+from .slip import forward_twist_model
 from .state import State, pack_rates
 from .terrain import Terrain
 from .trajectory import CSV_COLUMNS, read_trajectory_csv

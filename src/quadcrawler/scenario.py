@@ -19,11 +19,17 @@ from .constants import (
 )
 from .errors import InputError
 from .machine import Machine, load_machine
-from .slip import FORWARD_MODELS, ForwardModel
 from .soil import RIGID, Soil, soil_from_terrain_table
 from .terrain import Terrain, terrain_from_table
 
-__all__ = ["InputProfile", "Scenario", "load_scenario", "scenario_from_dict"]
+__all__ = [
+    "FORWARD_MODELS",
+    "ForwardModel",
+    "InputProfile",
+    "Scenario",
+    "load_scenario",
+    "scenario_from_dict",
+]
 
 MAX_STEPS = 20_000_000
 """Largest number of output steps a scenario may ask for."""
@@ -42,6 +48,47 @@ _CORRECTIONS = ("pose_and_legs", "pose", "none")
 _INPUT_KEYS = frozenset(
     {"time", "alpha_rate_deg_s", "sprocket_rate", "sprocket", "forward_speed", "yaw_rate_deg_s"}
 )
+
+
+FORWARD_MODELS = ("least-squares", "load-weighted", "slip")
+"""Names of the forward models (scenario ``[model] forward``; the solutions are in
+:mod:`quadcrawler.slip`)."""
+
+
+@dataclass(frozen=True)
+class ForwardModel:
+    """Which forward solution the simulator uses, with its parameters (``[model]``).
+
+    A description (what the scenario file asks for); the solutions themselves are
+    :func:`quadcrawler.slip.forward_twist_model`.
+
+    Attributes
+    ----------
+    kind : str
+        One of :data:`FORWARD_MODELS`.
+    slip_ratio : float
+        ``"slip"`` only: longitudinal slip ratio i; the track moves over the
+        ground at (1 - i) r beta_dot. 0 is no slip.
+    lateral_ratio : float
+        ``"slip"`` only: lateral over longitudinal creep stiffness (> 0).
+    """
+
+    kind: str = "least-squares"
+    slip_ratio: float = 0.0
+    lateral_ratio: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in FORWARD_MODELS:
+            raise ValueError(f"unknown forward model {self.kind!r} (known: {FORWARD_MODELS})")
+        if not (np.isfinite(self.slip_ratio) and self.slip_ratio < 1.0):
+            raise ValueError(f"slip_ratio must be finite and below 1, got {self.slip_ratio}")
+        if not (np.isfinite(self.lateral_ratio) and self.lateral_ratio > 0.0):
+            raise ValueError(f"lateral_ratio must be positive, got {self.lateral_ratio}")
+
+    @property
+    def code(self) -> int:
+        """Kernel code: 0 least squares, 1 load-weighted, 2 slip."""
+        return FORWARD_MODELS.index(self.kind)
 
 
 @dataclass(frozen=True, eq=False)

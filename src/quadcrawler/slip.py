@@ -32,14 +32,13 @@ and the others are solved again.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from .constants import GRAVITY
 from .kinematics import center_of_gravity_b, constraint_jacobians, contact_planes
 from .machine import Machine
 from .model import TwistSolution, finite_array, lstsq_min_norm, solution_status
+from .scenario import FORWARD_MODELS, ForwardModel  # re-exported: the scenario's [model] record
 from .state import State
 from .terrain import Terrain
 
@@ -53,44 +52,8 @@ __all__ = [
     "row_weights",
 ]
 
-FORWARD_MODELS = ("least-squares", "load-weighted", "slip")
-"""Names of the forward models (scenario ``[model] forward``)."""
-
 CONTACT_WEIGHT = 100.0
 """Weight of the normal (z_C) rows in the ``"slip"`` model, relative to longitudinal."""
-
-
-@dataclass(frozen=True)
-class ForwardModel:
-    """Which forward solution the simulator uses, with its parameters.
-
-    Attributes
-    ----------
-    kind : str
-        One of :data:`FORWARD_MODELS`.
-    slip_ratio : float
-        ``"slip"`` only: longitudinal slip ratio i; the track moves over the
-        ground at (1 - i) r beta_dot. 0 is no slip.
-    lateral_ratio : float
-        ``"slip"`` only: lateral over longitudinal creep stiffness (> 0).
-    """
-
-    kind: str = "least-squares"
-    slip_ratio: float = 0.0
-    lateral_ratio: float = 1.0
-
-    def __post_init__(self) -> None:
-        if self.kind not in FORWARD_MODELS:
-            raise ValueError(f"unknown forward model {self.kind!r} (known: {FORWARD_MODELS})")
-        if not (np.isfinite(self.slip_ratio) and self.slip_ratio < 1.0):
-            raise ValueError(f"slip_ratio must be finite and below 1, got {self.slip_ratio}")
-        if not (np.isfinite(self.lateral_ratio) and self.lateral_ratio > 0.0):
-            raise ValueError(f"lateral_ratio must be positive, got {self.lateral_ratio}")
-
-    @property
-    def code(self) -> int:
-        """Kernel code: 0 least squares, 1 load-weighted, 2 slip."""
-        return FORWARD_MODELS.index(self.kind)
 
 
 def contact_loads(machine: Machine, state: State, terrain: Terrain | None = None) -> np.ndarray:

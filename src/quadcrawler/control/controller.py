@@ -557,7 +557,6 @@ class Controller:
 
     def reset(self) -> None:
         """Forget the filters, the previous command, the interlock and the safe state."""
-        self._reference = None
         self._mem[:] = 0.0
         self._out[:] = 0.0
         self.events = []
@@ -769,13 +768,3 @@ class Controller:
         self._iterations = 0
         return qpsolvers.solve_qp(P, q, self._C, bu[10:].copy(), lb=bl[:10].copy(),
                                   ub=bu[:10].copy(), solver=s.solver)
-
-    def _step_reference(self, est: Estimate, ref: Reference,
-                        degradation: Degradation | None = None) -> ControlCommand:
-        """The plain NumPy form of :meth:`step` (:class:`.reference_step.ReferenceController`,
-        its own filter and interlock state, made on first use), for tests."""
-        from .reference_step import ReferenceController
-
-        if getattr(self, "_reference", None) is None:
-            self._reference = ReferenceController(self.machine, self.settings)
-        return self._reference.step(est, ref, degradation)

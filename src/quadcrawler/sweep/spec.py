@@ -30,6 +30,7 @@ as canonical JSON, so they do not depend on the order of the cases.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import hashlib
 import itertools
@@ -53,6 +54,7 @@ __all__ = [
     "PARAMETERS",
     "Case",
     "Sweep",
+    "case_scenario",
     "expand_cases",
     "load_sweep",
 ]
@@ -344,8 +346,6 @@ def sweep_from_dict(
         margin_stride=int(stride),
         faults=tuple(faults.values()),
     )
-    from .case import case_scenario  # case builds on this module's types
-
     case_scenario(base, {}, build_terrain=True)  # the base scenario with the sweep's machine
     cases = expand_cases(grid, samples)
     _check_cases(top, base, grid, samples, cases)
@@ -537,7 +537,7 @@ def _check_fault_names(top: Table, faults: dict[str, Any], grid: dict[str, list[
             raise top.error(f"random.fault (sample {k})", "names no [faults.NAME] table "
                             f"(known: {', '.join(names)})" + did_you_mean(v, names), v)
         used.add(v)
-    from ..control.faults.spec import check_fault_for_scenario
+    from ..control.faults.injection import check_fault_for_scenario
 
     for name, fault in faults.items():
         where = Table(top.data["faults"][name], top.file, f"faults.{name}")
@@ -587,8 +587,6 @@ def _check_cases(
     cases: tuple[Case, ...],
 ) -> None:
     """Build every distinct parameter value alone, then every case's machine, before a run."""
-    from .case import case_scenario  # case builds on this module's types
-
     singles: list[tuple[str, str, Any]] = []
     for key, values in grid.items():
         singles.extend((f"grid.{key}[{k}]", key, v) for k, v in enumerate(values))
@@ -628,3 +626,101 @@ def _inner(exc: InputError) -> str:
     if exc.value is not InputError.NO_VALUE:
         text += f" (got {shorten(repr(exc.value), 40)})"
     return text
+
+
+# --------------------------------------------------------------------------- one case's scenario
+
+
+def _case_machine_dict(base: CaseBase, params: dict[str, Any]) -> dict[str, Any]:
+    mdict = copy.deepcopy(base.machine_dict)
+    legs = mdict.get("leg") if isinstance(mdict.get("leg"), list) else []
+    legs = [leg for leg in legs if isinstance(leg, dict)]
+    for key, value in params.items():
+        if key in ("link_length", "outrigger"):
+            for leg in legs:
+                leg[key] = value
+        elif key == "track_width":
+            for i, leg in enumerate(legs):
+                hip = leg.get("hip")
+                if isinstance(hip, list) and len(hip) == 3:
+                    leg["hip"] = [hip[0], 0.5 * value * (1 if i % 2 == 0 else -1), hip[2]]
+        elif key == "hip_height":
+            for leg in legs:
+                hip = leg.get("hip")
+                if isinstance(hip, list) and len(hip) == 3:
+                    leg["hip"] = [hip[0], hip[1], value]
+        elif key == "mass":
+            plat = mdict.setdefault("platform", {})
+            old = plat.get("mass")
+            if "inertia" in plat and isinstance(old, int | float) and old > 0:
+                ratio = value / old
+                inertia = plat["inertia"]
+                if isinstance(inertia, list):
+                    plat["inertia"] = [
+                        [x * ratio for x in r] if isinstance(r, list) else r * ratio
+                        for r in inertia
+                    ]
+            plat["mass"] = value
+        elif key == "payload":
+            payload = mdict.setdefault("payload", {})
+            if isinstance(payload, dict):
+                payload["mass"] = value
+    return mdict
+
+
+def _case_terrain(base: CaseBase, params: dict[str, Any]):
+    """The case's terrain: the base one, or the rough field rebuilt with its seed/amplitude."""
+    keys = [k for k in ("terrain_seed", "terrain_amplitude") if k in params]
+    if not keys:
+        return base.scenario.terrain
+    ter = dict(base.terrain_table)
+    if ter.get("kind") != "rough":
+        raise InputError(f"'{keys[0]}' needs a scenario with a rough terrain "
+                         "([terrain] kind = \"rough\")", file=base.scenario_file,
+                         key="terrain.kind", value=ter.get("kind", "flat"))
+    if "terrain_seed" in params:
+        ter["seed"] = params["terrain_seed"]
+    if "terrain_amplitude" in params:
+        ter["amplitude"] = params["terrain_amplitude"]
+    from ..terrain import terrain_from_table
+
+    return terrain_from_table(Table(ter, base.scenario_file, "terrain"),
+                              Path(base.scenario_file).parent)
+
+
+def case_scenario(base: CaseBase, params: dict[str, Any], *, build_terrain: bool = True):
+    """The case's validated scenario: the base one with the case's machine, terrain, outriggers.
+
+    With ``build_terrain`` False, only the case's machine (for validation).
+    Reads no file, so a worker needs none of the sweep's files.
+    """
+    from ..machine import machine_from_dict
+
+    machine = machine_from_dict(_case_machine_dict(base, params), file=base.machine_file)
+    if not build_terrain:
+        return machine
+    outrigger = base.scenario.initial_outrigger
+    if "outrigger" in params:
+        outrigger = np.full(4, float(params["outrigger"]))
+    alpha = base.scenario.initial_alpha
+    for i, leg in enumerate(machine.legs):
+        lo, hi = leg.alpha_limits
+        if not lo <= alpha[i] <= hi:
+            raise InputError(f"outside leg {i + 1}'s alpha_limits_deg [{math.degrees(lo):g}, "
+                             f"{math.degrees(hi):g}] of machine '{machine.name}'",
+                             file=base.scenario_file, key=f"initial.alpha_deg[{i}]",
+                             value=float(math.degrees(alpha[i])))
+        lo, hi = leg.outrigger_limits
+        if not lo <= outrigger[i] <= hi:
+            raise InputError(f"outside leg {i + 1}'s outrigger_limits [{lo:g}, {hi:g}]",
+                             file=base.scenario_file, key=f"initial.outrigger[{i}]",
+                             value=float(outrigger[i]))
+    scenario = dataclasses.replace(base.scenario, machine=machine,
+                                   terrain=_case_terrain(base, params),
+                                   initial_outrigger=outrigger)
+    gains = {k: float(params[k]) for k in GAIN_PARAMETERS if k in params}
+    if gains:
+        control = dict(getattr(base.scenario, "control", None) or {})
+        control.update(gains)
+        scenario = dataclasses.replace(scenario, control=control)
+    return scenario

@@ -29,8 +29,7 @@ from ..engines.kinematic.simulator import simulate
 from ..engines.result import SimulationResult
 from ..identify import CHANNEL_FLOOR, IdentificationResult, Measurements, identify_slip
 from ..model import TWIST_NAMES
-from ..scenario import Scenario, load_scenario, scenario_from_dict
-from ..slip import FORWARD_MODELS, ForwardModel
+from ..scenario import FORWARD_MODELS, ForwardModel, Scenario, load_scenario, scenario_from_dict
 
 __all__ = [
     "FILTER_HZ",

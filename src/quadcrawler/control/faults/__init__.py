@@ -2,13 +2,14 @@
 
 * ``spec.py``: the fault kinds (six, and four physical faults of the oil) as frozen
   records and their sweep-file tables;
-* ``injection.py``: :class:`FaultInjector` (both engines), :func:`terrain_with_hole`;
+* ``injection.py``: :class:`FaultInjector` (both engines), :func:`terrain_with_hole`,
+  :func:`check_fault_for_scenario`;
 * ``detection.py``: :class:`FaultMonitor`, detectors on measurements only;
 * ``outcome.py``: :func:`fault_outcome` (survived, detected, margin kept).
 """
 
 from .detection import FaultEvent, FaultMonitor
-from .injection import FaultInjector, terrain_with_hole
+from .injection import FaultInjector, check_fault_for_scenario, terrain_with_hole
 from .outcome import contact_static_margin, fault_outcome
 from .spec import (
     DETECTED_AS,
@@ -25,7 +26,6 @@ from .spec import (
     SpoolStuck,
     StuckCylinder,
     TrackStopped,
-    check_fault_for_scenario,
     fault_from_dict,
     fault_from_table,
 )

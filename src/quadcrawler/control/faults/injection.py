@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from ..._validate import Table
 from .spec import (
     HYDRAULIC_FAULTS,
     Fault,
@@ -27,7 +28,7 @@ from .spec import (
     fault_active,
 )
 
-__all__ = ["FaultInjector", "terrain_with_hole"]
+__all__ = ["FaultInjector", "check_fault_for_scenario", "terrain_with_hole"]
 
 
 # --------------------------------------------------------------------------- the hole
@@ -77,6 +78,22 @@ def terrain_with_hole(terrain: Any, hole: Hole) -> Any:
     D = np.hypot(X[None, :] - cx, Y[:, None] - cy)
     z = np.array(base.heights, dtype=float) - _pit_depth(D, r, hole.depth)
     return HeightmapTerrain(z, base.cell, base.origin, kind=base.kind)
+
+
+def check_fault_for_scenario(fault: Fault, scenario: Any, where: Table) -> None:
+    """Refuse a fault the scenario cannot carry (a hole off its terrain map).
+
+    Raises
+    ------
+    InputError
+        At ``where``'s ``position`` key: the hole cannot be dug into the scenario's
+        terrain (:func:`terrain_with_hole`).
+    """
+    if isinstance(fault, Hole):
+        try:
+            terrain_with_hole(scenario.terrain, fault)
+        except ValueError as exc:
+            raise where.error("position", str(exc), list(fault.position)) from None
 
 
 # --------------------------------------------------------------------------- injection

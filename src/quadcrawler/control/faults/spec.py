@@ -83,7 +83,6 @@ __all__ = [
     "SpoolStuck",
     "StuckCylinder",
     "TrackStopped",
-    "check_fault_for_scenario",
     "fault_from_dict",
     "fault_from_table",
 ]
@@ -353,17 +352,6 @@ def fault_from_table(t: Table, name: str) -> Fault:
         p = t.number("pressure_bar", nonnegative=True, high=1000.0)
         return PumpPressureLoss(name, t0, p * 1e5, dur)
     return TrackStopped(name, leg(), t0, dur)
-
-
-def check_fault_for_scenario(fault: Fault, scenario: Any, where: Table) -> None:
-    """Refuse a fault the scenario cannot carry (a hole off its terrain map)."""
-    if isinstance(fault, Hole):
-        try:
-            from .injection import terrain_with_hole  # injection imports this module
-
-            terrain_with_hole(scenario.terrain, fault)
-        except ValueError as exc:
-            raise where.error("position", str(exc), list(fault.position)) from None
 
 
 def fault_from_dict(name: str, data: dict[str, Any], file: str = "<dict>") -> Fault:
