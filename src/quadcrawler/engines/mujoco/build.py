@@ -34,7 +34,6 @@ All quantities are SI (m, kg, s, rad, N, N m).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -48,8 +47,8 @@ from ...soil import RIGID, Soil
 from ...state import State
 from ...terrain import FlatTerrain, Terrain
 from .ground import add_ground
+from .plant import MujocoPlant
 from .settings import SURFACEVEL_SEED, PlantSettings
-from .track_contact import ShearContact
 
 if TYPE_CHECKING:
     import mujoco
@@ -61,76 +60,6 @@ __all__ = ["MujocoPlant", "build_plant", "export_mjcf", "rest_state", "terrain_r
 PAYLOAD_RADIUS = 0.3
 """m: the payload body is a solid sphere of this radius (inertia only; it does not
 collide)."""
-
-
-@dataclass(frozen=True, eq=False)
-class MujocoPlant:
-    """A compiled plant and the indices to drive and read it.
-
-    The :class:`mujoco.MjModel` is the only mutable part (its belt speeds
-    ``geom_surfacevel`` are the track inputs of the ``"surfacevel"`` model).
-
-    Attributes
-    ----------
-    machine : Machine
-    settings : PlantSettings
-    model : mujoco.MjModel
-    spec : mujoco.MjSpec
-        The specification it was compiled from (for MJCF export).
-    rest : State
-        The state the plant was built in (its ``qpos0``).
-    servo_kp, servo_kv, torque_limit : ndarray, shape (4,)
-        Hip servo gains (N m/rad, N m s/rad) and torque limits (N m).
-    hip_qpos, hip_dof : ndarray of int, shape (4,)
-        qpos and dof addresses of the hips.
-    act_pos, act_vel : ndarray of int, shape (4,)
-        Actuator indices of the hip position and velocity servos.
-    act_roller : ndarray of int, shape (4, n_rollers)
-        Actuator indices of the rollers (empty for ``"surfacevel"``).
-    roller_radius : float, m
-    track_geoms : ndarray of int, shape (4,)
-        Contact box geoms of the crawlers.
-    sensor_slices : dict of str to slice
-        Where each recorded quantity lies in ``sensordata``.
-    terrain : Terrain
-        The ground the plant was built on.
-    ground : dict
-        How it was built (:func:`add_ground`).
-    soil : Soil
-        The ground's soil (the shear-law contact uses it).
-    """
-
-    machine: Machine
-    settings: PlantSettings
-    model: Any
-    spec: Any
-    rest: State
-    servo_kp: np.ndarray
-    servo_kv: np.ndarray
-    torque_limit: np.ndarray
-    hip_qpos: np.ndarray
-    hip_dof: np.ndarray
-    act_pos: np.ndarray
-    act_vel: np.ndarray
-    act_roller: np.ndarray
-    roller_radius: float
-    track_geoms: np.ndarray
-    sensor_slices: dict[str, slice] = field(default_factory=dict)
-    terrain: Terrain = field(default_factory=FlatTerrain)
-    ground: dict[str, Any] = field(default_factory=dict)
-    soil: Soil = RIGID
-
-    def contact(self, data: Any) -> ShearContact | None:
-        """The shear-law contact bound to ``data`` (None for MuJoCo contacts).
-
-        Create it after the model's timestep is final.
-        """
-        if self.settings.contact_model != "shear":
-            return None
-        return ShearContact(self.model, data, self.machine, self.terrain, self.soil,
-                            self.settings.friction, self.settings.shear,
-                            [f"crawler{n}" for n in range(1, 5)], GRAVITY,
-                            self.settings.passive_armature)
 
 
 # ---------------------------------------------------------------------------
@@ -256,7 +185,14 @@ def _build_spec(
     settings: PlantSettings | None = None,
     terrain: Terrain | None = None,
 ) -> tuple[mujoco.MjSpec, dict[str, Any]]:
-    """:func:`build_spec` and the description of the ground (:func:`add_ground`)."""
+    """:func:`build_spec` and the description of the ground (:func:`add_ground`).
+
+    The model in named parts, added in this order (the order fixes the body,
+    geom, sensor and actuator indices): the options and compiler, the visual
+    defaults, the ground and the light, the platform (with the payload and the
+    chase camera), per leg its link and crawler (with its track contact), the
+    sensors, the actuators.
+    """
     import mujoco
 
     s = PlantSettings() if settings is None else settings
@@ -266,6 +202,32 @@ def _build_spec(
 
     spec = mujoco.MjSpec()
     spec.modelname = f"quadcrawler_{machine.name}"
+    _set_options(spec, s)
+    _set_visual(spec)
+    ground = add_ground(spec, terrain, s)
+    spec.worldbody.add_light(name="sun", pos=[0.0, 0.0, 12.0], dir=[0.2, 0.3, -1.0],
+                             diffuse=[0.6, 0.6, 0.6])
+    plat = _add_platform(spec, machine, state)
+    R_a_c_all = _crawler_frames(machine, state, terrain)
+    for i, leg in enumerate(machine.legs):
+        body, tip, R_a_leg = _add_leg(plat, leg, i, state, float(lim[i]))
+        cr, box = _add_crawler(body, leg, i + 1, tip, R_a_leg.T @ R_a_c_all[i], s)
+        _set_track_contact(cr, box, leg, i + 1, s)
+    _add_sensors(spec)
+    _add_actuators(spec, kp, kv, s)
+    return spec, ground
+
+
+def _has_rollers(s: PlantSettings) -> bool:
+    """Whether the tracks are rollers on ``intvelocity`` actuators (not a belt, not the
+    shear law)."""
+    return s.track_model == "rollers" and s.contact_model != "shear"
+
+
+def _set_options(spec: Any, s: PlantSettings) -> None:
+    """Compiler flags (explicit inertias, radians) and the solver options of ``s``."""
+    import mujoco
+
     spec.compiler.inertiafromgeom = mujoco.mjtInertiaFromGeom.mjINERTIAFROMGEOM_FALSE
     spec.compiler.autolimits = True
     spec.compiler.degree = False
@@ -293,15 +255,26 @@ def _build_spec(
     # One island (the platform ties every body together); stats in slot 0.
     opt.disableflags = int(opt.disableflags) | int(mujoco.mjtDisableBit.mjDSBL_ISLAND)
 
+
+def _set_visual(spec: Any) -> None:
+    """Offscreen frame size (1280 x 720 px) and the head light."""
     vis = spec.visual
     vis.global_.offwidth = 1280
     vis.global_.offheight = 720
     vis.headlight.ambient = [0.35, 0.35, 0.35]
     vis.headlight.diffuse = [0.6, 0.6, 0.6]
 
-    ground = add_ground(spec, terrain, s)
-    spec.worldbody.add_light(name="sun", pos=[0.0, 0.0, 12.0], dir=[0.2, 0.3, -1.0],
-                             diffuse=[0.6, 0.6, 0.6])
+
+def _add_platform(spec: Any, machine: Machine, state: State) -> Any:
+    """The free platform body at ``state`` (frame {B}, mass and inertia of the machine
+    file), its box, the ``platform_origin`` site, the payload and the chase camera.
+
+    Returns
+    -------
+    mujoco.MjsBody
+        The platform body.
+    """
+    import mujoco
 
     plat = spec.worldbody.add_body(name="platform", pos=state.position_a.tolist(),
                                    quat=matrix_to_quat(state.R_ab).tolist())
@@ -319,109 +292,175 @@ def _build_spec(
                   contype=0, conaffinity=0, rgba=[0.85, 0.6, 0.15, 1.0])
     plat.add_site(name="platform_origin", pos=[0.0, 0.0, 0.0])
     if machine.payload_mass > 0.0:  # the machine file's payload, a body at its position
-        load = plat.add_body(name="payload", pos=machine.payload_position_b.tolist())
-        load.explicitinertial = True
-        load.mass = machine.payload_mass
-        load.ipos = [0.0, 0.0, 0.0]
-        ip = 0.4 * machine.payload_mass * PAYLOAD_RADIUS**2  # a solid sphere
-        load.inertia = [ip, ip, ip]
-        load.add_geom(name="payload", type=mujoco.mjtGeom.mjGEOM_SPHERE,
-                      size=[PAYLOAD_RADIUS, 0.0, 0.0], contype=0, conaffinity=0,
-                      rgba=[0.3, 0.5, 0.8, 1.0])
+        _add_payload(plat, machine)
     plat.add_camera(name="chase", pos=[-3.0 * half[0] - 4.0, -3.0 * half[1] - 5.0, 4.0],
                     xyaxes=[0.78, -0.63, 0.0, 0.25, 0.31, 0.92],
                     mode=mujoco.mjtCamLight.mjCAMLIGHT_TRACKCOM)
+    return plat
 
-    R_a_c_all = _crawler_frames(machine, state, terrain)
-    for i, leg in enumerate(machine.legs):
-        n = i + 1
-        d = float(leg.direction)
-        alpha0 = float(state.alpha[i])
-        e = float(state.outrigger[i])
-        R_leg = axis_angle_matrix([0.0, d, 0.0], alpha0)  # leg frame in {B} at alpha0
-        body = plat.add_body(name=f"leg{n}", pos=leg.hip_b.tolist(),
-                             quat=axis_angle_quat([0.0, d, 0.0], alpha0).tolist())
-        hip = body.add_joint(name=f"hip{n}", type=mujoco.mjtJoint.mjJNT_HINGE,
-                             axis=[0.0, d, 0.0], ref=alpha0)
-        hip.range = [leg.alpha_limits[0], leg.alpha_limits[1]]
-        hip.limited = mujoco.mjtLimited.mjLIMITED_TRUE
-        hip.actfrclimited = mujoco.mjtLimited.mjLIMITED_TRUE
-        hip.actfrcrange = [-lim[i], lim[i]]
-        hip.armature = 1.0
-        l = leg.link_length
-        tip = np.array([d * l, leg.side * e, 0.0])  # sprocket centre, leg frame
-        body.explicitinertial = True
-        body.mass = leg.link_mass
-        body.ipos = (0.5 * tip).tolist()
-        rod = leg.link_mass * l * l / 12.0
-        body.inertia = [max(rod * 1e-2, 1e-3), rod, rod]
-        body.iquat = [1.0, 0.0, 0.0, 0.0]
-        body.add_geom(name=f"link{n}", type=mujoco.mjtGeom.mjGEOM_CAPSULE,
-                      fromto=[0.0, 0.0, 0.0, *tip.tolist()], size=[0.08, 0, 0],
-                      contype=0, conaffinity=0, rgba=[0.3, 0.3, 0.35, 1.0])
 
-        # Crawler frame: the contact frame {C_i} of its patch plane (docs/conventions.md section 1).
-        R_a_leg = state.R_ab @ R_leg
-        R_leg_c = R_a_leg.T @ R_a_c_all[i]
-        cr = body.add_body(name=f"crawler{n}", pos=tip.tolist(),
-                           quat=matrix_to_quat(R_leg_c).tolist())
-        for jname, axis in ((f"pitch{n}", [0.0, 1.0, 0.0]), (f"roll{n}", [1.0, 0.0, 0.0])):
-            j = cr.add_joint(name=jname, type=mujoco.mjtJoint.mjJNT_HINGE, axis=axis)
-            j.damping = [s.passive_damping, 0.0, 0.0]
-            j.armature = s.passive_armature
-        r = leg.sprocket_radius
-        L, W = leg.crawler_length, leg.crawler_width
-        rollers = s.track_model == "rollers" and s.contact_model != "shear"
-        m_roll = 0.02 * leg.crawler_mass if rollers else 0.0
-        m_body = leg.crawler_mass - s.n_rollers * m_roll if m_roll else leg.crawler_mass
-        cr.explicitinertial = True
-        cr.mass = m_body
-        cr.ipos = [0.0, 0.0, 0.0]
-        cr.inertia = [m_body / 12.0 * (W * W + 4 * r * r), m_body / 12.0 * (L * L + 4 * r * r),
-                      m_body / 12.0 * (L * L + W * W)]
-        cr.add_site(name=f"sprocket{n}", pos=[0.0, 0.0, 0.0])
-        cr.add_site(name=f"patch{n}", pos=[0.0, 0.0, -r])
-        box = cr.add_geom(name=f"track{n}", type=mujoco.mjtGeom.mjGEOM_BOX,
-                          size=[0.5 * L, 0.5 * W, r], rgba=[0.12, 0.12, 0.12, 1.0])
-        cr.add_geom(name=f"sprocket_disc{n}", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-                    size=[0.6 * r, 0.5 * W + 0.02, 0], quat=[0.7071068, 0.7071068, 0.0, 0.0],
-                    contype=0, conaffinity=0, rgba=[0.75, 0.2, 0.15, 1.0])
-        if s.contact_model == "shear":  # forces from quadcrawler.engines.mujoco.track_contact
-            box.contype = 0
-            box.conaffinity = 0
-        elif s.contact_model == "frictionless" and s.track_model == "surfacevel":
-            box.condim = 1
-            box.solref = list(s.contact_solref)
-            box.solimp = list(s.contact_solimp)
-        elif s.track_model == "surfacevel":
-            box.friction = [s.friction, 0.005, 0.0001]
-            box.condim = 3
-            box.solref = list(s.contact_solref)
-            box.solimp = list(s.contact_solimp)
-            box.surfacevel = [SURFACEVEL_SEED, 0.0, 0.0, 0.0, 0.0, 0.0]
-        else:
-            box.contype = 0
-            box.conaffinity = 0
-            rr = min(0.5 * L / s.n_rollers, 0.8 * r)
-            condim = 1 if s.contact_model == "frictionless" else 3
-            xs = np.linspace(-0.5 * L + rr, 0.5 * L - rr, s.n_rollers)
-            for k, xk in enumerate(xs):
-                rb = cr.add_body(name=f"roller{n}_{k}", pos=[float(xk), 0.0, -(r - rr)])
-                rb.add_joint(name=f"roller{n}_{k}", type=mujoco.mjtJoint.mjJNT_HINGE,
-                             axis=[0.0, 1.0, 0.0])
-                rb.explicitinertial = True
-                rb.mass = m_roll
-                ic = m_roll * rr * rr / 2.0
-                rb.inertia = [ic, ic, ic]
-                g = rb.add_geom(name=f"roller{n}_{k}", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-                                size=[rr, 0.5 * W, 0], quat=[0.7071068, 0.7071068, 0.0, 0.0],
-                                rgba=[0.2, 0.2, 0.2, 1.0])
-                g.friction = [s.friction, 0.005, 0.0001]
-                g.condim = condim
-                g.solref = list(s.contact_solref)
-                g.solimp = list(s.contact_solimp)
+def _add_payload(plat: Any, machine: Machine) -> None:
+    """The payload: a non-colliding solid sphere (radius :data:`PAYLOAD_RADIUS`) at
+    ``machine.payload_position_b`` in {B}."""
+    import mujoco
 
-    # Sensors: everything recorded per step comes from one sensordata copy.
+    load = plat.add_body(name="payload", pos=machine.payload_position_b.tolist())
+    load.explicitinertial = True
+    load.mass = machine.payload_mass
+    load.ipos = [0.0, 0.0, 0.0]
+    ip = 0.4 * machine.payload_mass * PAYLOAD_RADIUS**2  # a solid sphere
+    load.inertia = [ip, ip, ip]
+    load.add_geom(name="payload", type=mujoco.mjtGeom.mjGEOM_SPHERE,
+                  size=[PAYLOAD_RADIUS, 0.0, 0.0], contype=0, conaffinity=0,
+                  rgba=[0.3, 0.5, 0.8, 1.0])
+
+
+def _add_leg(plat: Any, leg: Any, i: int, state: State, torque_limit: float
+             ) -> tuple[Any, np.ndarray, np.ndarray]:
+    """Leg ``i`` (0-based): body ``leg<i+1>`` at the hip on hinge ``hip<i+1>`` about
+    d_i y_B (``ref`` = alpha_i of ``state``, so its qpos is alpha_i), its link's mass
+    at the link's midpoint, hip torque limited to ``torque_limit`` (N m).
+
+    Returns
+    -------
+    body : mujoco.MjsBody
+    tip : ndarray, shape (3,), m
+        The sprocket centre in the leg frame.
+    R_a_leg : ndarray, shape (3, 3)
+        The leg frame in {A} at ``state``.
+    """
+    import mujoco
+
+    n = i + 1
+    d = float(leg.direction)
+    alpha0 = float(state.alpha[i])
+    e = float(state.outrigger[i])
+    R_leg = axis_angle_matrix([0.0, d, 0.0], alpha0)  # leg frame in {B} at alpha0
+    body = plat.add_body(name=f"leg{n}", pos=leg.hip_b.tolist(),
+                         quat=axis_angle_quat([0.0, d, 0.0], alpha0).tolist())
+    hip = body.add_joint(name=f"hip{n}", type=mujoco.mjtJoint.mjJNT_HINGE,
+                         axis=[0.0, d, 0.0], ref=alpha0)
+    hip.range = [leg.alpha_limits[0], leg.alpha_limits[1]]
+    hip.limited = mujoco.mjtLimited.mjLIMITED_TRUE
+    hip.actfrclimited = mujoco.mjtLimited.mjLIMITED_TRUE
+    hip.actfrcrange = [-torque_limit, torque_limit]
+    hip.armature = 1.0
+    l = leg.link_length
+    tip = np.array([d * l, leg.side * e, 0.0])  # sprocket centre, leg frame
+    body.explicitinertial = True
+    body.mass = leg.link_mass
+    body.ipos = (0.5 * tip).tolist()
+    rod = leg.link_mass * l * l / 12.0
+    body.inertia = [max(rod * 1e-2, 1e-3), rod, rod]
+    body.iquat = [1.0, 0.0, 0.0, 0.0]
+    body.add_geom(name=f"link{n}", type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+                  fromto=[0.0, 0.0, 0.0, *tip.tolist()], size=[0.08, 0, 0],
+                  contype=0, conaffinity=0, rgba=[0.3, 0.3, 0.35, 1.0])
+    return body, tip, state.R_ab @ R_leg
+
+
+def _add_crawler(body: Any, leg: Any, n: int, tip: np.ndarray, R_leg_c: np.ndarray,
+                 s: PlantSettings) -> tuple[Any, Any]:
+    """Crawler ``n`` (1-based) at the sprocket centre ``tip`` of its leg body, oriented
+    ``R_leg_c`` (its contact frame {C_n} in the leg frame, docs/conventions.md section
+    1), on passive hinges ``pitch<n>`` and ``roll<n>``; its sites ``sprocket<n>`` and
+    ``patch<n>`` (r below), its contact box ``track<n>`` and the sprocket disc.
+
+    Returns
+    -------
+    crawler : mujoco.MjsBody
+    box : mujoco.MjsGeom
+        The track's contact box (its contact is set by :func:`_set_track_contact`).
+    """
+    import mujoco
+
+    cr = body.add_body(name=f"crawler{n}", pos=tip.tolist(),
+                       quat=matrix_to_quat(R_leg_c).tolist())
+    for jname, axis in ((f"pitch{n}", [0.0, 1.0, 0.0]), (f"roll{n}", [1.0, 0.0, 0.0])):
+        j = cr.add_joint(name=jname, type=mujoco.mjtJoint.mjJNT_HINGE, axis=axis)
+        j.damping = [s.passive_damping, 0.0, 0.0]
+        j.armature = s.passive_armature
+    r = leg.sprocket_radius
+    L, W = leg.crawler_length, leg.crawler_width
+    m_roll = _roller_mass(leg, s)
+    m_body = leg.crawler_mass - s.n_rollers * m_roll if m_roll else leg.crawler_mass
+    cr.explicitinertial = True
+    cr.mass = m_body
+    cr.ipos = [0.0, 0.0, 0.0]
+    cr.inertia = [m_body / 12.0 * (W * W + 4 * r * r), m_body / 12.0 * (L * L + 4 * r * r),
+                  m_body / 12.0 * (L * L + W * W)]
+    cr.add_site(name=f"sprocket{n}", pos=[0.0, 0.0, 0.0])
+    cr.add_site(name=f"patch{n}", pos=[0.0, 0.0, -r])
+    box = cr.add_geom(name=f"track{n}", type=mujoco.mjtGeom.mjGEOM_BOX,
+                      size=[0.5 * L, 0.5 * W, r], rgba=[0.12, 0.12, 0.12, 1.0])
+    cr.add_geom(name=f"sprocket_disc{n}", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+                size=[0.6 * r, 0.5 * W + 0.02, 0], quat=[0.7071068, 0.7071068, 0.0, 0.0],
+                contype=0, conaffinity=0, rgba=[0.75, 0.2, 0.15, 1.0])
+    return cr, box
+
+
+def _roller_mass(leg: Any, s: PlantSettings) -> float:
+    """Mass of one roller, kg: 2 % of the crawler's with rollers, else 0."""
+    return 0.02 * leg.crawler_mass if _has_rollers(s) else 0.0
+
+
+def _set_track_contact(cr: Any, box: Any, leg: Any, n: int, s: PlantSettings) -> None:
+    """How track ``n`` touches the ground: no MuJoCo contact (the shear law of
+    :mod:`quadcrawler.engines.mujoco.track_contact`), the box (frictionless, or with
+    friction and a belt ``surfacevel``), or rollers under a non-colliding box."""
+    if s.contact_model == "shear":  # forces from quadcrawler.engines.mujoco.track_contact
+        box.contype = 0
+        box.conaffinity = 0
+    elif s.contact_model == "frictionless" and s.track_model == "surfacevel":
+        box.condim = 1
+        box.solref = list(s.contact_solref)
+        box.solimp = list(s.contact_solimp)
+    elif s.track_model == "surfacevel":
+        box.friction = [s.friction, 0.005, 0.0001]
+        box.condim = 3
+        box.solref = list(s.contact_solref)
+        box.solimp = list(s.contact_solimp)
+        box.surfacevel = [SURFACEVEL_SEED, 0.0, 0.0, 0.0, 0.0, 0.0]
+    else:
+        box.contype = 0
+        box.conaffinity = 0
+        _add_rollers(cr, leg, n, s)
+
+
+def _add_rollers(cr: Any, leg: Any, n: int, s: PlantSettings) -> None:
+    """``s.n_rollers`` rollers ``roller<n>_<k>`` on hinges along crawler ``n``'s track,
+    their cylinders touching the ground where the box's bottom would."""
+    import mujoco
+
+    r = leg.sprocket_radius
+    L, W = leg.crawler_length, leg.crawler_width
+    m_roll = _roller_mass(leg, s)
+    rr = min(0.5 * L / s.n_rollers, 0.8 * r)
+    condim = 1 if s.contact_model == "frictionless" else 3
+    xs = np.linspace(-0.5 * L + rr, 0.5 * L - rr, s.n_rollers)
+    for k, xk in enumerate(xs):
+        rb = cr.add_body(name=f"roller{n}_{k}", pos=[float(xk), 0.0, -(r - rr)])
+        rb.add_joint(name=f"roller{n}_{k}", type=mujoco.mjtJoint.mjJNT_HINGE,
+                     axis=[0.0, 1.0, 0.0])
+        rb.explicitinertial = True
+        rb.mass = m_roll
+        ic = m_roll * rr * rr / 2.0
+        rb.inertia = [ic, ic, ic]
+        g = rb.add_geom(name=f"roller{n}_{k}", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+                        size=[rr, 0.5 * W, 0], quat=[0.7071068, 0.7071068, 0.0, 0.0],
+                        rgba=[0.2, 0.2, 0.2, 1.0])
+        g.friction = [s.friction, 0.005, 0.0001]
+        g.condim = condim
+        g.solref = list(s.contact_solref)
+        g.solimp = list(s.contact_solimp)
+
+
+def _add_sensors(spec: Any) -> None:
+    """Everything recorded per step, in one ``sensordata`` copy: the platform's pose and
+    twist and the IMU at ``platform_origin``; per crawler the patch velocity, the track
+    axes and the sprocket position; per hip alpha, its rate and the actuator torque."""
+    import mujoco
+
     def sensor(name: str, kind: Any, obj: str, objtype: Any) -> None:
         spec.add_sensor(name=name, type=kind, objname=obj, objtype=objtype)
 
@@ -440,18 +479,19 @@ def _build_spec(
         sensor(f"track_x{n}", st.mjSENS_FRAMEXAXIS, f"sprocket{n}", site)
         sensor(f"track_z{n}", st.mjSENS_FRAMEZAXIS, f"sprocket{n}", site)
         sensor(f"sprocket_pos{n}", st.mjSENS_FRAMEPOS, f"sprocket{n}", site)
-    for n in range(1, 5):
-        spec.add_sensor(name=f"alpha{n}", type=st.mjSENS_JOINTPOS, objname=f"hip{n}",
-                        objtype=mujoco.mjtObj.mjOBJ_JOINT)
-    for n in range(1, 5):
-        spec.add_sensor(name=f"alpha_rate{n}", type=st.mjSENS_JOINTVEL, objname=f"hip{n}",
-                        objtype=mujoco.mjtObj.mjOBJ_JOINT)
-    for n in range(1, 5):
-        spec.add_sensor(name=f"hip_torque{n}", type=st.mjSENS_JOINTACTFRC, objname=f"hip{n}",
-                        objtype=mujoco.mjtObj.mjOBJ_JOINT)
+    joint = mujoco.mjtObj.mjOBJ_JOINT
+    for prefix, kind in (("alpha", st.mjSENS_JOINTPOS), ("alpha_rate", st.mjSENS_JOINTVEL),
+                         ("hip_torque", st.mjSENS_JOINTACTFRC)):
+        for n in range(1, 5):
+            sensor(f"{prefix}{n}", kind, f"hip{n}", joint)
 
-    # Hip servos: kp (alpha_cmd - alpha) + kv (alpha_dot_cmd - alpha_dot); ctrl 0..3 are
-    # the commanded angles, 4..7 the commanded rates.
+
+def _add_actuators(spec: Any, kp: np.ndarray, kv: np.ndarray, s: PlantSettings) -> None:
+    """Hip servos kp (alpha_cmd - alpha) + kv (alpha_dot_cmd - alpha_dot): ctrl 0..3 the
+    commanded angles (rad), 4..7 the commanded rates (rad/s); then the rollers'
+    ``intvelocity`` actuators (rad/s), if any."""
+    import mujoco
+
     for i in range(4):
         n = i + 1
         a = spec.add_actuator(name=f"servo_pos{n}", target=f"hip{n}",
@@ -464,7 +504,7 @@ def _build_spec(
                               trntype=mujoco.mjtTrn.mjTRN_JOINT)
         b.set_to_velocity(kv=float(kv[i]))
         b.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
-    if s.track_model == "rollers" and s.contact_model != "shear":
+    if _has_rollers(s):
         for i in range(4):
             for k in range(s.n_rollers):
                 a = spec.add_actuator(name=f"roller{i + 1}_{k}", target=f"roller{i + 1}_{k}",
@@ -473,7 +513,6 @@ def _build_spec(
                 a.actlimited = mujoco.mjtLimited.mjLIMITED_TRUE
                 a.actrange = [-1e7, 1e7]
                 a.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
-    return spec, ground
 
 
 def build_plant(
@@ -510,11 +549,11 @@ def build_plant(
         slices[name] = slice(adr, adr + dim)
     rollers = (
         np.array([[aid(f"roller{n}_{k}") for k in range(s.n_rollers)] for n in range(1, 5)])
-        if s.track_model == "rollers" and s.contact_model != "shear"
+        if _has_rollers(s)
         else np.zeros((4, 0), dtype=int)
     )
     roller_radius = 0.0
-    if s.track_model == "rollers" and s.contact_model != "shear":
+    if _has_rollers(s):
         gid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "roller1_0")
         roller_radius = float(model.geom_size[gid, 0])
     return MujocoPlant(

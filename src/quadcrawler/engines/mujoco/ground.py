@@ -16,7 +16,7 @@ from ...terrain import FlatTerrain, HeightmapTerrain, SlopeTerrain, StepTerrain,
 from .settings import PlantSettings
 
 if TYPE_CHECKING:
-    from .build import MujocoPlant
+    from .plant import MujocoPlant
 
 __all__ = ["ground_heights"]
 

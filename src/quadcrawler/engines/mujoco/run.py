@@ -14,7 +14,8 @@ from ..._progress import progress_bar
 from ...terrain import FlatTerrain
 from ...trajectory import HF_CUTOFF_HZ, twist_hf_rms
 from ..result import SimulationResult
-from .build import MujocoPlant, build_plant
+from .build import build_plant
+from .plant import MujocoPlant
 from .settings import SURFACEVEL_SEED, PlantSettings
 from .track_contact import ShearContact
 
