@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 import time as _time
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -21,6 +21,7 @@ from .track_contact import ShearContact
 
 if TYPE_CHECKING:
     from ...scenario import Scenario
+    from ...state import State
 
 __all__ = ["plant_realtime_factor", "simulate_mujoco"]
 
@@ -92,22 +93,66 @@ def simulate_mujoco(
         the four patches' measured slip velocities (m/s), ``gap`` the
         sprocket-centre height above the ground minus r (m). ``extra_metrics``
         holds the solver convergence, plant settings and slip statistics.
-    """
-    import mujoco
 
+    Notes
+    -----
+    The steps: the command profiles at the output rows (:func:`_command_profiles`),
+    the plant built at the initial pose and the commands resampled per plant step
+    (:func:`_plant_commands`), settling (:meth:`_Stepper.settle`), the stepping loop
+    (:meth:`_Stepper.run`), then the trajectory (:func:`_trajectory_from_sensors`)
+    and the metrics (:func:`_mujoco_metrics`) from the recorded sensors.
+    """
     from ...contact import initial_state
-    from ..kinematic.simulator import simulate
-    from ..result import SimulationResult
 
     s = PlantSettings() if settings is None else settings
-    m = scenario.machine
+    alpha_profile, sprocket_profile, alpha_target = _command_profiles(
+        scenario, alpha_profile, sprocket_profile, alpha_target)
+    st0 = initial_state(scenario)
+    plant = build_plant(scenario.machine, st0, s, scenario.terrain, scenario.soil)
+    h, n_plant = _plant_grid(scenario, s.timestep)
+    stepper = _Stepper(plant, h)
+    cmds = _plant_commands(scenario, st0.alpha, h, n_plant, alpha_profile, sprocket_profile,
+                           alpha_target)
+    log = _SolverLog(n_plant + 1 + stepper.n_settle)
+    start = _time.perf_counter()
+    # On flat ground the first half of settling runs without friction (see settle).
+    settling = stepper.settle(st0, isinstance(scenario.terrain, FlatTerrain), log)
+    sens = stepper.run(cmds, settling.steps, log, start if progress else None)
+    wall = _time.perf_counter() - start
+    traj, slip = _trajectory_from_sensors(plant, sens, cmds)
+    extra = _mujoco_metrics(scenario, stepper, cmds, settling, log, sens, wall, (traj, slip))
+    return SimulationResult(scenario, traj, (), wall, extra_metrics=extra)
+
+
+def _command_profiles(
+    scenario: Scenario,
+    alpha_profile: np.ndarray | None,
+    sprocket_profile: np.ndarray | None,
+    alpha_target: np.ndarray | None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """The joint-rate and sprocket-rate profiles at the output rows, defaults filled in.
+
+    Only commands drive the plant: the joint rates of the scenario (their integral is
+    the servos' target) and, for coordinated sprockets, the rates the kinematic run
+    commands; never the model's corrected angles. With ``alpha_target`` and no
+    ``alpha_profile``, the joint rates are its time derivative.
+
+    Returns
+    -------
+    alpha_profile, sprocket_profile : ndarray, shape (n_steps + 1, 4), rad/s
+    alpha_target : ndarray, shape (n_steps + 1, 4), rad, or None
+
+    Raises
+    ------
+    ValueError
+        A given profile of the wrong shape.
+    """
+    from ..kinematic.simulator import simulate
+
     inp = scenario.inputs
     n_out = scenario.n_steps + 1
     t_out = np.arange(n_out) * scenario.dt
     if sprocket_profile is None or (alpha_profile is None and alpha_target is None):
-        # Only commands drive the plant: the joint rates of the scenario (their
-        # integral is the servos' target) and, for coordinated sprockets, the
-        # rates the kinematic run commands; never the model's corrected angles.
         kin_ar = np.column_stack([np.interp(t_out, inp.time, inp.alpha_rate[:, i])
                                   for i in range(4)])
         if inp.sprocket == "coordinated":
@@ -128,21 +173,67 @@ def simulate_mujoco(
     sprocket_profile = np.asarray(sprocket_profile, dtype=float)
     if alpha_profile.shape != (n_out, 4) or sprocket_profile.shape != (n_out, 4):
         raise ValueError(f"alpha_profile and sprocket_profile must have shape ({n_out}, 4)")
+    return alpha_profile, sprocket_profile, alpha_target
 
-    st0 = initial_state(scenario)
-    plant = build_plant(m, st0, s, scenario.terrain, scenario.soil)
-    model = plant.model
-    data = mujoco.MjData(model)
-    h, n_plant = _plant_grid(scenario, s.timestep)
-    model.opt.timestep = h
-    contact = plant.contact(data)
 
-    # Commands per plant step j (applied from t_j to t_j + h): rates at the
-    # step's midpoint, the position target at its end.
+@dataclass(frozen=True, eq=False)
+class _PlantCommands:
+    """An open-loop run's commands at the output rows and per plant step.
+
+    Plant step j runs from t_j to t_j + h under the rates at its midpoint and
+    the position target at its end.
+
+    Attributes
+    ----------
+    t_out : ndarray, shape (n_out,), s
+        The output rows' times.
+    alpha_rate, sprocket_rate : ndarray, shape (n_out, 4), rad/s
+        The commanded rates at the output rows (``commands`` of the trajectory).
+    alpha : ndarray, shape (n_out, 4), rad
+        The commanded joint angles at the output rows, held to the joint limits.
+    follows_target : bool
+        Whether ``alpha`` is a given target (else the integral of ``alpha_rate``).
+    h : float, s
+        The plant step.
+    t_plant : ndarray, shape (n_plant + 1,), s
+        The plant steps' times t_j.
+    alpha_step : ndarray, shape (n_plant, 4), rad
+        The servos' position target of each step (at its end).
+    alpha_rate_step : ndarray, shape (n_plant, 4), rad/s
+        Their velocity feed-forward (at its midpoint).
+    track_speed : ndarray, shape (n_plant, 4), m/s
+        The belt speed of each step, r beta_dot along +x of each crawler.
+    """
+
+    t_out: np.ndarray
+    alpha_rate: np.ndarray
+    sprocket_rate: np.ndarray
+    alpha: np.ndarray
+    follows_target: bool
+    h: float
+    t_plant: np.ndarray
+    alpha_step: np.ndarray
+    alpha_rate_step: np.ndarray
+    track_speed: np.ndarray
+
+    @property
+    def n_plant(self) -> int:
+        """Plant steps of the run."""
+        return int(self.track_speed.shape[0])
+
+
+def _plant_commands(
+    scenario: Scenario, alpha0: np.ndarray, h: float, n_plant: int,
+    alpha_profile: np.ndarray, sprocket_profile: np.ndarray, alpha_target: np.ndarray | None,
+) -> _PlantCommands:
+    """Resample the output-row profiles to the plant steps (see :class:`_PlantCommands`);
+    ``alpha0`` (rad, shape (4,)) starts the integral of the joint rates."""
+    m = scenario.machine
+    t_out = np.arange(scenario.n_steps + 1) * scenario.dt
     t_plant = np.arange(n_plant + 1) * h
     t_mid = t_plant[:-1] + 0.5 * h
     if alpha_target is None:
-        alpha_cmd_out = st0.alpha + _cumulative(t_out, alpha_profile)
+        alpha_cmd_out = alpha0 + _cumulative(t_out, alpha_profile)
     else:
         alpha_cmd_out = alpha_target
     alpha_cmd_out = np.clip(alpha_cmd_out, m.alpha_lower, m.alpha_upper)
@@ -150,109 +241,210 @@ def simulate_mujoco(
     a_cmd = np.column_stack([np.interp(t_plant[1:], t_out, alpha_cmd_out[:, i])
                              for i in range(4)])
     br_cmd = np.column_stack([np.interp(t_mid, t_out, sprocket_profile[:, i]) for i in range(4)])
-    radii = m.sprocket_radii
-    track_speed = br_cmd * radii  # m/s, along +x of each crawler
+    return _PlantCommands(
+        t_out=t_out, alpha_rate=alpha_profile, sprocket_rate=sprocket_profile,
+        alpha=alpha_cmd_out, follows_target=alpha_target is not None, h=h, t_plant=t_plant,
+        alpha_step=a_cmd, alpha_rate_step=ar_cmd,
+        track_speed=br_cmd * m.sprocket_radii,  # m/s, along +x of each crawler
+    )
 
-    n_settle = int(round(s.settle_time / h))
-    nsens = model.nsensor and int(model.nsensordata)
-    sens = np.zeros((n_plant + 1, nsens))
-    niter = np.zeros(n_plant + 1 + n_settle, dtype=np.int32)
-    improvement = np.zeros(n_plant + 1 + n_settle)
-    gradient = np.zeros(n_plant + 1 + n_settle)
-    nefc = np.zeros(n_plant + 1 + n_settle, dtype=np.int32)
-    ctrl_hold = np.zeros(model.nu)
-    ctrl_hold[plant.act_pos] = st0.alpha
-    surf = model.geom_surfacevel
-    tg = plant.track_geoms
-    rollers = plant.act_roller
 
-    def set_tracks(speed: np.ndarray) -> None:
-        if contact is not None:
-            contact.belt[:] = speed
-        elif rollers.size:
-            data.ctrl[rollers] = (speed / plant.roller_radius)[:, None]
-        else:
-            surf[tg, 0] = -speed + SURFACEVEL_SEED
+class _SolverLog:
+    """The constraint solver's convergence per plant step (settling included).
 
-    step = contact.step if contact is not None else (lambda: mujoco.mj_step(model, data))
+    Parameters
+    ----------
+    n : int
+        Steps to hold.
+    """
 
-    def solver_stats(j: int) -> None:
+    def __init__(self, n: int) -> None:
+        self.niter = np.zeros(n, dtype=np.int32)
+        self.improvement = np.zeros(n)
+        self.gradient = np.zeros(n)
+        self.nefc = np.zeros(n, dtype=np.int32)
+
+    def record(self, j: int, data: Any) -> None:
+        """Iterations, constraint rows and the last iteration's improvement and
+        gradient of the step just taken, as step ``j``."""
         it = int(data.solver_niter[0])
-        niter[j] = it
-        nefc[j] = data.nefc
+        self.niter[j] = it
+        self.nefc[j] = data.nefc
         if it > 0:
             stat = data.solver[it - 1]
-            improvement[j] = stat.improvement
-            gradient[j] = stat.gradient
+            self.improvement[j] = stat.improvement
+            self.gradient[j] = stat.gradient
 
-    start = _time.perf_counter()
-    # Settling: servos hold alpha0, tracks stopped.
-    data.ctrl[:] = ctrl_hold
-    set_tracks(np.zeros(4))
-    # On flat ground the first half runs without friction, so the servo sag
-    # spreads the legs freely instead of pre-loading the patches sideways;
-    # then with friction. On any other ground friction holds the machine
-    # from the start (it would slide down a slope or into a hollow).
-    friction = model.geom_friction[:, 0].copy()
-    frictionless = isinstance(scenario.terrain, FlatTerrain)
-    set_friction(model, contact, friction, not frictionless)
-    for j in range(n_settle):
-        if frictionless and j == n_settle // 2:
-            set_friction(model, contact, friction, True)
-            data.qvel[:] = 0.0
-        step()
-        solver_stats(j)
-    set_friction(model, contact, friction, True)
-    if contact is not None:
-        contact.reset_stats()
-    settle_speed = float(np.linalg.norm(data.qvel[:6]))
-    settle_shift = (data.qpos[:3] - st0.position_a).tolist()
-    data.time = 0.0
+    def summary(self, cap: int) -> dict[str, Any]:
+        """The metrics of the log, with ``cap`` the solver's iteration cap."""
+        niter = self.niter
+        return {
+            "max_solver_iterations": int(niter.max()),
+            "mean_solver_iterations": float(niter.mean()),
+            "steps_at_iteration_cap": int(np.sum(niter >= cap)),
+            "max_final_improvement": float(self.improvement.max()),
+            "max_final_gradient": float(self.gradient.max()),
+            "max_constraint_rows": int(self.nefc.max()),
+        }
 
-    bar = None
-    pos_ids, vel_ids = plant.act_pos, plant.act_vel
-    ctrl = data.ctrl
-    for j in range(n_plant + 1):
-        if j < n_plant:
+
+@dataclass(frozen=True)
+class _Settling:
+    """How the plant settled before the run.
+
+    Attributes
+    ----------
+    steps : int
+        Plant steps of settling.
+    speed : float
+        Norm of the platform's 6-dof velocity after settling (m/s and rad/s mixed).
+    shift : list of float, m
+        How far {B} moved in {A} while settling.
+    """
+
+    steps: int
+    speed: float
+    shift: list[float]
+
+
+class _Stepper:
+    """A plant's MjData under one open-loop run: the track drive, the step, settling,
+    the stepping loop.
+
+    Parameters
+    ----------
+    plant : MujocoPlant
+    h : float, s
+        The plant step (set on the model; the shear-law contact is made after it).
+    """
+
+    def __init__(self, plant: MujocoPlant, h: float) -> None:
+        import mujoco
+
+        self.plant = plant
+        self.h = h
+        self.n_settle = int(round(plant.settings.settle_time / h))
+        """Plant steps of settling."""
+        self.model = model = plant.model
+        self.data = data = mujoco.MjData(model)
+        model.opt.timestep = h
+        self.contact = contact = plant.contact(data)
+        self.step = contact.step if contact is not None else (lambda: mujoco.mj_step(model, data))
+        self._rollers = plant.act_roller
+        self._surf = model.geom_surfacevel
+        self._tg = plant.track_geoms
+
+    def set_tracks(self, speed: np.ndarray) -> None:
+        """Drive the four belts at ``speed`` (m/s, shape (4,)): the shear law's belt
+        speed, the rollers' rates, or the boxes' ``surfacevel``."""
+        if self.contact is not None:
+            self.contact.belt[:] = speed
+        elif self._rollers.size:
+            self.data.ctrl[self._rollers] = (speed / self.plant.roller_radius)[:, None]
+        else:
+            self._surf[self._tg, 0] = -speed + SURFACEVEL_SEED
+
+    def settle(self, st0: State, frictionless: bool, log: _SolverLog) -> _Settling:
+        """Settle for ``settle_time`` with the servos holding alpha0 and the tracks
+        stopped; then the clock is reset to 0.
+
+        With ``frictionless`` (flat ground) the first half runs without friction, so
+        the servo sag spreads the legs freely instead of pre-loading the patches
+        sideways; then with friction. On any other ground friction holds the
+        machine from the start (it would slide down a slope or into a hollow).
+        """
+        model, data, contact, plant = self.model, self.data, self.contact, self.plant
+        n_settle = self.n_settle
+        ctrl_hold = np.zeros(model.nu)
+        ctrl_hold[plant.act_pos] = st0.alpha
+        data.ctrl[:] = ctrl_hold
+        self.set_tracks(np.zeros(4))
+        friction = model.geom_friction[:, 0].copy()
+        set_friction(model, contact, friction, not frictionless)
+        step = self.step
+        for j in range(n_settle):
+            if frictionless and j == n_settle // 2:
+                set_friction(model, contact, friction, True)
+                data.qvel[:] = 0.0
+            step()
+            log.record(j, data)
+        set_friction(model, contact, friction, True)
+        if contact is not None:
+            contact.reset_stats()
+        speed = float(np.linalg.norm(data.qvel[:6]))
+        shift = (data.qpos[:3] - st0.position_a).tolist()
+        data.time = 0.0
+        return _Settling(n_settle, speed, shift)
+
+    def run(self, cmds: _PlantCommands, offset: int, log: _SolverLog,
+            start: float | None) -> np.ndarray:
+        """Step the plant under ``cmds``, the solver's stats logged from row ``offset``.
+
+        A progress bar appears if ``start`` (the run's ``perf_counter`` start) is given
+        and the run would take more than a second.
+
+        Returns
+        -------
+        ndarray, shape (n_plant + 1, nsensordata)
+            ``sensordata`` of the state at each t_j (the last row after a forward
+            pass only).
+        """
+        import mujoco
+
+        model, data = self.model, self.data
+        n_plant = cmds.n_plant
+        sens = np.zeros((n_plant + 1, model.nsensor and int(model.nsensordata)))
+        a_cmd, ar_cmd, track_speed = cmds.alpha_step, cmds.alpha_rate_step, cmds.track_speed
+        pos_ids, vel_ids = self.plant.act_pos, self.plant.act_vel
+        ctrl = data.ctrl
+        step, set_tracks, record = self.step, self.set_tracks, log.record
+        bar = None
+        for j in range(n_plant):
             ctrl[pos_ids] = a_cmd[j]
             ctrl[vel_ids] = ar_cmd[j]
             set_tracks(track_speed[j])
-        else:  # last row: forward only, for the sensors at the end time
-            mujoco.mj_forward(model, data)
-            sens[j] = data.sensordata
-            break
-        step()
-        sens[j] = data.sensordata  # sensors of the state at t_j
-        solver_stats(n_settle + j)
-        if progress and j % 2000 == 1999:
-            if bar is None and (_time.perf_counter() - start) * n_plant / j > 1.0:
-                bar = progress_bar("mujoco", n_plant)
-            if bar is not None:
-                bar.update(j - bar.n)
-    if bar is not None:
-        bar.close()
-    wall = _time.perf_counter() - start
+            step()
+            sens[j] = data.sensordata  # sensors of the state at t_j
+            record(offset + j, data)
+            if start is not None and j % 2000 == 1999:
+                if bar is None and (_time.perf_counter() - start) * n_plant / j > 1.0:
+                    bar = progress_bar("mujoco", n_plant)
+                if bar is not None:
+                    bar.update(j - bar.n)
+        # last row: forward only, for the sensors at the end time
+        mujoco.mj_forward(model, data)
+        sens[n_plant] = data.sensordata
+        if bar is not None:
+            bar.close()
+        return sens
 
+
+def _mujoco_metrics(
+    scenario: Scenario, stepper: _Stepper, cmds: _PlantCommands, settling: _Settling,
+    log: _SolverLog, sens: np.ndarray, wall: float, traj_slip: tuple[Any, dict[str, Any]],
+) -> dict[str, Any]:
+    """The ``extra_metrics`` of a run: plant settings, settling, solver convergence, slip
+    statistics (``traj_slip``: :func:`_trajectory_from_sensors`), wall time (s)."""
+    import mujoco
+
+    plant, data, s = stepper.plant, stepper.data, stepper.plant.settings
+    traj, slip = traj_slip
+    h = cmds.h
     warn_counts = {
         mujoco.mjtWarning(k).name: int(data.warning[k].number)
         for k in range(len(data.warning)) if int(data.warning[k].number) > 0
     }
-    traj, slip = _trajectory_from_sensors(
-        plant, sens, t_plant, h, t_out, alpha_profile, sprocket_profile, track_speed,
-        alpha_cmd_out,
-    )
-    cap = s.iterations
     extra = {
         "mujoco": {
             "version": mujoco.__version__,
             "track_model": s.track_model,
             "timestep_s": h,
-            "plant_steps": int(n_plant),
-            "settle_time_s": n_settle * h,
-            "platform_speed_after_settling": settle_speed,
-            "platform_shift_in_settling_m": settle_shift,
+            "plant_steps": int(cmds.n_plant),
+            "settle_time_s": settling.steps * h,
+            "platform_speed_after_settling": settling.speed,
+            "platform_shift_in_settling_m": settling.shift,
             "terrain": dict(plant.ground),
-            "legs_follow": "kinematic joint angles" if alpha_target is not None
+            "legs_follow": "kinematic joint angles" if cmds.follows_target
             else "integral of joint rates",
             "mujoco_warnings": warn_counts,
             "finite": bool(np.all(np.isfinite(sens))),
@@ -264,14 +456,9 @@ def simulate_mujoco(
             "cone": s.cone,
             "impratio": s.impratio,
             "friction": s.friction,
-            "iteration_cap": cap,
+            "iteration_cap": s.iterations,
             "tolerance": s.tolerance,
-            "max_solver_iterations": int(niter.max()),
-            "mean_solver_iterations": float(niter.mean()),
-            "steps_at_iteration_cap": int(np.sum(niter >= cap)),
-            "max_final_improvement": float(improvement.max()),
-            "max_final_gradient": float(gradient.max()),
-            "max_constraint_rows": int(nefc.max()),
+            **log.summary(s.iterations),
             "max_slip_m_s": float(slip["max"]),
             "rms_slip_m_s": float(slip["rms"]),
             "max_longitudinal_slip_m_s": slip["max_long"].tolist(),
@@ -287,11 +474,11 @@ def simulate_mujoco(
             "hf_rms": twist_hf_rms(traj),
             "hf_cutoff_hz": HF_CUTOFF_HZ,
             "track_slip_rms_m_s": slip["rms_track"].tolist(),
-            "contact": _contact_info(plant, contact),
+            "contact": _contact_info(plant, stepper.contact),
         }
     }
     extra["mujoco"]["max_sinkage_m"] = extra["mujoco"]["contact"]["max_sinkage_m"]
-    return SimulationResult(scenario, traj, (), wall, extra_metrics=extra)
+    return extra
 
 
 def _contact_info(plant: MujocoPlant, contact: ShearContact | None) -> dict[str, Any]:
@@ -336,17 +523,10 @@ def set_friction(model: Any, contact: ShearContact | None, friction: np.ndarray,
 
 
 def _trajectory_from_sensors(
-    plant: MujocoPlant,
-    sens: np.ndarray,
-    t_plant: np.ndarray,
-    h: float,
-    t_out: np.ndarray,
-    alpha_profile: np.ndarray,
-    sprocket_profile: np.ndarray,
-    track_speed: np.ndarray,
-    alpha_cmd: np.ndarray,
+    plant: MujocoPlant, sens: np.ndarray, cmds: _PlantCommands,
 ) -> tuple[Any, dict[str, Any]]:
-    """Rows at the output times from the per-step sensor record.
+    """Rows at the output times from the per-step sensor record (``sens``, one row per
+    t_j of ``cmds``), and the slip, torque and alignment statistics.
 
     Positions are sampled at the plant's steps t_j. MuJoCo's semi-implicit
     step makes the velocity of state j the mean over (t_j - h, t_j), so
@@ -361,6 +541,7 @@ def _trajectory_from_sensors(
     from ...trajectory import Trajectory
 
     m = plant.machine
+    t_plant, h, t_out, track_speed = cmds.t_plant, cmds.h, cmds.t_out, cmds.track_speed
     sl = plant.sensor_slices
     pos = sens[:, sl["base_pos"]]
     quat = sens[:, sl["base_quat"]]  # w, x, y, z
@@ -427,7 +608,7 @@ def _trajectory_from_sensors(
         sprocket_rate=at(t_plant[:-1] + 0.5 * h, applied[:-1]),
         residual=at(t_vel, slip_norm),
         beta=plant.rest.beta + at(t_plant, beta_plant),
-        commands=np.column_stack([alpha_profile, sprocket_profile]),
+        commands=np.column_stack([cmds.alpha_rate, cmds.sprocket_rate]),
         gap=at(t_plant, gap),
         engine="mujoco",
         crawler_rpy_a=(at(t_plant, crawler_rpy) + np.pi) % (2.0 * np.pi) - np.pi,
@@ -438,7 +619,7 @@ def _trajectory_from_sensors(
         "max_long": np.abs(slip[:, :, 0]).max(axis=0),
         "max_lat": np.abs(slip[:, :, 1]).max(axis=0),
         "max_torque": np.abs(torque).max(axis=0),
-        "max_alpha_err": float(np.abs(traj.alpha - alpha_cmd).max()),
+        "max_alpha_err": float(np.abs(traj.alpha - cmds.alpha).max()),
         "rms_track": np.sqrt(np.mean(np.sum(slip**2, axis=2), axis=0)),
         "min_up": float(R[:, 2, 2].min()),
         "min_align": align.min(axis=0),
