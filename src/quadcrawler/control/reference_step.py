@@ -36,9 +36,29 @@ __all__ = ["ReferenceController", "controller_inputs"]
 
 @dataclass
 class _Filters:
+    """The filtered estimate: roll and pitch (rad), height over the ground (m)."""
+
     roll: float
     pitch: float
     height: float
+
+
+@dataclass(frozen=True)
+class _Targets:
+    """The rates one step asks for.
+
+    Attributes
+    ----------
+    roll_rate, pitch_rate : float, rad/s
+    height_rate : float, m/s
+    yaw_rate : float, rad/s
+        Slewed and closed by the PI on the gyro's yaw rate.
+    """
+
+    roll_rate: float
+    pitch_rate: float
+    height_rate: float
+    yaw_rate: float
 
 
 def controller_inputs(machine: Machine, est: Estimate, settings: ControllerSettings | None = None
@@ -175,9 +195,16 @@ class ReferenceController:
         Returns
         -------
         ControlCommand
-        """
-        import qpsolvers
 
+        Notes
+        -----
+        The steps: the estimate read as pose, ground and warp gaps
+        (:func:`controller_inputs`) and filtered (:meth:`_filter`); the static margin
+        and the interlock (:meth:`_update_interlock`); the references, scaled by the
+        margin and slewed (:meth:`_targets`); the weighted objective rows
+        (:meth:`_objective`); the joint-rate bounds (:meth:`_bounds`); the QP
+        (:meth:`_solve`); the command from its solution.
+        """
         from ..stability.fast import stability_margins
 
         s, m, hyd = self.settings, self.machine, self.hyd
@@ -185,17 +212,61 @@ class ReferenceController:
         n_est = np.asarray(est.support_normal_h, dtype=float)
         f = self._filter(est.roll, est.pitch, est.height / n_est[2], gaps_in,
                          est.yaw_rate_gyro)
-
-        # stability: margin scaling of the speed, and the interlock
         margin = float(stability_margins(m, state, ground).static_margin_m)
-        thr = m.margin_threshold
+        self._update_interlock(est.t, margin)
+        fault_stop = degradation is not None and degradation.stop
+        targets = self._targets(f, ref, margin, fault_stop)
+
+        A, _ = self.rows(state, ground)
+        g = stroke_jacobian(hyd, state.alpha)
+        length = stroke_length(hyd, state.alpha)
+        M, r, A_yz, r_yz = self._objective(state, ground, A, targets, est.thrust_compensated,
+                                           g, length)
+        P = M.T @ M
+        P.flat[::11] += s.w_reg
+        q = -(M.T @ r)
+
+        lb_a, ub_a, lb_s, ub_s = self._bounds(state.alpha, g, length, degradation)
+        G4 = pump_flow_rows(hyd, g)
+        pump = s.flow_fraction * hyd.pump_flow
+        share = available_pump_share(hyd, est.pressure)
+        z, status, lb_s, ub_s = self._solve(P, q, G4 / pump, share, (lb_a, ub_a, lb_s, ub_s))
+        # the command sent is the solution held to its bounds (solver round-off)
+        ar = np.minimum(np.maximum(z[6:], lb_s), ub_s)
+        z = np.concatenate([z[:6], ar])
+        E_x = A[:, 0, :]  # x_C rows: r beta_dot = x_C . (v + w x s + J alpha_dot)
+        br = (E_x @ z) / m.sprocket_radii
+        res = float(np.linalg.norm(A_yz @ z - r_yz))
+        self._prev = ar.copy()
+        return ControlCommand(
+            alpha_rate=ar, sprocket_rate=br, twist_b=z[:6].copy(), lower=lb_s.copy(),
+            upper=ub_s.copy(), pump_rows=G4, pump_bound=pump * share, slip_residual=res,
+            static_margin=margin, forward_speed_ref=self._speed, interlock=self._interlock,
+            status=status, fault_stop=fault_stop, yaw_rate_ref=self._yaw,
+        )
+
+    def _update_interlock(self, t: float, margin: float) -> None:
+        """Latch the interlock below the machine's margin threshold, release it
+        ``margin_release_band`` above; each change an :class:`InterlockEvent` at ``t`` (s).
+
+        ``margin`` is the static stability margin, m.
+        """
+        thr = self.machine.margin_threshold
         if not self._interlock and margin < thr:
             self._interlock = True
-            self.events.append(InterlockEvent(est.t, margin, "stop_and_level"))
-        elif self._interlock and margin >= thr + s.margin_release_band:
+            self.events.append(InterlockEvent(t, margin, "stop_and_level"))
+        elif self._interlock and margin >= thr + self.settings.margin_release_band:
             self._interlock = False
-            self.events.append(InterlockEvent(est.t, margin, "release"))
-        fault_stop = degradation is not None and degradation.stop
+            self.events.append(InterlockEvent(t, margin, "release"))
+
+    def _targets(self, f: _Filters, ref: Reference, margin: float,
+                 fault_stop: bool) -> _Targets:
+        """The rates the QP asks for: references zeroed (interlock, fault stop) or scaled
+        down in the ``margin_slow_band``; speed and yaw rate slewed, the yaw rate closed
+        by a PI on the gyro's; attitude and height by proportional feedback on the
+        filtered estimate ``f``."""
+        s = self.settings
+        thr = self.machine.margin_threshold
         if self._interlock or fault_stop:
             speed_ref, roll_ref, pitch_ref, roll_ff, pitch_ff = 0.0, 0.0, 0.0, 0.0, 0.0
             yaw_ref = 0.0
@@ -216,13 +287,40 @@ class ReferenceController:
                                     -s.yaw_integral_max, s.yaw_integral_max))
         yaw_target = self._yaw + float(np.clip(s.k_yaw * yaw_err + self._yaw_i,
                                                -s.yaw_integral_max, s.yaw_integral_max))
+        return _Targets(
+            roll_rate=roll_ff - s.k_attitude * (f.roll - roll_ref),
+            pitch_rate=pitch_ff - s.k_attitude * (f.pitch - pitch_ref),
+            height_rate=ref.height_rate - s.k_height * (f.height - ref.height),
+            yaw_rate=yaw_target,
+        )
 
-        # wanted rates
-        roll_rate = roll_ff - s.k_attitude * (f.roll - roll_ref)
-        pitch_rate = pitch_ff - s.k_attitude * (f.pitch - pitch_ref)
-        height_rate = ref.height_rate - s.k_height * (f.height - ref.height)
+    def _objective(self, state: State, ground: PlaneTerrain, A: np.ndarray, t: _Targets,
+                   thrust_compensated: bool, g: np.ndarray, length: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """All objective rows at once, each scaled by the square root of its weight.
 
-        A, _ = self.rows(state, ground)
+        The rows, in z = [v, w, alpha_dot]: no slip across and into the ground (y_C,
+        z_C of each leg; the lateral slip of a skid-steer turn and the warp rate
+        asked), roll and pitch rate (ZYX), height rate over the ground, forward speed,
+        stroke centring (cylinder speeds, m/s) and yaw rate.
+
+        Parameters
+        ----------
+        A : ndarray, shape (4, 3, 10)
+            :meth:`rows` at ``state`` on ``ground``.
+        g, length : ndarray, shape (4,)
+            dL/dalpha (m/rad) and the cylinder lengths (m) at ``state.alpha``.
+
+        Returns
+        -------
+        M : ndarray, shape (N_OBJ, 10)
+        r : ndarray, shape (N_OBJ,)
+        A_yz : ndarray, shape (8, 10)
+            The unweighted no-slip rows (y_C, z_C per leg).
+        r_yz : ndarray, shape (8,), m/s
+            Their right-hand side.
+        """
+        s, m, hyd = self.settings, self.machine, self.hyd
         R = state.R_ab
         roll, pitch = roll_pitch(R)
         sr, cr = math.sin(roll), math.cos(roll)
@@ -233,35 +331,32 @@ class ReferenceController:
         a_att[1, 3:6] = (0.0, cr, -sr)  # pitch rate
         a_yaw = np.zeros(10)
         a_yaw[4:6] = (sr / cp, cr / cp)  # yaw rate
-        wz_target = yaw_target * cp / max(cr, 1e-6)
+        wz_target = t.yaw_rate * cp / max(cr, 1e-6)
         n0 = ground.normal(state.position_a[:2])
         grad = -n0[:2] / n0[2]
         a_h = np.zeros(10)
         a_h[0:3] = (np.array([-grad[0], -grad[1], 1.0])) @ R  # d/dt (z - terrain(x, y))
         gaps = self._gaps - np.mean(self._gaps)
         warp = np.clip(-s.k_warp * gaps, -s.max_warp_rate, s.max_warp_rate)
-        if not est.thrust_compensated:  # the loads hold the tracks' thrust: fade in a turn
+        if not thrust_compensated:  # the loads hold the tracks' thrust: fade in a turn
             warp = warp * max(0.0, 1.0 - abs(wz_target) * warp_fade(m, s.warp_fade_dv))
 
         A_yz = A[:, 1:, :].reshape(8, 10)
         r_yz = np.zeros(8)
         r_yz[0::2] = A[:, 1, 5] * wz_target  # the lateral slip of a skid-steer turn
         r_yz[1::2] = warp
-        g = stroke_jacobian(hyd, state.alpha)
-        length = stroke_length(hyd, state.alpha)
         mid = 0.5 * (hyd.length_min + hyd.length_max)
 
-        # all objective rows at once, each scaled by the square root of its weight
         M = np.zeros((N_OBJ, 10))
         r = np.empty(N_OBJ)
         ws, wa, wh = math.sqrt(s.w_slip), math.sqrt(s.w_attitude), math.sqrt(s.w_height)
         M[:8] = ws * A_yz
         r[:8] = ws * r_yz
         M[8:10] = wa * a_att
-        r[8] = wa * roll_rate
-        r[9] = wa * pitch_rate
+        r[8] = wa * t.roll_rate
+        r[9] = wa * t.pitch_rate
         M[10] = wh * a_h
-        r[10] = wh * height_rate
+        r[10] = wh * t.height_rate
         wv = math.sqrt(s.w_speed)
         M[11, 0] = wv
         r[11] = wv * self._speed
@@ -270,12 +365,23 @@ class ReferenceController:
         r[12:16] = wc * s.k_centre * (mid - length)  # wanted cylinder speeds, m/s
         wy = math.sqrt(s.w_yaw)
         M[16] = wy * a_yaw
-        r[16] = wy * yaw_target
-        P = M.T @ M
-        P.flat[::11] += s.w_reg
-        q = -(M.T @ r)
+        r[16] = wy * t.yaw_rate
+        return M, r, A_yz, r_yz
 
-        lb_a, ub_a = Controller.alpha_rate_bounds(self, state.alpha, g, length)
+    def _bounds(self, alpha: np.ndarray, g: np.ndarray, length: np.ndarray,
+                degradation: Degradation | None
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Joint-rate bounds (rad/s): flow, stroke ends and joint limits
+        (:meth:`Controller.alpha_rate_bounds`; frozen legs held at zero), and those
+        with the slew limit about the previous command.
+
+        Returns
+        -------
+        lb_a, ub_a, lb_s, ub_s : ndarray, shape (4,), rad/s
+            Without and with the slew limit.
+        """
+        s = self.settings
+        lb_a, ub_a = Controller.alpha_rate_bounds(self, alpha, g, length)
         if degradation is not None and any(degradation.frozen_legs):
             frozen = np.asarray(degradation.frozen_legs, dtype=bool)
             lb_a = np.where(frozen, 0.0, lb_a)
@@ -283,12 +389,33 @@ class ReferenceController:
         da = s.max_alpha_accel * s.period
         lb_s = np.minimum(np.maximum(lb_a, self._prev - da), ub_a)
         ub_s = np.maximum(np.minimum(ub_a, self._prev + da), lb_a)
-        G4 = pump_flow_rows(hyd, g)
-        pump = s.flow_fraction * hyd.pump_flow
-        share = available_pump_share(hyd, est.pressure)
+        return lb_a, ub_a, lb_s, ub_s
+
+    def _solve(self, P: np.ndarray, q: np.ndarray, pump_rows: np.ndarray, share: float,
+               bounds: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+               ) -> tuple[np.ndarray, str, np.ndarray, np.ndarray]:
+        """Minimise 1/2 z'Pz + q'z under the pump rows and the joint-rate bounds.
+
+        ``pump_rows`` (shape (16, 4)) are the pump-flow rows over the pump's flow (a
+        unit bound, as ``build_qp``'s: the solver's feasibility tolerance is then
+        relative), bounded by ``share``; ``bounds`` is :meth:`_bounds`'s. If the slewed
+        QP is infeasible it is solved again without the slew limit
+        (``"relaxed_slew"``); if that fails too, z = 0 (``"failed"``).
+
+        Returns
+        -------
+        z : ndarray, shape (10,)
+        status : str
+        lb_s, ub_s : ndarray, shape (4,), rad/s
+            The joint-rate bounds the solution was found under.
+        """
+        import qpsolvers
+
+        s = self.settings
+        lb_a, ub_a, lb_s, ub_s = bounds
         G = self._G
-        G[:, 6:] = G4 / pump  # pump rows scaled to a unit bound (as build_qp's): the
-        h = np.full(16, share)  # solver's feasibility tolerance is then relative
+        G[:, 6:] = pump_rows
+        h = np.full(16, share)
         lb = np.concatenate([-self._big, lb_s])
         ub = np.concatenate([self._big, ub_s])
         status = "ok"
@@ -302,16 +429,4 @@ class ReferenceController:
         if z is None:
             z = np.zeros(10)
             status = "failed"
-        # the command sent is the solution held to its bounds (solver round-off)
-        ar = np.minimum(np.maximum(z[6:], lb_s), ub_s)
-        z = np.concatenate([z[:6], ar])
-        E_x = A[:, 0, :]  # x_C rows: r beta_dot = x_C . (v + w x s + J alpha_dot)
-        br = (E_x @ z) / m.sprocket_radii
-        res = float(np.linalg.norm(A_yz @ z - r_yz))
-        self._prev = ar.copy()
-        return ControlCommand(
-            alpha_rate=ar, sprocket_rate=br, twist_b=z[:6].copy(), lower=lb_s.copy(),
-            upper=ub_s.copy(), pump_rows=G4, pump_bound=pump * share, slip_residual=res,
-            static_margin=margin, forward_speed_ref=self._speed, interlock=self._interlock,
-            status=status, fault_stop=fault_stop, yaw_rate_ref=self._yaw,
-        )
+        return z, status, lb_s, ub_s
