@@ -87,6 +87,4 @@ class MujocoPlant:
         if self.settings.contact_model != "shear":
             return None
         return ShearContact(self.model, data, self.machine, self.terrain, self.soil,
-                            self.settings.friction, self.settings.shear,
-                            [f"crawler{n}" for n in range(1, 5)], GRAVITY,
-                            self.settings.passive_armature)
+                            self.settings, gravity=GRAVITY)

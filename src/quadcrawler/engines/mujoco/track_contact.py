@@ -41,23 +41,29 @@ N, Pa); world vectors in {A}.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 from numba import njit
 
 from ..._terrain_kernels import height_grad
+from ...constants import GRAVITY
 from ...soil import RIGID, Soil, static_sinkage
-from .settings import ShearLawSettings
+from .settings import PlantSettings, ShearLawSettings
 
 __all__ = [
     "BELT_FORCE",
+    "CRAWLER_BODIES",
     "LAW_SIZE",
     "ShearContact",
     "segment_points",
     "stable_rigid_stiffness",
     "track_forces",
 ]
+
+CRAWLER_BODIES = ("crawler1", "crawler2", "crawler3", "crawler4")
+"""The plant's crawler bodies (:mod:`quadcrawler.engines.mujoco.build`), in leg order."""
 
 # Indices into the law parameter array of :func:`track_forces`.
 _RIGID, _N, _COH, _TANPHI, _K, _KR, _TN, _TS, _TSCALE, _VEPS = range(10)
@@ -328,15 +334,14 @@ class ShearContact:
     machine : Machine
     terrain : Terrain
     soil : Soil
-    friction : float
-        mu on rigid ground.
-    law : ShearLawSettings
-    body_names : list of str
-        The four crawler bodies.
+    settings : PlantSettings
+        Its ``friction`` (mu on rigid ground), ``shear`` (the law's settings) and
+        ``passive_armature`` (kg m^2, of the crawlers' passive joints:
+        :func:`stable_rigid_stiffness`).
+    body_names : sequence of str
+        The four crawler bodies (default ``crawler1`` ... ``crawler4``).
     gravity : float, m/s^2
         For the static track load that sets ``surface_offset``.
-    armature : float, kg m^2
-        Armature of the crawlers' passive joints (:func:`stable_rigid_stiffness`).
 
     Attributes
     ----------
@@ -355,10 +360,11 @@ class ShearContact:
     """
 
     def __init__(self, model: Any, data: Any, machine: Any, terrain: Any, soil: Soil,
-                 friction: float, law: ShearLawSettings, body_names: list[str],
-                 gravity: float, armature: float = 0.0) -> None:
+                 settings: PlantSettings, body_names: Sequence[str] = CRAWLER_BODIES,
+                 gravity: float = GRAVITY) -> None:
         import mujoco
 
+        law, friction, armature = settings.shear, settings.friction, settings.passive_armature
         self.model, self.data = model, data
         self.soil = RIGID if soil is None else soil
         self.settings = law
