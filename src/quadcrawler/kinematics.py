@@ -243,7 +243,8 @@ def leg_array(machine: Machine, attr: str) -> np.ndarray:
 def center_of_gravity_b(
     machine: Machine, alpha: np.ndarray, outrigger: np.ndarray | None = None
 ) -> np.ndarray:
-    """Centre of gravity of the whole machine in {B} (see :class:`MassModel`).
+    """Centre of gravity of the whole machine in {B} (see
+    :class:`~quadcrawler.stability.support.MassModel`).
 
     Parameters
     ----------

@@ -184,7 +184,7 @@ def stability_report(
     ----------
     machine : Machine
     state : State
-        Used as given; see :func:`rest_on_terrain` to set the crawlers on the
+        Used as given; see :func:`~quadcrawler.stability.rest_on_terrain` to set the crawlers on the
         ground first.
     terrain : Terrain, optional
         Default flat ground.

@@ -391,7 +391,8 @@ class SafeStateEvent:
 
 @dataclass(frozen=True)
 class Degradation:
-    """How the controller works around detected faults (:class:`quadcrawler.faults.FaultMonitor`).
+    """How the controller works around detected faults
+    (:class:`quadcrawler.control.faults.FaultMonitor`).
 
     Attributes
     ----------

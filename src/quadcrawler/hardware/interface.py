@@ -5,7 +5,7 @@ A controller talks to a machine only through :meth:`HardwareInterface.read`
 sensor-frame type of the package: the estimator reads the same object) and
 :meth:`HardwareInterface.write` (an :class:`ActuatorCommand`), so the same controller runs against a
 simulator, a mock or the CAN bus (:class:`~quadcrawler.hardware.can_bus.CanHardware`).
-A :class:`SimulatedHardware` also advances its own time (:meth:`advance`);
+A :class:`SimulatedHardware` also advances its own time (:meth:`SimulatedHardware.advance`);
 the ECU emulator steps one behind the bus.
 
 :class:`FakeHydraulicPlant` is the trivially integrated machine the bus

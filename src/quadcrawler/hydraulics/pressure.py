@@ -7,7 +7,7 @@ meter-out edges, a load-sensing pump (flow, pressure and power limits, swash
 lag), reliefs, anti-cavitation checks and counterbalance valves (the
 parameters: :class:`quadcrawler.hydraulics.system.Circuit`, the ``[hydraulics]``
 table). :func:`reference_step` is the plain NumPy step, held by the tests to
-the compiled one (:mod:`._hydraulic_kernels`); :class:`HydraulicLegs` is the
+the compiled one (:mod:`quadcrawler.hydraulics._kernels`); :class:`HydraulicLegs` is the
 mutable state; :func:`natural_frequency` the closed form;
 :func:`spool_command` the inverse valve model; :class:`PressureCylinderBank`
 the kinematic engine's cylinders. Equations and parameter sources in
@@ -77,7 +77,8 @@ def orifice_coefficient(flow: float, pressure_drop: float, laminar_pressure: flo
 
 
 def pack_parameters(hyd: HydraulicSystem) -> tuple[np.ndarray, np.ndarray]:
-    """The kernel's parameter arrays ``(PL, PG)`` (layout in :mod:`._hydraulic_kernels`)."""
+    """The kernel's parameter arrays ``(PL, PG)`` (layout in
+    :mod:`quadcrawler.hydraulics._kernels`)."""
     c = hyd.circuit
     PL = np.zeros((4, hk.NPL))
     PL[:, hk.L_AA] = hyd.cap_area
@@ -153,7 +154,8 @@ def spool_opening(spool: np.ndarray, deadband: float, exponent: float) -> np.nda
 def reference_step(PL: np.ndarray, PG: np.ndarray, S: np.ndarray, PS: np.ndarray,
                    u: np.ndarray, load: np.ndarray, mass: np.ndarray, dt: float, n_sub: int,
                    integrate: bool, O: np.ndarray) -> None:
-    """Plain NumPy reference of :func:`._hydraulic_kernels.hydraulic_step` (same arguments).
+    """Plain NumPy reference of :func:`quadcrawler.hydraulics._kernels.hydraulic_step` (same
+    arguments).
 
     Written over the four legs at once with the equations of ``docs/control.md``
     ("Pressure model"); the compiled kernel is held to it in the tests.
@@ -242,7 +244,7 @@ class HydraulicLegs:
     Holds chamber pressures, spool and hysteresis states, piston position and
     speed per leg, and the pump's displacement; one call of :meth:`step`
     advances them by ``dt`` in fixed substeps of at most :data:`SPOOL_SUBSTEP`
-    with the compiled kernel (:func:`._hydraulic_kernels.hydraulic_step`) or,
+    with the compiled kernel (:func:`quadcrawler.hydraulics._kernels.hydraulic_step`) or,
     ``compiled=False``, the NumPy reference (:func:`reference_step`). The
     valve dead time is a queue of whole steps on the spool command.
 
@@ -260,7 +262,7 @@ class HydraulicLegs:
     PL, PG : ndarray
         Parameter arrays (copies: a fault may change them, e.g. a leak).
     S, PS, O : ndarray
-        State and outputs (layouts in :mod:`._hydraulic_kernels`).
+        State and outputs (layouts in :mod:`quadcrawler.hydraulics._kernels`).
     queue, head : ndarray
         The valve dead time: spool commands of the last steps, shape
         (n_delay + 1, 4), and the ring's head, shape (1,), int.
@@ -568,7 +570,8 @@ def support_weights(gaps: np.ndarray) -> np.ndarray:
 
 
 class PressureCylinderBank:
-    """The cylinders on the pressure model, with :class:`CylinderBank`'s interface (mutable).
+    """The cylinders on the pressure model, with
+    :class:`~quadcrawler.hydraulics.system.CylinderBank`'s interface (mutable).
 
     For the kinematic engine: a joint-rate command becomes a spool command
     through :func:`spool_command` (with the measured chamber pressures); the
@@ -676,7 +679,7 @@ class PressureCylinderBank:
         """Advance one step from joint angles ``alpha``; return the joint rates, rad/s (4,).
 
         Compiled legs take the whole step in one kernel call
-        (:func:`._hydraulic_kernels.bank_step`); the NumPy path below is its reference.
+        (:func:`quadcrawler.hydraulics._kernels.bank_step`); the NumPy path below is its reference.
         """
         legs = self.legs
         if legs.compiled:

@@ -496,7 +496,8 @@ def default_cylinder_values(
 ) -> dict[str, object]:
     """Shipped cylinder values for a leg (``link_length`` m, ``alpha_limits`` rad), file units.
 
-    Bore/rod 80/56 mm (the bore by :func:`size_bore`: the smallest ISO 3320
+    Bore/rod 80/56 mm (the bore by :func:`~quadcrawler.hydraulics.statics.size_bore`: the smallest
+    ISO 3320
     bore whose worst static case, one diagonal carrying the machine, stays
     within 60 % of the relief setting; the rod the ISO rod that keeps Euler
     buckling at full stroke above the stall force), 40 L/min per valve (the

@@ -334,7 +334,7 @@ def tilt_sweep(
     """Static margin as the ground tilts forward, backward, left, right.
 
     The machine keeps its configuration on the ground; gravity turns in the
-    heading frame (see :func:`tipover_angles`).
+    heading frame (see :func:`~quadcrawler.stability.measures.tipover_angles`).
 
     Parameters
     ----------

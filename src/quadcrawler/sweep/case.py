@@ -135,7 +135,8 @@ def run_case(base: CaseBase, case: Case) -> dict[str, Any]:
 
 def _control(scenario, engine: str, faults: tuple, hydraulics: str | None = None):
     """One closed-loop run with the fault monitor (a seam the tests may replace);
-    ``hydraulics`` the cylinder model (None: :func:`run_closed_loop`'s choice)."""
+    ``hydraulics`` the cylinder model (None:
+    :func:`~quadcrawler.control.closed_loop.run_closed_loop`'s choice)."""
     from ..control.closed_loop import run_closed_loop
 
     return run_closed_loop(scenario, engine, faults=faults, monitor=True, hydraulics=hydraulics)

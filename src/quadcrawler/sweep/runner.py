@@ -103,7 +103,7 @@ def run_sweep(
     Parameters
     ----------
     sweep : Sweep
-        From :func:`load_sweep`.
+        From :func:`~quadcrawler.sweep.spec.load_sweep`.
     out : str or Path
         Output folder (created; an existing one must hold this sweep's
         manifest, or be empty).

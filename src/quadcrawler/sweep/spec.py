@@ -3,7 +3,7 @@
 A sweep file (TOML, ``docs/sweeps.md``) names a base scenario, an engine and
 the parameters to vary (machine geometry and masses, terrain seed and
 amplitude, the engine). :func:`load_sweep` validates the file and every
-case it expands to *before* any cluster starts; :func:`run_sweep` runs the
+case it expands to *before* any cluster starts; :func:`~quadcrawler.sweep.runner.run_sweep` runs the
 cases on a Dask distributed client (a local cluster of one single-threaded
 worker process per core by default, or an existing cluster by its scheduler
 address: the same code path) and writes, into the output folder:
@@ -151,7 +151,7 @@ FAULT_COLUMNS: tuple[tuple[str, str], ...] = (
     ("n_fault_events", "int"),
 )
 """Extra columns of a fault campaign (a sweep that varies ``fault``); see
-:func:`quadcrawler.faults.fault_outcome`. In such a sweep ``min_static_margin_m``
+:func:`quadcrawler.control.faults.fault_outcome`. In such a sweep ``min_static_margin_m``
 is the margin over the crawlers actually in contact."""
 
 _TOP_KEYS = frozenset(
@@ -205,7 +205,7 @@ class CaseBase:
     margin_stride : int
         Rows between static-margin samples.
     faults : tuple of Fault
-        The sweep's ``[faults.NAME]`` (:mod:`quadcrawler.faults`); a sweep that
+        The sweep's ``[faults.NAME]`` (:mod:`quadcrawler.control.faults`); a sweep that
         varies ``fault`` runs every case under the posture controller.
     """
 
@@ -505,7 +505,8 @@ def _distribution(t: Table, param: Parameter) -> Callable[[np.random.Generator],
 
 
 def _read_faults(top: Table) -> dict[str, Any]:
-    """The ``[faults.NAME]`` tables, validated (:func:`quadcrawler.faults.fault_from_table`)."""
+    """The ``[faults.NAME]`` tables, validated
+    (:func:`quadcrawler.control.faults.fault_from_table`)."""
     if not top.has("faults"):
         return {}
     from ..control.faults.spec import fault_from_table

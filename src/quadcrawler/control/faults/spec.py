@@ -43,7 +43,8 @@ in its parameter arrays from ``t_start``:
                          push a load above it
 =======================  ========================================================
 
-Detection (:class:`FaultMonitor`) reads only what the machine has -- the step's
+Detection (:class:`~quadcrawler.control.faults.detection.FaultMonitor`) reads only what the machine
+has -- the step's
 sensor frames, the estimator's estimate and its own commands -- never the engine's
 state, the terrain map or the injected faults (``detection.py`` says how each check
 works: cylinder tracking and the oil balance from hip encoders, strokes and
@@ -51,8 +52,9 @@ pressures; the IMU's tilt against its gyro; frozen, missing and rejected sensors
 lost contact from crawler loads and the leg geometry; a stopped track from its
 encoder, confirmed by the gyro's yaw rate).
 
-Each detection is a :class:`FaultEvent`; the controller reacts through a
-:class:`~quadcrawler.controller.Degradation`: a fault stop (speed ramped to zero,
+Each detection is a :class:`~quadcrawler.control.faults.detection.FaultEvent`; the controller
+reacts through a
+:class:`~quadcrawler.control.controller.Degradation`: a fault stop (speed ramped to zero,
 attitude levelled, as the interlock does) for cylinder, contact and track
 faults, a stuck cylinder excluded from the posture tasks (its rate held at
 zero); a bad IMU is reported only.
@@ -104,7 +106,8 @@ DETECTED_AS = {
     "relief_stuck_open": "pressure_loss",
     "pump_pressure_loss": "stuck_cylinder",
 }
-"""The :class:`FaultEvent` kind that diagnoses each fault kind."""
+"""The :class:`~quadcrawler.control.faults.detection.FaultEvent` kind that diagnoses each fault
+kind."""
 
 STOP_KINDS = frozenset({"stuck_cylinder", "pressure_loss", "lost_contact", "track_stopped"})
 """Detections that call for a fault stop (an unexplained ``track_slip`` is reported only:

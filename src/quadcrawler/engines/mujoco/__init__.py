@@ -10,7 +10,8 @@
 * ``track_contact.py``: the track-ground shear law (:class:`ShearContact`), the
   default contact: Bekker / Janosi-Hanamoto per track segment, forces applied
   between ``mj_step1`` and ``mj_step2``;
-* ``render.py``: headless video and stills (:func:`render_video`).
+* ``render.py``: headless video and stills
+(:func:`~quadcrawler.engines.mujoco.render.render_video`).
 
 ``mujoco`` is imported when a plant is first built, not when this package is.
 """

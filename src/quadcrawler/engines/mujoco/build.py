@@ -124,7 +124,7 @@ def terrain_rest_state(
     xy_a: tuple[float, float] = (0.0, 0.0),
 ) -> State:
     """A state resting on ``terrain`` at ``xy_a``: the pose of
-    :func:`quadcrawler.simulate.initial_state` (raised until the lowest
+    :func:`quadcrawler.contact.initial_state` (raised until the lowest
     crawler touches, then settled by
     :func:`quadcrawler.contact.project_to_contact`), yaw 0.
 
@@ -608,7 +608,7 @@ def export_mjcf(
         (:mod:`quadcrawler.engines.mujoco.track_contact`), so a standalone file
         carries MuJoCo's Coulomb friction on the track boxes instead.
     state : State, optional
-        Default: :func:`quadcrawler.simulate.initial_state` of ``scenario``;
+        Default: :func:`quadcrawler.contact.initial_state` of ``scenario``;
         else :func:`terrain_rest_state` on ``terrain``; else
         :func:`rest_state` (level, crawlers on flat ground at z = 0, joints
         mid-range).

@@ -54,7 +54,7 @@ class MujocoPlant:
     terrain : Terrain
         The ground the plant was built on.
     ground : dict
-        How it was built (:func:`add_ground`).
+        How it was built (:func:`~quadcrawler.engines.mujoco.ground.add_ground`).
     soil : Soil
         The ground's soil (the shear-law contact uses it).
     """

@@ -63,7 +63,7 @@ def simulate_mujoco(
     Parameters
     ----------
     scenario : Scenario
-        Machine, initial pose (:func:`quadcrawler.simulate.initial_state`),
+        Machine, initial pose (:func:`quadcrawler.contact.initial_state`),
         terrain and inputs.
     progress : bool
         Show a progress bar on stderr for runs longer than a second.

@@ -33,7 +33,7 @@ class ShearLawSettings:
         the default machine's 57 kPa track pressure). The forces are explicit
         in the step, so k_r is capped where a crawler's pitch or roll mode on
         its contact would reach ``stability_factor / h`` (see
-        :func:`stable_rigid_stiffness`).
+        :func:`~quadcrawler.engines.mujoco.track_contact.stable_rigid_stiffness`).
     rigid_shear_modulus : float, m
         K of the track on rigid ground (shear displacement of the pads and
         grousers at which 1 - 1/e of mu p is reached; 1 cm, Wong's order for
