@@ -17,6 +17,7 @@ the kinematic engine's cylinders. Equations and parameter sources in
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -30,6 +31,9 @@ from .system import (
     stroke_jacobian,
     stroke_length,
 )
+
+if TYPE_CHECKING:  # the machine is a type here; machine.py builds on the hydraulics
+    from ..machine import Machine
 
 __all__ = [
     "ANTICAVITATION_DROP",
@@ -600,8 +604,9 @@ class PressureCylinderBank:
         Chamber pressures, spools, relief flows.
     """
 
-    def __init__(self, machine, hyd: HydraulicSystem, alpha_limits: tuple[np.ndarray, np.ndarray],
-                 dt: float, alpha0: np.ndarray, *, compiled: bool = True) -> None:
+    def __init__(self, machine: Machine, hyd: HydraulicSystem,
+                 alpha_limits: tuple[np.ndarray, np.ndarray], dt: float, alpha0: np.ndarray, *,
+                 compiled: bool = True) -> None:
         self.machine = machine
         self.hyd = hyd
         self.dt = float(dt)

@@ -14,11 +14,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..constants import GRAVITY
 from .system import HydraulicSystem, stroke_jacobian
+
+if TYPE_CHECKING:  # the machine is a type here; machine.py builds on the hydraulics
+    from ..machine import Machine
 
 __all__ = [
     "BUCKLING_SAFETY",
@@ -90,7 +94,7 @@ def _chamber_pressures(hyd, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     p_rod = np.where(push, pt, (pt * hyd.cap_area - F) / hyd.rod_area)
     return p_cap, p_rod
 
-def static_loads(machine, alpha: np.ndarray, support: np.ndarray | None = None,
+def static_loads(machine: Machine, alpha: np.ndarray, support: np.ndarray | None = None,
                  hyd: HydraulicSystem | None = None) -> StaticLoads:
     """Static leg loads on level ground with the platform level.
 
@@ -152,7 +156,7 @@ DIAGONALS = ((0, 3), (1, 2))
 """Leg index pairs of the two diagonals (front-left with rear-right, front-right with rear-left)."""
 
 
-def worst_static_pressure(machine, hyd: HydraulicSystem | None = None, n_angles: int = 27
+def worst_static_pressure(machine: Machine, hyd: HydraulicSystem | None = None, n_angles: int = 27
                           ) -> tuple[float, int, float, str]:
     """Highest holding cap pressure over the joint range, one diagonal carrying all.
 
@@ -227,7 +231,7 @@ def euler_buckling_force(rod: float, length: float) -> float:
     return math.pi**2 * STEEL_MODULUS * (math.pi * rod**4 / 64.0) / length**2
 
 
-def size_bore(machine, hyd: HydraulicSystem | None = None,
+def size_bore(machine: Machine, hyd: HydraulicSystem | None = None,
               share: float = SIZING_RELIEF_SHARE) -> Sizing:
     """The smallest ISO 3320 bore whose worst static case uses at most ``share`` of relief.
 
@@ -270,7 +274,7 @@ def size_bore(machine, hyd: HydraulicSystem | None = None,
                   euler_buckling_force(rod, length), tuple(tried))
 
 
-def standing_problem(machine, hyd: HydraulicSystem | None = None, n_angles: int = 27
+def standing_problem(machine: Machine, hyd: HydraulicSystem | None = None, n_angles: int = 27
                      ) -> tuple[int, str, float, float, float] | None:
     """Whether a leg needs more than its relief to hold the machine at rest on level ground.
 
