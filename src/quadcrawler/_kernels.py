@@ -42,6 +42,8 @@ so splitting them across files would let a stale compiled callee survive an edit
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 from numba.core import cgutils
@@ -1640,3 +1642,68 @@ def forward_loop(n, P, x, q_dot, tkind, tparams, out):
         forward_state(P, xx, q_dot, tkind, tparams, out)
         acc += out[2]
     return acc
+
+
+# --------------------------------------------------------------------------- no-slip rows
+# The rows of the stepped kinematic engine (quadcrawler.no_slip) and of the controller's
+# QP (quadcrawler.control._kernels.build_qp inlines leg_rows). Their own decorators, not
+# JIT: moved here unchanged from control/_kernels.py, so their results stay bit for bit.
+
+
+@njit(cache=True, inline="always")
+def leg_rows(A, i, R, sb0, sb1, sb2, nx, ny, nz, ja0, ja2):
+    """Leg i's three no-slip rows in z = [v, w, alpha_dot]: fills A[i] (3, 10).
+
+    The contact frame {C_i} of the unit support-plane normal n (in {A}): x_C is
+    x_B projected on the plane, y_C = n x x_C; each row is an axis e of {C_i} in
+    {B}: ``[e, s_i x e, (J_alpha_i . e) at column 6 + i]`` (paper eqs. 5 and 12
+    without the sprocket column). ``sb`` is s_i in {B}; ``ja0, ja2`` the x and
+    z components of J_alpha_i.
+    """
+    xb0, xb1, xb2 = R[0, 0], R[1, 0], R[2, 0]
+    dot = nx * xb0 + ny * xb1 + nz * xb2
+    px, py, pz = xb0 - dot * nx, xb1 - dot * ny, xb2 - dot * nz
+    npn = math.sqrt(px * px + py * py + pz * pz)
+    px, py, pz = px / npn, py / npn, pz / npn
+    qx, qy, qz = ny * pz - nz * py, nz * px - nx * pz, nx * py - ny * px
+    axes = ((px, py, pz), (qx, qy, qz), (nx, ny, nz))
+    for j in range(3):
+        ua, ub, uc = axes[j]
+        ex = R[0, 0] * ua + R[1, 0] * ub + R[2, 0] * uc  # R^T u: the axis in {B}
+        ey = R[0, 1] * ua + R[1, 1] * ub + R[2, 1] * uc
+        ez = R[0, 2] * ua + R[1, 2] * ub + R[2, 2] * uc
+        A[i, j, 0] = ex
+        A[i, j, 1] = ey
+        A[i, j, 2] = ez
+        A[i, j, 3] = sb1 * ez - sb2 * ey
+        A[i, j, 4] = sb2 * ex - sb0 * ez
+        A[i, j, 5] = sb0 * ey - sb1 * ex
+        A[i, j, 6 + i] = ja0 * ex + ja2 * ez
+
+
+@njit(cache=True)
+def rows_kernel(R, p, alpha, e, P, kind, params, A):
+    """The no-slip rows of one pose on a terrain: fills A (4, 3, 10) in place.
+
+    Compiled :meth:`~quadcrawler.control.reference_step.ReferenceController.rows`;
+    ``P``: the machine's parameter array (:func:`quadcrawler._params.machine_params`),
+    ``kind, params``: the terrain's kernel parameters.
+    """
+    hx, hy = R[0, 0], R[1, 0]
+    nh = math.sqrt(hx * hx + hy * hy)
+    if nh < 1e-12:
+        nh = 1e-12
+    hx /= nh
+    hy /= nh
+    A[:] = 0.0
+    for i in range(4):
+        ca, sa = math.cos(alpha[i]), math.sin(alpha[i])
+        sb0 = P[i, P_HIP] + P[i, P_DIR] * P[i, P_LEN] * ca
+        sb1 = P[i, P_HIP + 1] + P[i, P_SIDE] * e[i]
+        sb2 = P[i, P_HIP + 2] - P[i, P_LEN] * sa
+        xa = p[0] + R[0, 0] * sb0 + R[0, 1] * sb1 + R[0, 2] * sb2
+        ya = p[1] + R[1, 0] * sb0 + R[1, 1] * sb1 + R[1, 2] * sb2
+        _, nx, ny, nz = patch_plane(kind, params, xa, ya, hx, hy, P[i, P_CLEN],
+                                    P[i, P_CWID])
+        leg_rows(A, i, R, sb0, sb1, sb2, nx, ny, nz, -P[i, P_DIR] * P[i, P_LEN] * sa,
+                 -P[i, P_LEN] * ca)

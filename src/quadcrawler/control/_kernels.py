@@ -6,9 +6,11 @@ no-slip rows, the whole QP), into arrays the controller allocates once;
 :func:`finish_qp` does what it does after (command held to its bounds,
 sprocket rates, residual). The tests hold them to the plain NumPy step.
 
-numba's on-disk cache keys a function on its own file only: after editing a
-kernel in another file that these call (``_terrain_kernels``,
-``stability/_kernels``), clear the ``__pycache__`` folders (docs/performance.md).
+The no-slip rows (``leg_rows``, inlined here) live beside the engine kernels in
+:mod:`quadcrawler._kernels`. numba's on-disk cache keys a function on its own file
+only: after editing a kernel in another file that these call (``_kernels``,
+``_terrain_kernels``, ``_stability_kernels``), clear the ``__pycache__`` folders
+(docs/performance.md).
 """
 
 from __future__ import annotations
@@ -18,66 +20,8 @@ import math
 from numba import njit
 
 from .. import _terrain_kernels as _tk
-from .._kernels import P_CLEN, P_CWID, P_DIR, P_HI, P_HIP, P_LEN, P_LO, P_RAD, P_SIDE
+from .._kernels import P_CLEN, P_CWID, P_DIR, P_HI, P_HIP, P_LEN, P_LO, P_RAD, P_SIDE, leg_rows
 from .._stability_kernels import margins_kernel
-
-
-@njit(cache=True, inline="always")
-def _leg_rows(A, i, R, sb0, sb1, sb2, nx, ny, nz, ja0, ja2):
-    """Leg i's three no-slip rows in z = [v, w, alpha_dot]: fills A[i] (3, 10).
-
-    The contact frame {C_i} of the unit support-plane normal n (in {A}): x_C is
-    x_B projected on the plane, y_C = n x x_C; each row is an axis e of {C_i} in
-    {B}: ``[e, s_i x e, (J_alpha_i . e) at column 6 + i]`` (paper eqs. 5 and 12
-    without the sprocket column). ``sb`` is s_i in {B}; ``ja0, ja2`` the x and
-    z components of J_alpha_i.
-    """
-    xb0, xb1, xb2 = R[0, 0], R[1, 0], R[2, 0]
-    dot = nx * xb0 + ny * xb1 + nz * xb2
-    px, py, pz = xb0 - dot * nx, xb1 - dot * ny, xb2 - dot * nz
-    npn = math.sqrt(px * px + py * py + pz * pz)
-    px, py, pz = px / npn, py / npn, pz / npn
-    qx, qy, qz = ny * pz - nz * py, nz * px - nx * pz, nx * py - ny * px
-    axes = ((px, py, pz), (qx, qy, qz), (nx, ny, nz))
-    for j in range(3):
-        ua, ub, uc = axes[j]
-        ex = R[0, 0] * ua + R[1, 0] * ub + R[2, 0] * uc  # R^T u: the axis in {B}
-        ey = R[0, 1] * ua + R[1, 1] * ub + R[2, 1] * uc
-        ez = R[0, 2] * ua + R[1, 2] * ub + R[2, 2] * uc
-        A[i, j, 0] = ex
-        A[i, j, 1] = ey
-        A[i, j, 2] = ez
-        A[i, j, 3] = sb1 * ez - sb2 * ey
-        A[i, j, 4] = sb2 * ex - sb0 * ez
-        A[i, j, 5] = sb0 * ey - sb1 * ex
-        A[i, j, 6 + i] = ja0 * ex + ja2 * ez
-
-
-@njit(cache=True)
-def rows_kernel(R, p, alpha, e, P, kind, params, A):
-    """Compiled :meth:`.reference_step.ReferenceController.rows`: fills A (4, 3, 10) in place.
-
-    ``P``: the machine's parameter array (:func:`quadcrawler._kernels.machine_params`).
-    """
-    hx, hy = R[0, 0], R[1, 0]
-    nh = math.sqrt(hx * hx + hy * hy)
-    if nh < 1e-12:
-        nh = 1e-12
-    hx /= nh
-    hy /= nh
-    A[:] = 0.0
-    for i in range(4):
-        ca, sa = math.cos(alpha[i]), math.sin(alpha[i])
-        sb0 = P[i, P_HIP] + P[i, P_DIR] * P[i, P_LEN] * ca
-        sb1 = P[i, P_HIP + 1] + P[i, P_SIDE] * e[i]
-        sb2 = P[i, P_HIP + 2] - P[i, P_LEN] * sa
-        xa = p[0] + R[0, 0] * sb0 + R[0, 1] * sb1 + R[0, 2] * sb2
-        ya = p[1] + R[1, 0] * sb0 + R[1, 1] * sb1 + R[1, 2] * sb2
-        _, nx, ny, nz = _tk.patch_plane(kind, params, xa, ya, hx, hy, P[i, P_CLEN],
-                                       P[i, P_CWID])
-        _leg_rows(A, i, R, sb0, sb1, sb2, nx, ny, nz, -P[i, P_DIR] * P[i, P_LEN] * sa,
-                  -P[i, P_LEN] * ca)
-
 
 # -- the compiled step ----------------------------------------------------------------
 #
@@ -290,11 +234,11 @@ def build_qp(R, p, alpha, e, gaps, roll_m, pitch_m, height_m, ref_roll, ref_pitc
     pitch_rate = pitch_ff - k_att * (f_pitch - pitch_ref)
     height_rate = ref_height_rate - sp[SP_KH] * (f_height - ref_height)
 
-    # -- no-slip rows (as rows_kernel)
+    # -- no-slip rows (as quadcrawler._kernels.rows_kernel)
     A[:] = 0.0
     for i in range(4):
-        _leg_rows(A, i, R, s_b[i, 0], s_b[i, 1], s_b[i, 2], normals[i, 0], normals[i, 1],
-                  normals[i, 2], -P[i, P_DIR] * P[i, P_LEN] * sa[i], -P[i, P_LEN] * ca[i])
+        leg_rows(A, i, R, s_b[i, 0], s_b[i, 1], s_b[i, 2], normals[i, 0], normals[i, 1],
+                 normals[i, 2], -P[i, P_DIR] * P[i, P_LEN] * sa[i], -P[i, P_LEN] * ca[i])
 
     # -- attitude and height rows
     pitch = -math.asin(_py_max(-1.0, _py_min(1.0, R[2, 0])))

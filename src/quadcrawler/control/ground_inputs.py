@@ -1,7 +1,8 @@
 """What the controller makes of the ground it cannot see: no-slip rows, warp gaps, fade.
 
-* :func:`no_slip_rows`: the paper's no-slip rows of a pose on a terrain (the
-  controller's is the estimated support plane);
+* :func:`~quadcrawler.no_slip.no_slip_rows` (re-exported from the model layer): the
+  paper's no-slip rows of a pose on a terrain (the controller's is the estimated
+  support plane);
 * :func:`warp_gaps`: contact gaps for the warp feedback, from the crawler loads the
   chamber pressures give;
 * :func:`warp_fade`: how the warp feedback fades while the tracks skid-steer.
@@ -11,12 +12,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._kernels import machine_params
 from ..constants import GRAVITY
 from ..machine import Machine
-from ..state import State
-from ..terrain import Terrain
-from ._kernels import rows_kernel, warp_kernel
+from ..no_slip import no_slip_rows
+from ._kernels import warp_kernel
 
 __all__ = ["LOW_LOAD_SHARE", "no_slip_rows", "track_gauge", "track_offsets", "warp_fade",
            "warp_gaps"]
@@ -24,24 +23,6 @@ __all__ = ["LOW_LOAD_SHARE", "no_slip_rows", "track_gauge", "track_offsets", "wa
 LOW_LOAD_SHARE = 0.25
 """A crawler carrying less than this share of a quarter of the machine's weight is
 treated as losing its contact by the warp feedback (:func:`warp_gaps`)."""
-
-
-def no_slip_rows(machine: Machine, state: State, terrain: Terrain,
-                 params: np.ndarray | None = None) -> np.ndarray:
-    """The no-slip rows (x_C, y_C, z_C per leg) of ``state`` on ``terrain``.
-
-    In terms of z = [v_b (3), w_b (3), alpha_dot (4)]: ``A[i, j]`` is
-    ``e_j . (v + w x s_i + J_alpha_i alpha_dot_i)`` with ``e_j`` the j-th axis of
-    {C_i} in {B} (paper eqs. 5 and 12 without the sprocket column); shape
-    (4, 3, 10). Compiled; ``params`` is :func:`quadcrawler._kernels.machine_params`
-    of ``machine`` when the caller has it.
-    """
-    P = machine_params(machine) if params is None else params
-    kind, tparams = terrain.kernel_params()
-    A = np.empty((4, 3, 10))
-    rows_kernel(state.R_ab, state.position_a, state.alpha, state.outrigger, P, int(kind),
-                np.ascontiguousarray(tparams, dtype=float), A)
-    return A
 
 
 def warp_gaps(machine: Machine, loads: np.ndarray, gap_per_quarter: float,

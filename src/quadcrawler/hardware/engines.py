@@ -1,11 +1,10 @@
-"""The two engines behind the hardware interface: the kinematic engine and the MuJoCo plant.
+"""An engine behind the hardware interface: the kinematic engine, the MuJoCo plant, any.
 
-:class:`EngineHardware` puts the joint-level stepping interface the closed loop
-uses (:class:`~quadcrawler.engines.interface.SimulatedEngine`, over a
-:class:`~quadcrawler.control.closed_loop.KinematicEngine` or a
-:class:`~quadcrawler.engines.mujoco.closed_loop.ClosedLoopPlant`) behind the bus's
+:class:`EngineHardware` puts an engine, stepped through the protocol the closed loop
+uses (:class:`~quadcrawler.engines.interface.Engine`, opened by
+:func:`~quadcrawler.engines.factory.open_engine`), behind the bus's
 :class:`~quadcrawler.hardware.interface.SimulatedHardware`, so the ECU
-emulator steps either the same way:
+emulator steps every engine the same way:
 
 - :meth:`~EngineHardware.write` takes an
   :class:`~quadcrawler.hardware.interface.ActuatorCommand` and maps it back
@@ -31,13 +30,17 @@ only (:attr:`~EngineHardware.truth`, :meth:`~EngineHardware.truth_metrics`).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..engines.interface import ENGINES
+from ..engines.factory import engine_factory
+from ..engines.interface import ENGINES, EngineFactory, EngineOptions, EngineTruth, JointCommand
 from .actuators import ValveParams, joint_rate_from_spool
 from .interface import ActuatorCommand, SensorFrame, SimulatedHardware
+
+if TYPE_CHECKING:
+    from ..state import State
 
 __all__ = ["ENGINES", "EngineHardware", "TruthTrace"]
 
@@ -68,14 +71,16 @@ class TruthTrace:
 
 
 class EngineHardware(SimulatedHardware):
-    """A scenario's kinematic engine or MuJoCo plant as a :class:`SimulatedHardware`.
+    """A scenario's engine as a :class:`~quadcrawler.hardware.interface.SimulatedHardware`.
 
     Parameters
     ----------
     scenario : Scenario
         Machine, terrain, initial pose.
-    engine : str
-        ``"kinematic"`` or ``"mujoco"``.
+    engine : str or EngineFactory
+        A name of :data:`~quadcrawler.engines.interface.ENGINES` (``"kinematic"`` or
+        ``"mujoco"``) or any :class:`~quadcrawler.engines.interface.EngineFactory`
+        (as :func:`~quadcrawler.control.closed_loop.run_closed_loop` takes it).
     seed : int
         Seed of the sensor model (``numpy.random.default_rng([seed, 7])``, as the
         direct closed loop seeds its sensors).
@@ -89,17 +94,14 @@ class EngineHardware(SimulatedHardware):
         Rows preallocated for :attr:`truth`.
     """
 
-    def __init__(self, scenario: Any, engine: str = "kinematic", *, seed: int = 0,
-                 valve: ValveParams | None = None, hydraulics: str | None = None,
+    def __init__(self, scenario: Any, engine: str | EngineFactory = "kinematic", *,
+                 seed: int = 0, valve: ValveParams | None = None, hydraulics: str | None = None,
                  plant_settings: Any = None, trace_cycles: int = 10_000) -> None:
         from ..control.closed_loop import control_config
-        from ..control.controller import Controller
-        from ..engines.interface import SimulatedEngine
         from ..machine import machine_hydraulics
         from ..sensors import SensorModel
 
-        if engine not in ENGINES:
-            raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
+        open_engine = engine_factory(engine)  # a name is checked here
         m = scenario.machine
         cfg = control_config(scenario)
         model = cfg.hydraulics if hydraulics is None else hydraulics
@@ -113,12 +115,12 @@ class EngineHardware(SimulatedHardware):
         self._br_cmd = np.zeros(4)
         self.beta_rate = np.zeros(4)
         """Sprocket rates over the last advance, rad/s (what the ECU's trace records)."""
-        # both engines behind the one stepping interface of the closed loop; the kinematic
-        # engine takes a controller only for its compiled no-slip rows
-        self.sim = SimulatedEngine(scenario, engine,
-                                   SensorModel(self.spec, np.random.default_rng([seed, 7])),
-                                   hydraulics=model, controller=Controller(m, cfg.settings),
-                                   inner_dt=cfg.inner_dt, plant_settings=plant_settings)
+        # the engine behind the one protocol of the closed loop
+        self.sim = open_engine(scenario,
+                               SensorModel(self.spec, np.random.default_rng([seed, 7])),
+                               EngineOptions(hydraulics=model, inner_dt=cfg.inner_dt,
+                                             plant_settings=plant_settings))
+        self._truth: EngineTruth = self.sim.truth()
         self._frame = self._frame_from(self.sim.read())  # the machine at rest
         n = trace_cycles
         self._n = 0
@@ -130,9 +132,9 @@ class EngineHardware(SimulatedHardware):
         self._cmd = np.zeros((n, 4))
 
     # -- truth ---------------------------------------------------------------------
-    def state(self) -> Any:
+    def state(self) -> State:
         """The engine's true :class:`~quadcrawler.state.State` (scoring only)."""
-        return self.sim.state()
+        return self._truth.state
 
     @property
     def truth(self) -> TruthTrace:
@@ -164,11 +166,11 @@ class EngineHardware(SimulatedHardware):
 
     def advance(self, dt: float) -> None:
         """Step the engine ``dt`` s with the last written command."""
-        from ..engines.interface import JointCommand
         from ..rotations import matrix_to_rpy
 
         self.sim.write(JointCommand(self._ar_cmd, self._br_cmd))
         self.sim.advance(dt)
+        self._truth = self.sim.truth()
         self.time = self.sim.time
         self.beta_rate = self._br_cmd.copy()
         frames = self.sim.read()

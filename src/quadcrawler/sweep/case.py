@@ -122,13 +122,9 @@ def case_scenario(base: CaseBase, params: dict[str, Any], *, build_terrain: bool
 
 def _simulate(scenario, engine: str):
     """Run one scenario on one engine (a seam the tests replace)."""
-    if engine == "mujoco":
-        from ..engines.mujoco.run import simulate_mujoco
+    from ..engines.factory import simulate_engine
 
-        return simulate_mujoco(scenario)
-    from ..engines.kinematic.simulator import simulate
-
-    return simulate(scenario)
+    return simulate_engine(engine, scenario)
 
 
 def min_static_margin(scenario, trajectory, stride: int) -> tuple[float, float]:

@@ -129,6 +129,12 @@ class FaultInjector:
         return out
 
     @property
+    def one_sided_contact(self) -> bool:
+        """Whether a crawler may lose the ground (a :class:`Hole`): the engine's contact
+        is then one-sided."""
+        return any(isinstance(f, Hole) for f in self.faults)
+
+    @property
     def hydraulic(self) -> bool:
         """Whether any fault exists only on the pressure model (the run must use it)."""
         return any(isinstance(f, HYDRAULIC_FAULTS) for f in self.faults)

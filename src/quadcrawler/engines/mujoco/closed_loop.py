@@ -1,17 +1,26 @@
-"""The MuJoCo plant stepped by a controller: :class:`ClosedLoopPlant`.
+"""The MuJoCo plant stepped by a controller: :class:`ClosedLoopPlant`, and as an engine.
+
+* :class:`ClosedLoopPlant`: the plant of a scenario stepped command by command
+  through the hydraulic cylinders (servo or oil drive), with its own
+  :class:`PlantReading` and :class:`~quadcrawler.sensors.SensorTruth` samples;
+* :class:`MujocoEngine`: that plant behind the engine protocol
+  (:class:`~quadcrawler.engines.interface.Engine`), as the closed loop and the
+  ECU emulator step it.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ...sensors import SensorTruth
+from ...sensors import SensorModel, SensorTruth
 from ...state import State
 from ...terrain import FlatTerrain
+from ..interface import EngineOptions, EngineTruth, FaultSource, SampledEngine
 from .build import build_plant
 from .oil_drive import OilDrive
 from .run import set_friction
@@ -19,12 +28,10 @@ from .settings import SURFACEVEL_SEED, PlantSettings
 from .track_contact import BELT_FORCE
 
 if TYPE_CHECKING:
+    from ...hydraulics.pressure import HydraulicLegs
     from ...scenario import Scenario
 
-__all__ = ["ClosedLoopPlant", "PlantReading"]
-
-
-
+__all__ = ["ClosedLoopPlant", "MujocoEngine", "PlantReading"]
 
 
 # ---------------------------------------------------------------------------
@@ -52,7 +59,7 @@ class PlantReading:
         Sprocket centre above its patch's support plane, minus r.
     slip : float, m/s
         Norm of the four patches' slip velocities (as ``residual`` of
-        :func:`simulate_mujoco`).
+        :func:`~quadcrawler.engines.mujoco.run.simulate_mujoco`).
     """
 
     t: float
@@ -84,19 +91,21 @@ class ClosedLoopPlant:
     controller's model of it.
 
     With ``drive="oil"`` (issue 14) the hips are instead driven by the
-    cylinder forces of the pressure model (:class:`.oil_drive.OilDrive`):
-    the joint-rate command becomes spool commands through the inverse valve
+    cylinder forces of the pressure model
+    (:class:`~quadcrawler.engines.mujoco.oil_drive.OilDrive`): the joint-rate
+    command becomes spool commands through the inverse valve
     model (:func:`quadcrawler.hydraulics.pressure.spool_for_rates`, with the measured
     chamber pressures), and the oil column, not a servo, holds and moves the legs.
 
-    Build, settle (:func:`simulate_mujoco`'s settling phase: servos holding
-    the initial angles, tracks stopped), then :meth:`step`; with the oil
+    Build, settle (the settling phase of
+    :func:`~quadcrawler.engines.mujoco.run.simulate_mujoco`: servos holding the
+    initial angles, tracks stopped), then :meth:`step`; with the oil
     drive the chambers then take over the torques the servos held.
 
     Parameters
     ----------
     scenario : Scenario
-        Machine, terrain and initial pose (:func:`quadcrawler.simulate.initial_state`).
+        Machine, terrain and initial pose (:func:`quadcrawler.contact.initial_state`).
     settings : PlantSettings, optional
     drive : str
         ``"servo"`` (the cylinder position servo) or ``"oil"``.
@@ -132,7 +141,7 @@ class ClosedLoopPlant:
         self._hip_range = self.model.jnt_range[self._hip_jnt].copy()
         self._locked = np.zeros(4, dtype=bool)
         self._mj = mujoco
-        self.injector = None  # a quadcrawler.faults.FaultInjector, set by the closed loop
+        self.injector: FaultSource | None = None  # faults in the plant (MujocoEngine sets it)
         self.sample_period = 0.0  # s between sensor samples (0: no samples)
         self.samples: list[SensorTruth] = []
         self.reset()
@@ -274,8 +283,9 @@ class ClosedLoopPlant:
         the plant steps since the last sample (a MEMS IMU integrates delta angles and
         delta velocities internally: instantaneous values would alias the plant's
         contact vibration into the attitude). The drive torques (the sprocket radius times
-        the shear on each belt, :data:`.track_contact.TRACK_OUT`) are averaged alike (the
-        motor's port pressures through their damping orifices); None without the
+        the shear on each belt,
+        :data:`~quadcrawler.engines.mujoco.track_contact.TRACK_OUT`) are averaged alike
+        (the motor's port pressures through their damping orifices); None without the
         shear-law contact."""
         self.beta += self._br * self.h
         if self.sample_period <= 0.0:
@@ -351,3 +361,81 @@ class ClosedLoopPlant:
         stroke = stroke_length(self.hydraulics, alpha) - self.hydraulics.length_min
         return PlantReading(float(data.time), state, np.concatenate([v_b, w_b]),
                             self._ar.copy(), stroke, speed.copy(), gap, math.sqrt(slip2))
+
+
+# ---------------------------------------------------------------------------
+# The plant behind the engine protocol
+
+
+class MujocoEngine(SampledEngine):
+    """The MuJoCo plant of a scenario as an :class:`~quadcrawler.engines.interface.Engine`.
+
+    A :class:`ClosedLoopPlant` (the oil drive with ``hydraulics = "pressure"``, the
+    cylinder servos with ``"flow"``) on the scenario's ground with the injector's
+    holes, sampling its sensors every ``sample_dt``; opening or resetting it
+    settles the plant again (:meth:`ClosedLoopPlant.reset`).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Machine, terrain, initial pose.
+    sensor_model : SensorModel
+        Draws the readings (seeded by the caller).
+    options : EngineOptions, optional
+        ``hydraulics``, ``sample_dt``, ``plant_settings`` (``inner_dt`` is the
+        kinematic engine's and not read; the plant steps at its own time step).
+    injector : FaultSource, optional
+        Faults in the plant and the sensors; a hole in the ground.
+
+    Raises
+    ------
+    ValueError
+        If ``options.initial_state`` is set: the plant settles from its built pose.
+    """
+
+    def __init__(self, scenario: Scenario, sensor_model: SensorModel,
+                 options: EngineOptions | None = None,
+                 injector: FaultSource | None = None) -> None:
+        super().__init__(scenario, sensor_model, injector)
+        opt = EngineOptions() if options is None else options
+        if opt.initial_state is not None:
+            raise ValueError("the MuJoCo engine settles from the scenario's rest pose: "
+                             "initial_state is the kinematic engine's only")
+        sc = (scenario if self.ground is scenario.terrain
+              else dataclasses.replace(scenario, terrain=self.ground))
+        self.plant = ClosedLoopPlant(sc, opt.plant_settings,
+                                     drive="oil" if opt.hydraulics == "pressure" else "servo")
+        self.plant.injector = injector
+        self.sample_dt = sensor_model.spec.dt if opt.sample_dt is None else float(opt.sample_dt)
+        self._reset()
+
+    def _reset(self) -> None:
+        self._reading = self.plant.reset()
+        self.plant.start_sampling(self.sample_dt)
+
+    @property
+    def time(self) -> float:
+        return float(self._reading.t)
+
+    @property
+    def oil(self) -> HydraulicLegs | None:
+        return None if self.plant.oil is None else self.plant.oil.legs
+
+    def truth(self) -> EngineTruth:
+        r = self._reading
+        return EngineTruth(float(r.t), r.state, np.array(r.gap, dtype=float),
+                           np.array(r.twist_b, dtype=float), np.array(r.alpha_rate, dtype=float),
+                           np.array(r.flow, dtype=float), float(r.slip), **self._oil_truth())
+
+    def _standing(self) -> tuple[State, np.ndarray, np.ndarray | None]:
+        # standing: the drives hold no torque (None without the shear-law contact)
+        drive = None if self.plant.contact is None else np.zeros(4)
+        return self._reading.state, self.plant.beta, drive
+
+    def _take_samples(self) -> list[SensorTruth]:
+        samples, self.plant.samples = self.plant.samples, []
+        return samples
+
+    def _advance(self, alpha_rate_cmd: np.ndarray, sprocket_rate_cmd: np.ndarray,
+                 dt: float) -> None:
+        self._reading = self.plant.step(alpha_rate_cmd, sprocket_rate_cmd, dt)
