@@ -249,6 +249,26 @@ def test_bad_control_input_names_file_and_key(tmp_path, capsys):
     assert not (tmp_path / "x").exists()
 
 
+@pytest.mark.parametrize("key, value", [
+    ("noise_roll_deg", 0.1), ("noise_pitch_deg", 0.1), ("noise_height", 0.01),
+    ("bias_roll_deg", 0.5), ("bias_pitch_deg", -0.5), ("bias_height", 0.02),
+])
+def test_the_retired_noise_keys_are_refused_naming_the_sensors_table(key, value, tmp_path,
+                                                                     capsys):
+    from importlib import resources
+
+    text = (resources.files("quadcrawler") / "data" / "scenarios" / "slope.toml").read_text()
+    path = tmp_path / "noisy.toml"
+    path.write_text(text + f"\n[control]\n{key} = {value}\n")
+    assert main(["control", str(path), "--engine", "kinematic", "--out",
+                 str(tmp_path / "x"), "--duration", "0.1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    assert str(path) in err[0] and f"control.{key}" in err[0] and repr(value) in err[0]
+    assert "[sensors]" in err[0]
+    assert not (tmp_path / "x").exists()
+
+
 def test_controller_step_timing_reports_median_and_p99():
     """The figures' structure only: how fast is the benchmark's business (bench --json)."""
     t = controller_step_timing(200)
