@@ -15,8 +15,8 @@ the controller's step (``control/_kernels.py``) and the stability margins
 (``_stability_kernels.py``). They live apart from the kernels so that a command
 that runs only the install-time compiled kernels never imports numba. The kernels
 read the index constants as compile-time globals: numba's on-disk cache keys on the
-kernel's own file, so an edit of a layout here must come with a change of
-``_kernels.py`` (the tests that hold the kernels to the reference fail otherwise).
+kernel's own file, so an edit of a layout here clears the cached kernels
+(:func:`quadcrawler._jit_cache.ensure_fresh`; this file is one of its sources).
 """
 
 from __future__ import annotations

@@ -8,9 +8,9 @@ sprocket rates, residual). The tests hold them to the plain NumPy step.
 
 The no-slip rows (``leg_rows``, inlined here) live beside the engine kernels in
 :mod:`quadcrawler._kernels`. numba's on-disk cache keys a function on its own file
-only: after editing a kernel in another file that these call (``_kernels``,
-``_terrain_kernels``, ``_stability_kernels``), clear the ``__pycache__`` folders
-(docs/performance.md).
+only; an edit of a kernel in another file that these call (``_kernels``,
+``_terrain_kernels``, ``_stability_kernels``) clears the cached kernels of all of them
+(:func:`quadcrawler._jit_cache.ensure_fresh`, docs/performance.md).
 """
 
 from __future__ import annotations
