@@ -214,7 +214,8 @@ def test_the_digest_covers_every_module_the_compiled_code_comes_from():
             if isinstance(g, CPUDispatcher):
                 todo.append(g)
     assert {_module_file(m) for m in modules} <= set(_compiled.SOURCES)
-    runtime_only = {"_notice.py"}  # the compile notice: Python, never compiled
+    # Python run on import, never compiled: the compile notice, the cache check
+    runtime_only = {"_notice.py", "_jit_cache.py"}
     for rel in _compiled.SOURCES:
         name = "quadcrawler." + rel[:-3].replace("/", ".")
         pkg = name.split(".")[:-1]

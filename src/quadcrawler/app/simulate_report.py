@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from ..engines.factory import RENDERING_ENGINES, simulate_engine
 from ..errors import InputError
 from .output import atomic_output_dir, check_output_dir, check_rerun, inside, write_json
 
@@ -83,17 +84,9 @@ def run_simulate(scenario_name: str, out: Path, *, engine: str = "kinematic",
         from ..scenario import load_scenario
 
         scenario = load_scenario(scenario_name)
-        if engine == "mujoco":
-            from ..engines.mujoco import simulate_mujoco
-
-            result = simulate_mujoco(scenario, progress=progress)
-        else:
-            if video:
-                raise InputError("--video needs --engine mujoco", file="<argument>",
-                                 key="--video")
-            from ..engines.kinematic import simulate
-
-            result = simulate(scenario, progress=progress)
+        if video and engine not in RENDERING_ENGINES:
+            raise InputError("--video needs --engine mujoco", file="<argument>", key="--video")
+        result = simulate_engine(engine, scenario, progress=progress)
         with atomic_output_dir(out) as tmp:
             try:
                 if worker is not None:

@@ -22,7 +22,7 @@ if TYPE_CHECKING:
     from ..sensors import SensorModel
     from .result import SimulationResult
 
-__all__ = ["engine_factory", "engine_label", "open_engine", "simulate_engine"]
+__all__ = ["RENDERING_ENGINES", "engine_factory", "engine_label", "open_engine", "simulate_engine"]
 
 
 def open_engine(kind: str, scenario: Scenario, sensor_model: SensorModel,
@@ -64,6 +64,10 @@ def open_engine(kind: str, scenario: Scenario, sensor_model: SensorModel,
 
         return MujocoEngine(scenario, sensor_model, options, injector)
     raise ValueError(f"engine must be one of {ENGINES}, got {kind!r}")
+
+
+RENDERING_ENGINES = ("mujoco",)
+"""Engines whose runs can be rendered to a video (:mod:`quadcrawler.engines.mujoco.render`)."""
 
 
 def simulate_engine(kind: str, scenario: Scenario, *, progress: bool = False
