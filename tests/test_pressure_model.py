@@ -58,6 +58,7 @@ def _random_state(rng, PL, PG):
     S[:, hk.S_SPOOL] = rng.uniform(-1.0, 1.0, 4)
     S[:, hk.S_HYST] = S[:, hk.S_SPOOL] + rng.uniform(-0.01, 0.01, 4)
     S[:, hk.S_CB] = rng.uniform(0.0, 1.0, 4)
+    S[:, hk.S_PP] = rng.uniform(0.0, 360.0, 4) * BAR
     PS = np.array([rng.uniform(0.0, 1.0), 0.0])
     return S, PS
 
@@ -72,16 +73,20 @@ def test_kernel_matches_the_reference(hyd, integrate):
             PLt[0, hk.L_KLEAK] = rng.uniform(1e-9, 1e-7)
             PLt[1, hk.L_STUCK] = rng.uniform(-1.0, 1.0)
             PLt[2, hk.L_RELA] = PG[hk.G_PT]
-        S, PS = _random_state(rng, PLt, PG)
+        PGt = PG.copy()
+        if trial % 2 == 1:  # pilot damping, and a cylinder-mounted counterbalance valve
+            PGt[hk.G_TAUPP] = rng.uniform(1e-3, 0.5)
+            PGt[hk.G_VLINEA] = rng.uniform(0.02e-3, 0.4e-3)
+        S, PS = _random_state(rng, PLt, PGt)
         S2, PS2 = S.copy(), PS.copy()
         O, O2 = np.zeros((4, hk.NO)), np.zeros((4, hk.NO))
         load = rng.uniform(-5e4, 2e5, 4)
         mass = rng.uniform(500.0, 8000.0, 4)
         for _ in range(5):
             u = rng.uniform(-1.2, 1.2, 4)
-            hk.hydraulic_step(PLt, PG, S, PS, u, load, mass, 1e-3, 4, integrate, O)
-            reference_step(PLt, PG, S2, PS2, u, load, mass, 1e-3, 4, integrate, O2)
-        scale = np.array([1.0, 1.0, 1e7, 1e7, 1.0, 1.0, 1.0])
+            hk.hydraulic_step(PLt, PGt, S, PS, u, load, mass, 1e-3, 4, integrate, O)
+            reference_step(PLt, PGt, S2, PS2, u, load, mass, 1e-3, 4, integrate, O2)
+        scale = np.array([1.0, 1.0, 1e7, 1e7, 1.0, 1.0, 1.0, 1e7])
         np.testing.assert_allclose(S / scale, S2 / scale, rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(PS / [1.0, 1e7], PS2 / [1.0, 1e7], rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(O[:, hk.O_FORCE], O2[:, hk.O_FORCE], rtol=1e-9, atol=1e-3)
@@ -107,6 +112,52 @@ def test_static_loads_by_hand(machine, hyd):
     np.testing.assert_allclose(dg.ground_force, [weight / 2, 0, 0, weight / 2], atol=1e-6)
     assert dg.residual < 1e-6
     assert np.all(dg.cylinder_force[[1, 2]] < 0) and np.all(dg.rod_pressure[[1, 2]] > 3 * BAR)
+
+
+def test_reflected_mass_by_hand(machine, hyd):
+    # T = 1/2 m_eff xdot^2 with xdot = L' alpha_dot, the default machine on four legs at
+    # 60 deg: the platform share 2800 - 600 - 200 = 2000 kg rises with the hip at
+    # l cos(a) alpha_dot, the 600 kg crawler slides with the tip at l sin(a) alpha_dot,
+    # the 200 kg link (centre at l/2, l^2/12 about it) turns at alpha_dot
+    alpha, l = math.radians(60.0), 1.2
+    v_hip, v_tip = l * math.cos(alpha), l * math.sin(alpha)  # per unit alpha_dot
+    J = (2000.0 * v_hip**2 + 600.0 * v_tip**2
+         + 200.0 * ((v_hip / 2) ** 2 + (v_tip / 2) ** 2 + l**2 / 12))
+    assert J == pytest.approx(720.0 + 648.0 + 96.0)
+    a, c = math.hypot(0.4, 0.75), 1.0
+    theta = math.atan2(0.75, 0.4) + alpha
+    L = math.sqrt(a * a + c * c - 2 * a * c * math.cos(theta))
+    dL = a * c * math.sin(theta) / L
+    st_ = static_loads(machine, np.full(4, alpha))
+    np.testing.assert_allclose(st_.effective_mass, J / dL**2, rtol=1e-12)
+    # a hanging leg: crawler at the tip and link about the hip, (600 + 200 / 3) l^2
+    dg = static_loads(machine, np.full(4, alpha), np.array([1, 0, 0, 1], bool))
+    np.testing.assert_allclose(dg.effective_mass[[1, 2]], (600 + 200 / 3) * l**2 / dL**2,
+                               rtol=1e-12)
+    # the frequency falls by sqrt(816 / 1464) against the mass without the crawler
+    # (the issue's 11.6 -> 8.7 Hz, -25 %), and by sqrt(2256 / 2472) at 30 deg (-4.5 %)
+    x = stroke_length(hyd, np.full(4, alpha)) - hyd.length_min
+    f = natural_frequency(hyd, x, st_.effective_mass)[0]
+    assert f / natural_frequency(hyd, x, np.full(4, 816.0 / dL**2))[0] == pytest.approx(
+        math.sqrt(816.0 / 1464.0), rel=1e-12)
+    assert f == pytest.approx(8.67, abs=0.01)
+
+
+def test_cap_line_volume_follows_the_counterbalance_mount(hyd):
+    from quadcrawler.hydraulics.system import COUNTERBALANCE_PORT_VOLUME
+
+    x = np.full(4, 0.3)
+    va, vb = chamber_volumes(hyd, x)  # shipped: in the valve block, the hose inside
+    np.testing.assert_allclose(va, hyd.cap_area * 0.3 + 0.4e-3)
+    on_cyl = dataclasses.replace(hyd, circuit=dataclasses.replace(
+        hyd.circuit, counterbalance_mount="cylinder"))
+    va2, vb2 = chamber_volumes(on_cyl, x)
+    np.testing.assert_allclose(va2, hyd.cap_area * 0.3 + COUNTERBALANCE_PORT_VOLUME)
+    np.testing.assert_allclose(vb2, vb)  # the rod side keeps its hose
+    _, PG = pack_parameters(on_cyl)
+    assert PG[hk.G_VLINEA] == COUNTERBALANCE_PORT_VOLUME and PG[hk.G_VLINE] == 0.4e-3
+    assert np.all(natural_frequency(on_cyl, x, np.full(4, 3000.0))
+                  > natural_frequency(hyd, x, np.full(4, 3000.0)))
 
 
 def test_sizing_rule_picks_the_shipped_bore(machine, hyd):
@@ -152,7 +203,9 @@ def test_machine_that_cannot_stand_is_refused():
     ("key", "value"),
     [("relief_bar", -1.0), ("bulk_modulus_bar", 0.0), ("spool_deadband", 0.95),
      ("pump_margin_bar", 10.0), ("counterbalance_bar", 400.0), ("flow_gain_exponent", "x"),
-     ("line_volume_l", float("nan")), ("counterbalance_pilot_ratio", 0.0)],
+     ("line_volume_l", float("nan")), ("counterbalance_pilot_ratio", 0.0),
+     ("counterbalance_pilot_time_constant", -0.1), ("counterbalance_pilot_time_constant", 11.0),
+     ("counterbalance_mount", "boom"), ("counterbalance_mount", 1.0)],
 )
 def test_bad_pressure_keys_name_the_key(key, value):
     data = default_machine_dict()
@@ -249,7 +302,7 @@ def test_lowering_through_the_counterbalance_valve_without_runaway(machine, hyd)
     s, hist = lowering_test(machine, alpha)
     for i in (j - 1 for j in s["legs"]):
         fed = s["supply_speed_m_s"][i]
-        assert s["final_speed_m_s"][i] == pytest.approx(fed, rel=0.10)
+        assert s["steady_speed_m_s"][i] == pytest.approx(fed, rel=0.10)
         assert s["peak_speed_m_s"][i] <= 1.25 * fed
         assert s["min_rod_pressure_bar"][i] > 0.0  # the load never outruns the oil fed
         assert np.all(np.diff(hist.x[:, i]) <= 1e-12)  # it goes down, and only down
@@ -258,7 +311,7 @@ def test_lowering_through_the_counterbalance_valve_without_runaway(machine, hyd)
         hyd.circuit, counterbalance=1.0 * BAR, counterbalance_time_constant=1e-3))
     s2, _ = lowering_test(machine, alpha, open_cb)
     i = s2["legs"][0] - 1
-    assert s2["final_speed_m_s"][i] > 1.15 * s2["supply_speed_m_s"][i]
+    assert s2["steady_speed_m_s"][i] > 1.15 * s2["supply_speed_m_s"][i]
     assert s2["min_rod_pressure_bar"][i] < 0.0
 
 
@@ -306,6 +359,9 @@ def test_sheet_and_command(tmp_path, machine):
     for key in ("static_pressure_bar", "natural_frequency_hz", "stall_force_n",
                 "max_joint_rate_deg_s"):
         assert key in data
+    measured = data["natural_frequency_hz"]["measured"]
+    assert {r["pulsed"] for r in measured} == {"all four", "leg 1"}
+    assert "self-check" in data["natural_frequency_hz"]["note"]
     for leg in ("leg1", "leg2", "leg3", "leg4"):
         f = data["natural_frequency_hz"]
         assert f["model"][leg] == pytest.approx(f["closed_form"][leg], rel=0.10)
@@ -687,3 +743,25 @@ def test_pump_share_falls_to_zero_at_the_pressure_cut_off():
     for bar in (340.0, 350.0):  # at and above the cut-off (a relief at 350): no flow
         p[0, 2] = bar * BAR
         assert available_pump_share(hyd, p) == 0.0
+
+
+@pytest.mark.slow
+def test_ring_down_on_the_plant_against_the_closed_form(machine):
+    from quadcrawler.verification.hydraulic_ringdown import ring_down
+
+    # 30 deg: the platform and link dominate; the plant's ring-down (one leg, and the
+    # four in heave) within 10 % of the closed form
+    for legs in ((0,), (0, 1, 2, 3)):
+        r = ring_down(machine, 30.0, legs)
+        assert abs(r.relative_error) < 0.10, (legs, r.measured_hz, r.closed_form_hz)
+        assert 0.0 < r.damping_ratio < 0.2
+    # 60 deg, all four in heave: the tracks' shear holds the crawlers partly against
+    # the ground, so the measured frequency lies between the closed form with the
+    # crawler sliding freely (8.67 Hz) and with it fixed in the horizontal (11.6 Hz)
+    r = ring_down(machine, 60.0, (0, 1, 2, 3))
+    hyd = machine.hydraulics
+    alpha = np.full(4, math.radians(60.0))
+    dL = stroke_jacobian(hyd, alpha)
+    x = stroke_length(hyd, alpha) - hyd.length_min
+    f_fixed = natural_frequency(hyd, x, np.full(4, 816.0) / dL**2)[0]
+    assert r.closed_form_hz < r.measured_hz < f_fixed

@@ -499,14 +499,20 @@ def _sweep(args: argparse.Namespace) -> int:
 def _hydraulics(args: argparse.Namespace) -> int:
     from ..hydraulics.sheet import hydraulic_sheet, sheet_alpha
     from ..machine import load_machine
-    from .hydraulics_sheet import format_sheet, write_hydraulic_sheet
+    from .hydraulics_sheet import (
+        format_measured,
+        format_sheet,
+        measured_frequencies,
+        write_hydraulic_sheet,
+    )
     from .output import check_output_dir
 
     check_output_dir(args.out)
     machine = load_machine(args.machine)
     sheet = hydraulic_sheet(machine, sheet_alpha(machine, args.alpha_deg))
-    write_hydraulic_sheet(sheet, args.out)
-    print(format_sheet(sheet), end="")
+    measured = measured_frequencies(machine)
+    write_hydraulic_sheet(sheet, args.out, measured)
+    print(format_sheet(sheet) + format_measured(measured), end="")
     print(f"-> {args.out}")
     return 0
 

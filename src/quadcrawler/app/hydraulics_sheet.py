@@ -20,7 +20,37 @@ from ..hydraulics.sheet import HydraulicSheet
 from ..hydraulics.system import BAR
 from .output import atomic_output_dir, write_json
 
-__all__ = ["LEG_LABELS", "format_sheet", "write_hydraulic_sheet"]
+__all__ = ["LEG_LABELS", "MEASURED_ALPHA_DEG", "format_sheet", "measured_frequencies",
+           "write_hydraulic_sheet"]
+
+MEASURED_ALPHA_DEG = (30.0, 60.0)
+"""Leg angles of the plant ring-downs beside the closed form, deg (held to the joint range)."""
+
+SELF_CHECK_NOTE = ("model: the pressure model's piston integrated with the same reflected mass "
+                   "as the closed form (a self-check of the step, not of the mass); measured: "
+                   "ring-downs on the MuJoCo plant with the oil drive (platform, links and "
+                   "crawlers as the multibody model moves them, the track contact under them)")
+
+
+def measured_frequencies(machine: Any) -> list[dict[str, Any]]:
+    """Ring-downs on the MuJoCo plant at :data:`MEASURED_ALPHA_DEG`
+    (:func:`quadcrawler.verification.hydraulic_ringdown.ring_down`): all four spools
+    pulsed (the heave mode the closed form's platform quarter stands for) and
+    leg 1's alone; one dict per ring-down."""
+    from ..verification.hydraulic_ringdown import ring_down
+
+    lo = math.degrees(float(np.max(machine.alpha_lower)))
+    hi = math.degrees(float(np.min(machine.alpha_upper)))
+    rows = []
+    for a in MEASURED_ALPHA_DEG:
+        for legs, name in (((0, 1, 2, 3), "all four"), ((0,), "leg 1")):
+            r = ring_down(machine, min(max(a, lo), hi), legs)
+            rows.append({"alpha_deg": r.alpha_deg, "pulsed": name, "leg": r.legs[0] + 1,
+                         "measured_hz": r.measured_hz, "closed_form_hz": r.closed_form_hz,
+                         "relative_error": r.relative_error,
+                         "damping_ratio": r.damping_ratio,
+                         "amplitude_bar": r.amplitude_bar, "fit_rms_bar": r.fit_rms_bar})
+    return rows
 
 LEG_LABELS = ("1 front-left", "2 front-right", "3 rear-left", "4 rear-right")
 """Leg labels of the plots and the table, in leg order."""
@@ -54,8 +84,8 @@ def format_sheet(sheet: HydraulicSheet) -> str:
             f"{sheet.natural_frequency_hz['closed_form'][i]:.2f}",
             f"{sheet.stall_force_n['model'][i] / 1e3:.1f}",
             f"{sheet.stall_force_n['relief'][i] / 1e3:.1f}",
-            "-" if not np.isfinite(sheet.lowering["final_speed_m_s"][i])
-            else f"{sheet.lowering['final_speed_m_s'][i]:.3f}",
+            "-" if not np.isfinite(sheet.lowering["steady_speed_m_s"][i])
+            else f"{sheet.lowering['steady_speed_m_s'][i]:.3f}",
         )
     buf = StringIO()
     Console(file=buf, width=200, force_terminal=False).print(t)
@@ -71,9 +101,15 @@ def format_sheet(sheet: HydraulicSheet) -> str:
     legs = low["legs"]
     buf.write(f"model tests at alpha {math.degrees(sheet.alpha_ref):.1f} deg; lowering legs "
               + " and ".join(str(i) for i in legs) + " (carrying the machine) through their "
-              "counterbalance valves: final speed "
-              + ", ".join(f"{low['final_speed_m_s'][i - 1]:.3f}" for i in legs)
-              + " m/s, peak " + ", ".join(f"{low['peak_speed_m_s'][i - 1]:.3f}" for i in legs)
+              f"counterbalance valves: after {low['steady_after_s']:g} s speed "
+              + ", ".join(f"{low['steady_speed_m_s'][i - 1]:.3f}" for i in legs)
+              + " m/s (swing " + ", ".join(f"{low['speed_peak_to_peak_m_s'][i - 1]:.3f}"
+                                            for i in legs)
+              + " m/s peak to peak), rod pressure "
+              + ", ".join(f"{low['rod_pressure_mean_bar'][i - 1]:.1f} +- "
+                          f"{0.5 * low['rod_pressure_peak_to_peak_bar'][i - 1]:.1f}"
+                          for i in legs)
+              + " bar, peak " + ", ".join(f"{low['peak_speed_m_s'][i - 1]:.3f}" for i in legs)
               + " m/s, what the valve and pump feed the rod side "
               + ", ".join(f"{low['supply_speed_m_s'][i - 1]:.3f}" for i in legs)
               + " m/s, lowest rod pressure "
@@ -154,9 +190,26 @@ def _plots(sheet: HydraulicSheet, out: Path) -> list[Path]:
     return files
 
 
-def write_hydraulic_sheet(sheet: HydraulicSheet, out_dir: str | Path) -> dict[str, Any]:
-    """Write ``hydraulics.json`` and the plots into ``out_dir`` (atomically); return the JSON."""
+def format_measured(rows: list[dict[str, Any]]) -> str:
+    """Lines of the ring-downs for the terminal."""
+    return "".join(
+        f"ring-down on the MuJoCo plant at alpha {r['alpha_deg']:.1f} deg, {r['pulsed']} "
+        f"pulsed: {r['measured_hz']:.2f} Hz (damping ratio {r['damping_ratio']:.3f}) against "
+        f"{r['closed_form_hz']:.2f} Hz closed form ({100 * r['relative_error']:+.1f} %)\n"
+        for r in rows)
+
+
+def write_hydraulic_sheet(sheet: HydraulicSheet, out_dir: str | Path,
+                          measured: list[dict[str, Any]] | None = None) -> dict[str, Any]:
+    """Write ``hydraulics.json`` and the plots into ``out_dir`` (atomically); return the JSON.
+
+    ``measured``: :func:`measured_frequencies`' rows, written as
+    ``natural_frequency_hz.measured``.
+    """
     data = sheet.as_json()
+    data["natural_frequency_hz"]["note"] = SELF_CHECK_NOTE
+    if measured is not None:
+        data["natural_frequency_hz"]["measured"] = measured
     with atomic_output_dir(out_dir) as tmp:
         files = _plots(sheet, tmp)
         data["plots"] = [f.name for f in files]

@@ -14,7 +14,8 @@ free), cap relief setting (Pa), rod relief setting (Pa).
 ``S`` (state per leg), shape (4, :data:`NS`): piston position x from the closed
 end (m), piston speed (m/s, + extending), cap pressure p_A (Pa), rod pressure p_B
 (Pa), spool position (fraction of stroke, + extends), hysteresis output,
-counterbalance valve opening (0..1).
+counterbalance valve opening (0..1), the rod pressure its pilot sees behind the pilot
+damping orifice (Pa).
 ``PS`` (pump state), shape (:data:`NPS`,): displacement fraction, supply pressure (Pa).
 ``O`` (outputs per leg), shape (4, :data:`NO`): net valve flow into A and into B
 (m^3/s, over the last substep), cylinder force p_A A_A - p_B A_B (N), relief flow
@@ -34,12 +35,12 @@ _JIT = {"cache": True, "boundscheck": False, "fastmath": False, "error_model": "
 
 NPL = 8
 L_AA, L_AB, L_STROKE, L_K, L_KLEAK, L_STUCK, L_RELA, L_RELB = range(NPL)
-NPG = 22
+NPG = 24
 (G_BETA, G_VLINE, G_PMAX, G_POWER, G_MARGIN, G_TAUSW, G_GREL, G_PT, G_PCB, G_KPILOT,
  G_CBBAND, G_DPC, G_DEAD, G_HYST, G_RATE, G_EXP, G_PLAM, G_FRIC, G_QMAX, G_TAUV, G_TAUCB,
- G_GAC) = range(NPG)
-NS = 7
-S_X, S_V, S_PA, S_PB, S_SPOOL, S_HYST, S_CB = range(NS)
+ G_GAC, G_TAUPP, G_VLINEA) = range(NPG)
+NS = 8
+S_X, S_V, S_PA, S_PB, S_SPOOL, S_HYST, S_CB, S_PP = range(NS)
 NPS = 2
 PS_EPS, PS_PS = range(NPS)
 NO = 5
@@ -119,6 +120,8 @@ def hydraulic_step(PL, PG, S, PS, u, load, mass, dt, n_sub, integrate, O):
     lag_v = 1.0 - np.exp(-h / PG[G_TAUV])
     lag_sw = 1.0 - np.exp(-h / PG[G_TAUSW])
     lag_cb = 1.0 - np.exp(-h / PG[G_TAUCB])
+    lag_pp = 1.0 - np.exp(-h / PG[G_TAUPP]) if PG[G_TAUPP] > 0.0 else 1.0
+    vline_a = PG[G_VLINEA]
     gac = PG[G_GAC]
     dmax = PG[G_RATE] * h
     half_h = 0.5 * PG[G_HYST]
@@ -199,8 +202,10 @@ def hydraulic_step(PL, PG, S, PS, u, load, mass, dt, n_sub, integrate, O):
                         keq = ka * kcb / np.sqrt(ka * ka + kcb * kcb)
                         gA -= keq * orifice(pa - pt, plam)
                         dA -= keq * orifice_slope(pa - pt, plam)
-            # counterbalance valve: opening lags its pilot balance (damping orifice)
-            cbt = (pa + PG[G_KPILOT] * pb - PG[G_PCB]) / PG[G_CBBAND]
+            # counterbalance valve: the pilot sees the rod pressure through its damping
+            # orifice (a first-order lag), the opening lags its pilot balance
+            S[i, S_PP] += lag_pp * (pb - S[i, S_PP])
+            cbt = (pa + PG[G_KPILOT] * S[i, S_PP] - PG[G_PCB]) / PG[G_CBBAND]
             S[i, S_CB] += lag_cb * (min(max(cbt, 0.0), 1.0) - S[i, S_CB])
             qa_valve = gA + PL[i, L_AA] * v
             qb_valve = gB - PL[i, L_AB] * v
@@ -211,7 +216,7 @@ def hydraulic_step(PL, PG, S, PS, u, load, mass, dt, n_sub, integrate, O):
             # chamber pressures: linearly implicit Euler in each chamber's own pressure,
             # reliefs and anti-cavitation checks (below 0 gauge) taken at the new pressure
             x = S[i, S_X]
-            ca = h * beta / (PL[i, L_AA] * x + vline)
+            ca = h * beta / (PL[i, L_AA] * x + vline_a)
             cbv = h * beta / (PL[i, L_AB] * (PL[i, L_STROKE] - x) + vline)
             pa_n = implicit_pressure(pa, gA, dA, ca, PL[i, L_RELA], grel, gac)
             pb_n = implicit_pressure(pb, gB, dB, cbv, PL[i, L_RELB], grel, gac)

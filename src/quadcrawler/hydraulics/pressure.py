@@ -21,9 +21,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..constants import GRAVITY
 from . import _kernels as hk
-from .statics import static_loads
+from .statics import reflected_inertia, static_loads
 from .system import (
     BAR,
     HydraulicSystem,
@@ -117,6 +116,8 @@ def pack_parameters(hyd: HydraulicSystem) -> tuple[np.ndarray, np.ndarray]:
     PG[hk.G_TAUV] = hyd.valve_time_constant
     PG[hk.G_TAUCB] = c.counterbalance_time_constant
     PG[hk.G_GAC] = float(np.max(hyd.max_flow)) / ANTICAVITATION_DROP
+    PG[hk.G_TAUPP] = c.counterbalance_pilot_time_constant
+    PG[hk.G_VLINEA] = c.cap_line_volume
     return PL, PG
 
 
@@ -166,7 +167,7 @@ def reference_step(PL: np.ndarray, PG: np.ndarray, S: np.ndarray, PS: np.ndarray
     """
     g = dict(zip(("beta", "vline", "pmax", "power", "margin", "tausw", "grel", "pt", "pcb",
                   "kpilot", "cbband", "dpc", "dead", "hyst", "rate", "exp", "plam", "fric",
-                  "qmax", "tauv", "taucb", "gac"), PG, strict=True))
+                  "qmax", "tauv", "taucb", "gac", "taupp", "vlinea"), PG, strict=True))
     h = dt / n_sub
     AA, AB, stroke, K = PL[:, hk.L_AA], PL[:, hk.L_AB], PL[:, hk.L_STROKE], PL[:, hk.L_K]
     stuck = PL[:, hk.L_STUCK]
@@ -215,13 +216,15 @@ def reference_step(PL: np.ndarray, PG: np.ndarray, S: np.ndarray, PS: np.ndarray
         keq = np.where(ret & (cb > 0.0), ka * kcb / np.where(denom > 0.0, denom, 1.0), 0.0)
         gA -= keq * _orifice(pa - g["pt"], g["plam"])
         dA -= keq * _orifice_slope(pa - g["pt"], g["plam"])
-        cbt = np.clip((pa + g["kpilot"] * pb - g["pcb"]) / g["cbband"], 0.0, 1.0)
+        lag_pp = 1.0 - math.exp(-h / g["taupp"]) if g["taupp"] > 0.0 else 1.0
+        S[:, hk.S_PP] += lag_pp * (pb - S[:, hk.S_PP])
+        cbt = np.clip((pa + g["kpilot"] * S[:, hk.S_PP] - g["pcb"]) / g["cbband"], 0.0, 1.0)
         S[:, hk.S_CB] += (1.0 - math.exp(-h / g["taucb"])) * (cbt - S[:, hk.S_CB])
         qa_valve, qb_valve = gA + AA * v, gB - AB * v
         kl = PL[:, hk.L_KLEAK]
         gA -= kl * _orifice(pa - g["pt"], g["plam"])
         dA -= kl * _orifice_slope(pa - g["pt"], g["plam"])
-        ca = h * g["beta"] / (AA * x + g["vline"])
+        ca = h * g["beta"] / (AA * x + g["vlinea"])
         cbv = h * g["beta"] / (AB * (stroke - x) + g["vline"])
         S[:, hk.S_PA] = _implicit_pressure(pa, gA, dA, ca, PL[:, hk.L_RELA], g["grel"],
                                            g["gac"])
@@ -344,6 +347,7 @@ class HydraulicLegs:
         self.S[:, hk.S_X] = 0.5 * self.PL[:, hk.L_STROKE]
         self.S[:, hk.S_PA] = self.hyd.circuit.tank_pressure
         self.S[:, hk.S_PB] = self.hyd.circuit.tank_pressure
+        self.S[:, hk.S_PP] = self.hyd.circuit.tank_pressure
         self.PS = np.zeros(hk.NPS)
         self.O = np.zeros((4, hk.NO))
         self.queue = np.zeros((self.n_delay + 1, 4))
@@ -364,12 +368,14 @@ class HydraulicLegs:
         self.S[:, hk.S_PB] = np.where(f >= 0.0, pt, (pt * aa - f) / ab)
         self.S[:, hk.S_SPOOL] = 0.0
         self.S[:, hk.S_HYST] = 0.0
+        self.S[:, hk.S_PP] = self.S[:, hk.S_PB]
         self.O[:, hk.O_FORCE] = self.S[:, hk.S_PA] * aa - self.S[:, hk.S_PB] * ab
 
     def set_pressures(self, p_cap: np.ndarray, p_rod: np.ndarray) -> None:
         """Chamber pressures (Pa, gauge, shape (4,) each) set, e.g. to measured values."""
         self.S[:, self._hk.S_PA] = p_cap
         self.S[:, self._hk.S_PB] = p_rod
+        self.S[:, self._hk.S_PP] = p_rod
 
     def _delayed(self, spool_cmd: np.ndarray) -> np.ndarray:
         self.queue[self.head[0]] = spool_cmd
@@ -455,10 +461,14 @@ class HydraulicLegs:
 
 
 def chamber_volumes(hyd: HydraulicSystem, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Cap and rod oil volumes with their lines at piston positions ``x`` (m), m^3 each (4,)."""
+    """Cap and rod oil volumes with their lines at piston positions ``x`` (m), m^3 each (4,).
+
+    The cap side's line counts where the counterbalance valve leaves it between the
+    valve and the piston (:attr:`~quadcrawler.hydraulics.system.Circuit.cap_line_volume`).
+    """
     stroke = hyd.length_max - hyd.length_min
-    v = hyd.circuit.line_volume
-    return hyd.cap_area * x + v, hyd.rod_area * (stroke - x) + v
+    c = hyd.circuit
+    return hyd.cap_area * x + c.cap_line_volume, hyd.rod_area * (stroke - x) + c.line_volume
 
 
 def natural_frequency(hyd: HydraulicSystem, x: np.ndarray, mass: np.ndarray) -> np.ndarray:
@@ -673,12 +683,8 @@ class PressureCylinderBank:
         lc = self.machine.link_lengths * np.cos(np.asarray(alpha, dtype=float))
         g = stroke_jacobian(self.hyd, alpha)
         self.load = four.cylinder_force + (n - four.ground_force) * lc / g
-        m_c = np.array([leg.crawler_mass for leg in self.machine.legs])
-        m_l = np.array([leg.link_mass for leg in self.machine.legs])
-        l2 = self.machine.link_lengths**2
-        held = (np.maximum(n / GRAVITY - m_c - m_l, 0.0) * lc**2 + m_l * l2 / 3.0) / g**2
-        hanging = (m_c + m_l / 3.0) * l2 / g**2
-        self.mass = s * held + (1.0 - s) * hanging
+        held, hanging = reflected_inertia(self.machine, alpha, n)
+        self.mass = (s * held + (1.0 - s) * hanging) / g**2
 
     def step(self, alpha: np.ndarray, alpha_rate_cmd: np.ndarray) -> np.ndarray:
         """Advance one step from joint angles ``alpha``; return the joint rates, rad/s (4,).

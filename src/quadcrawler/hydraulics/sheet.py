@@ -57,8 +57,10 @@ STALL_TIME = 2.0
 LOWERING_TIME = 3.0
 """Duration of the lowering test, s."""
 
-LOWERING_FINAL_WINDOW = 0.3
-"""The lowering test's final speed is the mean over this long before the stroke end, s."""
+LOWERING_TRANSIENT = 1.0
+"""The lowering test's steady speed, and the peak-to-peak swings of speed and rod
+pressure, are taken from this time to the stroke end, s (the valve's opening
+transient before it)."""
 
 ANGLE_STEP_DEG = 5.0
 """Spacing of the sheet's leg-angle grid, deg (the joint limits always included)."""
@@ -175,9 +177,12 @@ def lowering_test(machine: Machine, alpha: np.ndarray, hyd: HydraulicSystem | No
     Returns
     -------
     (summary dict, time history); the summary has per leg (NaN for the legs
-    not lowered) the largest and the final retraction speed (m/s), the speed
-    the valve's and the shared pump's flow allow into the rod side (m/s), and
-    the lowest rod pressure once moving (bar).
+    not lowered) the largest retraction speed (m/s); from
+    :data:`LOWERING_TRANSIENT` to the stroke end the mean retraction speed
+    (``steady_speed_m_s``) and its peak-to-peak swing, the rod pressure's mean
+    and peak-to-peak swing (bar) and their ratio (a counterbalance valve that
+    hunts swings); the speed the valve's and the shared pump's flow allow into
+    the rod side (m/s), and the lowest rod pressure once moving (bar).
     """
     hyd = machine.hydraulics if hyd is None else hyd
     sup = np.zeros(4, dtype=bool)
@@ -191,14 +196,20 @@ def lowering_test(machine: Machine, alpha: np.ndarray, hyd: HydraulicSystem | No
     hist = _run(legs, n, spool, lambda k: st.cylinder_force, st.effective_mass)
     q = np.minimum(hyd.max_flow, hyd.pump_flow / np.count_nonzero(sup))
     nan = np.full(4, math.nan)
-    peak, final, min_rod = nan.copy(), nan.copy(), nan.copy()
-    tail = int(round(LOWERING_FINAL_WINDOW / SHEET_DT))
+    peak, steady, min_rod = nan.copy(), nan.copy(), nan.copy()
+    v_pp, p_mean, p_pp = nan.copy(), nan.copy(), nan.copy()
     for i in np.flatnonzero(sup):
         inside = np.flatnonzero(hist.x[:, i] > 1e-6)  # before the stroke end
         last = int(inside[-1]) if inside.size else 0
         moving = np.flatnonzero(hist.v[: last + 1, i] < -1e-3)
         peak[i] = -float(np.min(hist.v[:, i]))
-        final[i] = -float(np.mean(hist.v[max(0, last - tail): last + 1, i]))
+        after = np.flatnonzero(hist.t[: last + 1] >= LOWERING_TRANSIENT)
+        if after.size:  # after the transient, before the stroke end
+            v, pb = -hist.v[after, i], hist.p_rod[after, i]
+            steady[i] = float(np.mean(v))
+            v_pp[i] = float(np.ptp(v))
+            p_mean[i] = float(np.mean(pb))
+            p_pp[i] = float(np.ptp(pb))
         if moving.size:
             min_rod[i] = float(np.min(hist.p_rod[moving, i]))
     summary = {
@@ -206,7 +217,12 @@ def lowering_test(machine: Machine, alpha: np.ndarray, hyd: HydraulicSystem | No
         "legs": [int(i) + 1 for i in np.flatnonzero(sup)],
         "load_n": np.where(sup, st.cylinder_force, math.nan),
         "peak_speed_m_s": peak,
-        "final_speed_m_s": final,
+        "steady_after_s": LOWERING_TRANSIENT,
+        "steady_speed_m_s": steady,
+        "speed_peak_to_peak_m_s": v_pp,
+        "rod_pressure_mean_bar": p_mean / BAR,
+        "rod_pressure_peak_to_peak_bar": p_pp / BAR,
+        "rod_pressure_swing_share": p_pp / p_mean,
         "supply_speed_m_s": np.where(sup, q / hyd.rod_area, math.nan),
         "min_rod_pressure_bar": min_rod / BAR,
     }

@@ -34,6 +34,7 @@ __all__ = [
     "Sizing",
     "StaticLoads",
     "euler_buckling_force",
+    "reflected_inertia",
     "size_bore",
     "standing_problem",
     "static_loads",
@@ -108,10 +109,13 @@ def static_loads(machine: Machine, alpha: np.ndarray, support: np.ndarray | None
 
     and the holding pressures ``p_A = (F + p_T A_B) / A_A`` (pushing) or
     ``p_B = (p_T A_A - F) / A_B`` (pulling). The effective mass at the piston
-    is the supported share of the machine moving with the hip,
-    ``(N / g - m_crawler - m_link) (l cos alpha / L')^2``, plus the link
-    turning about its crawler end, ``m_link l^2 / 3 / L'^2`` (a hanging leg:
-    crawler and link about the hip).
+    is the kinetic energy of everything the cylinder moves over ``(dL/dalpha)^2``
+    (:func:`reflected_inertia`): the supported share of the platform moving with
+    the hip, the crawler moving with the leg's tip and the link::
+
+        m_eff = ((N/g - m_c - m_l) (l cos a)^2 + m_c (l sin a)^2 + m_l l^2 / 3) / L'^2
+
+    (a hanging leg: ``(m_c + m_l / 3) l^2 / L'^2``, crawler and link about the hip).
 
     Parameters
     ----------
@@ -145,11 +149,57 @@ def static_loads(machine: Machine, alpha: np.ndarray, support: np.ndarray | None
     g = stroke_jacobian(hyd, alpha)
     F = (N - m_c * GRAVITY - 0.5 * m_l * GRAVITY) * lc / g
     p_a, p_b = _chamber_pressures(hyd, F)
-    l2 = machine.link_lengths**2
-    held = np.maximum(N / GRAVITY - m_c - m_l, 0.0) * lc**2 + m_l * l2 / 3.0
-    hanging = (m_c + m_l / 3.0) * l2
+    held, hanging = reflected_inertia(machine, alpha, N)
     m_eff = np.where(support, held, hanging) / g**2
     return StaticLoads(alpha, support, N, F, p_a, p_b, m_eff, residual)
+
+
+def reflected_inertia(machine: Machine, alpha: np.ndarray, ground_force: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """Inertia about the joint angle of everything one cylinder moves, kg m^2, each (4,).
+
+    From the kinetic energy ``T = 1/2 J alpha_dot^2`` with the platform held
+    level and still in the horizontal; divided by ``(dL/dalpha)^2`` it is the mass
+    reflected to the piston, ``T = 1/2 m_eff xdot^2`` with ``xdot = L' alpha_dot``.
+
+    * **Crawler on the ground** (``held``): the crawler stays on the ground and the
+      hip rises at ``l cos(alpha) alpha_dot``, carrying its share of the platform
+      ``N/g - m_crawler - m_link``; the crawler slides with the leg's tip at
+      ``l sin(alpha) alpha_dot`` horizontally (SPEC section 1: ``s_x = d l cos alpha``
+      from the hip); the link's centre moves at half of each, and it turns at
+      ``alpha_dot`` (``m_link l^2 / 12`` about its centre)::
+
+          J = (N/g - m_c - m_l) (l cos a)^2 + m_c (l sin a)^2
+              + m_l ((l cos a / 2)^2 + (l sin a / 2)^2 + l^2 / 12)
+            = (N/g - m_c - m_l) (l cos a)^2 + m_c (l sin a)^2 + m_l l^2 / 3
+
+    * **Crawler off the ground** (``hanging``): the hip still, the crawler a point
+      mass at the sprocket moving with the tip at ``l alpha_dot``, the link turning
+      about the hip: ``J = (m_c + m_l / 3) l^2``.
+
+    The crawler hangs on a free pitch hinge at its sprocket axle (no inertia of its
+    own about the hinge in the machine file), so its own rotation does not couple
+    with the joint angle: in both cases it only translates.
+
+    Parameters
+    ----------
+    machine : Machine
+    alpha : ndarray, shape (4,), rad
+    ground_force : ndarray, shape (4,), N
+        Vertical ground reaction on each crawler (its platform share follows).
+
+    Returns
+    -------
+    (held, hanging) : ndarray, shape (4,) each, kg m^2
+    """
+    alpha = np.asarray(alpha, dtype=float)
+    m_c = np.array([leg.crawler_mass for leg in machine.legs])
+    m_l = np.array([leg.link_mass for leg in machine.legs])
+    l2 = machine.link_lengths**2
+    platform = np.maximum(np.asarray(ground_force, dtype=float) / GRAVITY - m_c - m_l, 0.0)
+    held = (platform * np.cos(alpha)**2 + m_c * np.sin(alpha)**2 + m_l / 3.0) * l2
+    hanging = (m_c + m_l / 3.0) * l2
+    return held, hanging
 
 
 DIAGONALS = ((0, 3), (1, 2))

@@ -61,6 +61,8 @@ if TYPE_CHECKING:  # the machine is a type here; machine.py builds on this modul
 
 __all__ = [
     "BAR",
+    "COUNTERBALANCE_MOUNTS",
+    "COUNTERBALANCE_PORT_VOLUME",
     "LPM",
     "Circuit",
     "Cylinder",
@@ -106,6 +108,8 @@ _CIRCUIT_KEYS = {
     "counterbalance_pilot_ratio": ("counterbalance_pilot_ratio", 1.0, 0.5, 30.0),
     "counterbalance_band_bar": ("counterbalance_band", 1e5, 0.1, 500.0),
     "counterbalance_time_constant": ("counterbalance_time_constant", 1.0, 1e-3, 10.0),
+    "counterbalance_pilot_time_constant": ("counterbalance_pilot_time_constant", 1.0, 0.0,
+                                           10.0),
     "valve_pressure_drop_bar": ("valve_pressure_drop", 1e5, 0.5, 100.0),
     "spool_deadband": ("spool_deadband", 1.0, 0.0, 0.9),
     "spool_hysteresis": ("spool_hysteresis", 1.0, 0.0, 0.5),
@@ -116,8 +120,19 @@ _CIRCUIT_KEYS = {
 }
 """``[hydraulics]`` keys of the pressure model: Circuit field, unit, bounds (file units)."""
 
+COUNTERBALANCE_MOUNTS = ("valve", "cylinder")
+"""Where the counterbalance valves sit (``counterbalance_mount``): in the valve block, the
+hose between them and the cylinder (inside the held cap volume), or flanged on the
+cylinder's cap port, the hose on the valve side (outside it)."""
+
+COUNTERBALANCE_PORT_VOLUME = 0.05e-3
+"""Oil between a cylinder-mounted counterbalance valve's seat and the piston at zero
+stroke (the valve body's and the cylinder port's drillings), m^3: the cap side's dead
+volume with ``counterbalance_mount = "cylinder"``."""
+
 _HYDRAULICS_KEYS = frozenset(
-    {"pump_flow_lpm", "valve_time_constant", "valve_dead_time", "cylinder"}
+    {"pump_flow_lpm", "valve_time_constant", "valve_dead_time", "cylinder",
+     "counterbalance_mount"}
 ) | frozenset(_CIRCUIT_KEYS)
 
 
@@ -223,7 +238,16 @@ class Circuit:
         Rise of ``p_cap + pilot_ratio p_rod`` above the setting over which it opens fully.
     counterbalance_time_constant : float, s
         Lag of the counterbalance valve's opening behind its pilot balance (the
-        damping orifice of its pilot).
+        poppet's own damping).
+    counterbalance_pilot_time_constant : float, s
+        Pilot damping: the pressure the pilot piston sees lags the rod pressure by
+        this (a damping orifice into the pilot chamber, a first-order lag); 0: none.
+    counterbalance_mount : str
+        Where the counterbalance valves sit (:data:`COUNTERBALANCE_MOUNTS`):
+        ``"valve"`` in the valve block, the cap line between them and the cylinder,
+        so the held cap volume is ``A_A x + line_volume``; ``"cylinder"`` flanged on
+        the cap port, the line on the valve side, so it is
+        ``A_A x +`` :data:`COUNTERBALANCE_PORT_VOLUME`.
     valve_pressure_drop : float, Pa
         Rated pressure drop per metering edge at the rated flow (and the compensator setting).
     spool_deadband : float
@@ -254,6 +278,8 @@ class Circuit:
     counterbalance_pilot_ratio: float = 4.0
     counterbalance_band: float = 30.0 * BAR
     counterbalance_time_constant: float = 0.2
+    counterbalance_pilot_time_constant: float = 0.0
+    counterbalance_mount: str = "valve"
     valve_pressure_drop: float = 14.0 * BAR
     spool_deadband: float = 0.10
     spool_hysteresis: float = 0.02
@@ -261,6 +287,13 @@ class Circuit:
     flow_gain_exponent: float = 1.5
     laminar_pressure: float = 1.0 * BAR
     viscous_friction: float = 2.0e4
+
+    @property
+    def cap_line_volume(self) -> float:
+        """Oil between the counterbalance valve's seat and the cap chamber at zero
+        stroke, m^3 (follows :attr:`counterbalance_mount`)."""
+        return (self.line_volume if self.counterbalance_mount == "valve"
+                else COUNTERBALANCE_PORT_VOLUME)
 
 
 @dataclass(frozen=True, eq=False)
@@ -630,6 +663,8 @@ def _circuit_from_table(top) -> Circuit:
     for key, (name, unit, low, high) in _CIRCUIT_KEYS.items():
         default = getattr(base, name) / unit
         values[name] = top.number(key, default, low=low, high=high) * unit
+    values["counterbalance_mount"] = top.string("counterbalance_mount", base.counterbalance_mount,
+                                                choices=COUNTERBALANCE_MOUNTS)
     c = Circuit(**values)
     bar = 1e5
     if not c.pump_margin > c.valve_pressure_drop:
