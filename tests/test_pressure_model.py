@@ -765,3 +765,27 @@ def test_ring_down_on_the_plant_against_the_closed_form(machine):
     x = stroke_length(hyd, alpha) - hyd.length_min
     f_fixed = natural_frequency(hyd, x, np.full(4, 816.0) / dL**2)[0]
     assert r.closed_form_hz < r.measured_hz < f_fixed
+
+
+def test_thrust_case_by_hand(machine, hyd):
+    from quadcrawler.hydraulics.statics import worst_static_pressure, worst_thrust_pressure
+
+    # no grade: the normal-load case
+    t0 = worst_thrust_pressure(machine, hyd, grade=0.0)
+    assert t0.pressure == pytest.approx(worst_static_pressure(machine, hyd)[0], rel=1e-12)
+    # 20 deg: legs 1 and 4 carry all (N = W / 2), the thrust N tan(20 deg) forward on
+    # leg 1 (a forward leg, d = +1), by hand at the angle found
+    grade = math.radians(20.0)
+    t = worst_thrust_pressure(machine, hyd, grade=grade)
+    assert (t.leg, t.direction, t.diagonal) == (0, "forward", "legs 1 and 4")
+    alpha = t.alpha
+    assert t.pressure > 1.5 * t.normal_pressure  # the thrust's moment counts
+    n = 11200.0 * GRAVITY / 2
+    a, c = math.hypot(0.4, 0.75), 1.0
+    theta = math.atan2(0.75, 0.4) + alpha
+    L = math.sqrt(a * a + c * c - 2 * a * c * math.cos(theta))
+    dL = a * c * math.sin(theta) / L
+    F = ((n - 700.0 * GRAVITY) * 1.2 * math.cos(alpha)
+         + 1.2 * math.sin(alpha) * n * math.tan(grade)) / dL
+    A_A, A_B = math.pi * 0.08**2 / 4, math.pi * (0.08**2 - 0.056**2) / 4
+    assert t.pressure == pytest.approx((F + 3 * BAR * A_B) / A_A, rel=1e-12)

@@ -97,6 +97,13 @@ def format_sheet(sheet: HydraulicSheet) -> str:
         f"{s.worst_leg + 1} at alpha {math.degrees(s.worst_alpha):.1f} deg, {s.diagonal} "
         f"carrying all); rod {s.rod * 1e3:.0f} mm (Euler buckling "
         f"{s.buckling_force / 1e3:.0f} kN at full extension)\n")
+    tc = sheet.thrust_case
+    buf.write(
+        f"with the tracks' thrust on the steepest grade ({math.degrees(tc.grade):.1f} deg, "
+        f"closed form on {tc.soil}; thrust W tan(grade)): {tc.pressure / BAR:.1f} bar = "
+        f"{100 * tc.pressure / (sheet.relief_bar * BAR):.1f} % of relief, leg {tc.leg + 1} "
+        f"at alpha {math.degrees(tc.alpha):.1f} deg, {tc.diagonal} carrying all, climbing "
+        f"{tc.direction} (normal load alone there {tc.normal_pressure / BAR:.1f} bar)\n")
     low = sheet.lowering
     legs = low["legs"]
     buf.write(f"model tests at alpha {math.degrees(sheet.alpha_ref):.1f} deg; lowering legs "

@@ -23,7 +23,15 @@ import numpy as np
 
 from ..errors import InputError
 from .pressure import HydraulicLegs, natural_frequency
-from .statics import DIAGONALS, SIZING_RELIEF_SHARE, Sizing, size_bore, static_loads
+from .statics import (
+    DIAGONALS,
+    SIZING_RELIEF_SHARE,
+    Sizing,
+    ThrustCase,
+    size_bore,
+    static_loads,
+    worst_thrust_pressure,
+)
 from .system import BAR, HydraulicSystem, hydraulics_of, stroke_jacobian, stroke_length
 
 if TYPE_CHECKING:  # the machine is a type here; machine.py builds on the hydraulics
@@ -272,6 +280,7 @@ class HydraulicSheet:
     stall_force_n: dict[str, np.ndarray]
     lowering: dict[str, Any]
     sizing: Sizing
+    thrust_case: ThrustCase
     relief_bar: float
     pump_pressure_bar: float
     bore_m: np.ndarray
@@ -308,6 +317,21 @@ class HydraulicSheet:
                 "rod_buckling_force_n": self.sizing.buckling_force,
                 "candidates": [{"bore_m": b, "worst_pressure_bar": p / BAR}
                                for b, p in self.sizing.candidates],
+                "with_thrust": {
+                    "rule": "the same worst case with the tracks pushing W tan(grade) "
+                            "(T_i = N_i tan(grade), normal loads at their level values) on "
+                            "the steepest closed-form grade over the named soils; its "
+                            "moment d l sin(alpha) T about the hip added",
+                    "grade_deg": math.degrees(self.thrust_case.grade),
+                    "soil": self.thrust_case.soil,
+                    "worst_pressure_bar": self.thrust_case.pressure / BAR,
+                    "relief_share": self.thrust_case.pressure / (self.relief_bar * BAR),
+                    "normal_load_only_bar": self.thrust_case.normal_pressure / BAR,
+                    "worst_leg": self.thrust_case.leg + 1,
+                    "worst_alpha_deg": math.degrees(self.thrust_case.alpha),
+                    "diagonal": self.thrust_case.diagonal,
+                    "direction": self.thrust_case.direction,
+                },
             },
             "alpha_deg": per_leg(np.degrees(self.alpha_grid)),
             "static_pressure_bar": {
@@ -411,7 +435,8 @@ def hydraulic_sheet(machine: Machine, alpha_ref: float | None = None, *, compile
         joint_rate=rate, alpha_ref=a_ref,
         natural_frequency_hz={"model": f_model, "closed_form": f_closed},
         stall_force_n={"model": stall, "relief": relief}, lowering=lower,
-        sizing=size_bore(machine, hyd), relief_bar=c.relief / BAR,
+        sizing=size_bore(machine, hyd), thrust_case=worst_thrust_pressure(machine, hyd),
+        relief_bar=c.relief / BAR,
         pump_pressure_bar=c.pump_pressure / BAR,
         bore_m=np.array([cy.bore for cy in hyd.cylinders]),
         rod_m=np.array([cy.rod for cy in hyd.cylinders]),

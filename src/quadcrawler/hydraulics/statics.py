@@ -33,12 +33,15 @@ __all__ = [
     "STEEL_MODULUS",
     "Sizing",
     "StaticLoads",
+    "ThrustCase",
     "euler_buckling_force",
     "reflected_inertia",
     "size_bore",
     "standing_problem",
     "static_loads",
+    "steepest_grade",
     "worst_static_pressure",
+    "worst_thrust_pressure",
 ]
 
 ISO_BORES_MM = (25, 32, 40, 50, 63, 80, 100, 125, 140, 160, 180, 200, 220, 250, 280, 320)
@@ -229,6 +232,98 @@ def worst_static_pressure(machine: Machine, hyd: HydraulicSystem | None = None, 
             if st.cap_pressure[i] > best[0]:
                 best = (float(st.cap_pressure[i]), i, float(alpha),
                         f"legs {pair[0] + 1} and {pair[1] + 1}")
+    return best
+
+
+@dataclass(frozen=True)
+class ThrustCase:
+    """Result of :func:`worst_thrust_pressure`: the worst static case with the track's thrust.
+
+    Attributes
+    ----------
+    pressure : float, Pa
+        Highest holding cap pressure.
+    leg : int
+    alpha : float, rad
+    diagonal : str
+    direction : str
+        ``"forward"`` or ``"reverse"``: which way the machine climbs.
+    grade : float, rad
+        The grade (the thrust bound ``W tan(grade)``).
+    soil : str
+        The soil whose closed-form gradeability gives the grade.
+    normal_pressure : float, Pa
+        The same case without the thrust (the normal load only).
+    """
+
+    pressure: float
+    leg: int
+    alpha: float
+    diagonal: str
+    direction: str
+    grade: float
+    soil: str
+    normal_pressure: float
+
+
+def steepest_grade(machine: Machine) -> tuple[float, str]:
+    """The steepest grade (rad) the machine climbs over the named soils, and that soil.
+
+    The closed-form gradeability (:func:`quadcrawler.soil.gradeability`: shear-law
+    thrust at full slip against the grade and the compaction resistance, rigid
+    ground at mu 0.8) of the machine's weight on its tracks.
+    """
+    from ..soil import NAMED_SOILS, gradeability
+
+    weight = machine.total_mass * GRAVITY
+    best = (-1.0, "")
+    for name, soil in NAMED_SOILS.items():
+        g = gradeability(soil, weight, list(machine.crawler_widths),
+                         list(machine.crawler_lengths))
+        if g > best[0]:
+            best = (g, name)
+    return best
+
+
+def worst_thrust_pressure(machine: Machine, hyd: HydraulicSystem | None = None,
+                          grade: float | None = None, n_angles: int = 27) -> ThrustCase:
+    """The worst static case of :func:`worst_static_pressure` with the track's thrust added.
+
+    The machine climbs ``grade`` (default :func:`steepest_grade`); the tracks push
+    with ``W tan(grade)`` in all, shared in proportion to the crawlers' normal loads
+    (``T_i = N_i tan(grade)``: the thrust bound the grade asks for; the normal loads
+    kept at their level-ground values, conservative by ``1 / cos(grade)``). The
+    thrust's moment about the hip adds to the virtual work on the joint angle
+    (as :func:`quadcrawler.control.estimator.crawler_loads` reads it)::
+
+        F_cyl dL/dalpha = (N - m_c g - m_l g / 2) l cos(alpha) + d l sin(alpha) T
+
+    ``d = +1`` for a forward leg, ``-1`` for a backward one, ``T`` + forward (the
+    machine climbing forward; ``"reverse"`` the other way). Over the joint range,
+    both diagonals carrying and both directions.
+    """
+    hyd = machine.hydraulics if hyd is None else hyd
+    soil = ""
+    if grade is None:
+        grade, soil = steepest_grade(machine)
+    lo = float(np.max(machine.alpha_lower))
+    hi = float(np.min(machine.alpha_upper))
+    best = None
+    for alpha in np.linspace(lo, hi, n_angles):
+        a4 = np.full(4, alpha)
+        arm = machine.directions * machine.link_lengths * np.sin(a4) / stroke_jacobian(hyd, a4)
+        for pair in DIAGONALS:
+            sup = np.zeros(4, dtype=bool)
+            sup[list(pair)] = True
+            st = static_loads(machine, a4, sup, hyd)
+            for direction, sign in (("forward", 1.0), ("reverse", -1.0)):
+                F = st.cylinder_force + arm * sign * st.ground_force * math.tan(grade)
+                p_cap, _ = _chamber_pressures(hyd, F)
+                i = int(np.argmax(p_cap))
+                if best is None or p_cap[i] > best.pressure:
+                    best = ThrustCase(float(p_cap[i]), i, float(alpha),
+                                      f"legs {pair[0] + 1} and {pair[1] + 1}", direction,
+                                      float(grade), soil, float(st.cap_pressure[i]))
     return best
 
 
