@@ -771,12 +771,12 @@ def test_thrust_case_by_hand(machine, hyd):
     from quadcrawler.hydraulics.statics import worst_static_pressure, worst_thrust_pressure
 
     # no grade: the normal-load case
-    t0 = worst_thrust_pressure(machine, hyd, grade=0.0)
+    t0 = worst_thrust_pressure(machine, 0.0, hyd)
     assert t0.pressure == pytest.approx(worst_static_pressure(machine, hyd)[0], rel=1e-12)
     # 20 deg: legs 1 and 4 carry all (N = W / 2), the thrust N tan(20 deg) forward on
     # leg 1 (a forward leg, d = +1), by hand at the angle found
     grade = math.radians(20.0)
-    t = worst_thrust_pressure(machine, hyd, grade=grade)
+    t = worst_thrust_pressure(machine, grade, hyd)
     assert (t.leg, t.direction, t.diagonal) == (0, "forward", "legs 1 and 4")
     alpha = t.alpha
     assert t.pressure > 1.5 * t.normal_pressure  # the thrust's moment counts

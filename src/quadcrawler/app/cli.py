@@ -503,13 +503,15 @@ def _hydraulics(args: argparse.Namespace) -> int:
         format_measured,
         format_sheet,
         measured_frequencies,
+        steepest_grade,
         write_hydraulic_sheet,
     )
     from .output import check_output_dir
 
     check_output_dir(args.out)
     machine = load_machine(args.machine)
-    sheet = hydraulic_sheet(machine, sheet_alpha(machine, args.alpha_deg))
+    sheet = hydraulic_sheet(machine, sheet_alpha(machine, args.alpha_deg),
+                            grade=steepest_grade(machine))
     measured = measured_frequencies(machine)
     write_hydraulic_sheet(sheet, args.out, measured)
     print(format_sheet(sheet) + format_measured(measured), end="")

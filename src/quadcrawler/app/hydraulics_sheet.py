@@ -20,8 +20,8 @@ from ..hydraulics.sheet import HydraulicSheet
 from ..hydraulics.system import BAR
 from .output import atomic_output_dir, write_json
 
-__all__ = ["LEG_LABELS", "MEASURED_ALPHA_DEG", "format_sheet", "measured_frequencies",
-           "write_hydraulic_sheet"]
+__all__ = ["LEG_LABELS", "MEASURED_ALPHA_DEG", "format_measured", "format_sheet",
+           "measured_frequencies", "steepest_grade", "write_hydraulic_sheet"]
 
 MEASURED_ALPHA_DEG = (30.0, 60.0)
 """Leg angles of the plant ring-downs beside the closed form, deg (held to the joint range)."""
@@ -30,6 +30,26 @@ SELF_CHECK_NOTE = ("model: the pressure model's piston integrated with the same 
                    "as the closed form (a self-check of the step, not of the mass); measured: "
                    "ring-downs on the MuJoCo plant with the oil drive (platform, links and "
                    "crawlers as the multibody model moves them, the track contact under them)")
+
+
+def steepest_grade(machine: Any) -> tuple[float, str]:
+    """The steepest grade (rad) the machine climbs over the named soils, and that soil.
+
+    The closed-form gradeability (:func:`quadcrawler.soil.gradeability`: shear-law
+    thrust at full slip against the grade and the compaction resistance, rigid
+    ground at mu 0.8) of the machine's weight on its tracks.
+    """
+    from ..constants import GRAVITY
+    from ..soil import NAMED_SOILS, gradeability
+
+    weight = machine.total_mass * GRAVITY
+    best = (-1.0, "")
+    for name, soil in NAMED_SOILS.items():
+        g = gradeability(soil, weight, list(machine.crawler_widths),
+                         list(machine.crawler_lengths))
+        if g > best[0]:
+            best = (g, name)
+    return best
 
 
 def measured_frequencies(machine: Any) -> list[dict[str, Any]]:
@@ -98,12 +118,13 @@ def format_sheet(sheet: HydraulicSheet) -> str:
         f"carrying all); rod {s.rod * 1e3:.0f} mm (Euler buckling "
         f"{s.buckling_force / 1e3:.0f} kN at full extension)\n")
     tc = sheet.thrust_case
-    buf.write(
-        f"with the tracks' thrust on the steepest grade ({math.degrees(tc.grade):.1f} deg, "
-        f"closed form on {tc.soil}; thrust W tan(grade)): {tc.pressure / BAR:.1f} bar = "
-        f"{100 * tc.pressure / (sheet.relief_bar * BAR):.1f} % of relief, leg {tc.leg + 1} "
-        f"at alpha {math.degrees(tc.alpha):.1f} deg, {tc.diagonal} carrying all, climbing "
-        f"{tc.direction} (normal load alone there {tc.normal_pressure / BAR:.1f} bar)\n")
+    if tc is not None:
+        buf.write(
+            f"with the tracks' thrust on the steepest grade ({math.degrees(tc.grade):.1f} deg, "
+            f"closed form on {tc.soil}; thrust W tan(grade)): {tc.pressure / BAR:.1f} bar = "
+            f"{100 * tc.pressure / (sheet.relief_bar * BAR):.1f} % of relief, leg {tc.leg + 1} "
+            f"at alpha {math.degrees(tc.alpha):.1f} deg, {tc.diagonal} carrying all, climbing "
+            f"{tc.direction} (normal load alone there {tc.normal_pressure / BAR:.1f} bar)\n")
     low = sheet.lowering
     legs = low["legs"]
     buf.write(f"model tests at alpha {math.degrees(sheet.alpha_ref):.1f} deg; lowering legs "

@@ -280,7 +280,7 @@ class HydraulicSheet:
     stall_force_n: dict[str, np.ndarray]
     lowering: dict[str, Any]
     sizing: Sizing
-    thrust_case: ThrustCase
+    thrust_case: ThrustCase | None
     relief_bar: float
     pump_pressure_bar: float
     bore_m: np.ndarray
@@ -317,7 +317,7 @@ class HydraulicSheet:
                 "rod_buckling_force_n": self.sizing.buckling_force,
                 "candidates": [{"bore_m": b, "worst_pressure_bar": p / BAR}
                                for b, p in self.sizing.candidates],
-                "with_thrust": {
+                "with_thrust": None if self.thrust_case is None else {
                     "rule": "the same worst case with the tracks pushing W tan(grade) "
                             "(T_i = N_i tan(grade), normal loads at their level values) on "
                             "the steepest closed-form grade over the named soils; its "
@@ -367,8 +367,8 @@ def _angle_grid(lo: float, hi: float) -> np.ndarray:
     return np.unique(np.concatenate([[lo], inner[inner > lo + 1e-9], [hi]]))
 
 
-def hydraulic_sheet(machine: Machine, alpha_ref: float | None = None, *, compiled: bool = True
-                    ) -> HydraulicSheet:
+def hydraulic_sheet(machine: Machine, alpha_ref: float | None = None, *, compiled: bool = True,
+                    grade: tuple[float, str] | None = None) -> HydraulicSheet:
     """Compute the sizing sheet of ``machine`` (see the module docstring).
 
     Parameters
@@ -380,6 +380,10 @@ def hydraulic_sheet(machine: Machine, alpha_ref: float | None = None, *, compile
         Leg angle of the model tests; default 60 deg held to the joint limits.
     compiled : bool
         Run the tests with the compiled kernel (else the NumPy reference).
+    grade : (float rad, str), optional
+        The grade of the sizing case with the track's thrust and the soil it comes
+        from (:func:`~quadcrawler.hydraulics.statics.worst_thrust_pressure`); None:
+        no such case.
     """
     hyd = hydraulics_of(machine)
     c = hyd.circuit
@@ -435,7 +439,9 @@ def hydraulic_sheet(machine: Machine, alpha_ref: float | None = None, *, compile
         joint_rate=rate, alpha_ref=a_ref,
         natural_frequency_hz={"model": f_model, "closed_form": f_closed},
         stall_force_n={"model": stall, "relief": relief}, lowering=lower,
-        sizing=size_bore(machine, hyd), thrust_case=worst_thrust_pressure(machine, hyd),
+        sizing=size_bore(machine, hyd),
+        thrust_case=None if grade is None else worst_thrust_pressure(machine, grade[0], hyd,
+                                                                     soil=grade[1]),
         relief_bar=c.relief / BAR,
         pump_pressure_bar=c.pump_pressure / BAR,
         bore_m=np.array([cy.bore for cy in hyd.cylinders]),

@@ -39,7 +39,6 @@ __all__ = [
     "size_bore",
     "standing_problem",
     "static_loads",
-    "steepest_grade",
     "worst_static_pressure",
     "worst_thrust_pressure",
 ]
@@ -266,30 +265,12 @@ class ThrustCase:
     normal_pressure: float
 
 
-def steepest_grade(machine: Machine) -> tuple[float, str]:
-    """The steepest grade (rad) the machine climbs over the named soils, and that soil.
-
-    The closed-form gradeability (:func:`quadcrawler.soil.gradeability`: shear-law
-    thrust at full slip against the grade and the compaction resistance, rigid
-    ground at mu 0.8) of the machine's weight on its tracks.
-    """
-    from ..soil import NAMED_SOILS, gradeability
-
-    weight = machine.total_mass * GRAVITY
-    best = (-1.0, "")
-    for name, soil in NAMED_SOILS.items():
-        g = gradeability(soil, weight, list(machine.crawler_widths),
-                         list(machine.crawler_lengths))
-        if g > best[0]:
-            best = (g, name)
-    return best
-
-
-def worst_thrust_pressure(machine: Machine, hyd: HydraulicSystem | None = None,
-                          grade: float | None = None, n_angles: int = 27) -> ThrustCase:
+def worst_thrust_pressure(machine: Machine, grade: float, hyd: HydraulicSystem | None = None,
+                          n_angles: int = 27, soil: str = "") -> ThrustCase:
     """The worst static case of :func:`worst_static_pressure` with the track's thrust added.
 
-    The machine climbs ``grade`` (default :func:`steepest_grade`); the tracks push
+    The machine climbs ``grade`` (rad; the sheet takes the steepest closed-form grade
+    over the named soils, ``soil`` naming it); the tracks push
     with ``W tan(grade)`` in all, shared in proportion to the crawlers' normal loads
     (``T_i = N_i tan(grade)``: the thrust bound the grade asks for; the normal loads
     kept at their level-ground values, conservative by ``1 / cos(grade)``). The
@@ -303,9 +284,6 @@ def worst_thrust_pressure(machine: Machine, hyd: HydraulicSystem | None = None,
     both diagonals carrying and both directions.
     """
     hyd = machine.hydraulics if hyd is None else hyd
-    soil = ""
-    if grade is None:
-        grade, soil = steepest_grade(machine)
     lo = float(np.max(machine.alpha_lower))
     hi = float(np.min(machine.alpha_upper))
     best = None
