@@ -23,7 +23,15 @@ import numpy as np
 
 from ..errors import InputError
 from .pressure import HydraulicLegs, natural_frequency
-from .statics import DIAGONALS, SIZING_RELIEF_SHARE, Sizing, size_bore, static_loads
+from .statics import (
+    DIAGONALS,
+    SIZING_RELIEF_SHARE,
+    Sizing,
+    ThrustCase,
+    size_bore,
+    static_loads,
+    worst_thrust_pressure,
+)
 from .system import BAR, HydraulicSystem, hydraulics_of, stroke_jacobian, stroke_length
 
 if TYPE_CHECKING:  # the machine is a type here; machine.py builds on the hydraulics
@@ -57,8 +65,10 @@ STALL_TIME = 2.0
 LOWERING_TIME = 3.0
 """Duration of the lowering test, s."""
 
-LOWERING_FINAL_WINDOW = 0.3
-"""The lowering test's final speed is the mean over this long before the stroke end, s."""
+LOWERING_TRANSIENT = 1.0
+"""The lowering test's steady speed, and the peak-to-peak swings of speed and rod
+pressure, are taken from this time to the stroke end, s (the valve's opening
+transient before it)."""
 
 ANGLE_STEP_DEG = 5.0
 """Spacing of the sheet's leg-angle grid, deg (the joint limits always included)."""
@@ -175,9 +185,12 @@ def lowering_test(machine: Machine, alpha: np.ndarray, hyd: HydraulicSystem | No
     Returns
     -------
     (summary dict, time history); the summary has per leg (NaN for the legs
-    not lowered) the largest and the final retraction speed (m/s), the speed
-    the valve's and the shared pump's flow allow into the rod side (m/s), and
-    the lowest rod pressure once moving (bar).
+    not lowered) the largest retraction speed (m/s); from
+    :data:`LOWERING_TRANSIENT` to the stroke end the mean retraction speed
+    (``steady_speed_m_s``) and its peak-to-peak swing, the rod pressure's mean
+    and peak-to-peak swing (bar) and their ratio (a counterbalance valve that
+    hunts swings); the speed the valve's and the shared pump's flow allow into
+    the rod side (m/s), and the lowest rod pressure once moving (bar).
     """
     hyd = machine.hydraulics if hyd is None else hyd
     sup = np.zeros(4, dtype=bool)
@@ -191,14 +204,20 @@ def lowering_test(machine: Machine, alpha: np.ndarray, hyd: HydraulicSystem | No
     hist = _run(legs, n, spool, lambda k: st.cylinder_force, st.effective_mass)
     q = np.minimum(hyd.max_flow, hyd.pump_flow / np.count_nonzero(sup))
     nan = np.full(4, math.nan)
-    peak, final, min_rod = nan.copy(), nan.copy(), nan.copy()
-    tail = int(round(LOWERING_FINAL_WINDOW / SHEET_DT))
+    peak, steady, min_rod = nan.copy(), nan.copy(), nan.copy()
+    v_pp, p_mean, p_pp = nan.copy(), nan.copy(), nan.copy()
     for i in np.flatnonzero(sup):
         inside = np.flatnonzero(hist.x[:, i] > 1e-6)  # before the stroke end
         last = int(inside[-1]) if inside.size else 0
         moving = np.flatnonzero(hist.v[: last + 1, i] < -1e-3)
         peak[i] = -float(np.min(hist.v[:, i]))
-        final[i] = -float(np.mean(hist.v[max(0, last - tail): last + 1, i]))
+        after = np.flatnonzero(hist.t[: last + 1] >= LOWERING_TRANSIENT)
+        if after.size:  # after the transient, before the stroke end
+            v, pb = -hist.v[after, i], hist.p_rod[after, i]
+            steady[i] = float(np.mean(v))
+            v_pp[i] = float(np.ptp(v))
+            p_mean[i] = float(np.mean(pb))
+            p_pp[i] = float(np.ptp(pb))
         if moving.size:
             min_rod[i] = float(np.min(hist.p_rod[moving, i]))
     summary = {
@@ -206,7 +225,12 @@ def lowering_test(machine: Machine, alpha: np.ndarray, hyd: HydraulicSystem | No
         "legs": [int(i) + 1 for i in np.flatnonzero(sup)],
         "load_n": np.where(sup, st.cylinder_force, math.nan),
         "peak_speed_m_s": peak,
-        "final_speed_m_s": final,
+        "steady_after_s": LOWERING_TRANSIENT,
+        "steady_speed_m_s": steady,
+        "speed_peak_to_peak_m_s": v_pp,
+        "rod_pressure_mean_bar": p_mean / BAR,
+        "rod_pressure_peak_to_peak_bar": p_pp / BAR,
+        "rod_pressure_swing_share": p_pp / p_mean,
         "supply_speed_m_s": np.where(sup, q / hyd.rod_area, math.nan),
         "min_rod_pressure_bar": min_rod / BAR,
     }
@@ -256,6 +280,7 @@ class HydraulicSheet:
     stall_force_n: dict[str, np.ndarray]
     lowering: dict[str, Any]
     sizing: Sizing
+    thrust_case: ThrustCase | None
     relief_bar: float
     pump_pressure_bar: float
     bore_m: np.ndarray
@@ -292,6 +317,21 @@ class HydraulicSheet:
                 "rod_buckling_force_n": self.sizing.buckling_force,
                 "candidates": [{"bore_m": b, "worst_pressure_bar": p / BAR}
                                for b, p in self.sizing.candidates],
+                "with_thrust": None if self.thrust_case is None else {
+                    "rule": "the same worst case with the tracks pushing W tan(grade) "
+                            "(T_i = N_i tan(grade), normal loads at their level values) on "
+                            "the steepest closed-form grade over the named soils; its "
+                            "moment d l sin(alpha) T about the hip added",
+                    "grade_deg": math.degrees(self.thrust_case.grade),
+                    "soil": self.thrust_case.soil,
+                    "worst_pressure_bar": self.thrust_case.pressure / BAR,
+                    "relief_share": self.thrust_case.pressure / (self.relief_bar * BAR),
+                    "normal_load_only_bar": self.thrust_case.normal_pressure / BAR,
+                    "worst_leg": self.thrust_case.leg + 1,
+                    "worst_alpha_deg": math.degrees(self.thrust_case.alpha),
+                    "diagonal": self.thrust_case.diagonal,
+                    "direction": self.thrust_case.direction,
+                },
             },
             "alpha_deg": per_leg(np.degrees(self.alpha_grid)),
             "static_pressure_bar": {
@@ -327,8 +367,8 @@ def _angle_grid(lo: float, hi: float) -> np.ndarray:
     return np.unique(np.concatenate([[lo], inner[inner > lo + 1e-9], [hi]]))
 
 
-def hydraulic_sheet(machine: Machine, alpha_ref: float | None = None, *, compiled: bool = True
-                    ) -> HydraulicSheet:
+def hydraulic_sheet(machine: Machine, alpha_ref: float | None = None, *, compiled: bool = True,
+                    grade: tuple[float, str] | None = None) -> HydraulicSheet:
     """Compute the sizing sheet of ``machine`` (see the module docstring).
 
     Parameters
@@ -340,6 +380,10 @@ def hydraulic_sheet(machine: Machine, alpha_ref: float | None = None, *, compile
         Leg angle of the model tests; default 60 deg held to the joint limits.
     compiled : bool
         Run the tests with the compiled kernel (else the NumPy reference).
+    grade : (float rad, str), optional
+        The grade of the sizing case with the track's thrust and the soil it comes
+        from (:func:`~quadcrawler.hydraulics.statics.worst_thrust_pressure`); None:
+        no such case.
     """
     hyd = hydraulics_of(machine)
     c = hyd.circuit
@@ -395,7 +439,10 @@ def hydraulic_sheet(machine: Machine, alpha_ref: float | None = None, *, compile
         joint_rate=rate, alpha_ref=a_ref,
         natural_frequency_hz={"model": f_model, "closed_form": f_closed},
         stall_force_n={"model": stall, "relief": relief}, lowering=lower,
-        sizing=size_bore(machine, hyd), relief_bar=c.relief / BAR,
+        sizing=size_bore(machine, hyd),
+        thrust_case=None if grade is None else worst_thrust_pressure(machine, grade[0], hyd,
+                                                                     soil=grade[1]),
+        relief_bar=c.relief / BAR,
         pump_pressure_bar=c.pump_pressure / BAR,
         bore_m=np.array([cy.bore for cy in hyd.cylinders]),
         rod_m=np.array([cy.rod for cy in hyd.cylinders]),

@@ -33,11 +33,14 @@ __all__ = [
     "STEEL_MODULUS",
     "Sizing",
     "StaticLoads",
+    "ThrustCase",
     "euler_buckling_force",
+    "reflected_inertia",
     "size_bore",
     "standing_problem",
     "static_loads",
     "worst_static_pressure",
+    "worst_thrust_pressure",
 ]
 
 ISO_BORES_MM = (25, 32, 40, 50, 63, 80, 100, 125, 140, 160, 180, 200, 220, 250, 280, 320)
@@ -108,10 +111,13 @@ def static_loads(machine: Machine, alpha: np.ndarray, support: np.ndarray | None
 
     and the holding pressures ``p_A = (F + p_T A_B) / A_A`` (pushing) or
     ``p_B = (p_T A_A - F) / A_B`` (pulling). The effective mass at the piston
-    is the supported share of the machine moving with the hip,
-    ``(N / g - m_crawler - m_link) (l cos alpha / L')^2``, plus the link
-    turning about its crawler end, ``m_link l^2 / 3 / L'^2`` (a hanging leg:
-    crawler and link about the hip).
+    is the kinetic energy of everything the cylinder moves over ``(dL/dalpha)^2``
+    (:func:`reflected_inertia`): the supported share of the platform moving with
+    the hip, the crawler moving with the leg's tip and the link::
+
+        m_eff = ((N/g - m_c - m_l) (l cos a)^2 + m_c (l sin a)^2 + m_l l^2 / 3) / L'^2
+
+    (a hanging leg: ``(m_c + m_l / 3) l^2 / L'^2``, crawler and link about the hip).
 
     Parameters
     ----------
@@ -145,11 +151,57 @@ def static_loads(machine: Machine, alpha: np.ndarray, support: np.ndarray | None
     g = stroke_jacobian(hyd, alpha)
     F = (N - m_c * GRAVITY - 0.5 * m_l * GRAVITY) * lc / g
     p_a, p_b = _chamber_pressures(hyd, F)
-    l2 = machine.link_lengths**2
-    held = np.maximum(N / GRAVITY - m_c - m_l, 0.0) * lc**2 + m_l * l2 / 3.0
-    hanging = (m_c + m_l / 3.0) * l2
+    held, hanging = reflected_inertia(machine, alpha, N)
     m_eff = np.where(support, held, hanging) / g**2
     return StaticLoads(alpha, support, N, F, p_a, p_b, m_eff, residual)
+
+
+def reflected_inertia(machine: Machine, alpha: np.ndarray, ground_force: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """Inertia about the joint angle of everything one cylinder moves, kg m^2, each (4,).
+
+    From the kinetic energy ``T = 1/2 J alpha_dot^2`` with the platform held
+    level and still in the horizontal; divided by ``(dL/dalpha)^2`` it is the mass
+    reflected to the piston, ``T = 1/2 m_eff xdot^2`` with ``xdot = L' alpha_dot``.
+
+    * **Crawler on the ground** (``held``): the crawler stays on the ground and the
+      hip rises at ``l cos(alpha) alpha_dot``, carrying its share of the platform
+      ``N/g - m_crawler - m_link``; the crawler slides with the leg's tip at
+      ``l sin(alpha) alpha_dot`` horizontally (SPEC section 1: ``s_x = d l cos alpha``
+      from the hip); the link's centre moves at half of each, and it turns at
+      ``alpha_dot`` (``m_link l^2 / 12`` about its centre)::
+
+          J = (N/g - m_c - m_l) (l cos a)^2 + m_c (l sin a)^2
+              + m_l ((l cos a / 2)^2 + (l sin a / 2)^2 + l^2 / 12)
+            = (N/g - m_c - m_l) (l cos a)^2 + m_c (l sin a)^2 + m_l l^2 / 3
+
+    * **Crawler off the ground** (``hanging``): the hip still, the crawler a point
+      mass at the sprocket moving with the tip at ``l alpha_dot``, the link turning
+      about the hip: ``J = (m_c + m_l / 3) l^2``.
+
+    The crawler hangs on a free pitch hinge at its sprocket axle (no inertia of its
+    own about the hinge in the machine file), so its own rotation does not couple
+    with the joint angle: in both cases it only translates.
+
+    Parameters
+    ----------
+    machine : Machine
+    alpha : ndarray, shape (4,), rad
+    ground_force : ndarray, shape (4,), N
+        Vertical ground reaction on each crawler (its platform share follows).
+
+    Returns
+    -------
+    (held, hanging) : ndarray, shape (4,) each, kg m^2
+    """
+    alpha = np.asarray(alpha, dtype=float)
+    m_c = np.array([leg.crawler_mass for leg in machine.legs])
+    m_l = np.array([leg.link_mass for leg in machine.legs])
+    l2 = machine.link_lengths**2
+    platform = np.maximum(np.asarray(ground_force, dtype=float) / GRAVITY - m_c - m_l, 0.0)
+    held = (platform * np.cos(alpha)**2 + m_c * np.sin(alpha)**2 + m_l / 3.0) * l2
+    hanging = (m_c + m_l / 3.0) * l2
+    return held, hanging
 
 
 DIAGONALS = ((0, 3), (1, 2))
@@ -179,6 +231,77 @@ def worst_static_pressure(machine: Machine, hyd: HydraulicSystem | None = None, 
             if st.cap_pressure[i] > best[0]:
                 best = (float(st.cap_pressure[i]), i, float(alpha),
                         f"legs {pair[0] + 1} and {pair[1] + 1}")
+    return best
+
+
+@dataclass(frozen=True)
+class ThrustCase:
+    """Result of :func:`worst_thrust_pressure`: the worst static case with the track's thrust.
+
+    Attributes
+    ----------
+    pressure : float, Pa
+        Highest holding cap pressure.
+    leg : int
+    alpha : float, rad
+    diagonal : str
+    direction : str
+        ``"forward"`` or ``"reverse"``: which way the machine climbs.
+    grade : float, rad
+        The grade (the thrust bound ``W tan(grade)``).
+    soil : str
+        The soil whose closed-form gradeability gives the grade.
+    normal_pressure : float, Pa
+        The same case without the thrust (the normal load only).
+    """
+
+    pressure: float
+    leg: int
+    alpha: float
+    diagonal: str
+    direction: str
+    grade: float
+    soil: str
+    normal_pressure: float
+
+
+def worst_thrust_pressure(machine: Machine, grade: float, hyd: HydraulicSystem | None = None,
+                          n_angles: int = 27, soil: str = "") -> ThrustCase:
+    """The worst static case of :func:`worst_static_pressure` with the track's thrust added.
+
+    The machine climbs ``grade`` (rad; the sheet takes the steepest closed-form grade
+    over the named soils, ``soil`` naming it); the tracks push
+    with ``W tan(grade)`` in all, shared in proportion to the crawlers' normal loads
+    (``T_i = N_i tan(grade)``: the thrust bound the grade asks for; the normal loads
+    kept at their level-ground values, conservative by ``1 / cos(grade)``). The
+    thrust's moment about the hip adds to the virtual work on the joint angle
+    (as :func:`quadcrawler.control.estimator.crawler_loads` reads it)::
+
+        F_cyl dL/dalpha = (N - m_c g - m_l g / 2) l cos(alpha) + d l sin(alpha) T
+
+    ``d = +1`` for a forward leg, ``-1`` for a backward one, ``T`` + forward (the
+    machine climbing forward; ``"reverse"`` the other way). Over the joint range,
+    both diagonals carrying and both directions.
+    """
+    hyd = machine.hydraulics if hyd is None else hyd
+    lo = float(np.max(machine.alpha_lower))
+    hi = float(np.min(machine.alpha_upper))
+    best = None
+    for alpha in np.linspace(lo, hi, n_angles):
+        a4 = np.full(4, alpha)
+        arm = machine.directions * machine.link_lengths * np.sin(a4) / stroke_jacobian(hyd, a4)
+        for pair in DIAGONALS:
+            sup = np.zeros(4, dtype=bool)
+            sup[list(pair)] = True
+            st = static_loads(machine, a4, sup, hyd)
+            for direction, sign in (("forward", 1.0), ("reverse", -1.0)):
+                F = st.cylinder_force + arm * sign * st.ground_force * math.tan(grade)
+                p_cap, _ = _chamber_pressures(hyd, F)
+                i = int(np.argmax(p_cap))
+                if best is None or p_cap[i] > best.pressure:
+                    best = ThrustCase(float(p_cap[i]), i, float(alpha),
+                                      f"legs {pair[0] + 1} and {pair[1] + 1}", direction,
+                                      float(grade), soil, float(st.cap_pressure[i]))
     return best
 
 
