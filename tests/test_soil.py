@@ -185,7 +185,8 @@ mujoco = pytest.importorskip("mujoco")
 
 @pytest.mark.mujoco
 def test_shear_law_is_janosi_hanamoto_under_steady_slip():
-    """One segment sliding at constant speed: z = K (1 - exp(-u t / K)) exactly, and the
+    """One segment sliding sideways at constant speed (belt stopped, no travel along the
+    track, so nothing transports its state): z = K (1 - exp(-u t / K)) exactly, and the
     force is tau_max (z/K + t_s dz/dt / K) a: the compiled kernel and its Python source
     agree to round-off."""
     from quadcrawler.engines.mujoco.track_contact import (
@@ -205,29 +206,31 @@ def test_shear_law_is_janosi_hanamoto_under_steady_slip():
     d = 1e-3  # m below the surface
     pts = np.zeros((4, 1, 3))
     pts[:, 0, 2] = -d
-    u = 0.02  # m/s: the crawler slides forward, belt stopped
-    cvel[bodies, 3] = u
+    u = 0.02  # m/s: the crawler slides to its left (+y), belt stopped
+    cvel[bodies, 4] = u
     K, tau_s, mu, kr = 0.01, 0.003, 0.7, 2e8
     law = np.zeros(LAW_SIZE)
-    law[:] = [1.0, 1.0, 0.0, mu, K, kr, 0.0, tau_s, 1.0, 0.01]
+    law[:] = [1.0, 1.0, 0.0, mu, K, kr, 0.0, tau_s, 1.0, 0.001, 1.0]
     area = np.full(4, 0.05)
     h = 0.002
     runs = []
     for fn in (track_forces, track_forces.py_func):
-        z = np.zeros((4, 1, 2))
+        z = np.zeros((4, 1, 1, 2))
         xfrc = np.zeros((nb, 6))
         out = np.zeros((4, len(TRACK_OUT)))
         forces = []
         for _ in range(200):
             fn(0, np.array([0.0]), 0.0, xpos, xmat, xipos, cvel, com, 0, bodies, pts,
-               np.zeros(4), np.zeros(4), np.full(4, 0.4), area, law, h, z, xfrc, out)
-            forces.append(xfrc[2, 0])
+               np.full(4, 0.2), np.zeros(4), np.zeros(4), np.full(4, 0.4), area, law, h, z,
+               np.zeros(4), xfrc, out)
+            forces.append(xfrc[2, 1])
         t = h * np.arange(1, 201)
         zk = K * (1.0 - np.exp(-u * t / K))
         dz = np.diff(np.concatenate([[0.0], zk])) / h
         expected = -mu * kr * d * (zk + tau_s * dz) / K * area[0]
         np.testing.assert_allclose(forces, expected, rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(out[:, 1], kr * d * area, rtol=1e-12)
+        np.testing.assert_allclose(out[:, 3], forces[-1], rtol=1e-12)
         # rigid ground, no compaction: the belt holds the whole longitudinal force
         np.testing.assert_allclose(out[:, BELT_FORCE], out[:, 2], rtol=1e-12)
         runs.append(forces)

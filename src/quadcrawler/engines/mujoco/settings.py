@@ -45,8 +45,17 @@ class ShearLawSettings:
         t_n of the normal damping ``t_n k_loc d_dot``.
     shear_damping_time : float, s
         t_s of the shear damping.
-    compaction_speed : float, m/s
-        v_eps of the compaction resistance's smoothing.
+    n_shear : int
+        Shear-state nodes per segment along the track: the shear displacement
+        is transported along the track (it enters at the leading end with none),
+        and the segment's shear stress is the mean of its nodes' (8 per 0.2 m
+        segment: Janosi-Hanamoto's thrust at slip within 0.3 % of Wong's closed
+        form, docs/verification.md).
+    compaction_travel : float, m
+        K_c: travel in one direction over which the compaction resistance
+        builds, ``R = R_c (1 - exp(-s / K_c))`` after travel s from rest (a
+        rate-independent Dahl state: R_c at any speed once the track has
+        travelled a few K_c; 1 mm: 95 % after 3 mm).
     """
 
     n_long: int = 6
@@ -55,12 +64,15 @@ class ShearLawSettings:
     rigid_shear_modulus: float = 0.01
     normal_damping_time: float = 0.004
     shear_damping_time: float = 0.01
-    compaction_speed: float = 0.01
+    n_shear: int = 8
+    compaction_travel: float = 0.001
     stability_factor: float = 0.9
 
     def __post_init__(self) -> None:
-        if self.n_long < 2 or self.n_lat < 1:
-            raise ValueError("n_long must be >= 2 and n_lat >= 1")
+        if self.n_long < 2 or self.n_lat < 1 or self.n_shear < 1:
+            raise ValueError("n_long must be >= 2, n_lat >= 1 and n_shear >= 1")
+        if not self.compaction_travel > 0:
+            raise ValueError("compaction_travel must be > 0")
         if not (self.rigid_stiffness > 0 and self.rigid_shear_modulus > 0):
             raise ValueError("rigid_stiffness and rigid_shear_modulus must be > 0")
 

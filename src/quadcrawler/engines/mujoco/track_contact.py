@@ -56,6 +56,8 @@ __all__ = [
     "BELT_FORCE",
     "CRAWLER_BODIES",
     "LAW_SIZE",
+    "RC_OUT",
+    "TRACK_OUT",
     "ShearContact",
     "segment_points",
     "stable_rigid_stiffness",
@@ -66,18 +68,21 @@ CRAWLER_BODIES = ("crawler1", "crawler2", "crawler3", "crawler4")
 """The plant's crawler bodies (:mod:`quadcrawler.engines.mujoco.build`), in leg order."""
 
 # Indices into the law parameter array of :func:`track_forces`.
-_RIGID, _N, _COH, _TANPHI, _K, _KR, _TN, _TS, _TSCALE, _VEPS = range(10)
-LAW_SIZE = 10
+_RIGID, _N, _COH, _TANPHI, _K, _KR, _TN, _TS, _TSCALE, _KCOMP, _NLAT = range(11)
+LAW_SIZE = 11
 """Length of the law parameter array."""
 
 TRACK_OUT = ("mean_sinkage_m", "normal_force_N", "long_force_N", "lat_force_N",
-             "points_in_contact", "max_sinkage_m", "belt_force_N")
+             "points_in_contact", "max_sinkage_m", "belt_force_N", "compaction_N")
 """Columns of the per-track output of :func:`track_forces`: ``long_force_N`` is the
 ground's whole force on the crawler along its x axis (shear less compaction
 resistance), ``belt_force_N`` the shear on the belt alone (what the drive's
-sprocket torque holds: ``r * belt_force_N``)."""
+sprocket torque holds: ``r * belt_force_N``), ``compaction_N`` the compaction
+resistance applied (signed: positive against forward travel)."""
 BELT_FORCE = TRACK_OUT.index("belt_force_N")
 """Column of ``belt_force_N`` in the per-track output."""
+RC_OUT = TRACK_OUT.index("compaction_N")
+"""Column of ``compaction_N`` in the per-track output."""
 
 
 def stable_rigid_stiffness(machine: Any, law: ShearLawSettings, h: float,
@@ -125,9 +130,39 @@ def segment_points(length: float, width: float, radius: float, n_long: int,
 
 
 @njit(cache=True)
+def _transport_fractions(c, slip, dist, h, K):  # pragma: no cover (compiled)
+    """Upwind fractions (sigma'_1, sigma'_half) of a shear node's step from its neighbour
+    ``dist`` and ``dist / 2`` (the leading edge) upstream, and E = exp(-|u| h / K).
+
+    The plain upwind fraction ``sigma = c h / dist`` gives the steady ratio
+    ``1 / (1 + lambda dist)`` between neighbours of ``c dz/dx = |u| (a - z) / K``
+    (lambda = |u| / (c K)); the fitted ``sigma' = r (1 - E) / (E (1 - r))``,
+    ``r = exp(-lambda dist)``, gives ``exp(-lambda dist)``: the steady profile exact at
+    the nodes (sigma' -> sigma as the slip -> 0). Capped at 1.
+    """
+    mu = slip * h / K
+    em = -math.expm1(-mu)  # 1 - E
+    E = 1.0 - em
+    if c <= 0.0:
+        return 0.0, 0.0, E
+    sig = c * h / dist
+    ld2 = 0.5 * slip * dist / (c * K)
+    if ld2 > 1e-9:
+        q0 = -math.expm1(-ld2)  # 1 - r0, r0 = exp(-lambda dist / 2)
+        r0 = 1.0 - q0
+        r = r0 * r0
+        s1 = r * em / (E * q0 * (1.0 + r0))
+        s0 = r0 * em / (E * q0)
+    else:
+        s1 = sig
+        s0 = 2.0 * sig
+    return (s1 if s1 < 1.0 else 1.0), (s0 if s0 < 1.0 else 1.0), E
+
+
+@njit(cache=True)
 def track_forces(kind, tparams, surface_offset, xpos, xmat, xipos, cvel, subtree_com, root,
-                 bodies, points_c, belt, modulus, width, area, law, h, z_state, xfrc,
-                 track_out):  # pragma: no cover (compiled; its .py_func is tested)
+                 bodies, points_c, seg_len, belt, modulus, width, area, law, h, z_state,
+                 rc_state, xfrc, track_out):  # pragma: no cover (compiled; its .py_func is tested)
     """Shear-law forces of the four tracks for one plant step.
 
     Parameters
@@ -148,6 +183,10 @@ def track_forces(kind, tparams, surface_offset, xpos, xmat, xipos, cvel, subtree
     bodies : ndarray of int, shape (4,)
         Crawler body ids.
     points_c : ndarray, shape (4, P, 3), m, in each crawler frame
+        Segment points, ``P = n_long n_lat``, point ``k_long n_lat + k_lat``
+        (:func:`segment_points`; k_long = 0 at the rear).
+    seg_len : ndarray, shape (4,), m
+        Segment length L / n_long.
     belt : ndarray, shape (4,), m/s
         Belt speeds r beta_dot.
     modulus, width, area : ndarray, shape (4,)
@@ -155,11 +194,15 @@ def track_forces(kind, tparams, surface_offset, xpos, xmat, xipos, cvel, subtree
     law : ndarray, shape (LAW_SIZE,)
     h : float, s
         Step.
-    z_state : ndarray, shape (4, P, 2), m
-        Shear displacement states (updated in place).
+    z_state : ndarray, shape (4, P, M, 2), m
+        Shear displacement states, M shear nodes per segment along the track
+        (node s at ``(s + 1/2) / M`` of the segment from its rear end; updated in
+        place).
+    rc_state : ndarray, shape (4,), m
+        Compaction travel states (updated in place).
     xfrc : ndarray, shape (nbody, 6)
         ``data.xfrc_applied``; the crawler rows are overwritten.
-    track_out : ndarray, shape (4, 6)
+    track_out : ndarray, shape (4, len(TRACK_OUT))
         Per track: see :data:`TRACK_OUT`.
     """
     rigid = law[_RIGID] > 0.5
@@ -171,8 +214,11 @@ def track_forces(kind, tparams, surface_offset, xpos, xmat, xipos, cvel, subtree
     tn = law[_TN]
     ts = law[_TS]
     tscale = law[_TSCALE]
-    veps = law[_VEPS]
+    kc = law[_KCOMP]
+    n_lat = int(law[_NLAT])
     P = points_c.shape[1]
+    M = z_state.shape[2]
+    n_long = P // n_lat
     cx, cy, cz = subtree_com[root, 0], subtree_com[root, 1], subtree_com[root, 2]
     for i in range(4):
         b = bodies[i]
@@ -180,6 +226,15 @@ def track_forces(kind, tparams, surface_offset, xpos, xmat, xipos, cvel, subtree
         wx, wy, wz = cvel[b, 0], cvel[b, 1], cvel[b, 2]
         vx0, vy0, vz0 = cvel[b, 3], cvel[b, 4], cvel[b, 5]
         xcx, xcy, xcz = R[0], R[3], R[6]  # crawler x axis in {A}
+        # Transport direction of the track: the sheared soil moves with the faster of
+        # the belt's contact run (-belt) and the ground (-v) relative to the crawler;
+        # rearward (< 0) its leading end is the front. Nodes are updated from the
+        # trailing end on, so each reads its upwind neighbour's old state.
+        vc = (vx0 + wy * (xipos[b, 2] - cz) - wz * (xipos[b, 1] - cy)) * xcx \
+            + (vy0 + wz * (xipos[b, 0] - cx) - wx * (xipos[b, 2] - cz)) * xcy \
+            + (vz0 + wx * (xipos[b, 1] - cy) - wy * (xipos[b, 0] - cx)) * xcz
+        rearward = (-belt[i] if abs(belt[i]) >= abs(vc) else -vc) <= 0.0
+        dnode = seg_len[i] / M
         fx = fy = fz = 0.0
         tx = ty = tz = 0.0
         nsum = 0.0
@@ -193,7 +248,8 @@ def track_forces(kind, tparams, surface_offset, xpos, xmat, xipos, cvel, subtree
         px_c = py_c = pz_c = 0.0
         n_cx = n_cy = 0.0
         n_cz = 0.0
-        for k in range(P):
+        for kk in range(P):
+            k = kk if rearward else P - 1 - kk
             lx, ly, lz = points_c[i, k, 0], points_c[i, k, 1], points_c[i, k, 2]
             px = xpos[b, 0] + R[0] * lx + R[1] * ly + R[2] * lz
             py = xpos[b, 1] + R[3] * lx + R[4] * ly + R[5] * lz
@@ -203,8 +259,9 @@ def track_forces(kind, tparams, surface_offset, xpos, xmat, xipos, cvel, subtree
             nx, ny, nz = -gx * inv, -gy * inv, inv
             d = (zg + surface_offset - pz) * nz
             if d <= 0.0:
-                z_state[i, k, 0] = 0.0
-                z_state[i, k, 1] = 0.0
+                for s in range(M):
+                    z_state[i, k, s, 0] = 0.0
+                    z_state[i, k, s, 1] = 0.0
                 continue
             rx, ry, rz = px - cx, py - cy, pz - cz
             vx = vx0 + wy * rz - wz * ry
@@ -240,27 +297,71 @@ def track_forces(kind, tparams, surface_offset, xpos, xmat, xipos, cvel, subtree
             u1 = sx * t1x + sy * t1y + sz * t1z
             u2 = sx * t2x + sy * t2y + sz * t2z
             un = math.sqrt(u1 * u1 + u2 * u2)
-            z1, z2 = z_state[i, k, 0], z_state[i, k, 1]
+            vlong = vx * t1x + vy * t1y + vz * t1z
+            # Transport along the track at the faster of belt and ground (this point's).
+            c = abs(belt[i]) if abs(belt[i]) >= abs(vlong) else abs(vlong)
+            sig, sig0, e = _transport_fractions(c, un, dnode, h, K)
+            kl = k // n_lat
+            # One step of the node's Dahl law, affine in its transported state:
+            # n = A z + B (exact exponential; Euler for a tiny slip).
             if un * h > 1e-6 * K:
-                e = math.exp(-un * h / K)
-                a1, a2 = K * u1 / un, K * u2 / un
-                n1 = a1 + (z1 - a1) * e
-                n2 = a2 + (z2 - a2) * e
+                A = e
+                B1, B2 = K * u1 / un * (1.0 - e), K * u2 / un * (1.0 - e)
             else:
-                n1 = z1 + h * (u1 - un * z1 / K)
-                n2 = z2 + h * (u2 - un * z2 / K)
+                A = 1.0 - h * un / K
+                B1, B2 = h * u1, h * u2
             if tscale <= 0.0:
-                n1 = 0.0
-                n2 = 0.0
-            z_state[i, k, 0] = n1
-            z_state[i, k, 1] = n2
+                A = B1 = B2 = 0.0
+            # the node at the leading end of this segment, and its upwind state
+            if rearward:
+                s_lead, s_step = M - 1, -1
+                q = k + n_lat if kl < n_long - 1 else -1
+                ql = 0
+            else:
+                s_lead, s_step = 0, 1
+                q = k - n_lat if kl > 0 else -1
+                ql = M - 1
+            if q >= 0:
+                up1, up2, f_lead = z_state[i, q, ql, 0], z_state[i, q, ql, 1], sig
+            else:
+                up1, up2, f_lead = 0.0, 0.0, sig0
+            o1 = o2 = 0.0  # segment means, old
+            m1 = m2 = 0.0  # segment means, new
+            # from the trailing node of the segment to its leading node, each reading
+            # its upwind neighbour's old state
+            s = M - 1 - s_lead
+            for _ in range(M - 1):
+                z1, z2 = z_state[i, k, s, 0], z_state[i, k, s, 1]
+                o1 += z1
+                o2 += z2
+                w1, w2 = z_state[i, k, s - s_step, 0], z_state[i, k, s - s_step, 1]
+                n1 = A * (z1 + sig * (w1 - z1)) + B1
+                n2 = A * (z2 + sig * (w2 - z2)) + B2
+                z_state[i, k, s, 0] = n1
+                z_state[i, k, s, 1] = n2
+                m1 += n1
+                m2 += n2
+                s -= s_step
+            z1, z2 = z_state[i, k, s_lead, 0], z_state[i, k, s_lead, 1]
+            o1 += z1
+            o2 += z2
+            n1 = A * (z1 + f_lead * (up1 - z1)) + B1
+            n2 = A * (z2 + f_lead * (up2 - z2)) + B2
+            z_state[i, k, s_lead, 0] = n1
+            z_state[i, k, s_lead, 1] = n2
+            m1 += n1
+            m2 += n2
+            m1 /= M
+            m2 /= M
+            o1 /= M
+            o2 /= M
             if rigid:
                 tmax = tanphi * pe
             else:
                 tmax = coh + tanphi * pe
             g = tmax / K * tscale
-            tau1 = g * (n1 + ts * (n1 - z1) / h)
-            tau2 = g * (n2 + ts * (n2 - z2) / h)
+            tau1 = g * (m1 + ts * (m1 - o1) / h)
+            tau2 = g * (m2 + ts * (m2 - o2) / h)
             a = area[i]
             fn = p * a
             f1 = -tau1 * a
@@ -282,18 +383,24 @@ def track_forces(kind, tparams, surface_offset, xpos, xmat, xipos, cvel, subtree
             if d > dmax:
                 dmax = d
             ncont += 1
-            vtravel += vx * t1x + vy * t1y + vz * t1z
+            vtravel += vlong
             px_c += px
             py_c += py
             pz_c += pz
             n_cx += t1x
             n_cy += t1y
             n_cz += t1z
-        if ncont > 0 and not rigid:
-            # Compaction resistance against the track's travel over the ground.
+        if ncont > 0 and not rigid and tscale > 0.0:
+            # Compaction resistance against the track's travel over the ground: full
+            # R_c after a few kc of travel in one direction, at any speed.
+            vt = vtravel / ncont
+            y = rc_state[i]
+            if abs(vt) * h > 1e-9 * kc:
+                ac = kc if vt > 0.0 else -kc
+                y = ac + (y - ac) * math.exp(-abs(vt) * h / kc)
+            rc_state[i] = y
             zm = dsum / ncont
-            rc = width[i] * modulus[i] * zm ** (nexp + 1.0) / (nexp + 1.0)
-            rc *= math.tanh(vtravel / ncont / veps) * tscale
+            rc = width[i] * modulus[i] * zm ** (nexp + 1.0) / (nexp + 1.0) * y / kc
             tn_ = math.sqrt(n_cx * n_cx + n_cy * n_cy + n_cz * n_cz)
             Fx = -rc * n_cx / tn_
             Fy = -rc * n_cy / tn_
@@ -309,6 +416,8 @@ def track_forces(kind, tparams, surface_offset, xpos, xmat, xipos, cvel, subtree
             tz += ax * Fy - ay * Fx
             flong -= rc
             rc_applied = rc
+        else:
+            rc_state[i] = 0.0
         xfrc[b, 0] = fx
         xfrc[b, 1] = fy
         xfrc[b, 2] = fz
@@ -322,6 +431,7 @@ def track_forces(kind, tparams, surface_offset, xpos, xmat, xipos, cvel, subtree
         track_out[i, 4] = ncont
         track_out[i, 5] = dmax
         track_out[i, BELT_FORCE] = flong + rc_applied
+        track_out[i, RC_OUT] = rc_applied
 
 
 class ShearContact:
@@ -347,9 +457,16 @@ class ShearContact:
     ----------
     belt : ndarray, shape (4,), m/s
         Belt speeds r beta_dot; written by the driver before each step.
-    z_state : ndarray, shape (4, P, 2), m
-    track_out : ndarray, shape (4, 6)
+    z_state : ndarray, shape (4, P, M, 2), m
+        Shear states, M = ``ShearLawSettings.n_shear`` nodes per segment.
+    rc_state : ndarray, shape (4,), m
+        Compaction travel states.
+    track_out : ndarray, shape (4, len(TRACK_OUT))
         Last step's per-track values (:data:`TRACK_OUT`).
+    drawbar : ndarray, shape (4, 3), N, in {A}
+        An external force on each crawler at its patch centre (a drawbar or a
+        test rig holding the track at the ground; zero by default; set it with
+        :meth:`set_drawbar`).
     max_sinkage : ndarray, shape (4,), m
         Largest mean sinkage of each track since :meth:`reset_stats`.
     surface_offset : float, m
@@ -381,6 +498,8 @@ class ShearContact:
         P = self.points.shape[1]
         self.width = np.array([lg.crawler_width for lg in legs])
         self.area = np.array([lg.crawler_length * lg.crawler_width / P for lg in legs])
+        self.seg_len = np.array([lg.crawler_length / law.n_long for lg in legs])
+        self.patch_c = np.array([[0.0, 0.0, -lg.sprocket_radius] for lg in legs])
         s = self.soil
         self.modulus = (np.array([s.modulus(b) for b in self.width]) if not s.rigid
                         else np.zeros(4))
@@ -398,9 +517,13 @@ class ShearContact:
         self.law[_TN] = law.normal_damping_time
         self.law[_TS] = law.shear_damping_time
         self.law[_TSCALE] = 1.0
-        self.law[_VEPS] = law.compaction_speed
+        self.law[_KCOMP] = law.compaction_travel
+        self.law[_NLAT] = float(law.n_lat)
         self.belt = np.zeros(4)
-        self.z_state = np.zeros((4, P, 2))
+        self.z_state = np.zeros((4, P, law.n_shear, 2))
+        self.rc_state = np.zeros(4)
+        self.drawbar = np.zeros((4, 3))
+        self._drawbar_on = False
         self.track_out = np.zeros((4, len(TRACK_OUT)))
         self.max_sinkage = np.zeros(4)
         # Views onto the MjData buffers (their memory does not move).
@@ -425,6 +548,7 @@ class ShearContact:
     def reset(self) -> None:
         """Shear states to zero, statistics cleared, applied forces zero."""
         self.z_state[:] = 0.0
+        self.rc_state[:] = 0.0
         self.reset_stats()
         self._xfrc[self.bodies] = 0.0
 
@@ -436,9 +560,26 @@ class ShearContact:
         them to ``data.xfrc_applied`` (call between ``mj_step1`` and ``mj_step2``)."""
         track_forces(self.kind, self.tparams, self.surface_offset, self._xpos, self._xmat,
                      self._xipos, self._cvel, self._com, self.root, self.bodies, self.points,
-                     self.belt, self.modulus, self.width, self.area, self.law, self._h,
-                     self.z_state, self._xfrc, self.track_out)
+                     self.seg_len, self.belt, self.modulus, self.width, self.area, self.law,
+                     self._h, self.z_state, self.rc_state, self._xfrc, self.track_out)
         np.maximum(self.max_sinkage, self.track_out[:, 0], out=self.max_sinkage)
+        if self._drawbar_on:
+            for i, b in enumerate(self.bodies):
+                R = self._xmat[b].reshape(3, 3)
+                arm = self._xpos[b] + R @ self.patch_c[i] - self._xipos[b]
+                self._xfrc[b, :3] += self.drawbar[i]
+                self._xfrc[b, 3:] += np.cross(arm, self.drawbar[i])
+
+    def set_drawbar(self, force_a: np.ndarray) -> None:
+        """External forces on the crawlers at their patch centres from now on.
+
+        Parameters
+        ----------
+        force_a : ndarray, shape (4, 3), N, in {A}
+            Per crawler (leg order); zeros switch the drawbar off.
+        """
+        self.drawbar[:] = force_a
+        self._drawbar_on = bool(np.any(self.drawbar != 0.0))
 
     def step(self) -> None:
         """One plant step: ``mj_step1``, the contact forces, ``mj_step2``."""
