@@ -254,14 +254,16 @@ def test_plant_sinks_as_bekker_on_dry_sand():
                                   pytest.param("clayey_soil", marks=pytest.mark.slow),
                                   pytest.param("heavy_clay", marks=pytest.mark.slow)])
 def test_plant_gradeability_matches_closed_form(soil):
-    """Bisection on the grade with the tracks driven: within 2 deg of the closed form, the
-    smaller of the traction limit (A c + W cos tan phi = W sin + R_c) and the pitch limit
-    of the hinged tracks."""
+    """Bisection on the grade with the tracks driven, climbing = at least CLIMB_MIN_SPEED
+    uphill: within 0.5 deg of the closed form at the criterion's largest slip, the smaller
+    of the traction limit ((A c + W cos tan phi) f(i) = W sin + R_c) and the pitch limit of
+    the hinged tracks (heavy clay, pitch-limited: within 0.6 deg; measured -0.51)."""
     from quadcrawler.verification.soil import closed_form_gradeability, plant_gradeability
 
     theory = math.degrees(closed_form_gradeability(soil).theta)
-    got = plant_gradeability(soil, low=max(0.0, theory - 6.0), high=theory + 6.0)
-    assert abs(got - theory) <= 2.0, (soil, got, theory)
+    got = plant_gradeability(soil, high=min(60.0, theory + 8.0), guess=theory)
+    low = -0.6 if soil == "heavy_clay" else -0.5
+    assert low <= got - theory <= 0.5, (soil, got, theory)
 
 
 @pytest.mark.mujoco

@@ -46,6 +46,7 @@ __all__ = [
     "hinged_gradeability",
     "soil_from_terrain_table",
     "static_sinkage",
+    "thrust_fraction",
     "track_pitch_capacity",
 ]
 
@@ -177,8 +178,31 @@ def compaction_resistance(soil: Soil, load: float, width: float, length: float) 
     return width * soil.modulus(width) * z ** (soil.n + 1.0) / (soil.n + 1.0)
 
 
+def thrust_fraction(slip: float, length: float, shear_modulus: float) -> float:
+    """Janosi-Hanamoto thrust of a track at slip i over its value at full shear.
+
+    Under uniform pressure the shear displacement grows from the front, j = i x,
+    so ``F / F_max = 1 - K / (i L) (1 - exp(-i L / K))`` (Wong, *Theory of
+    Ground Vehicles*, eq. 2.56 for a track), F_max = A c + W tan(phi). 1 for
+    ``shear_modulus`` 0 (rigid ground, no shear law) and 0 at zero slip.
+
+    Parameters
+    ----------
+    slip : float
+        i = 1 - V / (r omega), in [0, 1].
+    length, shear_modulus : float, m
+        Contact length L and K.
+    """
+    if shear_modulus <= 0.0:
+        return 1.0
+    q = slip * length / shear_modulus
+    if q <= 0.0:
+        return 0.0
+    return 1.0 + math.expm1(-q) / q
+
+
 def gradeability(soil: Soil, weight: float, widths: list[float], lengths: list[float],
-                 *, friction: float = 0.8) -> float:
+                 *, friction: float = 0.8, slip: float | None = None) -> float:
     """Steepest grade (rad) a tracked machine climbs at full slip, closed form.
 
     Balance along the slope, tracks sharing the normal load W cos(theta) in
@@ -188,7 +212,10 @@ def gradeability(soil: Soil, weight: float, widths: list[float], lengths: list[f
 
     (shear-law thrust of Janosi-Hanamoto's law at large slip against the grade
     and the compaction resistance, :func:`compaction_resistance`), A the total
-    contact area. On rigid ground ``tan(phi)`` is ``friction`` (mu). Solved
+    contact area. With ``slip`` the thrust is Janosi-Hanamoto's at that slip,
+    ``A c + W cos(theta) tan(phi)`` times :func:`thrust_fraction` (per track,
+    its length): the steepest grade climbed at slip ``slip`` or less. On rigid
+    ground ``tan(phi)`` is ``friction`` (mu). Solved
     by Brent's method on theta in [0, 89.9 deg]; returns 89.9 deg if the thrust
     beats every grade.
 
@@ -201,17 +228,23 @@ def gradeability(soil: Soil, weight: float, widths: list[float], lengths: list[f
         Track widths and contact lengths.
     friction : float
         mu on rigid ground.
+    slip : float, optional
+        The largest slip accepted (None: full shear, the bound at large slip).
     """
     areas = [b * ln for b, ln in zip(widths, lengths, strict=True)]
     a_total = sum(areas)
     tanphi = friction if soil.rigid else math.tan(soil.friction_angle)
     c = 0.0 if soil.rigid else soil.cohesion
+    k_shear = 0.0 if soil.rigid else soil.shear_modulus
+    frac = [1.0 if slip is None else thrust_fraction(slip, ln, k_shear) for ln in lengths]
 
     def surplus(theta: float) -> float:
         normal = weight * math.cos(theta)
+        thrust = sum(f * (a * c + normal * a / a_total * tanphi)
+                     for f, a in zip(frac, areas, strict=True))
         rc = sum(compaction_resistance(soil, normal * a / a_total, b, ln)
                  for a, b, ln in zip(areas, widths, lengths, strict=True))
-        return a_total * c + normal * tanphi - weight * math.sin(theta) - rc
+        return thrust - weight * math.sin(theta) - rc
 
     from scipy.optimize import brentq
 
@@ -421,7 +454,8 @@ def _track_shares(soil: Soil, weight: float, layout: TrackLayout, friction: floa
 
 
 def hinged_gradeability(soil: Soil, weight: float, layout: TrackLayout, *,
-                        friction: float = 0.8) -> HingedGradeability:
+                        friction: float = 0.8, slip: float | None = None
+                        ) -> HingedGradeability:
     """Steepest grade (rad) of a machine whose tracks hang on free pitch hinges.
 
     Two limits, the smaller governs:
@@ -446,9 +480,11 @@ def hinged_gradeability(soil: Soil, weight: float, layout: TrackLayout, *,
     layout : TrackLayout
     friction : float
         mu on rigid ground.
+    slip : float, optional
+        The largest slip accepted in the traction limit (:func:`gradeability`).
     """
     traction = gradeability(soil, weight, list(layout.widths), list(layout.lengths),
-                            friction=friction)
+                            friction=friction, slip=slip)
 
     def margins(theta: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         normal, force = _track_shares(soil, weight, layout, friction, theta)

@@ -7,8 +7,8 @@ Two checks, both on the MuJoCo plant with the shear-law track contact
   ``z = (p / (k_c/b + k_phi))^(1/n)`` with p the track's static load over its
   area (:func:`quadcrawler.soil.static_sinkage`);
 - **gradeability**: the steepest slope the plant climbs with its tracks
-  driven (bisection on the grade: it climbs if it travels uphill over the last
-  half of the run) against the closed form of
+  driven (bisection on the grade: it climbs if its mean uphill speed over the
+  last half of the run is at least :data:`CLIMB_MIN_SPEED`) against the closed form of
   :func:`quadcrawler.soil.hinged_gradeability`: the smaller of the traction
   limit (shear thrust ``A c + W cos(theta) tan(phi)`` against the grade and the
   compaction resistance) and the pitch limit (the most loaded track's share of
@@ -31,9 +31,11 @@ from ..soil import NAMED_SOILS, HingedGradeability, TrackLayout, hinged_gradeabi
 
 __all__ = [
     "CLIMB_ALPHA_DEG",
+    "CLIMB_MIN_SPEED",
     "CLIMB_SPROCKET_RATE",
     "GRADE_RESOLUTION_DEG",
     "SoilValidation",
+    "climb_slip",
     "climbs",
     "closed_form_gradeability",
     "plant_gradeability",
@@ -50,6 +52,11 @@ CLIMB_SPROCKET_RATE = 0.5
 
 CLIMB_DURATION = 4.0
 """s: length of a climbing run (after the plant's settling)."""
+
+CLIMB_MIN_SPEED = 0.015
+"""m/s: the climbing runs count as climbing when the machine's mean uphill speed over
+the last half of the run is at least this (a tenth of the belt speed: slip at most 0.9).
+The closed form is taken at that slip (:func:`climb_slip`)."""
 
 GRADE_RESOLUTION_DEG = 0.25
 """deg: the bisection on the grade stops at this bracket width."""
@@ -79,13 +86,22 @@ def track_layout(machine: Any, alpha_deg: float = CLIMB_ALPHA_DEG) -> TrackLayou
                        machine.crawler_lengths.copy(), machine.sprocket_radii.copy())
 
 
+def climb_slip(machine: Any) -> float:
+    """The largest slip a climbing run accepts: ``1 - v_min / (r omega)`` with
+    :data:`CLIMB_MIN_SPEED` and :data:`CLIMB_SPROCKET_RATE` (the mean sprocket radius)."""
+    belt = CLIMB_SPROCKET_RATE * float(np.mean(machine.sprocket_radii))
+    return 1.0 - CLIMB_MIN_SPEED / belt
+
+
 def closed_form_gradeability(soil: str, machine: str = "default") -> HingedGradeability:
     """:func:`~quadcrawler.soil.hinged_gradeability` of ``machine`` on the named soil,
-    in the climbing runs' posture (:data:`CLIMB_ALPHA_DEG`)."""
+    in the climbing runs' posture (:data:`CLIMB_ALPHA_DEG`), at the climbing runs'
+    largest slip (:func:`climb_slip`)."""
     from ..machine import load_machine
 
     m = load_machine(machine)
-    return hinged_gradeability(NAMED_SOILS[soil], m.total_mass * GRAVITY, track_layout(m))
+    return hinged_gradeability(NAMED_SOILS[soil], m.total_mass * GRAVITY, track_layout(m),
+                               slip=climb_slip(m))
 
 
 def _scenario(machine: str, soil: str | dict[str, Any], grade_deg: float, rate: float,
@@ -136,8 +152,8 @@ def climbs(soil: str, grade_deg: float, machine: str = "default") -> tuple[bool,
     Returns
     -------
     bool, float
-        Climbs (it travelled uphill, +x, over the last half of the run), and
-        that travel (m; negative: it slid back).
+        Climbs (its mean uphill speed, +x, over the last half of the run is at
+        least :data:`CLIMB_MIN_SPEED`), and that travel (m; negative: it slid back).
     """
     ok, travel, _ = _climb(soil, grade_deg, machine)
     return ok, travel
@@ -152,18 +168,20 @@ def _climb(soil: str, grade_deg: float, machine: str) -> tuple[bool, float, Any]
     tr = res.trajectory
     half = tr.t.size // 2
     travel = float(tr.position_a[-1, 0] - tr.position_a[half, 0])
-    return bool(travel > 0.0 and np.all(np.isfinite(tr.position_a))), travel, res
+    speed = travel / float(tr.t[-1] - tr.t[half])
+    return bool(speed >= CLIMB_MIN_SPEED and np.all(np.isfinite(tr.position_a))), travel, res
 
 
 def plant_gradeability(soil: str, machine: str = "default", *, low: float = 0.0,
-                       high: float = 45.0) -> float:
+                       high: float = 45.0, guess: float | None = None) -> float:
     """Steepest grade (deg) the plant climbs on ``soil``: bisection on the grade.
 
     Stops when the bracket [climbs, does not climb] is narrower than
     :data:`GRADE_RESOLUTION_DEG`; returns its middle (``low`` if it does not
-    climb ``low``, ``high`` if it climbs ``high``).
+    climb ``low``, ``high`` if it climbs ``high``). With ``guess`` (deg) it starts
+    from the bracket :func:`validate_soils` uses (see :data:`GRADE_BRACKET_DEG`).
     """
-    return _bisect_grade(soil, machine, low, high).gradeability_deg
+    return _bisect_grade(soil, machine, low, high, guess=guess).gradeability_deg
 
 
 @dataclass(frozen=True, eq=False)
@@ -236,6 +254,9 @@ class SoilValidation:
     stall_sinkage_m : dict of str to list of float
         Per soil: each track's largest mean sinkage in the run at the lowest
         grade the plant failed to climb.
+    climb_slip : float
+        The largest slip the climbing criterion accepts (:func:`climb_slip`); the
+        closed forms are taken at it.
     """
 
     sinkage_soil: str
@@ -245,6 +266,7 @@ class SoilValidation:
     gradeability_closed_deg: dict[str, float] = field(default_factory=dict)
     closed_forms: dict[str, HingedGradeability] = field(default_factory=dict)
     stall_sinkage_m: dict[str, list[float]] = field(default_factory=dict)
+    climb_slip: float = math.nan
 
     @property
     def sinkage_error(self) -> float:
@@ -273,6 +295,8 @@ class SoilValidation:
                 for k, g in self.closed_forms.items()},
             "stall_sinkage_m": self.stall_sinkage_m,
             "grade_resolution_deg": GRADE_RESOLUTION_DEG,
+            "climb_min_speed_m_s": CLIMB_MIN_SPEED,
+            "climb_max_slip": self.climb_slip,
         }
 
     def html(self) -> str:
@@ -299,10 +323,12 @@ class SoilValidation:
             f"<p>Largest difference {100 * self.sinkage_error:.2f} % of the closed form.</p>"
             "<p>Steepest grade climbed with the tracks driven at "
             f"{CLIMB_SPROCKET_RATE:g} rad/s (bisection to {GRADE_RESOLUTION_DEG:g} deg; it "
-            "climbs if it travels uphill over the last half of a "
-            f"{CLIMB_DURATION:g} s run) against the closed form, the smaller of two limits "
-            "(docs/verification.md, Soil): traction, A c + W cos(theta) tan(phi) = "
-            "W sin(theta) + R_c; pitch, the grade at which a track's share of the ground "
+            f"climbs if its mean uphill speed over the last half of a {CLIMB_DURATION:g} s "
+            f"run is at least {CLIMB_MIN_SPEED * 1e3:g} mm/s: slip at most "
+            f"i = {self.climb_slip:.2f}) against the closed form, the smaller of two limits "
+            "(docs/verification.md, Soil): traction, (A c + W cos(theta) tan(phi)) "
+            "(1 - K/(iL) (1 - exp(-iL/K))) = W sin(theta) + R_c at that slip; pitch, the "
+            "grade at which a track's share of the ground "
             "force reaches what the soil carries under a track on a free pitch hinge r above "
             "its patch (the ground force's moment about the hinge tilts the track nose-up "
             "until the pressure's centre has moved back enough):</p>"
@@ -363,7 +389,7 @@ def validate_soils(machine: str = "default", soils: tuple[str, ...] | None = Non
     layout = track_layout(m)
     g_plant, g_closed, forms, stall = {}, {}, {}, {}
     for name in soils:
-        form = hinged_gradeability(NAMED_SOILS[name], weight, layout)
+        form = hinged_gradeability(NAMED_SOILS[name], weight, layout, slip=climb_slip(m))
         theory = math.degrees(form.theta)
         forms[name], g_closed[name] = form, theory
         search = _bisect_grade(name, machine, 0.0, min(60.0, theory + 8.0), guess=theory)
@@ -372,4 +398,4 @@ def validate_soils(machine: str = "default", soils: tuple[str, ...] | None = Non
             info = search.failed_run.extra_metrics["mujoco"]["contact"]
             stall[name] = info["max_sinkage_per_track_m"]
     return SoilValidation(sinkage_soil, plant.tolist(), closed.tolist(), g_plant, g_closed,
-                          forms, stall)
+                          forms, stall, climb_slip(m))

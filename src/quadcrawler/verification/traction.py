@@ -1,0 +1,143 @@
+"""Drawbar pull against slip: the MuJoCo plant held back on level soil, beside Wong.
+
+The test terramechanics reports for a tracked vehicle: the machine drives its
+tracks at a set sprocket rate on level soil while a drawbar force holds it back;
+once steady, its slip ``i = 1 - V / (r omega)`` is measured. The force is applied
+to each crawler at its patch centre (the ground's level, as a track test rig holds
+a track): the ground's shear and the drawbar then have one line of action, the
+crawler's free pitch hinge sees no moment from them and the pressure under each
+track stays uniform -- the case of the closed form
+
+    DP(i) = (A c + W tan(phi)) (1 - K/(i L) (1 - exp(-i L/K))) - sum R_c
+
+(Wong, *Theory of Ground Vehicles*, eqs. 2.56 and 7.2;
+:func:`quadcrawler.soil.thrust_fraction`, :func:`quadcrawler.soil.compaction_resistance`).
+
+All quantities SI (N, m, s).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..constants import GRAVITY
+from ..soil import Soil, compaction_resistance, static_sinkage, thrust_fraction
+
+__all__ = [
+    "DRAWBAR_SPROCKET_RATE",
+    "DrawbarPoint",
+    "closed_form_drawbar",
+    "plant_drawbar",
+]
+
+DRAWBAR_SPROCKET_RATE = 2.0
+"""rad/s: sprocket rate of the drawbar runs (0.6 m/s at r = 0.3 m: a belt travels the
+1.2 m contact in 2 s, the time the shear profile needs to form)."""
+
+DRAWBAR_DURATION = 8.0
+"""s: length of a drawbar run; the slip is measured over its last quarter."""
+
+
+@dataclass(frozen=True)
+class DrawbarPoint:
+    """One steady drawbar run on the plant.
+
+    Attributes
+    ----------
+    drawbar_N : float
+        The drawbar force holding the machine back (sum over the tracks).
+    slip : float
+        Measured ``1 - V / (r omega)`` over the last quarter of the run.
+    speed_m_s : float
+        The machine's mean ground speed there.
+    thrust_N : float
+        The plant's shear on the belts (sum), mean there.
+    compaction_N : float
+        The plant's compaction resistance (sum), mean there.
+    sinkage_m : float
+        Mean sinkage of the four tracks at the end.
+    """
+
+    drawbar_N: float
+    slip: float
+    speed_m_s: float
+    thrust_N: float
+    compaction_N: float
+    sinkage_m: float
+
+
+def closed_form_drawbar(soil: Soil, machine: Any, slip: float) -> tuple[float, float, float]:
+    """(thrust, compaction resistance, drawbar pull) in N of ``machine`` on level
+    ``soil`` at ``slip``, uniform pressure (a quarter of the weight per track)."""
+    weight = machine.total_mass * GRAVITY
+    thrust = rc = 0.0
+    tanphi = math.tan(soil.friction_angle)
+    for lg in machine.legs:
+        load = 0.25 * weight
+        area = lg.crawler_width * lg.crawler_length
+        f = thrust_fraction(slip, lg.crawler_length, soil.shear_modulus)
+        thrust += (area * soil.cohesion + load * tanphi) * f
+        rc += compaction_resistance(soil, load, lg.crawler_width, lg.crawler_length)
+    return thrust, rc, thrust - rc
+
+
+def plant_drawbar(soil: Soil | str, drawbar_N: float, machine: str = "default", *,
+                  sprocket_rate: float = DRAWBAR_SPROCKET_RATE,
+                  duration: float = DRAWBAR_DURATION, alpha_deg: float = 60.0) -> DrawbarPoint:
+    """Run the plant on level ``soil`` with its tracks driven, held back by ``drawbar_N``.
+
+    The drawbar force is a quarter of ``drawbar_N`` on each crawler at its patch
+    centre, against the heading (+x), applied from the start of the run (after the
+    plant's settling); the tracks ramp to ``sprocket_rate`` over 0.5 s.
+    """
+    from ..engines.mujoco.closed_loop import ClosedLoopPlant
+    from ..engines.mujoco.track_contact import BELT_FORCE, RC_OUT
+    from ..scenario import scenario_from_dict
+
+    zero = [0.0] * 4
+    soil_value: Any = soil if isinstance(soil, str) else {
+        "n": soil.n, "k_c": soil.k_c, "k_phi": soil.k_phi, "cohesion": soil.cohesion,
+        "friction_angle_deg": math.degrees(soil.friction_angle),
+        "shear_modulus": soil.shear_modulus}
+    sc = scenario_from_dict({
+        "name": "drawbar", "machine": machine, "duration": duration, "dt": 0.01,
+        "initial": {"alpha_deg": [alpha_deg] * 4},
+        "terrain": {"kind": "flat", "soil": soil_value},
+        "inputs": {"time": [0.0, duration], "alpha_rate_deg_s": [zero, zero],
+                   "sprocket_rate": [zero, zero]},
+    })
+    plant = ClosedLoopPlant(sc)
+    contact = plant.contact
+    force = np.zeros((4, 3))
+    force[:, 0] = -0.25 * drawbar_N
+    contact.set_drawbar(force)
+    r = sc.machine.sprocket_radii
+    dt = 0.01
+    n = int(round(duration / dt))
+    ramp = int(round(0.5 / dt))
+    x, t, thrust, rc = [], [], [], []
+    for k in range(n):
+        rate = sprocket_rate * min(1.0, (k + 1) / ramp)
+        reading = plant.step(np.zeros(4), np.full(4, rate), dt)
+        x.append(float(reading.state.position_a[0]))
+        t.append(float(reading.t))
+        thrust.append(float(contact.track_out[:, BELT_FORCE].sum()))
+        rc.append(float(contact.track_out[:, RC_OUT].sum()))
+    x_a, t_a = np.array(x), np.array(t)
+    j = int(0.75 * n)
+    speed = (x_a[-1] - x_a[j]) / (t_a[-1] - t_a[j])
+    belt = sprocket_rate * float(np.mean(r))
+    return DrawbarPoint(float(drawbar_N), float(1.0 - speed / belt), float(speed),
+                        float(np.mean(thrust[j:])), float(np.mean(rc[j:])),
+                        float(np.mean(contact.track_out[:, 0])))
+
+
+def _static_sinkage(soil: Soil, machine: Any) -> float:
+    """Static sinkage (m) of a track under a quarter of the weight."""
+    lg = machine.legs[0]
+    return static_sinkage(soil, 0.25 * machine.total_mass * GRAVITY, lg.crawler_width,
+                          lg.crawler_length)
