@@ -153,3 +153,44 @@ def test_plant_drawbar_pull_on_dry_sand_is_wong_s(slip):
     assert p.drawbar_N == pytest.approx(pull(p.slip), rel=0.10)
     assert p.compaction_N == pytest.approx(rc, rel=0.05)
     assert p.sinkage_m == pytest.approx(z, rel=0.05)
+
+
+def test_traction_bad_soil_exits_2_with_one_line(tmp_path, capsys):
+    from quadcrawler.app.cli import main
+
+    assert main(["traction", "default", "--soil", "quicksand", "--out",
+                 str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--soil" in err[0] and "quicksand" in err[0]
+    bad = tmp_path / "soil.toml"
+    bad.write_text("[terrain.soil]\nn = 1.1\nk_c = 990.0\nk_phi = 1.5e6\ncohesion = -1.0\n"
+                   "friction_angle_deg = 28.0\nshear_modulus = 0.025\n")
+    assert main(["traction", "default", "--soil", str(bad), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "cohesion" in err[0] and "-1" in err[0]
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.mujoco
+@pytest.mark.slow
+def test_traction_command_on_a_soil_table(tmp_path, capsys):
+    """``traction`` with a [terrain.soil] table (dry sand's numbers): traction.json holds
+    the plant's drawbar pull within 10 % of the closed form at each measured slip from
+    5 % on, and the closed form's gradeability."""
+    import json
+
+    from quadcrawler.app.cli import main
+
+    f = tmp_path / "sand.toml"
+    f.write_text("[terrain.soil]\nn = 1.1\nk_c = 990.0\nk_phi = 1528430.0\ncohesion = 1040.0\n"
+                 "friction_angle_deg = 28.0\nshear_modulus = 0.025\n")
+    assert main(["traction", "default", "--soil", str(f), "--no-grade", "--out",
+                 str(tmp_path / "t")]) == 0
+    data = json.loads((tmp_path / "t" / "traction.json").read_text())
+    assert (tmp_path / "t" / "drawbar.png").is_file()
+    rows = [r for r in data["drawbar"] if r["slip"] >= 0.04]
+    assert len(rows) >= 3
+    for r in rows:
+        assert abs(r["drawbar_error"]) < 0.10, r
+    assert data["gradeability_plant_deg"] is None
+    assert 20.0 < data["gradeability_closed_deg"] < 35.0

@@ -44,6 +44,7 @@ def _build_parser() -> argparse.ArgumentParser:
     _add_bench(sub)
     _add_stability(sub)
     _add_hydraulics(sub)
+    _add_traction(sub)
     _add_identify(sub)
     _add_control(sub)
     _add_view(sub)
@@ -127,6 +128,19 @@ def _add_hydraulics(sub: argparse._SubParsersAction) -> None:
                    help="leg angle of the model tests, deg (default 60, within the limits)")
     p.add_argument("--out", required=True, type=Path, help="output folder (replaced)")
     p.set_defaults(func=_hydraulics)
+
+
+def _add_traction(sub: argparse._SubParsersAction) -> None:
+    """The ``traction`` subcommand's arguments."""
+    p = sub.add_parser("traction", help="tractive performance on a soil: drawbar pull against "
+                       "slip on the MuJoCo plant beside Wong's closed form, gradeability")
+    p.add_argument("machine", help="machine file, or a shipped name (default)")
+    p.add_argument("--soil", required=True,
+                   help="a named soil, or a TOML file with a [terrain.soil] table")
+    p.add_argument("--no-grade", action="store_true",
+                   help="skip the plant's gradeability bisection (closed form only)")
+    p.add_argument("--out", required=True, type=Path, help="output folder (replaced)")
+    p.set_defaults(func=_traction)
 
 
 def _add_identify(sub: argparse._SubParsersAction) -> None:
@@ -507,6 +521,22 @@ def _hydraulics(args: argparse.Namespace) -> int:
     sheet = hydraulic_sheet(machine, sheet_alpha(machine, args.alpha_deg))
     write_hydraulic_sheet(sheet, args.out)
     print(format_sheet(sheet), end="")
+    print(f"-> {args.out}")
+    return 0
+
+
+def _traction(args: argparse.Namespace) -> int:
+    from ..machine import load_machine
+    from ..verification.traction import traction_performance
+    from .output import check_output_dir
+    from .traction_report import format_traction, read_soil, write_traction
+
+    check_output_dir(args.out)
+    load_machine(args.machine)  # a bad machine file exits 2 before any run
+    soil = read_soil(args.soil)
+    tp = traction_performance(args.machine, soil, grade=not args.no_grade)
+    write_traction(tp, args.out)
+    print(format_traction(tp), end="")
     print(f"-> {args.out}")
     return 0
 

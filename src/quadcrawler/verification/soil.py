@@ -159,7 +159,8 @@ def climbs(soil: str, grade_deg: float, machine: str = "default") -> tuple[bool,
     return ok, travel
 
 
-def _climb(soil: str, grade_deg: float, machine: str) -> tuple[bool, float, Any]:
+def _climb(soil: str | dict[str, Any], grade_deg: float, machine: str
+           ) -> tuple[bool, float, Any]:
     """:func:`climbs`, and the run (its ``SimulationResult``)."""
     from ..engines.mujoco import simulate_mujoco
 
@@ -172,7 +173,7 @@ def _climb(soil: str, grade_deg: float, machine: str) -> tuple[bool, float, Any]
     return bool(speed >= CLIMB_MIN_SPEED and np.all(np.isfinite(tr.position_a))), travel, res
 
 
-def plant_gradeability(soil: str, machine: str = "default", *, low: float = 0.0,
+def plant_gradeability(soil: str | dict[str, Any], machine: str = "default", *, low: float = 0.0,
                        high: float = 45.0, guess: float | None = None) -> float:
     """Steepest grade (deg) the plant climbs on ``soil``: bisection on the grade.
 
@@ -195,7 +196,7 @@ class _GradeSearch:
     runs: int
 
 
-def _bisect_grade(soil: str, machine: str, low: float, high: float,
+def _bisect_grade(soil: str | dict[str, Any], machine: str, low: float, high: float,
                   guess: float | None = None) -> _GradeSearch:
     """Bisection on the grade in [low, high] (deg).
 

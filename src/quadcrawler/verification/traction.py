@@ -29,9 +29,12 @@ from ..soil import Soil, compaction_resistance, static_sinkage, thrust_fraction
 
 __all__ = [
     "DRAWBAR_SPROCKET_RATE",
+    "TRACTION_SLIPS",
     "DrawbarPoint",
+    "TractionPerformance",
     "closed_form_drawbar",
     "plant_drawbar",
+    "traction_performance",
 ]
 
 DRAWBAR_SPROCKET_RATE = 2.0
@@ -99,10 +102,8 @@ def plant_drawbar(soil: Soil | str, drawbar_N: float, machine: str = "default", 
     from ..scenario import scenario_from_dict
 
     zero = [0.0] * 4
-    soil_value: Any = soil if isinstance(soil, str) else {
-        "n": soil.n, "k_c": soil.k_c, "k_phi": soil.k_phi, "cohesion": soil.cohesion,
-        "friction_angle_deg": math.degrees(soil.friction_angle),
-        "shear_modulus": soil.shear_modulus}
+    soil_value: Any = soil if isinstance(soil, str) else (
+        soil.name if soil.name in _named() else _soil_table(soil))
     sc = scenario_from_dict({
         "name": "drawbar", "machine": machine, "duration": duration, "dt": 0.01,
         "initial": {"alpha_deg": [alpha_deg] * 4},
@@ -141,3 +142,120 @@ def _static_sinkage(soil: Soil, machine: Any) -> float:
     lg = machine.legs[0]
     return static_sinkage(soil, 0.25 * machine.total_mass * GRAVITY, lg.crawler_width,
                           lg.crawler_length)
+
+
+TRACTION_SLIPS = (0.02, 0.05, 0.1, 0.2, 0.4)
+"""The slips at which :func:`traction_performance` measures the plant."""
+
+
+@dataclass(frozen=True)
+class TractionPerformance:
+    """A machine's tractive performance on a soil: plant beside the closed forms.
+
+    Attributes
+    ----------
+    soil : Soil
+    machine : str
+    points : list of DrawbarPoint
+        Plant runs held back by the closed form's drawbar pull at each of
+        :data:`TRACTION_SLIPS`.
+    closed_thrust_N, closed_drawbar_N : list of float
+        The closed form at each run's measured slip.
+    motion_resistance_N : float
+        Closed-form compaction resistance, four tracks.
+    sinkage_closed_m : float
+        Static sinkage of a track under a quarter of the weight.
+    gradeability_closed_deg : float
+        :func:`~quadcrawler.soil.hinged_gradeability` at the climbing criterion's slip
+        (:func:`~quadcrawler.verification.soil.climb_slip`).
+    gradeability_limit : str
+        Which limit governs (traction or pitch).
+    gradeability_plant_deg : float
+        Bisection on the plant (``nan`` when not run).
+    """
+
+    soil: Soil
+    machine: str
+    points: list[DrawbarPoint]
+    closed_thrust_N: list[float]
+    closed_drawbar_N: list[float]
+    motion_resistance_N: float
+    sinkage_closed_m: float
+    gradeability_closed_deg: float
+    gradeability_limit: str
+    gradeability_plant_deg: float
+
+    def efficiency(self, p: DrawbarPoint) -> float:
+        """Tractive efficiency ``DP V / (F r omega) = DP (1 - i) / F`` (F the belt thrust)."""
+        return p.drawbar_N * (1.0 - p.slip) / p.thrust_N if p.thrust_N > 0 else math.nan
+
+    def as_dict(self) -> dict[str, Any]:
+        from dataclasses import asdict
+
+        s = asdict(self.soil)
+        s["friction_angle_deg"] = math.degrees(s.pop("friction_angle"))
+        return {
+            "machine": self.machine,
+            "soil": s,
+            "method": "plant on level soil, tracks at "
+                      f"{DRAWBAR_SPROCKET_RATE:g} rad/s, held back by a drawbar force at each "
+                      "crawler's patch centre (uniform pressure) for "
+                      f"{DRAWBAR_DURATION:g} s; slip over the last quarter. Closed form "
+                      "DP = (A c + W tan phi)(1 - K/(iL)(1 - exp(-iL/K))) - sum R_c.",
+            "drawbar": [
+                {"drawbar_N": p.drawbar_N, "slip": p.slip, "speed_m_s": p.speed_m_s,
+                 "plant_thrust_N": p.thrust_N, "plant_compaction_N": p.compaction_N,
+                 "plant_sinkage_m": p.sinkage_m, "closed_thrust_N": t,
+                 "closed_drawbar_N": d, "drawbar_error": p.drawbar_N / d - 1.0 if d else None,
+                 "tractive_efficiency": self.efficiency(p)}
+                for p, t, d in zip(self.points, self.closed_thrust_N, self.closed_drawbar_N,
+                                   strict=True)],
+            "motion_resistance_N": self.motion_resistance_N,
+            "sinkage_closed_m": self.sinkage_closed_m,
+            "gradeability_closed_deg": self.gradeability_closed_deg,
+            "gradeability_limit": self.gradeability_limit,
+            "gradeability_plant_deg": (None if math.isnan(self.gradeability_plant_deg)
+                                       else self.gradeability_plant_deg),
+        }
+
+
+def traction_performance(machine: str, soil: Soil, *, slips: tuple[float, ...] = TRACTION_SLIPS,
+                         grade: bool = True) -> TractionPerformance:
+    """Drawbar pull against slip on the plant beside the closed form, sinkage, motion
+    resistance and gradeability of ``machine`` (a machine file or shipped name) on ``soil``.
+    """
+    from ..machine import load_machine
+    from ..soil import hinged_gradeability
+    from .soil import climb_slip, plant_gradeability, track_layout
+
+    m = load_machine(machine)
+    _, rc, _ = closed_form_drawbar(soil, m, 0.1)
+    points, thrusts, pulls = [], [], []
+    for i in slips:
+        p = plant_drawbar(soil, closed_form_drawbar(soil, m, i)[2], machine)
+        t, _, d = closed_form_drawbar(soil, m, min(max(p.slip, 1e-6), 1.0))
+        points.append(p)
+        thrusts.append(t)
+        pulls.append(d)
+    form = hinged_gradeability(soil, m.total_mass * GRAVITY, track_layout(m), slip=climb_slip(m))
+    theory = math.degrees(form.theta)
+    plant = math.nan
+    if grade:
+        soil_arg: Any = soil.name if soil.name in _named() else _soil_table(soil)
+        plant = plant_gradeability(soil_arg, machine, high=min(60.0, theory + 8.0),
+                                   guess=theory)
+    return TractionPerformance(soil, machine, points, thrusts, pulls, rc,
+                               _static_sinkage(soil, m), theory, form.limit, plant)
+
+
+def _named() -> tuple[str, ...]:
+    from ..soil import NAMED_SOILS
+
+    return tuple(NAMED_SOILS)
+
+
+def _soil_table(soil: Soil) -> dict[str, float]:
+    """``soil`` as a scenario's ``[terrain.soil]`` table."""
+    return {"n": soil.n, "k_c": soil.k_c, "k_phi": soil.k_phi, "cohesion": soil.cohesion,
+            "friction_angle_deg": math.degrees(soil.friction_angle),
+            "shear_modulus": soil.shear_modulus}
