@@ -19,18 +19,26 @@ model uses (:mod:`quadcrawler._terrain_kernels`):
   tangent plane) drives a shear-displacement state z (m, 2-vector in the
   tangent frame: along the track, across it)::
 
-      dz/dt = u - |u| z / K,   tau = tau_max z / K + (tau_max / K) t_s dz/dt
+      dz/dt + c dz/dx = u - |u| z / K,   tau = tau_max z / K + (tau_max / K) t_s dz/dt
 
   with ``tau_max = c + p tan(phi)`` on soil, ``mu p`` on rigid ground (p the
-  elastic pressure). From rest under monotonic slip j = integral of |u|,
-  ``z = K (1 - exp(-j/K))``: Janosi-Hanamoto's ``tau = tau_max (1 -
-  exp(-j/K))``. Under a constant load below ``tau_max`` the state stops where
-  ``tau`` balances it: no creep. z is advanced exactly for the step's u
-  (exponential), so a fast slide is stable.
+  elastic pressure). The state lives on ``n_shear`` nodes per segment along
+  the track and is **transported** along it at c, the faster of the belt's
+  contact run and the ground relative to the crawler, entering at the leading
+  end with z = 0 (issue 25): driving at slip i, j = i x from the front and the
+  thrust under uniform pressure is Wong's ``(A c + W tan phi)(1 - K/(iL)(1 -
+  exp(-iL/K)))``; standing (c = 0) each node is the Dahl law of a fixed point,
+  whose state stops where its stress balances the load: no creep. The step is
+  upwind with a fraction fitted so that the steady profile is exact at the
+  nodes (:func:`_transport_fractions`), z advanced exactly for the step's u
+  (exponential), so a fast slide is stable; the segment's stress is its nodes'
+  mean.
 - **compaction resistance** (soil only): ``R_c = b k z_m^(n+1)/(n+1)``
   (Bekker's rut work per unit travel, z_m the track's mean sinkage) against
-  the track's ground-relative travel along its x axis, smoothed by
-  ``tanh(v / v_eps)``, applied at the patch centre.
+  the track's ground-relative travel along its x axis, through a travel state
+  (Dahl form, ``R = R_c y / K_c``, ``dy/dt = v - |v| y / K_c``): R_c in full
+  after a few K_c of travel at any speed (issue 25; formerly smoothed by
+  ``tanh(v / v_eps)``, which faded it out at creep); applied at the patch centre.
 
 The forces are written to ``data.xfrc_applied`` of the crawler bodies
 between ``mj_step1`` and ``mj_step2`` (positions and velocities of the step
