@@ -117,17 +117,23 @@ def test_sensor_noise_does_not_make_the_command_chatter():
 
 
 def test_interlock_stops_levels_and_releases():
-    # a 15 deg cross slope: the machine settles tilted 15 deg, static margin 0.81 m,
-    # below a 1.0 m threshold: the interlock holds the machine and levels it; once the
-    # margin is 1.05 m it releases and the machine drives off
+    # a 15 deg cross slope: the machine settles tilted 15 deg, static margin on the axle
+    # support 1.0 cos 15 - 1.065 sin 15 = 0.69 m (the CoG 1.065 m above the axles),
+    # below a 0.8 m threshold: the interlock holds the machine and levels it (levelled,
+    # the axle margin is back at the 1.0 m half track); once it is 0.85 m it releases
+    # and the machine drives off
     sc = _scenario({"kind": "slope", "grade_deg": 15.0, "heading_deg": 90.0}, 6.0, 0.3)
-    sc = dataclasses.replace(sc, machine=dataclasses.replace(sc.machine, margin_threshold=1.0))
+    sc = dataclasses.replace(sc, machine=dataclasses.replace(sc.machine, margin_threshold=0.8))
     run = run_closed_loop(sc, "kinematic")
+    assert run.support == "axle"
     actions = [e.action for e in run.events]
     assert actions[:2] == ["stop_and_level", "release"]
+    assert run.events[0].cause == "static_margin"
     t_on, t_off = run.events[0].t, run.events[1].t
-    assert run.events[0].margin_m < 1.0 <= 1.05 <= run.events[1].margin_m
-    held = (run.trajectory.t >= t_on) & (run.trajectory.t < t_off)
+    assert run.events[0].margin_m < 0.8 <= 0.85 <= run.events[1].margin_m
+    # (the events carry the estimate's time, which may lie a rounding above the row's)
+    half = 0.5 / ControllerSettings().rate_hz
+    held = (run.trajectory.t >= t_on - half) & (run.trajectory.t < t_off - half)
     assert np.all(run.interlock[held])
     # stopped (the controller sees the ground only through its estimated plane)
     assert np.max(np.abs(run.trajectory.twist_b[held, 0])) < 0.02
@@ -227,10 +233,30 @@ def test_control_command_writes_outputs(tmp_path):
     med, p99, mx = (metrics[f"controller_step_{k}_us"] for k in ("median", "p99", "max"))
     assert 0.0 < med <= p99 <= mx
     assert 0.0 < metrics["controller_step_max_after_first_us"] <= mx
-    header = (out / "trajectory.csv").read_text().splitlines()[0].split(",")
+    lines = (out / "trajectory.csv").read_text().splitlines()
+    header = lines[0].split(",")
     assert header[:3] == ["t", "x", "y"] and "stroke1" in header and "flow4" in header
     for png in ("attitude.png", "height.png", "cylinders.png", "margin.png"):
         assert (out / png).stat().st_size > 1000
+    # no invented values: while the estimate initialises the controller has no margin
+    # and no height reference; those cells are empty and left out of the metrics, which
+    # say over which rows they hold
+    rows = [ln.split(",") for ln in lines[1:]]
+    col = {h: k for k, h in enumerate(header)}
+    empty = [r[col["static_margin"]] == "" for r in rows]
+    assert empty[0] and not all(empty)
+    first = empty.index(False)
+    assert all(empty[:first]) and not any(empty[first:])
+    assert all(r[col["height_ref"]] == "" for r in rows[:first])
+    valid = metrics["stability_margin_valid"]
+    assert valid["valid_rows"] == len(rows) - first and valid["rows"] == len(rows)
+    assert valid["from_t_s"] == pytest.approx(float(rows[first][col["t"]]))
+    assert metrics["min_stability_margin_t_s"] >= valid["from_t_s"] > 0.0
+    assert metrics["min_stability_margin_m"] > 0.5  # the slope's, not an invented 0
+    assert metrics["stability_support"] == "axle"
+    assert metrics["height_ref_valid"]["from_t_s"] == valid["from_t_s"]
+    # the passive machine has a margin (of its true state) on every row
+    assert metrics["passive"]["stability_margin_valid"]["valid_rows"] == len(rows)
 
 
 def test_bad_control_input_names_file_and_key(tmp_path, capsys):
@@ -309,8 +335,10 @@ def test_compiled_step_matches_the_reference_step(solver):
         for name in ("alpha_rate", "sprocket_rate", "twist_b", "lower", "upper", "pump_rows"):
             x, y = getattr(a, name), getattr(b, name)
             np.testing.assert_allclose(x, y, rtol=0, atol=1e-9 * max(1.0, np.max(np.abs(y))))
-        for name in ("pump_bound", "static_margin", "forward_speed_ref", "yaw_rate_ref"):
+        for name in ("pump_bound", "static_margin", "forward_speed_ref", "yaw_rate_ref",
+                     "roll_over_margin"):
             assert getattr(a, name) == pytest.approx(getattr(b, name), rel=1e-12, abs=1e-12)
         assert a.slip_residual == pytest.approx(b.slip_residual, rel=1e-9, abs=1e-12)
     assert "ok" in statuses
-    assert [(e.t, e.action) for e in fast.events] == [(e.t, e.action) for e in ref_ctrl.events]
+    assert ([(e.t, e.action, e.cause) for e in fast.events]
+            == [(e.t, e.action, e.cause) for e in ref_ctrl.events])

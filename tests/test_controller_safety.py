@@ -283,3 +283,102 @@ def test_yaw_rate_task_turns_the_machine_on_the_kinematic_engine():
     br = run.trajectory.sprocket_rate[late]
     left = sc.machine.sides > 0
     assert np.mean(br[:, ~left]) > np.mean(br[:, left]) + 0.3
+
+
+# ------------------------------------------------------------- the interlock on the axles
+
+
+def _side_slope_estimate(slope_deg: float, roll_deg: float) -> tuple:
+    """An estimate of the default machine at alpha = 60 deg on a side slope falling to
+    the right by ``slope_deg``, the platform rolled ``roll_deg`` (right side down), and
+    its margins by hand: the sprocket centres at y = +-1.0 m, 0.3 m above the patches
+    (+-1.2 m at the patches' outer edges), the CoG h above the ground."""
+    from quadcrawler import load_machine
+
+    m = load_machine("default")
+    th = math.radians(slope_deg)
+    n = np.array([0.0, -math.sin(th), math.cos(th)])
+    alpha = np.radians([60.0] * 4)
+    height = 0.4 + 1.2 * math.sin(math.radians(60.0)) + 0.3  # {B} above the ground, normal
+    est = estimate_from(0.0, math.radians(roll_deg), 0.0, height, alpha,
+                        support_normal_h=n)
+    return m, est
+
+
+def _margin_by_hand(m, slope_deg: float, support: str) -> float:
+    """Downhill static margin with the platform parallel to the slope: in the slope's
+    frame the CoG is at (y, z) = (0, h_g) above the ground, the downhill support edge at
+    y = -w, z = z_e (patch: w = 1.2, z_e = 0; axle: w = 1.0, z_e = r = 0.3); seen along
+    gravity the margin is (w cos th - (h_g - z_e) sin th)."""
+    from quadcrawler.stability import mass_model
+    from quadcrawler.state import State
+
+    th = math.radians(slope_deg)
+    cog_b = mass_model(m, State.from_rpy(m, np.radians([60.0] * 4))).cog_b
+    h_g = 0.4 + 1.2 * math.sin(math.radians(60.0)) + 0.3 + cog_b[2]
+    w, z_e = (1.2, 0.0) if support == "patch" else (1.0, 0.3)
+    return w * math.cos(th) - (h_g - z_e) * math.sin(th)
+
+
+def _one_step(m, est, support: str, threshold: float | None = None):
+    import dataclasses
+
+    if threshold is not None:
+        m = dataclasses.replace(m, margin_threshold=threshold)
+    ctrl = Controller(m, ControllerSettings(support=support))
+    cmd = ctrl.step(est, Reference(height=1.74, forward_speed=0.3)).copy()
+    return cmd, ctrl.events
+
+
+def test_interlock_acts_on_the_axle_margin_where_the_patch_margin_still_passes():
+    # 25 deg side slope, platform parallel to it, threshold 0.5 m: the patch margin
+    # (0.511 m by hand) passes, the axle margin (0.456 m) does not; the crawlers are
+    # 8.7 deg from rolling over (outside the 5 deg band), so the margin alone acts
+    m, est = _side_slope_estimate(25.0, 25.0)
+    patch, ev_p = _one_step(m, est, "patch", 0.5)
+    axle, ev_a = _one_step(m, est, "axle", 0.5)
+    assert patch.static_margin == pytest.approx(_margin_by_hand(m, 25.0, "patch"), abs=2e-3)
+    assert axle.static_margin == pytest.approx(_margin_by_hand(m, 25.0, "axle"), abs=2e-3)
+    assert patch.static_margin > 0.5 > axle.static_margin
+    assert not patch.interlock and ev_p == []
+    assert axle.interlock and axle.forward_speed_ref < 0.3
+    assert [(e.action, e.cause) for e in ev_a] == [("stop_and_level", "static_margin")]
+    # the crawlers' roll-over margin by hand: atan(W / 2r) - slope
+    assert math.degrees(axle.roll_over_margin) == pytest.approx(
+        math.degrees(math.atan(0.2 / 0.3)) - 25.0, abs=1e-9)
+
+
+def test_interlock_on_the_shipped_threshold_before_the_crawlers_roll():
+    # 31.6 deg, the shipped 0.3 m threshold: the patch margin (0.308 m) passes, the
+    # axle margin (0.295 m) and the crawlers 2.1 deg from rolling over (33.7 deg) act
+    m, est = _side_slope_estimate(31.6, 31.6)
+    patch, _ev_p = _one_step(m, est, "patch")
+    axle, ev_a = _one_step(m, est, "axle")
+    assert patch.static_margin == pytest.approx(_margin_by_hand(m, 31.6, "patch"), abs=2e-3)
+    assert axle.static_margin == pytest.approx(_margin_by_hand(m, 31.6, "axle"), abs=2e-3)
+    assert patch.static_margin > m.margin_threshold > axle.static_margin
+    assert not patch.interlock and axle.interlock
+    assert ev_a[0].cause == "static_margin+crawler_roll_over"
+
+
+def test_interlock_acts_on_the_crawlers_roll_over_with_a_level_platform():
+    # 30 deg side slope, platform levelled: the machine's margins stay near 1 m, but
+    # the crawlers on their free hinges are 3.7 deg from rolling over their edges
+    m, est = _side_slope_estimate(30.0, 0.0)
+    patch, _ev_p = _one_step(m, est, "patch")
+    axle, ev_a = _one_step(m, est, "axle")
+    assert patch.static_margin > 0.9 and axle.static_margin > 0.9
+    assert not patch.interlock
+    assert axle.interlock and [e.cause for e in ev_a] == ["crawler_roll_over"]
+    assert math.degrees(axle.roll_over_margin) == pytest.approx(33.690067525979785 - 30.0,
+                                                                abs=1e-9)
+
+
+def test_initialising_step_reports_no_margin():
+    # a margin that was not computed is NaN, not 0 (a user reads 0 as "tipping")
+    ctrl = Controller(M)
+    est = estimate_from(0.0, 0.0, 0.0, 1.7, ST0.alpha, status="initialising")
+    cmd = ctrl.step(est, Reference(height=1.7))
+    assert cmd.status == "initialising"
+    assert math.isnan(cmd.static_margin) and math.isnan(cmd.roll_over_margin)
+    assert np.all(cmd.alpha_rate == 0.0)

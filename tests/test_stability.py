@@ -491,3 +491,53 @@ def test_force_angle_measure_falls_as_the_centre_of_gravity_rises():
     assert all(a > b for a, b in itertools.pairwise(fasm))
     assert all(a > b for a, b in itertools.pairwise(nesm))
     np.testing.assert_allclose(margin, margin[0], atol=1e-12)
+
+
+# ------------------------------------------------------- axle support, fast path, roll-over
+
+
+def test_fast_axle_margin_matches_the_plain_axle_polygon(machine_and_rng):
+    # the compiled kernel with the axle support against the plain hull of the sprocket
+    # centres (support_polygon(..., "axle")) and the plain static margin of it
+    from quadcrawler.stability.measures import static_of_polygon
+
+    machine, rng = machine_and_rng
+    for _ in range(20):
+        state = random_state(machine, rng)
+        fast = stability_margins(machine, state, support="axle")
+        poly = support_polygon(machine, state, support="axle")
+        plain = static_of_polygon(poly, mass_model(machine, state).cog_a)
+        assert fast.support == "axle" and fast.n_edges == len(poly.vertices_a)
+        assert fast.static_margin_m == pytest.approx(plain.margin_m, abs=1e-10)
+
+
+def test_axle_margin_on_level_ground_by_hand():
+    # level ground, alpha = 60 deg: the sprocket centres at y = +-1.0 m, x = +-(1.5 + 0.6)
+    # (the patch polygon's 1.2 m less W / 2 = 0.2 m), the CoG at the centre
+    m = load_machine("default")
+    state = rest_on_terrain(m, State.from_rpy(m, np.radians([60.0] * 4)))
+    patch = stability_margins(m, state)
+    axle = stability_margins(m, state, support="axle")
+    assert patch.static_margin_m == pytest.approx(HALF_TRACK, abs=1e-12)
+    assert axle.static_margin_m == pytest.approx(1.0, abs=1e-12)
+    # the crawlers' own roll-over limit on level ground: atan(W / 2r) = atan(0.2 / 0.3)
+    assert math.degrees(axle.roll_over_margin_rad) == pytest.approx(33.690067525979785,
+                                                                    abs=1e-9)
+    with pytest.raises(ValueError, match="support"):
+        stability_margins(m, state, support="wheels")
+
+
+def test_roll_over_kernel_matches_the_plain_form(machine_and_rng):
+    # the compiled roll-over margin against the NumPy one, on random attitudes and normals
+    from quadcrawler import _params
+    from quadcrawler._stability_kernels import roll_over_kernel
+    from quadcrawler.stability.fast import roll_over_margin
+
+    machine, rng = machine_and_rng
+    P = _params.machine_params(machine)
+    for _ in range(20):
+        R = rpy_to_matrix(rng.uniform(-0.5, 0.5, 3))
+        n = np.array([rng.uniform(-0.6, 0.6, 4), rng.uniform(-0.6, 0.6, 4), np.ones(4)]).T
+        n /= np.linalg.norm(n, axis=1)[:, None]
+        assert roll_over_kernel(R, n, P) == pytest.approx(roll_over_margin(R, n, P),
+                                                          abs=1e-12)

@@ -49,7 +49,7 @@ def signatures() -> dict[str, Any]:
         "batch_height_normal": nt.void(i8, a1, a1, a1, a1, a2),
         "batch_patch_plane": nt.void(i8, a1, a1, a1, a1, a1, a1, a1, a1, a2),
         "margins_kernel": nt.Tuple((f8, f8, f8, i8, i8, i8, i8))(
-            r1, r2, r2, r2, r2, r2, r1, r1, f8, f8, a2, ai),
+            r1, r2, r2, r2, r2, r2, r1, r1, f8, f8, i8, a2, ai),
     }
 
 

@@ -28,7 +28,7 @@ from ._params import (
 
 ensure_fresh()  # numba's cache as fresh as every kernel source (quadcrawler._jit_cache)
 
-__all__ = ["hull_chain", "kernel_first_min", "margins_kernel"]
+__all__ = ["hull_chain", "kernel_first_min", "margins_kernel", "roll_over_kernel"]
 
 
 @njit(cache=True)
@@ -77,9 +77,66 @@ def hull_chain(px, py, tol, out):
 
 
 @njit(cache=True)
-def margins_kernel(p, R, s_b, s_a, normals, P, mp, acc, collinear_tol, tie_tol, verts,
+def patch_axes(R, nx, ny, nz):
+    """x_C and y_C of a patch of normal n (x_B projected on the patch plane), in {A}.
+
+    Returns (xx, xy, xz, yx, yy, yz) as ``kinematics.contact_frames``."""
+    dot = R[0, 0] * nx + R[1, 0] * ny + R[2, 0] * nz
+    xx = R[0, 0] - dot * nx
+    xy = R[1, 0] - dot * ny
+    xz = R[2, 0] - dot * nz
+    nrm = np.sqrt(xx * xx + xy * xy + xz * xz)
+    if nrm > 1e-12:
+        xx /= nrm
+        xy /= nrm
+        xz /= nrm
+    else:  # x_B along the normal: x_C = (y_B projected) x n
+        dot = R[0, 1] * nx + R[1, 1] * ny + R[2, 1] * nz
+        yx = R[0, 1] - dot * nx
+        yy = R[1, 1] - dot * ny
+        yz = R[2, 1] - dot * nz
+        nrm = np.sqrt(yx * yx + yy * yy + yz * yz)
+        yx /= nrm
+        yy /= nrm
+        yz /= nrm
+        xx = yy * nz - yz * ny
+        xy = yz * nx - yx * nz
+        xz = yx * ny - yy * nx
+    yx = ny * xz - nz * xy
+    yy = nz * xx - nx * xz
+    yz = nx * xy - ny * xx
+    return xx, xy, xz, yx, yy, yz
+
+
+@njit(cache=True)
+def roll_over_kernel(R, normals, P):
+    """The smallest angle (rad) left before a crawler rolls over its own patch edge.
+
+    A crawler on free pitch and roll hinges takes the ground's reaction through its
+    axle, r above its patch along the normal n. With the reaction along gravity (up,
+    z_A) its line meets the patch plane at r (z.x_C, z.y_C) / (z.n) from the patch
+    centre; the crawler stays on its patch while that point lies inside the L x W
+    rectangle: tilts atan(|z.y_C| / z.n) across and atan(|z.x_C| / z.n) along below
+    atan(W / 2r) and atan(L / 2r) (docs/stability.md, "Rigid patches or pivoting
+    crawlers"). Returns the smallest of the eight differences (negative: past it)."""
+    best = np.inf
+    for i in range(4):
+        nx, ny, nz = normals[i, 0], normals[i, 1], normals[i, 2]
+        _xx, _xy, xz, _yx, _yy, yz = patch_axes(R, nx, ny, nz)
+        r_i = P[i, P_RAD]
+        across = np.arctan(0.5 * P[i, P_CWID] / r_i) - np.arctan2(abs(yz), nz)
+        along = np.arctan(0.5 * P[i, P_CLEN] / r_i) - np.arctan2(abs(xz), nz)
+        best = min(best, across, along)
+    return best
+
+
+@njit(cache=True)
+def margins_kernel(p, R, s_b, s_a, normals, P, mp, acc, collinear_tol, tie_tol, axle, verts,
                    hull_idx):
-    """Static margin, FASM and NESM of one state (the plain path's mathematics)."""
+    """Static margin, FASM and NESM of one state (the plain path's mathematics).
+
+    ``axle`` 0: the patch rectangles carry the machine (``support="patch"``); 1: each
+    crawler carries it at its sprocket centre (``support="axle"``, free hinges)."""
     # centre of gravity and patch corners
     cog_b = np.zeros(3)
     for i in range(4):
@@ -98,31 +155,13 @@ def margins_kernel(p, R, s_b, s_a, normals, P, mp, acc, collinear_tol, tie_tol, 
     corners = np.empty((16, 3))
     for i in range(4):
         sa = s_a[i]
+        if axle != 0:  # the crawler carries the machine at its axle (its four "corners")
+            for j in range(4):
+                for c in range(3):
+                    corners[4 * i + j, c] = sa[c]
+            continue
         nx, ny, nz = normals[i, 0], normals[i, 1], normals[i, 2]
-        dot = R[0, 0] * nx + R[1, 0] * ny + R[2, 0] * nz
-        xx = R[0, 0] - dot * nx
-        xy = R[1, 0] - dot * ny
-        xz = R[2, 0] - dot * nz
-        nrm = np.sqrt(xx * xx + xy * xy + xz * xz)
-        if nrm > 1e-12:
-            xx /= nrm
-            xy /= nrm
-            xz /= nrm
-        else:  # x_B along the normal: x_C = (y_B projected) x n
-            dot = R[0, 1] * nx + R[1, 1] * ny + R[2, 1] * nz
-            yx = R[0, 1] - dot * nx
-            yy = R[1, 1] - dot * ny
-            yz = R[2, 1] - dot * nz
-            nrm = np.sqrt(yx * yx + yy * yy + yz * yz)
-            yx /= nrm
-            yy /= nrm
-            yz /= nrm
-            xx = yy * nz - yz * ny
-            xy = yz * nx - yx * nz
-            xz = yx * ny - yy * nx
-        yx = ny * xz - nz * xy
-        yy = nz * xx - nx * xz
-        yz = nx * xy - ny * xx
+        xx, xy, xz, yx, yy, yz = patch_axes(R, nx, ny, nz)
         r_i = P[i, P_RAD]
         cx = sa[0] - r_i * nx
         cy = sa[1] - r_i * ny

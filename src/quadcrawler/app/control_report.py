@@ -49,7 +49,7 @@ def plot_control(controlled: ControlRun, passive: ControlRun, folder: Path,
     ax.plot(p.t, 1e3 * (passive.height - passive.height_ref), "--", color="0.5", lw=1.2,
             label="passive")
     ax.plot(c.t, 1e3 * (controlled.height - controlled.height_ref), lw=1.4, label="controlled")
-    ax.set_ylabel("height error [mm]")
+    ax.set_ylabel("height error [mm]")  # no line where no reference was set (NaN)
     ax.set_xlabel("t [s]")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize=8)
@@ -90,7 +90,7 @@ def plot_control(controlled: ControlRun, passive: ControlRun, folder: Path,
     ax.set_xlabel("t [s]")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize=8)
-    fig.suptitle(f"Static stability margin: {title}")
+    fig.suptitle(f"Static stability margin ({controlled.support} support): {title}")
     fig.tight_layout()
     paths.append(folder / "margin.png")
     fig.savefig(paths[-1], dpi=110)

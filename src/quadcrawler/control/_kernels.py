@@ -21,7 +21,7 @@ from numba import njit
 
 from .. import _terrain_kernels as _tk
 from .._kernels import P_CLEN, P_CWID, P_DIR, P_HI, P_HIP, P_LEN, P_LO, P_RAD, P_SIDE, leg_rows
-from .._stability_kernels import margins_kernel
+from .._stability_kernels import margins_kernel, roll_over_kernel
 
 # -- the compiled step ----------------------------------------------------------------
 #
@@ -39,7 +39,8 @@ from .._stability_kernels import margins_kernel
 (SP_KATT, SP_KH, SP_KWARP, SP_KCENTRE, SP_WS, SP_WA, SP_WH, SP_WV, SP_WC, SP_WREG,
  SP_SMARGIN, SP_KDAMP, SP_FF, SP_DA, SP_DV, SP_KFILT, SP_MAXWARP, SP_SLOW,
  SP_RELEASE, SP_THR, SP_PUMP, SP_COLTOL, SP_TIETOL, SP_BIG, SP_KYAW, SP_KYAWI, SP_WYAW,
- SP_YAWIMAX, SP_DYAW, SP_DT, SP_WFADE, SP_KWFILT, SP_N) = range(33)
+ SP_YAWIMAX, SP_DYAW, SP_DT, SP_WFADE, SP_KWFILT, SP_AXLE, SP_ROLLBAND, SP_ROLLREL,
+ SP_N) = range(36)
 # entries of the controller memory ``mem``
 (MEM_INIT, MEM_STAGE, MEM_FILT, MEM_PREV, MEM_SPEED, MEM_LOCK, MEM_YAW, MEM_YAWI, MEM_GAPF,
  MEM_YAWF, MEM_N) = 0, 1, 4, 7, 11, 12, 13, 14, 15, 19, 20
@@ -130,7 +131,13 @@ def build_qp(R, p, alpha, e, gaps, roll_m, pitch_m, height_m, ref_roll, ref_pitc
              ref_height, ref_speed, ref_roll_rate, ref_pitch_rate, ref_height_rate,
              ref_yaw_rate, yaw_m, stop, frozen, P, mp, lp, tkind, tparams, sp, mem, A, M, r,
              ryz, H, f, C, bu, bl, lim, s_b, s_a, normals, csa, verts, hull_idx, acc):
-    """The step up to the solve. Returns (static margin, event: 0, 1 stop, 2 release).
+    """The step up to the solve. Returns (static margin (m), event: 0, 1 stop, 2 release,
+    roll-over margin (rad), cause: 1 static margin, 2 crawler roll-over, 3 both).
+
+    The static margin is on the axle support (``sp[SP_AXLE]`` 1) or the patch polygon
+    (0); with the axle support the interlock also acts while a crawler is within
+    ``sp[SP_ROLLBAND]`` (rad) of rolling over its own patch edge (released
+    ``sp[SP_ROLLREL]`` further off).
 
     ``s_b, s_a, normals`` (4, 3), ``csa`` (2, 4), ``verts`` (16, 3), ``hull_idx`` (16,)
     and ``acc`` (3,) are work arrays the controller allocates once.
@@ -189,14 +196,21 @@ def build_qp(R, p, alpha, e, gaps, roll_m, pitch_m, height_m, ref_roll, ref_pitc
 
     # -- stability: margin scaling of the speed, and the interlock
     acc[:] = 0.0
+    axle = 1 if sp[SP_AXLE] != 0.0 else 0
     margin = margins_kernel(p, R, s_b, s_a, normals, P, mp, acc, sp[SP_COLTOL], sp[SP_TIETOL],
-                            verts, hull_idx)[0]
+                            axle, verts, hull_idx)[0]
+    roll_margin = roll_over_kernel(R, normals, P)
     thr = sp[SP_THR]
+    rband = sp[SP_ROLLBAND] if axle != 0 else -math.inf
     event = 0
-    if mem[MEM_LOCK] == 0.0 and margin < thr:
+    low_margin = margin < thr
+    low_roll = roll_margin < rband
+    cause = (1 if low_margin else 0) + (2 if low_roll else 0)
+    if mem[MEM_LOCK] == 0.0 and (low_margin or low_roll):
         mem[MEM_LOCK] = 1.0
         event = 1
-    elif mem[MEM_LOCK] != 0.0 and margin >= thr + sp[SP_RELEASE]:
+    elif (mem[MEM_LOCK] != 0.0 and margin >= thr + sp[SP_RELEASE]
+          and roll_margin >= rband + sp[SP_ROLLREL]):
         mem[MEM_LOCK] = 0.0
         event = 2
     if mem[MEM_LOCK] != 0.0 or stop:
@@ -331,7 +345,7 @@ def build_qp(R, p, alpha, e, gaps, roll_m, pitch_m, height_m, ref_roll, ref_pitc
             H[a_, b_] = acc_h
             H[b_, a_] = acc_h
         H[a_, a_] += sp[SP_WREG]
-    return margin, event
+    return margin, event, roll_margin, cause
 
 
 @njit(cache=True)

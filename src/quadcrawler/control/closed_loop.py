@@ -120,13 +120,15 @@ CONTROL_COLUMNS = (
     "stroke1", "stroke2", "stroke3", "stroke4",
     "flow1", "flow2", "flow3", "flow4",
     "alpha_rate_cmd1", "alpha_rate_cmd2", "alpha_rate_cmd3", "alpha_rate_cmd4",
-    "height", "height_ref", "static_margin", "interlock",
+    "height", "height_ref", "static_margin", "interlock", "roll_over_margin",
 )
 """Columns after those of docs/conventions.md section 6
 and :data:`~quadcrawler.trajectory.EXTRA_COLUMNS`: piston
 positions (m), delivered flows (m^3/s, + extending), joint-rate commands
-(rad/s), height of {B} above the terrain under it and its reference (m),
-static stability margin (m), interlock active (0/1)."""
+(rad/s), height of {B} above the terrain under it and the reference the controller
+tracks (m), static stability margin (m, on the controller's support), interlock
+active (0/1), the crawlers' roll-over margin (rad). A value that was not computed
+(the estimate initialising: no reference, no margin) is an empty cell."""
 
 
 # ---------------------------------------------------------------------------
@@ -168,7 +170,7 @@ class ControlConfig:
 
 _CONTROL_KEYS = frozenset({
     "rate_hz", "k_attitude", "k_height", "k_warp", "roll_deg", "pitch_deg", "height",
-    "seed", "solver", "inner_dt", "max_alpha_accel", "filter_hz", "hydraulics",
+    "seed", "solver", "inner_dt", "max_alpha_accel", "filter_hz", "hydraulics", "support",
 })
 
 RETIRED_NOISE_KEYS = ("noise_roll_deg", "noise_pitch_deg", "noise_height", "bias_roll_deg",
@@ -196,6 +198,7 @@ def control_config(scenario: Scenario) -> ControlConfig:
     seed = t.raw("seed", 0)
     if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
         raise t.error("seed", "expected a non-negative integer", seed)
+    from ..stability.support import SUPPORTS
     from .controller import QP_SOLVERS
 
     settings = ControllerSettings(
@@ -207,6 +210,7 @@ def control_config(scenario: Scenario) -> ControlConfig:
                                  high=1e3),
         filter_hz=t.number("filter_hz", d.filter_hz, positive=True, high=1e4),
         solver=t.string("solver", d.solver, choices=QP_SOLVERS),
+        support=t.string("support", d.support, choices=SUPPORTS),
     )
     period = settings.period
     if period < scenario.dt * 0.999:
@@ -275,7 +279,13 @@ class ControlRun:
     pump_excess : ndarray, shape (n,), m^3/s
         ``max(G alpha_rate_cmd) - pump_bound`` (<= 0 when the pump bound holds).
     height, height_ref : ndarray, shape (n,), m
+        True height of {B} above the terrain under it, and the height reference the
+        controller tracked at that step (NaN before it had one: the estimate
+        initialising; the passive machine: its height at t = 0, which it holds
+        nothing to).
     static_margin : ndarray, shape (n,), m
+        The controller's margin (on its support; NaN where none was computed), or
+        for the passive machine the margin of the true state on the same support.
     interlock : ndarray of bool, shape (n,)
     events : tuple of InterlockEvent
     step_time_us : ndarray, shape (n,), us
@@ -295,6 +305,10 @@ class ControlRun:
     safe_events : tuple of SafeStateEvent
     yaw_rate_ref : ndarray, shape (n,), rad/s
         The operator's yaw rate at each step.
+    roll_over_margin : ndarray, shape (n,), rad, or None
+        The crawlers' roll-over margin at each step (NaN where none was computed).
+    support : str
+        The support model of ``static_margin`` (``"axle"`` or ``"patch"``).
     """
 
     trajectory: Trajectory
@@ -320,19 +334,26 @@ class ControlRun:
     estimate: EstimateTrace | None = None
     safe_events: tuple = ()
     yaw_rate_ref: np.ndarray | None = None
+    roll_over_margin: np.ndarray | None = None
+    support: str = "axle"
 
     def table(self) -> np.ndarray:
-        """All CSV columns, shape (n, 34 + 16)."""
+        """All CSV columns, shape (n, 34 + 17) (NaN where a value was not computed)."""
+        n = self.height.shape[0]
+        roll = np.full(n, np.nan) if self.roll_over_margin is None else self.roll_over_margin
         return np.column_stack([
             self.trajectory.table(), self.stroke, self.flow, self.alpha_rate_cmd, self.height,
-            self.height_ref, self.static_margin, self.interlock.astype(float),
+            self.height_ref, self.static_margin, self.interlock.astype(float), roll,
         ])
 
     def write_csv(self, path: str | Path) -> None:
         """``trajectory.csv``: docs/conventions.md section 6 columns, the extra ones, then
-        :data:`CONTROL_COLUMNS`."""
+        :data:`CONTROL_COLUMNS`; a value not computed (NaN) is an empty cell."""
         header = ",".join(CSV_COLUMNS + EXTRA_COLUMNS + CONTROL_COLUMNS)
-        np.savetxt(path, self.table(), delimiter=",", header=header, comments="", fmt="%.10g")
+        lines = [header]
+        for row in self.table():
+            lines.append(",".join("" if v != v else f"{v:.10g}" for v in row.tolist()))
+        Path(path).write_text("\n".join(lines) + "\n")
 
 
 def height_above_terrain(scenario: Scenario, state: State) -> float:
@@ -413,7 +434,9 @@ class _Recorder:
          self.flow, self.alpha_rate_cmd, self.lower, self.upper,
          self.crawler_load) = (np.zeros((n, 4)) for _ in range(11))
         self.height = np.zeros(n)
-        self.static_margin = np.zeros(n)
+        self.height_ref = np.full(n, np.nan)
+        self.static_margin = np.full(n, np.nan)
+        self.roll_over_margin = np.full(n, np.nan)
         self.interlock = np.zeros(n, dtype=bool)
         self.pump_excess = np.zeros(n)
         self.yaw_rate_ref = np.zeros(n)
@@ -469,7 +492,7 @@ class _Recorder:
                                                             truth.flow)
         self.residual[k] = truth.residual
 
-    def control_run(self, period: float, engine: str, height_ref: float, side: Any,
+    def control_run(self, period: float, engine: str, side: Any,
                     wall_time_s: float) -> ControlRun:
         """The :class:`ControlRun` of the rows (``side`` the run's controller side)."""
         n = self.n
@@ -489,13 +512,14 @@ class _Recorder:
             trajectory=traj, stroke=self.stroke, flow=self.flow,
             alpha_rate_cmd=self.alpha_rate_cmd, lower=self.lower, upper=self.upper,
             pump_excess=self.pump_excess, height=self.height,
-            height_ref=np.full(n, height_ref), static_margin=self.static_margin,
+            height_ref=self.height_ref, static_margin=self.static_margin,
             interlock=self.interlock, events=side.events(),
             step_time_us=np.zeros(0) if passive else self.step_time_us,
             status_counts=self.status_counts, passive=passive, wall_time_s=wall_time_s,
             fault_events=side.fault_events(), p_cap=self.p_cap, p_rod=self.p_rod,
             relief_flow=self.relief_flow, estimate=trace, safe_events=side.safe_events(),
-            yaw_rate_ref=self.yaw_rate_ref,
+            yaw_rate_ref=self.yaw_rate_ref, roll_over_margin=self.roll_over_margin,
+            support=side.support,
         )
 
 
@@ -504,19 +528,25 @@ class _PassiveSide:
 
     passive = True
 
-    def __init__(self, scenario: Scenario) -> None:
+    def __init__(self, scenario: Scenario, support: str, height0: float) -> None:
         from ..stability.fast import stability_margins
 
         self.scenario = scenario
         self._margins = stability_margins
+        self.support = support
+        self.height0 = height0
 
     def decide(self, k: int, frames: tuple, est: Estimate | None, truth: EngineTruth,
                v_ref: float, yaw_ref: float, rec: _Recorder) -> tuple[JointCommand, float]:
-        """The command at row ``k`` and the static margin (m) of the true state."""
+        """The command at row ``k`` and the static margin (m) of the true state (on the
+        controller's support); the height held to (its height at t = 0) and the
+        crawlers' roll-over margin recorded in ``rec``."""
         m = self.scenario.machine
         br = skid_steer_rates(m, v_ref, yaw_ref)
-        margin = float(self._margins(m, truth.state, self.scenario.terrain).static_margin_m)
-        return JointCommand(np.zeros(4), br, False), margin
+        sm = self._margins(m, truth.state, self.scenario.terrain, support=self.support)
+        rec.height_ref[k] = self.height0
+        rec.roll_over_margin[k] = sm.roll_over_margin_rad
+        return JointCommand(np.zeros(4), br, False), float(sm.static_margin_m)
 
     def events(self) -> tuple:
         return ()
@@ -541,6 +571,7 @@ class _PostureSide:
                  alpha0: np.ndarray) -> None:
         m = scenario.machine
         self.cfg = cfg
+        self.support = cfg.settings.support
         self.ctrl = Controller(m, cfg.settings)
         self.watch = None
         if monitor:
@@ -575,6 +606,8 @@ class _PostureSide:
         step_us = (_time.perf_counter() - c0) * 1e6
         self.last_ar, self.last_br = cmd.alpha_rate.copy(), cmd.sprocket_rate.copy()
         rec.decision(k, cmd, est, step_us)
+        rec.height_ref[k] = math.nan if self.h_ref is None else ref.height
+        rec.roll_over_margin[k] = cmd.roll_over_margin
         return JointCommand(self.last_ar, self.last_br, self.unload), cmd.static_margin
 
     def events(self) -> tuple:
@@ -696,7 +729,7 @@ def run_closed_loop(
     truth = eng.truth()
     h_true = height_above_terrain(scenario, truth.state)
     side: _PassiveSide | _PostureSide = (
-        _PassiveSide(scenario) if passive
+        _PassiveSide(scenario, s.support, h_true) if passive
         else _PostureSide(scenario, cfg, monitor, model, truth.state.alpha))
     rec = _Recorder(n, truth.p_cap is not None)
     est = None
@@ -723,4 +756,4 @@ def run_closed_loop(
         truth = eng.truth()
         rec.rates(k, truth)
     wall = _time.perf_counter() - start
-    return rec.control_run(period, engine_label(engine), h_true, side, wall)
+    return rec.control_run(period, engine_label(engine), side, wall)

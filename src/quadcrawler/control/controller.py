@@ -30,12 +30,18 @@ once per controller (:func:`build_qp`); :class:`.reference_step.ReferenceControl
 the plain NumPy form of the same step, which the tests hold it to.
 
 Stability: each step computes the static stability margin
-(:func:`quadcrawler.stability.stability_margins`). Within
+(:func:`quadcrawler.stability.stability_margins`) on the support the machine
+stands on: the crawlers hang on free pitch and roll hinges, so by default
+(``support="axle"``) the polygon is that of the four sprocket centres, and
+each crawler's own roll-over limit (atan(W / 2r) across its patch) is watched
+too; ``support="patch"`` (rigid crawlers) keeps the patch polygon. Within
 ``margin_slow_band`` above ``machine.margin_threshold`` the wanted forward
 speed is scaled down linearly (a margin constraint on the speed); below the
-threshold the **interlock** acts: the forward speed ramps to zero and the
-attitude reference is forced level, until the margin has recovered by
-``margin_release_band``. Each change is an :class:`InterlockEvent`.
+threshold, or with a crawler within ``roll_over_band`` of rolling over, the
+**interlock** acts: the forward speed ramps to zero and the attitude
+reference is forced level, until the margin has recovered by
+``margin_release_band`` (and the crawlers by ``roll_over_release_band``).
+Each change is an :class:`InterlockEvent`.
 """
 
 from __future__ import annotations
@@ -56,7 +62,7 @@ from ..hydraulics.system import (
     stroke_length,
 )
 from ..machine import Machine, machine_hydraulics
-from ..stability.support import COLLINEAR_TOL_M, TIE_TOL
+from ..stability.support import COLLINEAR_TOL_M, SUPPORTS, TIE_TOL
 from ..state import State
 from ..terrain import Terrain, plane_params
 from ._kernels import (
@@ -79,6 +85,7 @@ from ._kernels import (
     MEM_YAW,
     MEM_YAWI,
     N_OBJ,
+    SP_AXLE,
     SP_BIG,
     SP_COLTOL,
     SP_DA,
@@ -99,6 +106,8 @@ from ._kernels import (
     SP_N,
     SP_PUMP,
     SP_RELEASE,
+    SP_ROLLBAND,
+    SP_ROLLREL,
     SP_SLOW,
     SP_SMARGIN,
     SP_THR,
@@ -178,6 +187,19 @@ class ControllerSettings:
         down linearly to zero.
     margin_release_band : float, m
         The interlock releases once the margin is this far above the threshold.
+    support : str
+        The support the margin and the interlock act on (:data:`SUPPORTS`):
+        ``"axle"`` (the default: the crawlers hang on free pitch and roll hinges,
+        docs/conventions.md section 1, so the ground's reaction passes through the
+        axles; the polygon of the four sprocket centres, and the crawlers' own
+        roll-over limit) or ``"patch"`` (rigid crawlers: the patch polygon, which on
+        the default machine overstates the lateral margin by W / 2 = 0.2 m).
+    roll_over_band : float, rad
+        With ``support="axle"``: the interlock acts while a crawler is within this
+        tilt of rolling over its own patch edge (atan(W / 2r) = 33.7 deg across for
+        the default crawler; :func:`quadcrawler._stability_kernels.roll_over_kernel`).
+    roll_over_release_band : float, rad
+        ... and releases once every crawler is this much further off.
     solver : str
         One of :data:`QP_SOLVERS`.
     k_yaw : float
@@ -246,6 +268,9 @@ class ControllerSettings:
     max_warp_rate: float = 0.05
     margin_slow_band: float = 0.1
     margin_release_band: float = 0.05
+    support: str = "axle"
+    roll_over_band: float = math.radians(5.0)
+    roll_over_release_band: float = math.radians(1.0)
     solver: str = "daqp"
     k_yaw: float = 1.0
     k_yaw_i: float = 6.0
@@ -265,6 +290,11 @@ class ControllerSettings:
     def __post_init__(self) -> None:
         if self.solver not in QP_SOLVERS:
             raise ValueError(f"solver must be one of {QP_SOLVERS}, got {self.solver!r}")
+        if self.support not in SUPPORTS:
+            raise ValueError(f"support must be one of {SUPPORTS}, got {self.support!r}")
+        for name in ("roll_over_band", "roll_over_release_band"):
+            if not 0.0 <= getattr(self, name) < 0.5 * math.pi:
+                raise ValueError(f"{name} must lie in [0, pi/2) rad")
         for name in ("rate_hz", "filter_hz", "max_alpha_accel", "max_accel", "w_slip",
                      "w_attitude", "w_reg", "stroke_damper_gain", "max_yaw_accel",
                      "safe_decel"):
@@ -332,6 +362,8 @@ class ControlCommand:
     slip_residual : float, m/s
         Norm of the y_C and z_C rows' residual at the solution.
     static_margin : float, m
+        On the settings' support; NaN where the step computed none (the estimate
+        initialising, the safe state).
     forward_speed_ref : float, m/s
         The speed asked for after margin scaling and interlock.
     interlock : bool
@@ -347,6 +379,9 @@ class ControlCommand:
         The yaw rate asked for after slew, margin scaling and interlock.
     qp_iterations : int
         DAQP's iterations this step (0 with another solver or no solve).
+    roll_over_margin : float, rad
+        The smallest tilt left before a crawler rolls over its own patch edge (NaN
+        where the step computed none).
     """
 
     alpha_rate: np.ndarray
@@ -364,6 +399,7 @@ class ControlCommand:
     fault_stop: bool = False
     yaw_rate_ref: float = 0.0
     qp_iterations: int = 0
+    roll_over_margin: float = math.nan
 
     def copy(self) -> ControlCommand:
         """A copy whose arrays are its own."""
@@ -420,13 +456,28 @@ class InterlockEvent:
     margin_m : float, m
         Static margin at that step.
     action : str
-        ``"stop_and_level"`` (margin fell below the threshold) or
-        ``"release"`` (it recovered by ``margin_release_band``).
+        ``"stop_and_level"`` (margin fell below the threshold, or a crawler came
+        within ``roll_over_band`` of rolling over) or ``"release"`` (both recovered
+        by their release bands).
+    roll_over_margin_rad : float, rad
+        The crawlers' roll-over margin at that step.
+    cause : str
+        What set the interlock: ``"static_margin"``, ``"crawler_roll_over"``, or
+        both joined by ``"+"`` (empty for a release).
     """
 
     t: float
     margin_m: float
     action: str
+    roll_over_margin_rad: float = math.nan
+    cause: str = ""
+
+
+def interlock_cause(cause: int) -> str:
+    """:attr:`InterlockEvent.cause` of the compiled step's code (1 static margin, 2 crawler
+    roll-over, 3 both)."""
+    names = [n for bit, n in ((1, "static_margin"), (2, "crawler_roll_over")) if cause & bit]
+    return "+".join(names)
 
 
 _STATUS_INIT = "initialising"
@@ -512,6 +563,8 @@ class Controller:
         self._wfade = warp_fade(m, s.warp_fade_dv)
         sp[SP_WFADE] = self._wfade
         sp[SP_KWFILT] = 1.0 - math.exp(-2.0 * math.pi * s.warp_filter_hz * s.period)
+        sp[SP_AXLE] = 1.0 if s.support == "axle" else 0.0
+        sp[SP_ROLLBAND], sp[SP_ROLLREL] = s.roll_over_band, s.roll_over_release_band
         self._lp, self._sp = lp, sp
         # the shared packing of the machine for compiled code (quadcrawler._kernels)
         self._P = machine_params(m)
@@ -547,7 +600,7 @@ class Controller:
         self._cmd = ControlCommand(
             alpha_rate=self._out[0:4], sprocket_rate=self._out[4:8], twist_b=self._out[8:14],
             lower=self._out[14:18], upper=self._out[18:22], pump_rows=self._pump_out,
-            pump_bound=0.0, slip_residual=0.0, static_margin=0.0, forward_speed_ref=0.0,
+            pump_bound=0.0, slip_residual=0.0, static_margin=math.nan, forward_speed_ref=0.0,
             interlock=False, status=_STATUS_INIT)
         self._daqp = None
         self._daqp_opts = {"iter_limit": int(s.qp_iter_limit)}
@@ -626,7 +679,8 @@ class Controller:
             self.safe = True
             self.safe_events.append(SafeStateEvent(float(t), reason))
 
-    def _hold(self, status: str, margin: float = 0.0) -> ControlCommand:
+    def _hold(self, status: str, margin: float = math.nan,
+              roll_margin: float = math.nan) -> ControlCommand:
         """Valves closed; tracks ramped down at ``safe_decel`` from the last command."""
         s, out, r = self.settings, self._out, self._radii
         dv = s.safe_decel * s.period
@@ -639,6 +693,7 @@ class Controller:
         self._mem[MEM_SPEED] = self._mem[MEM_YAW] = self._mem[MEM_YAWI] = 0.0
         c = self._cmd
         c.pump_bound, c.slip_residual, c.static_margin = 0.0, 0.0, margin
+        c.roll_over_margin = roll_margin
         c.forward_speed_ref, c.yaw_rate_ref, c.status = 0.0, 0.0, status
         c.interlock, c.qp_iterations = bool(self._mem[MEM_LOCK]), 0
         return c
@@ -708,7 +763,7 @@ class Controller:
         share = self._pump_share(max_entry(est.pressure))  # the pump at these pressures
         self._sp[SP_PUMP] = share
         wk = self._wk
-        margin, event = build_qp(
+        margin, event, roll_margin, cause = build_qp(
             R, self._p0, self._alpha, self._e, gaps, float(est.roll), float(est.pitch),
             height_v, float(ref.roll), float(ref.pitch), float(ref.height),
             float(ref.forward_speed), float(ref.roll_rate), float(ref.pitch_rate),
@@ -718,7 +773,8 @@ class Controller:
             wk[0], wk[1], wk[2], wk[3], wk[4], wk[5], wk[6])
         if event:
             self.events.append(InterlockEvent(
-                est.t, margin, "stop_and_level" if event == 1 else "release"))
+                est.t, margin, "stop_and_level" if event == 1 else "release", roll_margin,
+                interlock_cause(cause) if event == 1 else ""))
         status = "ok"
         relaxed = False
         z = self._solve()
@@ -731,8 +787,8 @@ class Controller:
             self._fails += 1
             if self._fails >= s.max_qp_failures:
                 self.latch(est.t, "qp_failed")
-                return self._hold(_STATUS_SAFE, margin)
-            return self._hold("failed", margin)
+                return self._hold(_STATUS_SAFE, margin, roll_margin)
+            return self._hold("failed", margin, roll_margin)
         self._fails = 0
         out = self._out
         res = finish_qp(z, True, relaxed, lim, self._A, self._ryz, self._P, self._mem, out,
@@ -741,10 +797,11 @@ class Controller:
             if not math.isfinite(v):
                 out[:] = 0.0
                 self.latch(est.t, "non_finite_command")
-                return self._hold(_STATUS_SAFE, margin)
+                return self._hold(_STATUS_SAFE, margin, roll_margin)
         np.multiply(self._pump_rows, self._pump, out=self._pump_out)
         mem, c = self._mem, self._cmd
         c.pump_bound, c.slip_residual, c.static_margin = self._pump * share, res, margin
+        c.roll_over_margin = roll_margin
         c.forward_speed_ref, c.yaw_rate_ref = float(mem[MEM_SPEED]), float(mem[MEM_YAW])
         c.interlock, c.status, c.fault_stop = bool(mem[MEM_LOCK]), status, stop
         c.qp_iterations = self._iterations

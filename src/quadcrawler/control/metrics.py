@@ -24,6 +24,32 @@ def _rms(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.square(x))))
 
 
+def _valid_interval(t: np.ndarray, ok: np.ndarray) -> dict[str, Any]:
+    """Over which rows a quantity was computed: ``valid_rows``, ``rows``, ``from_t_s``,
+    ``to_t_s`` (None when no row is valid)."""
+    idx = np.flatnonzero(ok)
+    return {"valid_rows": int(idx.size), "rows": int(ok.size),
+            "from_t_s": float(t[idx[0]]) if idx.size else None,
+            "to_t_s": float(t[idx[-1]]) if idx.size else None}
+
+
+def margin_metrics(t: np.ndarray, margin: np.ndarray, name: str, scale: float = 1.0
+                   ) -> dict[str, Any]:
+    """``min_<name>``, ``min_<name>_t_s`` and ``<name>_valid``: the smallest of the rows
+    where the margin was computed (NaN rows, e.g. the estimate initialising, left out),
+    its time, and over which rows it holds (:func:`_valid_interval`); ``scale`` converts
+    the unit (None throughout when no row is valid)."""
+    ok = np.isfinite(margin)
+    unit = name.rsplit("_", 1)[-1]
+    base = name[: -len(unit) - 1]
+    if not ok.any():
+        return {f"min_{name}": None, f"min_{base}_t_s": None,
+                f"{base}_valid": _valid_interval(t, ok)}
+    k = int(np.argmin(np.where(ok, margin, np.inf)))
+    return {f"min_{name}": float(margin[k] * scale), f"min_{base}_t_s": float(t[k]),
+            f"{base}_valid": _valid_interval(t, ok)}
+
+
 RELIEF_FLOW_SHARE = 1e-3
 """A relief passing more than this share of the pump's flow counts as open."""
 
@@ -52,17 +78,24 @@ def run_metrics(run: ControlRun, machine: Machine) -> dict[str, Any]:
     flow_sat = (np.any(np.abs(run.flow) >= 0.99 * hyd.max_flow, axis=1)
                 | (np.sum(np.abs(run.flow), axis=1) >= 0.99 * hyd.pump_flow))
     dt = float(tr.t[1] - tr.t[0]) if tr.t.size > 1 else 0.0
-    k = int(np.argmin(run.static_margin))
+    # the height error only where the controller had a reference (not while the
+    # estimate initialises); the margins only where they were computed
+    h_ok = np.isfinite(run.height_ref)
+    h_err = (run.height - run.height_ref)[h_ok]
+    roll = (np.full(tr.t.size, np.nan) if run.roll_over_margin is None
+            else run.roll_over_margin)
     return pressure_metrics(run, machine, dt) | {
         "roll_rms_deg": _rms(rpy[:, 0]),
         "roll_max_deg": float(np.max(np.abs(rpy[:, 0]))),
         "pitch_rms_deg": _rms(rpy[:, 1]),
         "pitch_max_deg": float(np.max(np.abs(rpy[:, 1]))),
-        "height_rms_m": _rms(run.height - run.height_ref),
+        "height_rms_m": _rms(h_err) if h_err.size else None,
+        "height_ref_valid": _valid_interval(tr.t, h_ok),
         "time_at_limits_s": float(np.count_nonzero(at_limit) * dt),
         "time_at_flow_limits_s": float(np.count_nonzero(flow_sat) * dt),
-        "min_stability_margin_m": float(run.static_margin[k]),
-        "min_stability_margin_t_s": float(tr.t[k]),
+        "stability_support": run.support,
+    } | margin_metrics(tr.t, run.static_margin, "stability_margin_m") | margin_metrics(
+        tr.t, roll, "roll_over_margin_deg", 180.0 / np.pi) | {
         "max_abs_contact_gap_m": float(np.max(np.abs(tr.gap))),
         "max_residual_m_s": float(np.max(tr.residual)),
         "stroke_range_m": [float(run.stroke.min()), float(run.stroke.max())],
@@ -147,7 +180,9 @@ def control_metrics(controlled: ControlRun, passive: ControlRun, scenario: Scena
                                              / 1.6666666666666667e-05)
     out["margin_threshold_m"] = m.margin_threshold
     out["interlock_events"] = [
-        {"t_s": e.t, "margin_m": e.margin_m, "action": e.action} for e in controlled.events
+        {"t_s": e.t, "margin_m": e.margin_m, "action": e.action, "cause": e.cause,
+         "roll_over_margin_deg": float(np.degrees(e.roll_over_margin_rad))}
+        for e in controlled.events
     ]
     out["fault_events"] = [e.as_dict() for e in controlled.fault_events]
     out["passive"] = run_metrics(passive, m)

@@ -212,8 +212,9 @@ class ReferenceController:
         n_est = np.asarray(est.support_normal_h, dtype=float)
         f = self._filter(est.roll, est.pitch, est.height / n_est[2], gaps_in,
                          est.yaw_rate_gyro)
-        margin = float(stability_margins(m, state, ground).static_margin_m)
-        self._update_interlock(est.t, margin)
+        sm = stability_margins(m, state, ground, support=s.support)
+        margin, roll_margin = float(sm.static_margin_m), float(sm.roll_over_margin_rad)
+        self._update_interlock(est.t, margin, roll_margin)
         fault_stop = degradation is not None and degradation.stop
         targets = self._targets(f, ref, margin, fault_stop)
 
@@ -243,21 +244,31 @@ class ReferenceController:
             upper=ub_s.copy(), pump_rows=G4, pump_bound=pump * share, slip_residual=res,
             static_margin=margin, forward_speed_ref=self._speed, interlock=self._interlock,
             status=status, fault_stop=fault_stop, yaw_rate_ref=self._yaw,
+            roll_over_margin=roll_margin,
         )
 
-    def _update_interlock(self, t: float, margin: float) -> None:
-        """Latch the interlock below the machine's margin threshold, release it
-        ``margin_release_band`` above; each change an :class:`InterlockEvent` at ``t`` (s).
+    def _update_interlock(self, t: float, margin: float, roll_margin: float) -> None:
+        """Latch the interlock below the machine's margin threshold (or, on the axle
+        support, with a crawler within ``roll_over_band`` of rolling over), release it
+        ``margin_release_band`` (and ``roll_over_release_band``) above; each change an
+        :class:`InterlockEvent` at ``t`` (s).
 
-        ``margin`` is the static stability margin, m.
+        ``margin`` is the static stability margin, m; ``roll_margin`` the crawlers'
+        roll-over margin, rad.
         """
+        s = self.settings
         thr = self.machine.margin_threshold
-        if not self._interlock and margin < thr:
+        band = s.roll_over_band if s.support == "axle" else -math.inf
+        low = [margin < thr, roll_margin < band]
+        if not self._interlock and any(low):
             self._interlock = True
-            self.events.append(InterlockEvent(t, margin, "stop_and_level"))
-        elif self._interlock and margin >= thr + self.settings.margin_release_band:
+            cause = "+".join(n for n, b in zip(("static_margin", "crawler_roll_over"), low,
+                                               strict=True) if b)
+            self.events.append(InterlockEvent(t, margin, "stop_and_level", roll_margin, cause))
+        elif (self._interlock and margin >= thr + s.margin_release_band
+              and roll_margin >= band + s.roll_over_release_band):
             self._interlock = False
-            self.events.append(InterlockEvent(t, margin, "release"))
+            self.events.append(InterlockEvent(t, margin, "release", roll_margin))
 
     def _targets(self, f: _Filters, ref: Reference, margin: float,
                  fault_stop: bool) -> _Targets:

@@ -21,7 +21,7 @@ from ..machine import Machine
 from ..state import State
 from ..terrain import Terrain
 from .measures import CriticalEdge
-from .support import COLLINEAR_TOL_M, FLAT_GROUND, TIE_TOL
+from .support import COLLINEAR_TOL_M, FLAT_GROUND, SUPPORTS, TIE_TOL
 
 __all__ = ["StabilityMargins", "stability_margins"]
 
@@ -44,6 +44,13 @@ class StabilityMargins:
         Critical edge indices of the FASM and the NESM.
     n_edges : int
         Number of polygon edges.
+    support : str
+        The support model the margins were computed on (:data:`.support.SUPPORTS`).
+    roll_over_margin_rad : float, rad
+        The smallest tilt left before a crawler on its free hinges rolls over its own
+        patch edge (atan(W / 2r) across, atan(L / 2r) along, less the tilt of gravity
+        from its patch normal; :func:`quadcrawler._stability_kernels.roll_over_kernel`).
+        Computed for either support model (it is the crawler's, not the polygon's).
     """
 
     static_margin_m: float
@@ -53,6 +60,8 @@ class StabilityMargins:
     fasm_edge: int
     nesm_edge: int
     n_edges: int
+    support: str = "patch"
+    roll_over_margin_rad: float = float("nan")
 
 
 def stability_margins(
@@ -60,6 +69,7 @@ def stability_margins(
     state: State,
     terrain: Terrain | None = None,
     acceleration_a: np.ndarray | None = None,
+    support: str = "patch",
 ) -> StabilityMargins:
     """Static margin, FASM and NESM, fast enough for every control step.
 
@@ -74,26 +84,58 @@ def stability_margins(
         Default flat ground.
     acceleration_a : ndarray, shape (3,), m/s^2, in {A}, optional
         CoG acceleration for the FASM (default 0). Trusted (not checked).
+    support : str
+        ``"patch"`` (rigid crawlers: the patch rectangles carry the machine, the
+        default, as :func:`stability_analysis`) or ``"axle"`` (crawlers on free pitch
+        and roll hinges: each carries the machine at its sprocket centre; what the
+        controller's interlock uses, docs/control.md).
 
     Returns
     -------
     StabilityMargins
     """
+    if support not in SUPPORTS:
+        raise ValueError(f"support must be one of {SUPPORTS}, got {support!r}")
     terrain = FLAT_GROUND if terrain is None else terrain
     acc = _ZERO3 if acceleration_a is None else np.asarray(acceleration_a, dtype=float)
     s_b = sprocket_positions(machine, state.alpha, state.outrigger)
     s_a, _, normals = contact_planes(machine, state, terrain)
     verts = np.empty((16, 3))
     hull_idx = np.empty(16, dtype=np.int64)
+    P = machine_params(machine, state.outrigger)
     ssm, fasm, nesm, i_s, i_f, i_n, k = _compiled.kernels().margins_kernel(
         ro(state.position_a), ro(state.R_ab), ro(s_b), ro(s_a), ro(normals),
-        ro(machine_params(machine, state.outrigger)), ro(mass_params(machine)), ro(acc),
-        COLLINEAR_TOL_M, TIE_TOL, verts, hull_idx,
+        ro(P), ro(mass_params(machine)), ro(acc),
+        COLLINEAR_TOL_M, TIE_TOL, 1 if support == "axle" else 0, verts, hull_idx,
     )
     j = (i_s + 1) % k
     edge = CriticalEdge(int(i_s), verts[i_s], verts[j],
                         (int(hull_idx[i_s]) // 4 + 1, int(hull_idx[j]) // 4 + 1))
-    return StabilityMargins(float(ssm), float(fasm), float(nesm), edge, int(i_f), int(i_n), int(k))
+    return StabilityMargins(float(ssm), float(fasm), float(nesm), edge, int(i_f), int(i_n), int(k),
+                            support, float(roll_over_margin(state.R_ab, normals, P)))
+
+
+def roll_over_margin(R_ab: np.ndarray, normals_a: np.ndarray, params: np.ndarray) -> float:
+    """:func:`quadcrawler._stability_kernels.roll_over_kernel` (rad), plain NumPy.
+
+    Parameters
+    ----------
+    R_ab : ndarray, shape (3, 3)
+    normals_a : ndarray, shape (4, 3)
+        Patch normals, in {A}.
+    params : ndarray, shape (4, NP)
+        The machine's packing (:func:`quadcrawler._params.machine_params`).
+    """
+    from .._params import P_CLEN, P_CWID, P_RAD
+    from ..kinematics import contact_frames
+
+    R_cb, _ = contact_frames(R_ab, normals_a)
+    R_ac = R_ab @ np.swapaxes(R_cb, -1, -2)  # columns x_C, y_C, n in {A}
+    nz = R_ac[:, 2, 2]
+    r = params[:, P_RAD]
+    across = np.arctan(0.5 * params[:, P_CWID] / r) - np.arctan2(np.abs(R_ac[:, 2, 1]), nz)
+    along = np.arctan(0.5 * params[:, P_CLEN] / r) - np.arctan2(np.abs(R_ac[:, 2, 0]), nz)
+    return float(min(across.min(), along.min()))
 
 
 _ZERO3 = np.zeros(3)

@@ -387,7 +387,13 @@ class _Writer:
         self.paths.append(path)
 
     def scalar(self, path: str, t: np.ndarray, rows: np.ndarray, values: np.ndarray) -> None:
-        self.columns(path, t, rows, self.rr.Scalars.columns(scalars=np.asarray(values, float)))
+        # a value the run did not compute (an empty CSV cell, NaN: the controller's
+        # height reference while its estimate initialises) is left out, not drawn
+        values = np.asarray(values, float)
+        ok = np.isfinite(values)
+        if not ok.all():
+            t, rows, values = np.asarray(t)[ok], np.asarray(rows)[ok], values[ok]
+        self.columns(path, t, rows, self.rr.Scalars.columns(scalars=values))
         if self.style is not None:  # a short legend name; in the twist views (one channel
             # each, one series per track) the track's colour, as its platform
             root, colour = self.style
