@@ -121,13 +121,13 @@ def test_contact_margin_drops_a_hanging_crawler():
 # --------------------------------------------------------------------------- detection
 
 
-KINEMATIC_HOLE = ("the kinematic engine's pressures now show a crawler over the hole "
-                  "(its static load fades with its contact gap, support_weights), but on the "
-                  "course with its left turn the front crawlers rock over the pit's edge in "
-                  "turn and the loads swing between the diagonals (a hanging crawler and its "
-                  "diagonal partner unload together): lost_contact is raised on legs 2 and 3 "
-                  "(below the others' plane: the warp's sign names a diagonal, not a leg), "
-                  "not on leg 1")
+KINEMATIC_HOLE = ("the kinematic engine has no force balance to say which three crawlers "
+                  "carry the machine: at the pit's rim its one-sided contact keeps crawler 1 "
+                  "on its falling ground (gap under 3 mm) and lifts crawler 2 (148 mm), legs 2 "
+                  "and 3 unload, legs 1 and 4 carry 52-55 kN; lost_contact is raised on legs "
+                  "2 and 3 (crawler 2 truly off the ground) and the fault stop halts the "
+                  "machine at the rim before crawler 1 hangs. The shipped kinematic campaign "
+                  "leaves the hole out; faults_mujoco runs it")
 """Why the kinematic hole test is marked ``xfail(strict=True)``."""
 
 
@@ -242,10 +242,13 @@ def test_shipped_campaign_loads():
     sweep = load_sweep("faults")
     assert sweep.parameters == ("fault",)
     assert [c.params["fault"] for c in sweep.cases] == [
-        "none", "stuck_fr", "leak_rl", "imu", "dropout", "hole", "track"]
-    # the six faults of issue 8; the oil's physical faults have their own campaign
+        "none", "stuck_fr", "leak_rl", "imu", "dropout", "track"]
+    # the six faults of issue 8 less the hole, which the kinematic engine cannot show on
+    # its leg (KINEMATIC_HOLE; faults_mujoco runs it, and the file says so in the
+    # description summary.json carries); the oil's physical faults have their own campaign
     physical = {"hydraulic_leak", "spool_stuck", "relief_stuck_open", "pump_pressure_loss"}
-    assert {f.kind for f in sweep.base.faults} == set(F.FAULT_KINDS) - physical
+    assert {f.kind for f in sweep.base.faults} == set(F.FAULT_KINDS) - physical - {"hole"}
+    assert "hole runs on the MuJoCo plant only" in sweep.description
 
 
 @pytest.mark.parametrize(("faults", "grid", "key"), [

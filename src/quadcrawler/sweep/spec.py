@@ -239,6 +239,9 @@ class Sweep:
         order), each crossed with the random samples in draw order.
     parameters : tuple of str
         Names of the varied parameters, sorted (the table's parameter columns).
+    description : str
+        The file's ``description`` (written into ``summary.json``; a campaign says
+        there what it leaves out and why).
     """
 
     name: str
@@ -247,6 +250,7 @@ class Sweep:
     base: CaseBase
     cases: tuple[Case, ...]
     parameters: tuple[str, ...]
+    description: str = ""
 
 
 def case_id(params: dict[str, Any]) -> str:
@@ -286,8 +290,7 @@ def sweep_from_dict(
     top.check_known(_TOP_KEYS)
     folder = Path(file).parent if str(file) != "<dict>" else None
     name = top.string("name", Path(str(file)).stem if str(file) != "<dict>" else "sweep")
-    if top.has("description"):
-        top.string("description")
+    description = top.string("description") if top.has("description") else ""
     engine = top.string("engine", "kinematic", choices=ENGINES)
 
     scenario_ref = top.string("scenario")
@@ -361,6 +364,7 @@ def sweep_from_dict(
         base=base,
         cases=cases,
         parameters=tuple(sorted(set(grid_keys) | set(random_keys))),
+        description=description,
     )
 
 

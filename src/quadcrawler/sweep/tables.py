@@ -86,6 +86,7 @@ def _summary(sweep: Sweep, rows: list[dict[str, Any]]) -> dict[str, Any]:
     margin = [r["min_static_margin_m"] for r in ok]
     return {
         "sweep": sweep.name,
+        "description": sweep.description,
         "sweep_sha256": sweep.sha256,
         "engine": sweep.base.engine,
         "parameters": list(sweep.parameters),
