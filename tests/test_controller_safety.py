@@ -349,8 +349,8 @@ def test_interlock_acts_on_the_axle_margin_where_the_patch_margin_still_passes()
 
 
 def test_interlock_on_the_shipped_threshold_before_the_crawlers_roll():
-    # 31.6 deg, the shipped 0.3 m threshold: the patch margin (0.308 m) passes, the
-    # axle margin (0.295 m) and the crawlers 2.1 deg from rolling over (33.7 deg) act
+    # 31.6 deg, the shipped 0.3 m threshold: the patch margin (0.307 m) passes, the
+    # axle margin (0.294 m) and the crawlers 2.1 deg from rolling over (33.7 deg) act
     m, est = _side_slope_estimate(31.6, 31.6)
     patch, _ev_p = _one_step(m, est, "patch")
     axle, ev_a = _one_step(m, est, "axle")

@@ -255,6 +255,7 @@ def test_sweep_on_local_cluster_writes_table(first_run, small):
     assert timing[0] == "case_id,wall_time_s,realtime_factor,case_time_s" and len(timing) == 9
     summary = json.loads((out / "summary.json").read_text())
     assert summary["n_cases"] == 8 and summary["n_ok"] == 8 and summary["rollover_rate"] == 0.0
+    assert summary["description"] == sweep.description  # the file's own words
     assert (out / "summary.png").read_bytes()[:4] == b"\x89PNG"
     manifest = json.loads((out / "sweep.json").read_text())
     assert manifest["sweep_sha256"] == sweep.sha256

@@ -24,13 +24,19 @@ from ..trajectory import CSV_COLUMNS, read_trajectory_csv
 __all__ = ["load_run_folder", "read_metrics", "read_trajectory_columns"]
 
 
+MAY_BE_EMPTY = frozenset({"height_ref", "static_margin", "roll_over_margin"})
+"""Columns of a control run's ``trajectory.csv`` that are empty where the controller
+computed no value (its estimate initialising; docs/control.md, "No invented values")."""
+
+
 def read_trajectory_columns(path: Path) -> dict[str, np.ndarray]:
     """A trajectory CSV as columns by header name, checked.
 
     The project's one CSV reader (:func:`quadcrawler.trajectory.read_trajectory_csv`):
     the columns of docs/conventions.md section 6 present, finite and in range,
     times increasing; then every other column must be finite too (a recording
-    plots them).
+    plots them), except those of :data:`MAY_BE_EMPTY`, whose empty cells (values a
+    run did not compute) the recording leaves out.
 
     Raises
     ------
@@ -44,6 +50,8 @@ def read_trajectory_columns(path: Path) -> dict[str, np.ndarray]:
         raise InputError("needs at least two rows", file=str(path), key="t",
                          value=int(cols["t"].size))
     for name, values in cols.items():
+        if name in MAY_BE_EMPTY:
+            continue
         bad = np.flatnonzero(~np.isfinite(values))
         if bad.size:
             raise InputError("expected a finite number", file=str(path),
