@@ -269,6 +269,13 @@ def test_bad_control_input_names_file_and_key(tmp_path, capsys):
     with pytest.raises(InputError) as err:
         control_config(bad)
     assert err.value.key == "control.rate_hz"
+    bad = dataclasses.replace(sc, control={"support": "wheels"})
+    with pytest.raises(InputError) as err:
+        control_config(bad)
+    assert err.value.key == "control.support" and err.value.value == "wheels"
+    good = dataclasses.replace(sc, control={"support": "patch"})
+    assert control_config(good).settings.support == "patch"
+    assert control_config(sc).settings.support == "axle"  # the crawlers' free hinges
     assert main(["control", "slope", "--engine", "kinematic", "--out", str(tmp_path / "x"),
                  "--duration", "-1"]) == 2
     assert "--duration" in capsys.readouterr().err
