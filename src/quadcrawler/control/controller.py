@@ -30,17 +30,22 @@ once per controller (:func:`build_qp`); :class:`.reference_step.ReferenceControl
 the plain NumPy form of the same step, which the tests hold it to.
 
 Stability: each step computes the static stability margin
-(:func:`quadcrawler.stability.stability_margins`). Within
+(:func:`quadcrawler.stability.stability_margins`) on the support the machine
+stands on: the crawlers hang on free pitch and roll hinges, so by default
+(``support="axle"``) the polygon is that of the four sprocket centres, and
+each crawler's own roll-over limit (atan(W / 2r) across its patch) is watched
+too; ``support="patch"`` (rigid crawlers) keeps the patch polygon. Within
 ``margin_slow_band`` above ``machine.margin_threshold`` the wanted forward
 speed is scaled down linearly (a margin constraint on the speed); below the
-threshold the **interlock** acts: the forward speed ramps to zero and the
-attitude reference is forced level, until the margin has recovered by
-``margin_release_band``. Each change is an :class:`InterlockEvent`.
+threshold, or with a crawler within ``roll_over_band`` of rolling over, the
+**interlock** acts: the forward speed ramps to zero and the attitude
+reference is forced level, until the margin has recovered by
+``margin_release_band`` (and the crawlers by ``roll_over_release_band``).
+Each change is an :class:`InterlockEvent`.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -56,7 +61,7 @@ from ..hydraulics.system import (
     stroke_length,
 )
 from ..machine import Machine, machine_hydraulics
-from ..stability.support import COLLINEAR_TOL_M, TIE_TOL
+from ..stability.support import COLLINEAR_TOL_M, SUPPORTS, TIE_TOL
 from ..state import State
 from ..terrain import Terrain, plane_params
 from ._kernels import (
@@ -79,6 +84,7 @@ from ._kernels import (
     MEM_YAW,
     MEM_YAWI,
     N_OBJ,
+    SP_AXLE,
     SP_BIG,
     SP_COLTOL,
     SP_DA,
@@ -99,6 +105,8 @@ from ._kernels import (
     SP_N,
     SP_PUMP,
     SP_RELEASE,
+    SP_ROLLBAND,
+    SP_ROLLREL,
     SP_SLOW,
     SP_SMARGIN,
     SP_THR,
@@ -117,6 +125,14 @@ from ._kernels import (
     finish_qp,
     max_entry,
     warp_kernel,
+)
+from .commands import (
+    ControlCommand,
+    Degradation,
+    InterlockEvent,
+    Reference,
+    SafeStateEvent,
+    interlock_cause,
 )
 from .estimator import Estimate
 from .ground_inputs import no_slip_rows, warp_fade
@@ -178,6 +194,19 @@ class ControllerSettings:
         down linearly to zero.
     margin_release_band : float, m
         The interlock releases once the margin is this far above the threshold.
+    support : str
+        The support the margin and the interlock act on (:data:`SUPPORTS`):
+        ``"axle"`` (the default: the crawlers hang on free pitch and roll hinges,
+        docs/conventions.md section 1, so the ground's reaction passes through the
+        axles; the polygon of the four sprocket centres, and the crawlers' own
+        roll-over limit) or ``"patch"`` (rigid crawlers: the patch polygon, which on
+        the default machine overstates the lateral margin by W / 2 = 0.2 m).
+    roll_over_band : float, rad
+        With ``support="axle"``: the interlock acts while a crawler is within this
+        tilt of rolling over its own patch edge (atan(W / 2r) = 33.7 deg across for
+        the default crawler; :func:`quadcrawler._stability_kernels.roll_over_kernel`).
+    roll_over_release_band : float, rad
+        ... and releases once every crawler is this much further off.
     solver : str
         One of :data:`QP_SOLVERS`.
     k_yaw : float
@@ -246,6 +275,9 @@ class ControllerSettings:
     max_warp_rate: float = 0.05
     margin_slow_band: float = 0.1
     margin_release_band: float = 0.05
+    support: str = "axle"
+    roll_over_band: float = math.radians(5.0)
+    roll_over_release_band: float = math.radians(1.0)
     solver: str = "daqp"
     k_yaw: float = 1.0
     k_yaw_i: float = 6.0
@@ -265,6 +297,11 @@ class ControllerSettings:
     def __post_init__(self) -> None:
         if self.solver not in QP_SOLVERS:
             raise ValueError(f"solver must be one of {QP_SOLVERS}, got {self.solver!r}")
+        if self.support not in SUPPORTS:
+            raise ValueError(f"support must be one of {SUPPORTS}, got {self.support!r}")
+        for name in ("roll_over_band", "roll_over_release_band"):
+            if not 0.0 <= getattr(self, name) < 0.5 * math.pi:
+                raise ValueError(f"{name} must lie in [0, pi/2) rad")
         for name in ("rate_hz", "filter_hz", "max_alpha_accel", "max_accel", "w_slip",
                      "w_attitude", "w_reg", "stroke_damper_gain", "max_yaw_accel",
                      "safe_decel"):
@@ -280,153 +317,6 @@ class ControllerSettings:
     def period(self) -> float:
         """Control period, s."""
         return 1.0 / self.rate_hz
-
-
-@dataclass(frozen=True)
-class Reference:
-    """The operator's command (forward speed, yaw rate) and the wanted posture at one step.
-
-    Attributes
-    ----------
-    roll, pitch : float, rad
-    height : float, m
-        Of the {B} origin above the estimated support plane, vertically.
-    forward_speed : float, m/s
-        Along x_B.
-    yaw_rate : float, rad/s
-        ZYX heading rate (+ turns left, towards y_A); the tracks skid-steer.
-    roll_rate, pitch_rate, height_rate : float
-        Feed-forward of a tracked profile (rad/s, m/s; zero to hold).
-    """
-
-    roll: float = 0.0
-    pitch: float = 0.0
-    height: float = 0.0
-    forward_speed: float = 0.0
-    yaw_rate: float = 0.0
-    roll_rate: float = 0.0
-    pitch_rate: float = 0.0
-    height_rate: float = 0.0
-
-
-@dataclass(eq=False)
-class ControlCommand:
-    """One step's answer.
-
-    :meth:`Controller.step` fills the same object every step (its arrays in
-    place: the step allocates nothing); :meth:`copy` what is to be kept.
-
-    Attributes
-    ----------
-    alpha_rate : ndarray, shape (4,), rad/s
-        Joint-rate command for the valves.
-    sprocket_rate : ndarray, shape (4,), rad/s
-        Coordinated sprocket rates (x_C rows of the no-slip system met).
-    twist_b : ndarray, shape (6,)
-        The platform twist the solve predicts, [v (m/s); w (rad/s)] in {B}.
-    lower, upper : ndarray, shape (4,), rad/s
-        The QP's bounds on ``alpha_rate``.
-    pump_rows : ndarray, shape (16, 4)
-        Rows G of ``G alpha_rate <= pump_bound``.
-    pump_bound : float, m^3/s
-    slip_residual : float, m/s
-        Norm of the y_C and z_C rows' residual at the solution.
-    static_margin : float, m
-    forward_speed_ref : float, m/s
-        The speed asked for after margin scaling and interlock.
-    interlock : bool
-    status : str
-        ``"ok"``, ``"relaxed_slew"`` (solved without the slew bound),
-        ``"failed"`` (no solution: valves closed, tracks ramping down),
-        ``"initialising"`` (the estimate is not ready: valves closed) or
-        ``"safe_state"`` (latched: valves closed, tracks ramped to zero at
-        ``safe_decel``, until :meth:`Controller.reset`).
-    fault_stop : bool
-        A detected fault stopped the machine (:class:`Degradation`).
-    yaw_rate_ref : float, rad/s
-        The yaw rate asked for after slew, margin scaling and interlock.
-    qp_iterations : int
-        DAQP's iterations this step (0 with another solver or no solve).
-    """
-
-    alpha_rate: np.ndarray
-    sprocket_rate: np.ndarray
-    twist_b: np.ndarray
-    lower: np.ndarray
-    upper: np.ndarray
-    pump_rows: np.ndarray
-    pump_bound: float
-    slip_residual: float
-    static_margin: float
-    forward_speed_ref: float
-    interlock: bool
-    status: str
-    fault_stop: bool = False
-    yaw_rate_ref: float = 0.0
-    qp_iterations: int = 0
-
-    def copy(self) -> ControlCommand:
-        """A copy whose arrays are its own."""
-        return dataclasses.replace(self, alpha_rate=self.alpha_rate.copy(),
-                       sprocket_rate=self.sprocket_rate.copy(), twist_b=self.twist_b.copy(),
-                       lower=self.lower.copy(), upper=self.upper.copy(),
-                       pump_rows=self.pump_rows.copy())
-
-
-@dataclass(frozen=True)
-class SafeStateEvent:
-    """The controller latched its safe state.
-
-    Attributes
-    ----------
-    t : float, s
-    reason : str
-        ``"sensor_rejects"``, ``"qp_failed"``, ``"non_finite_estimate"`` or
-        ``"non_finite_command"`` (:meth:`Controller.step`).
-    """
-
-    t: float
-    reason: str
-
-
-@dataclass(frozen=True)
-class Degradation:
-    """How the controller works around detected faults
-    (:class:`quadcrawler.control.faults.FaultMonitor`).
-
-    Attributes
-    ----------
-    stop : bool
-        A fault stop: as the interlock does, the wanted forward speed ramps to
-        zero (``max_accel``) and the attitude reference is level, for the rest
-        of the run.
-    frozen_legs : tuple of 4 bool
-        Legs whose cylinder no longer follows its valve: their joint rate is
-        held at zero in the QP (lb = ub = 0), so the posture tasks fall to the
-        other legs.
-    """
-
-    stop: bool = False
-    frozen_legs: tuple[bool, bool, bool, bool] = (False, False, False, False)
-
-
-@dataclass(frozen=True)
-class InterlockEvent:
-    """A change of the stability interlock.
-
-    Attributes
-    ----------
-    t : float, s
-    margin_m : float, m
-        Static margin at that step.
-    action : str
-        ``"stop_and_level"`` (margin fell below the threshold) or
-        ``"release"`` (it recovered by ``margin_release_band``).
-    """
-
-    t: float
-    margin_m: float
-    action: str
 
 
 _STATUS_INIT = "initialising"
@@ -512,6 +402,8 @@ class Controller:
         self._wfade = warp_fade(m, s.warp_fade_dv)
         sp[SP_WFADE] = self._wfade
         sp[SP_KWFILT] = 1.0 - math.exp(-2.0 * math.pi * s.warp_filter_hz * s.period)
+        sp[SP_AXLE] = 1.0 if s.support == "axle" else 0.0
+        sp[SP_ROLLBAND], sp[SP_ROLLREL] = s.roll_over_band, s.roll_over_release_band
         self._lp, self._sp = lp, sp
         # the shared packing of the machine for compiled code (quadcrawler._kernels)
         self._P = machine_params(m)
@@ -547,7 +439,7 @@ class Controller:
         self._cmd = ControlCommand(
             alpha_rate=self._out[0:4], sprocket_rate=self._out[4:8], twist_b=self._out[8:14],
             lower=self._out[14:18], upper=self._out[18:22], pump_rows=self._pump_out,
-            pump_bound=0.0, slip_residual=0.0, static_margin=0.0, forward_speed_ref=0.0,
+            pump_bound=0.0, slip_residual=0.0, static_margin=math.nan, forward_speed_ref=0.0,
             interlock=False, status=_STATUS_INIT)
         self._daqp = None
         self._daqp_opts = {"iter_limit": int(s.qp_iter_limit)}
@@ -626,7 +518,8 @@ class Controller:
             self.safe = True
             self.safe_events.append(SafeStateEvent(float(t), reason))
 
-    def _hold(self, status: str, margin: float = 0.0) -> ControlCommand:
+    def _hold(self, status: str, margin: float = math.nan,
+              roll_margin: float = math.nan) -> ControlCommand:
         """Valves closed; tracks ramped down at ``safe_decel`` from the last command."""
         s, out, r = self.settings, self._out, self._radii
         dv = s.safe_decel * s.period
@@ -639,6 +532,7 @@ class Controller:
         self._mem[MEM_SPEED] = self._mem[MEM_YAW] = self._mem[MEM_YAWI] = 0.0
         c = self._cmd
         c.pump_bound, c.slip_residual, c.static_margin = 0.0, 0.0, margin
+        c.roll_over_margin = roll_margin
         c.forward_speed_ref, c.yaw_rate_ref, c.status = 0.0, 0.0, status
         c.interlock, c.qp_iterations = bool(self._mem[MEM_LOCK]), 0
         return c
@@ -708,7 +602,7 @@ class Controller:
         share = self._pump_share(max_entry(est.pressure))  # the pump at these pressures
         self._sp[SP_PUMP] = share
         wk = self._wk
-        margin, event = build_qp(
+        margin, event, roll_margin, cause = build_qp(
             R, self._p0, self._alpha, self._e, gaps, float(est.roll), float(est.pitch),
             height_v, float(ref.roll), float(ref.pitch), float(ref.height),
             float(ref.forward_speed), float(ref.roll_rate), float(ref.pitch_rate),
@@ -718,7 +612,8 @@ class Controller:
             wk[0], wk[1], wk[2], wk[3], wk[4], wk[5], wk[6])
         if event:
             self.events.append(InterlockEvent(
-                est.t, margin, "stop_and_level" if event == 1 else "release"))
+                est.t, margin, "stop_and_level" if event == 1 else "release", roll_margin,
+                interlock_cause(cause) if event == 1 else ""))
         status = "ok"
         relaxed = False
         z = self._solve()
@@ -731,8 +626,8 @@ class Controller:
             self._fails += 1
             if self._fails >= s.max_qp_failures:
                 self.latch(est.t, "qp_failed")
-                return self._hold(_STATUS_SAFE, margin)
-            return self._hold("failed", margin)
+                return self._hold(_STATUS_SAFE, margin, roll_margin)
+            return self._hold("failed", margin, roll_margin)
         self._fails = 0
         out = self._out
         res = finish_qp(z, True, relaxed, lim, self._A, self._ryz, self._P, self._mem, out,
@@ -741,10 +636,11 @@ class Controller:
             if not math.isfinite(v):
                 out[:] = 0.0
                 self.latch(est.t, "non_finite_command")
-                return self._hold(_STATUS_SAFE, margin)
+                return self._hold(_STATUS_SAFE, margin, roll_margin)
         np.multiply(self._pump_rows, self._pump, out=self._pump_out)
         mem, c = self._mem, self._cmd
         c.pump_bound, c.slip_residual, c.static_margin = self._pump * share, res, margin
+        c.roll_over_margin = roll_margin
         c.forward_speed_ref, c.yaw_rate_ref = float(mem[MEM_SPEED]), float(mem[MEM_YAW])
         c.interlock, c.status, c.fault_stop = bool(mem[MEM_LOCK]), status, stop
         c.qp_iterations = self._iterations
