@@ -475,6 +475,18 @@ def test_fuzz_hydraulics(data, relative):
 
 @FUZZ
 @given(data=st.data(), relative=st.booleans())
+def test_fuzz_traction(data, relative):
+    files = _files()
+    broken = _pick(data.draw, ["machine"], files)
+    with case_folder(relative) as folder:
+        write_files(folder, {**files, broken.name: broken.content})
+        name = spell(folder, relative)
+        check_fails(["traction", name("m.toml"), "--soil", "dry_sand", "--no-grade", "--out",
+                     name("out")], folder, broken, ["out"])
+
+
+@FUZZ
+@given(data=st.data(), relative=st.booleans())
 def test_fuzz_identify(data, relative):
     files = {**_files(), "m.csv": csv_text(*csv_base())}
     broken = _pick(data.draw, ["csv", "csv", "csv", "machine", "scenario"], files)

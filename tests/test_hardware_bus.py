@@ -180,13 +180,17 @@ def test_cli_controller_alone_against_an_ecu_elsewhere_on_the_bus(tmp_path, caps
         op_bus.send(codec.encode("OPERATOR_CMD", op.values(0.01 * k)))
         return ecu.cycle(now)
 
-    thread = threading.Thread(target=run_fixed_rate, args=(machine, 0.01, 2.0))
+    # the ECU elsewhere runs until the controller is done, as a machine on a bench does
+    # (a fixed 2 s run ended before a controller that compiled its kernels first had run)
+    done = threading.Event()
+    thread = threading.Thread(target=run_fixed_rate, args=(machine, 0.01, 120.0, done))
     thread.start()
     try:
         out = tmp_path / "ctl"
         code = main(["controller", "--bus", "virtual", "--channel", channel, "--duration",
                      "1.2", "--out", str(out)])
     finally:
+        done.set()
         thread.join()
         ecu_bus.shutdown()
         op_bus.shutdown()
