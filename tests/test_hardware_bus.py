@@ -176,14 +176,18 @@ def test_cli_controller_alone_against_an_ecu_elsewhere_on_the_bus(tmp_path, caps
     ecu = EcuEmulator(FakeHydraulicPlant.for_machine(MACHINE), ecu_bus, trace_cycles=400)
     codec, op = FrameCodec(), _operator()
 
+    done = threading.Event()  # the controller has ended
+
     def machine(now, k):
         op_bus.send(codec.encode("OPERATOR_CMD", op.values(0.01 * k)))
-        return ecu.cycle(now)
+        go_on = ecu.cycle(now)
+        return go_on and not (done.is_set() and ecu.state == "SAFE_CMD_TIMEOUT")
 
-    # the ECU elsewhere runs until the controller is done, as a machine on a bench does
-    # (a fixed 2 s run ended before a controller that compiled its kernels first had run)
-    done = threading.Event()
-    thread = threading.Thread(target=run_fixed_rate, args=(machine, 0.01, 120.0, done))
+    # the ECU elsewhere runs on after the controller, as a machine on a bench does, until
+    # its watchdog has closed the valves (a fixed 2 s run ended before a controller that
+    # compiled its kernels first had run); the controller must end after its --duration
+    # although the ECU goes on sending
+    thread = threading.Thread(target=run_fixed_rate, args=(machine, 0.01, 120.0))
     thread.start()
     try:
         out = tmp_path / "ctl"

@@ -36,6 +36,7 @@ from __future__ import annotations
 import dataclasses
 import sys
 import threading
+import time
 import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -353,10 +354,13 @@ def run_controller_side(controller: NodeController, duration: float, *, interfac
         with _switch_interval(2e-4):
             run = run_controller(CanHardware(node_bus), node, duration)
     finally:
+        t_end = time.time()  # the bus's clock (python-can stamps frames with time.time())
         try:
             if notifier is not None:
                 notifier.stop()
-                while (frame := log_bus.recv(timeout=0.05)) is not None:
+                # what arrived before the node stopped; the machine's side may go on sending
+                while ((frame := log_bus.recv(timeout=0.05)) is not None
+                       and frame.timestamp <= t_end):
                     forward(frame)
             if logger is not None:
                 logger.stop()
