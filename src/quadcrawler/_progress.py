@@ -22,7 +22,8 @@ def progress_bar(label: str, total: int, *, initial: int = 0, unit: str = "step"
         Already done (a resumed sweep).
     unit : str
     transient : bool
-        Cleared when closed (a simulation's bar); False leaves it (a sweep's).
+        Cleared when closed, and drawn only where stderr is a terminal (a simulation's
+        bar: nothing in a log file); False leaves it and draws it anywhere (a sweep's).
 
     Returns
     -------
@@ -32,4 +33,5 @@ def progress_bar(label: str, total: int, *, initial: int = 0, unit: str = "step"
     from tqdm import tqdm
 
     return tqdm(total=total, initial=initial, unit=unit, desc=label, file=sys.stderr,
-                dynamic_ncols=True, leave=not transient)
+                dynamic_ncols=True, leave=not transient,
+                disable=transient and not sys.stderr.isatty())
