@@ -337,8 +337,6 @@ class HydraulicSystem:
 
     def __post_init__(self) -> None:
         put = object.__setattr__
-
-
         cyl = self.cylinders
         put(self, "a", frozen([math.hypot(*c.platform_pin) for c in cyl]))
         put(self, "c", frozen([math.hypot(*c.leg_pin) for c in cyl]))
