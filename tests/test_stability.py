@@ -541,3 +541,30 @@ def test_roll_over_kernel_matches_the_plain_form(machine_and_rng):
         n /= np.linalg.norm(n, axis=1)[:, None]
         assert roll_over_kernel(R, n, P) == pytest.approx(roll_over_margin(R, n, P),
                                                           abs=1e-12)
+
+
+@pytest.mark.parametrize("support", ["axle", "patch"])
+def test_margins_along_a_run_match_state_by_state(machine_and_rng, support):
+    # the one-call margins of a run (the passive machine's) against stability_margins of
+    # each state, on a sloped and a stepped terrain and on flat ground (random states of
+    # a random machine; one outrigger setting for the run)
+    from quadcrawler.stability.fast import margins_along_run
+    from quadcrawler.terrain import SlopeTerrain, StepTerrain
+
+    machine, rng = machine_and_rng
+    states = [random_state(machine, rng) for _ in range(12)]
+    e = states[0].outrigger
+    states = [State(s.position_a, s.R_ab, s.alpha, s.beta, e) for s in states]
+    for terrain in (None, SlopeTerrain(math.radians(12.0), math.radians(30.0)),
+                    StepTerrain(0.2, 0.15, 0.3)):
+        static, roll = margins_along_run(
+            machine, np.array([s.position_a for s in states]),
+            np.array([s.R_ab for s in states]), np.array([s.alpha for s in states]), e,
+            terrain, support=support)
+        for k, s in enumerate(states):
+            one = stability_margins(machine, s, terrain, support=support)
+            assert static[k] == pytest.approx(one.static_margin_m, abs=1e-10)
+            assert roll[k] == pytest.approx(one.roll_over_margin_rad, abs=1e-10)
+    with pytest.raises(ValueError, match="support"):
+        margins_along_run(machine, np.zeros((1, 3)), np.eye(3)[None], np.zeros((1, 4)), e,
+                          support="wheels")

@@ -9,6 +9,8 @@ build is present and current, else as numba compiles them
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -20,15 +22,20 @@ from ._params import (
     M_PLAT,
     P_CLEN,
     P_CWID,
+    P_DIR,
     P_HIP,
+    P_LEN,
     P_MCRAWLER,
     P_MLINK,
     P_RAD,
+    P_SIDE,
 )
+from ._terrain_kernels import patch_plane
 
 ensure_fresh()  # numba's cache as fresh as every kernel source (quadcrawler._jit_cache)
 
-__all__ = ["hull_chain", "kernel_first_min", "margins_kernel", "roll_over_kernel"]
+__all__ = ["hull_chain", "kernel_first_min", "margins_along", "margins_kernel", "roll_over_kernel",
+           "support_geometry"]
 
 
 @njit(cache=True)
@@ -256,3 +263,55 @@ def kernel_first_min(values, tie_tol):
         if values[i] <= lo + tol:
             return i
     return 0
+
+
+@njit(cache=True, inline="always")
+def support_geometry(P, alpha, e, p, R, tkind, tparams, s_b, s_a, normals):
+    """Sprocket centres in {B} and {A} and the ground's patch normals under them.
+
+    What :func:`quadcrawler.kinematics.sprocket_positions` and
+    :func:`quadcrawler.kinematics.contact_planes` give (the heading as
+    :func:`quadcrawler.kinematics.heading_a`: x_B projected; -z_B, then y_B when x_B is
+    vertical), into ``s_b``, ``s_a`` and ``normals`` (4, 3)."""
+    for i in range(4):
+        ca = math.cos(alpha[i])
+        sa = math.sin(alpha[i])
+        s_b[i, 0] = P[i, P_HIP] + P[i, P_DIR] * P[i, P_LEN] * ca
+        s_b[i, 1] = P[i, P_HIP + 1] + P[i, P_SIDE] * e[i]
+        s_b[i, 2] = P[i, P_HIP + 2] - P[i, P_LEN] * sa
+        for c in range(3):
+            s_a[i, c] = p[c] + (R[c, 0] * s_b[i, 0] + R[c, 1] * s_b[i, 1] + R[c, 2] * s_b[i, 2])
+    hx, hy = 1.0, 0.0
+    for col, sign in ((0, 1.0), (2, -1.0), (1, 1.0)):
+        ux, uy = sign * R[0, col], sign * R[1, col]
+        nh = math.hypot(ux, uy)
+        if nh > 1e-9:
+            hx, hy = ux / nh, uy / nh
+            break
+    for i in range(4):
+        _, nx, ny, nz = patch_plane(tkind, tparams, s_a[i, 0], s_a[i, 1], hx, hy,
+                                    P[i, P_CLEN], P[i, P_CWID])
+        normals[i, 0], normals[i, 1], normals[i, 2] = nx, ny, nz
+
+
+@njit(cache=True)
+def margins_along(ps, Rs, alphas, e, P, mp, tkind, tparams, collinear_tol, tie_tol, axle,
+                  static_out, roll_out):
+    """The static margin (m) and the crawlers' roll-over margin (rad) of each of ``n``
+    states at rest (no acceleration): a recorded run's margins in one call.
+
+    ``ps`` (n, 3), ``Rs`` (n, 3, 3), ``alphas`` (n, 4), outriggers ``e`` (4,); results
+    into ``static_out`` and ``roll_out`` (n,). :func:`margins_kernel` and
+    :func:`roll_over_kernel` on :func:`support_geometry`, state by state."""
+    s_b = np.empty((4, 3))
+    s_a = np.empty((4, 3))
+    normals = np.empty((4, 3))
+    verts = np.empty((16, 3))
+    hull_idx = np.empty(16, dtype=np.int64)
+    acc = np.zeros(3)
+    for k in range(ps.shape[0]):
+        p, R = ps[k], Rs[k]
+        support_geometry(P, alphas[k], e, p, R, tkind, tparams, s_b, s_a, normals)
+        static_out[k] = margins_kernel(p, R, s_b, s_a, normals, P, mp, acc, collinear_tol,
+                                       tie_tol, axle, verts, hull_idx)[0]
+        roll_out[k] = roll_over_kernel(R, normals, P)

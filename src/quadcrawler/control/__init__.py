@@ -11,7 +11,7 @@
 * ``closed_loop.py``: :func:`run_closed_loop` against any engine of the engine
   protocol (:class:`~quadcrawler.engines.interface.Engine`: the kinematic engine,
   the MuJoCo plant, or one the caller opens), and the run's record
-  :class:`ControlRun`;
+  :class:`ControlRun` (``run_record.py``, with :class:`~quadcrawler.control.run_record.RunRecorder`);
 * ``metrics.py``: :func:`control_metrics` (controlled against passive);
 * ``course.py``: the shipped course's height map (:func:`course_heightmap`);
 * ``timing.py``: the controller step's timing for the benchmark;

@@ -20,8 +20,8 @@ import math
 from numba import njit
 
 from .. import _terrain_kernels as _tk
-from .._kernels import P_CLEN, P_CWID, P_DIR, P_HI, P_HIP, P_LEN, P_LO, P_RAD, P_SIDE, leg_rows
-from .._stability_kernels import margins_kernel, roll_over_kernel
+from .._kernels import P_DIR, P_HI, P_LEN, P_LO, P_RAD, leg_rows
+from .._stability_kernels import margins_kernel, roll_over_kernel, support_geometry
 
 # -- the compiled step ----------------------------------------------------------------
 #
@@ -176,23 +176,7 @@ def build_qp(R, p, alpha, e, gaps, roll_m, pitch_m, height_m, ref_roll, ref_pitc
     for i in range(4):
         ca[i] = math.cos(alpha[i])
         sa[i] = math.sin(alpha[i])
-        s_b[i, 0] = P[i, P_HIP] + P[i, P_DIR] * P[i, P_LEN] * ca[i]
-        s_b[i, 1] = P[i, P_HIP + 1] + P[i, P_SIDE] * e[i]
-        s_b[i, 2] = P[i, P_HIP + 2] - P[i, P_LEN] * sa[i]
-        for c in range(3):
-            s_a[i, c] = p[c] + (R[c, 0] * s_b[i, 0] + R[c, 1] * s_b[i, 1] + R[c, 2] * s_b[i, 2])
-    # heading as kinematics.heading_a (x_B projected; -z_B, then y_B when x_B is vertical)
-    hx, hy = 1.0, 0.0
-    for col, sign in ((0, 1.0), (2, -1.0), (1, 1.0)):
-        ux, uy = sign * R[0, col], sign * R[1, col]
-        nh = math.hypot(ux, uy)
-        if nh > 1e-9:
-            hx, hy = ux / nh, uy / nh
-            break
-    for i in range(4):
-        _, nx, ny, nz = _tk.patch_plane(tkind, tparams, s_a[i, 0], s_a[i, 1], hx, hy,
-                                        P[i, P_CLEN], P[i, P_CWID])
-        normals[i, 0], normals[i, 1], normals[i, 2] = nx, ny, nz
+    support_geometry(P, alpha, e, p, R, tkind, tparams, s_b, s_a, normals)
 
     # -- stability: margin scaling of the speed, and the interlock
     acc[:] = 0.0

@@ -20,7 +20,7 @@ the ground truth recorded for scoring comes from its separate ``truth()``.
 One run is a few named steps: set up (:func:`_cylinder_model`, the engine, the
 controller's side :class:`_PostureSide` or the passive machine's
 :class:`_PassiveSide`), then per control period read, decide, write, record
-(:class:`_Recorder`, its rows preallocated) and advance; the record becomes a
+(:class:`RunRecorder`, its rows preallocated) and advance; the record becomes a
 :class:`ControlRun`. The same run with ``passive`` drives the machine with its
 legs held still (valves closed, tracks at the wanted speed) over the same course.
 The command writes ``trajectory.csv`` (docs/conventions.md section 6 columns,
@@ -37,7 +37,6 @@ from __future__ import annotations
 import math
 import time as _time
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -53,21 +52,17 @@ from ..engines.interface import (
     EngineTruth,
     JointCommand,
 )
-from ..hydraulics.system import stroke_length
-from ..machine import machine_hydraulics
 from ..scenario import Scenario
 from ..sensor_spec import SensorSpec
 from ..state import State
-from ..trajectory import CSV_COLUMNS, EXTRA_COLUMNS, Trajectory
 from .controller import (
-    ControlCommand,
     Controller,
     ControllerSettings,
     Degradation,
-    InterlockEvent,
     Reference,
 )
 from .ground_inputs import track_gauge, track_offsets
+from .run_record import ControlRun, EstimateTrace, RunRecorder
 
 if TYPE_CHECKING:
     from .estimator import Estimate
@@ -112,24 +107,6 @@ def closed_loop_estimator_settings(rate_hz: float):
 
     return EstimatorSettings(control_rate_hz=rate_hz, dynamic_accel_std=CLOSED_LOOP_ACCEL_STD,
                              gate_nis=CLOSED_LOOP_GATE_NIS)
-
-LIMIT_TOL_M = 1e-3
-"""A cylinder within this distance (m) of a stroke end counts as at its limit."""
-
-CONTROL_COLUMNS = (
-    "stroke1", "stroke2", "stroke3", "stroke4",
-    "flow1", "flow2", "flow3", "flow4",
-    "alpha_rate_cmd1", "alpha_rate_cmd2", "alpha_rate_cmd3", "alpha_rate_cmd4",
-    "height", "height_ref", "static_margin", "interlock", "roll_over_margin",
-)
-"""Columns after those of docs/conventions.md section 6
-and :data:`~quadcrawler.trajectory.EXTRA_COLUMNS`: piston
-positions (m), delivered flows (m^3/s, + extending), joint-rate commands
-(rad/s), height of {B} above the terrain under it and the reference the controller
-tracks (m), static stability margin (m, on the controller's support), interlock
-active (0/1), the crawlers' roll-over margin (rad). A value that was not computed
-(the estimate initialising: no reference, no margin) is an empty cell."""
-
 
 # ---------------------------------------------------------------------------
 # Configuration (the scenario's optional [control] table)
@@ -233,129 +210,6 @@ def control_config(scenario: Scenario) -> ControlConfig:
 # A run
 
 
-@dataclass(frozen=True, eq=False)
-class EstimateTrace:
-    """The estimator's output at each control step of a run (for scoring and plots).
-
-    Attributes
-    ----------
-    ready : ndarray of bool, shape (n,)
-        The estimate was past its warm-up (status not ``"initialising"``).
-    roll, pitch : ndarray, shape (n,), rad
-    covariance : ndarray, shape (n, 2, 2), rad^2
-        Of (roll, pitch).
-    yaw_rate : ndarray, shape (n,), rad/s
-        Bias-corrected gyro's yaw rate (what the yaw loop reads).
-    height : ndarray, shape (n,), m
-        Vertical height of {B} above the estimated support plane.
-    crawler_load : ndarray, shape (n, 4), N
-    status : tuple of str
-    """
-
-    ready: np.ndarray
-    roll: np.ndarray
-    pitch: np.ndarray
-    covariance: np.ndarray
-    yaw_rate: np.ndarray
-    height: np.ndarray
-    crawler_load: np.ndarray
-    status: tuple[str, ...]
-
-
-@dataclass(frozen=True, eq=False)
-class ControlRun:
-    """One closed-loop (or passive) run, one row per control step.
-
-    Attributes
-    ----------
-    trajectory : Trajectory
-        docs/conventions.md section 6 rows; ``alpha_rate`` the rates the cylinders delivered.
-    stroke : ndarray, shape (n, 4), m
-    flow : ndarray, shape (n, 4), m^3/s
-    alpha_rate_cmd : ndarray, shape (n, 4), rad/s
-        Commands sent to the valves (zero for the passive machine).
-    lower, upper : ndarray, shape (n, 4), rad/s
-        The QP's bounds at each step.
-    pump_excess : ndarray, shape (n,), m^3/s
-        ``max(G alpha_rate_cmd) - pump_bound`` (<= 0 when the pump bound holds).
-    height, height_ref : ndarray, shape (n,), m
-        True height of {B} above the terrain under it, and the height reference the
-        controller tracked at that step (NaN before it had one: the estimate
-        initialising; the passive machine: its height at t = 0, which it holds
-        nothing to).
-    static_margin : ndarray, shape (n,), m
-        The controller's margin (on its support; NaN where none was computed), or
-        for the passive machine the margin of the true state on the same support.
-    interlock : ndarray of bool, shape (n,)
-    events : tuple of InterlockEvent
-    step_time_us : ndarray, shape (n,), us
-        Wall time of each controller step (empty for the passive machine).
-    status_counts : dict
-    passive : bool
-    wall_time_s : float
-    fault_events : tuple of FaultEvent
-        What the fault monitor detected (:mod:`quadcrawler.control.faults`; empty
-        without a monitor).
-    p_cap, p_rod : ndarray, shape (n, 4), Pa, or None
-        Chamber pressures at each step (None without the pressure model).
-    relief_flow : ndarray, shape (n, 4), m^3/s, or None
-        Flow through the reliefs at each step.
-    estimate : EstimateTrace or None
-        What the controller believed at each step (None for the passive machine).
-    safe_events : tuple of SafeStateEvent
-    yaw_rate_ref : ndarray, shape (n,), rad/s
-        The operator's yaw rate at each step.
-    roll_over_margin : ndarray, shape (n,), rad, or None
-        The crawlers' roll-over margin at each step (NaN where none was computed).
-    support : str
-        The support model of ``static_margin`` (``"axle"`` or ``"patch"``).
-    """
-
-    trajectory: Trajectory
-    stroke: np.ndarray
-    flow: np.ndarray
-    alpha_rate_cmd: np.ndarray
-    lower: np.ndarray
-    upper: np.ndarray
-    pump_excess: np.ndarray
-    height: np.ndarray
-    height_ref: np.ndarray
-    static_margin: np.ndarray
-    interlock: np.ndarray
-    events: tuple[InterlockEvent, ...]
-    step_time_us: np.ndarray
-    status_counts: dict[str, int]
-    passive: bool
-    wall_time_s: float
-    fault_events: tuple = ()
-    p_cap: np.ndarray | None = None
-    p_rod: np.ndarray | None = None
-    relief_flow: np.ndarray | None = None
-    estimate: EstimateTrace | None = None
-    safe_events: tuple = ()
-    yaw_rate_ref: np.ndarray | None = None
-    roll_over_margin: np.ndarray | None = None
-    support: str = "axle"
-
-    def table(self) -> np.ndarray:
-        """All CSV columns, shape (n, 34 + 17) (NaN where a value was not computed)."""
-        n = self.height.shape[0]
-        roll = np.full(n, np.nan) if self.roll_over_margin is None else self.roll_over_margin
-        return np.column_stack([
-            self.trajectory.table(), self.stroke, self.flow, self.alpha_rate_cmd, self.height,
-            self.height_ref, self.static_margin, self.interlock.astype(float), roll,
-        ])
-
-    def write_csv(self, path: str | Path) -> None:
-        """``trajectory.csv``: docs/conventions.md section 6 columns, the extra ones, then
-        :data:`CONTROL_COLUMNS`; a value not computed (NaN) is an empty cell."""
-        header = ",".join(CSV_COLUMNS + EXTRA_COLUMNS + CONTROL_COLUMNS)
-        lines = [header]
-        for row in self.table():
-            lines.append(",".join("" if v != v else f"{v:.10g}" for v in row.tolist()))
-        Path(path).write_text("\n".join(lines) + "\n")
-
-
 def height_above_terrain(scenario: Scenario, state: State) -> float:
     """Height (m) of {B}'s origin above the scenario's terrain under it."""
     p = state.position_a
@@ -369,14 +223,29 @@ def operator_command(scenario: Scenario, t: float) -> tuple[float, float]:
     scenario with given sprocket rates (the ``turn``) gives the speed and yaw
     rate those rates would give a machine that does not slip: the mean track
     speed, and the right tracks' speed minus the left ones' over the track gauge.
+    :func:`operator_commands` at one instant.
     """
+    v, w = operator_commands(scenario, np.array([float(t)]))
+    return float(v[0]), float(w[0])
+
+
+def operator_commands(scenario: Scenario, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`operator_command` at each of the times ``t`` (s, shape (n,)): the forward
+    speeds (m/s) and yaw rates (rad/s), each shape (n,)."""
     inp = scenario.inputs
+    t = np.asarray(t, dtype=float)
     if inp.sprocket != "given":
-        return inp.forward_speed_at(t), inp.yaw_rate_at(t)
+        v = np.interp(t, inp.time, inp.forward_speed)
+        w = (np.zeros(t.shape) if inp.yaw_rate is None
+             else np.interp(t, inp.time, inp.yaw_rate))
+        return v, w
     m = scenario.machine
-    v = inp.sprocket_rate_at(t) * m.sprocket_radii
+    rates = np.column_stack([np.interp(t, inp.time, inp.sprocket_rate[:, i])
+                             for i in range(4)])
+    v = rates * m.sprocket_radii
     left = m.sides > 0
-    return float(np.mean(v)), float((np.mean(v[~left]) - np.mean(v[left])) / track_gauge(m))
+    return (np.mean(v, axis=1),
+            (np.mean(v[:, ~left], axis=1) - np.mean(v[:, left], axis=1)) / track_gauge(m))
 
 
 def skid_steer_rates(machine: Any, speed: float, yaw_rate: float) -> np.ndarray:
@@ -416,137 +285,35 @@ def _sample_period(spec: SensorSpec, settings: ControllerSettings) -> float:
     return period / round(per_step)
 
 
-class _Recorder:
-    """A run's rows, preallocated (one per control step) and filled as it goes.
-
-    :meth:`row` records the truth and the command at t, :meth:`rates` the rates the
-    engine delivered over the step from t, :meth:`decision` the controller's signals
-    and estimate at t; :meth:`control_run` makes the :class:`ControlRun`.
-    """
-
-    def __init__(self, n: int, pressures: bool) -> None:
-        self.n = n
-        self.position_a = np.zeros((n, 3))
-        self.R_ab = np.zeros((n, 3, 3))
-        self.twist_b = np.zeros((n, 6))
-        self.residual = np.zeros(n)
-        (self.alpha, self.alpha_rate, self.sprocket_rate, self.beta, self.gap, self.stroke,
-         self.flow, self.alpha_rate_cmd, self.lower, self.upper,
-         self.crawler_load) = (np.zeros((n, 4)) for _ in range(11))
-        self.height = np.zeros(n)
-        self.height_ref = np.full(n, np.nan)
-        self.static_margin = np.full(n, np.nan)
-        self.roll_over_margin = np.full(n, np.nan)
-        self.interlock = np.zeros(n, dtype=bool)
-        self.pump_excess = np.zeros(n)
-        self.yaw_rate_ref = np.zeros(n)
-        self.step_time_us = np.zeros(n)
-        self.status_counts: dict[str, int] = {}
-        # what the controller believed
-        self.est_ready = np.zeros(n, dtype=bool)
-        self.est_roll_pitch = np.zeros((n, 2))
-        self.est_covariance = np.zeros((n, 2, 2))
-        self.est_yaw_rate = np.zeros(n)
-        self.est_height = np.zeros(n)
-        self.est_status: list[str] = []
-        self.p_cap, self.p_rod, self.relief_flow = (
-            (np.zeros((n, 4)), np.zeros((n, 4)), np.zeros((n, 4))) if pressures
-            else (None, None, None))
-
-    def decision(self, k: int, cmd: ControlCommand, est: Estimate, step_time_us: float) -> None:
-        """The controller's step at row ``k``: its bounds, interlock, estimate, timing."""
-        self.step_time_us[k] = step_time_us
-        self.status_counts[cmd.status] = self.status_counts.get(cmd.status, 0) + 1
-        ar_cmd = cmd.alpha_rate
-        self.lower[k], self.upper[k] = cmd.lower, cmd.upper
-        self.pump_excess[k] = float(np.max(cmd.pump_rows @ ar_cmd) - cmd.pump_bound)
-        self.interlock[k] = cmd.interlock
-        self.est_ready[k] = est.status != "initialising"
-        self.est_roll_pitch[k] = est.roll, est.pitch
-        self.est_covariance[k] = est.covariance[:2, :2]
-        self.est_yaw_rate[k] = est.yaw_rate_gyro
-        self.est_height[k] = est.height / est.support_normal_h[2]
-        self.crawler_load[k] = est.crawler_load
-        self.est_status.append(est.status)
-
-    def row(self, k: int, truth: EngineTruth, command: JointCommand, stroke: np.ndarray,
-            height: float, margin: float, yaw_rate_ref: float) -> None:
-        """Row ``k`` at t: the true state now and the command now."""
-        state = truth.state
-        self.position_a[k], self.R_ab[k], self.alpha[k] = (state.position_a, state.R_ab,
-                                                           state.alpha)
-        self.gap[k] = truth.gap
-        self.stroke[k] = stroke
-        if self.p_cap is not None:
-            self.p_cap[k], self.p_rod[k] = truth.p_cap, truth.p_rod
-            self.relief_flow[k] = truth.relief_flow
-        self.alpha_rate_cmd[k], self.sprocket_rate[k] = command.alpha_rate, command.sprocket_rate
-        self.height[k], self.static_margin[k] = height, margin
-        self.beta[k] = state.beta
-        self.yaw_rate_ref[k] = yaw_rate_ref
-
-    def rates(self, k: int, truth: EngineTruth) -> None:
-        """Row ``k``'s rates: those of the step taken from it (the last row: of the last
-        step taken)."""
-        self.twist_b[k], self.alpha_rate[k], self.flow[k] = (truth.twist_b, truth.alpha_rate,
-                                                            truth.flow)
-        self.residual[k] = truth.residual
-
-    def control_run(self, period: float, engine: str, side: Any,
-                    wall_time_s: float) -> ControlRun:
-        """The :class:`ControlRun` of the rows (``side`` the run's controller side)."""
-        n = self.n
-        traj = Trajectory(
-            t=np.arange(n) * period, position_a=self.position_a, R_ab=self.R_ab,
-            twist_b=self.twist_b, alpha=self.alpha, alpha_rate=self.alpha_rate,
-            sprocket_rate=self.sprocket_rate, residual=self.residual, beta=self.beta,
-            gap=self.gap, engine=engine,
-        )
-        passive = side.passive
-        trace = None if passive else EstimateTrace(
-            ready=self.est_ready, roll=self.est_roll_pitch[:, 0],
-            pitch=self.est_roll_pitch[:, 1], covariance=self.est_covariance,
-            yaw_rate=self.est_yaw_rate, height=self.est_height,
-            crawler_load=self.crawler_load, status=tuple(self.est_status))
-        return ControlRun(
-            trajectory=traj, stroke=self.stroke, flow=self.flow,
-            alpha_rate_cmd=self.alpha_rate_cmd, lower=self.lower, upper=self.upper,
-            pump_excess=self.pump_excess, height=self.height,
-            height_ref=self.height_ref, static_margin=self.static_margin,
-            interlock=self.interlock, events=side.events(),
-            step_time_us=np.zeros(0) if passive else self.step_time_us,
-            status_counts=self.status_counts, passive=passive, wall_time_s=wall_time_s,
-            fault_events=side.fault_events(), p_cap=self.p_cap, p_rod=self.p_rod,
-            relief_flow=self.relief_flow, estimate=trace, safe_events=side.safe_events(),
-            yaw_rate_ref=self.yaw_rate_ref, roll_over_margin=self.roll_over_margin,
-            support=side.support,
-        )
-
-
 class _PassiveSide:
-    """The passive machine's decisions: legs held still, tracks skid-steered."""
+    """The passive machine's decisions: legs held still, tracks skid-steered. Its margins
+    (of the true state, on the controller's support) decide nothing, so they are
+    computed once over the recorded run (:meth:`finish`)."""
 
     passive = True
 
-    def __init__(self, scenario: Scenario, support: str, height0: float) -> None:
-        from ..stability.fast import stability_margins
-
+    def __init__(self, scenario: Scenario, support: str, height0: float,
+                 outrigger: np.ndarray) -> None:
         self.scenario = scenario
-        self._margins = stability_margins
         self.support = support
         self.height0 = height0
+        self.outrigger = outrigger
 
     def decide(self, k: int, frames: tuple, est: Estimate | None, truth: EngineTruth,
-               v_ref: float, yaw_ref: float, rec: _Recorder) -> tuple[JointCommand, float]:
-        """The command at row ``k`` and the static margin (m) of the true state (on the
-        controller's support); the height held to (its height at t = 0) and the
-        crawlers' roll-over margin recorded in ``rec``."""
-        m = self.scenario.machine
-        br = skid_steer_rates(m, v_ref, yaw_ref)
-        sm = self._margins(m, truth.state, self.scenario.terrain, support=self.support)
-        rec.height_ref[k] = self.height0
-        rec.roll_over_margin[k] = sm.roll_over_margin_rad
-        return JointCommand(np.zeros(4), br, False), float(sm.static_margin_m)
+               v_ref: float, yaw_ref: float, rec: RunRecorder) -> tuple[JointCommand, float]:
+        """The command at row ``k`` (the static margin: NaN, filled in by :meth:`finish`)."""
+        return JointCommand(_ZERO4, skid_steer_rates(self.scenario.machine, v_ref, yaw_ref),
+                            False), math.nan
+
+    def finish(self, fields: dict[str, np.ndarray]) -> None:
+        """The run's static and roll-over margins (true states, on the support), and the
+        height held to (its height at t = 0), into ``fields``."""
+        from ..stability.fast import margins_along_run
+
+        fields["static_margin"], fields["roll_over_margin"] = margins_along_run(
+            self.scenario.machine, fields["position_a"], fields["R_ab"], fields["alpha"],
+            self.outrigger, self.scenario.terrain, support=self.support)
+        fields["height_ref"][:] = self.height0
 
     def events(self) -> tuple:
         return ()
@@ -556,6 +323,10 @@ class _PassiveSide:
 
     def safe_events(self) -> tuple:
         return ()
+
+
+_ZERO4 = np.zeros(4)
+_ZERO4.setflags(write=False)
 
 
 class _PostureSide:
@@ -588,7 +359,7 @@ class _PostureSide:
         self.ctrl.reset()
 
     def decide(self, k: int, frames: tuple, est: Estimate, truth: EngineTruth, v_ref: float,
-               yaw_ref: float, rec: _Recorder) -> tuple[JointCommand, float]:
+               yaw_ref: float, rec: RunRecorder) -> tuple[JointCommand, float]:
         """The command at row ``k`` and the controller's static margin (m); the step's
         signals recorded in ``rec``."""
         cfg, watch = self.cfg, self.watch
@@ -609,6 +380,9 @@ class _PostureSide:
         rec.height_ref[k] = math.nan if self.h_ref is None else ref.height
         rec.roll_over_margin[k] = cmd.roll_over_margin
         return JointCommand(self.last_ar, self.last_br, self.unload), cmd.static_margin
+
+    def finish(self, fields: dict[str, np.ndarray]) -> None:
+        """Nothing to compute over the whole run (every row was decided in the loop)."""
 
     def events(self) -> tuple:
         return tuple(self.ctrl.events)
@@ -703,7 +477,6 @@ def run_closed_loop(
     cfg = control_config(scenario) if config is None else config
     s = cfg.settings
     m = scenario.machine
-    hyd = machine_hydraulics(m)
     spec = m.sensors if sensors is None else sensors
     T = scenario.duration if duration is None else float(duration)
     period = s.period
@@ -729,14 +502,14 @@ def run_closed_loop(
     truth = eng.truth()
     h_true = height_above_terrain(scenario, truth.state)
     side: _PassiveSide | _PostureSide = (
-        _PassiveSide(scenario, s.support, h_true) if passive
+        _PassiveSide(scenario, s.support, h_true, np.array(truth.state.outrigger)) if passive
         else _PostureSide(scenario, cfg, monitor, model, truth.state.alpha))
-    rec = _Recorder(n, truth.p_cap is not None)
+    rec = RunRecorder(n, truth.p_cap is not None)
+    v_refs, yaw_refs = (x.tolist() for x in operator_commands(scenario, np.arange(n) * period))
     est = None
     start = _time.perf_counter()
     for k in range(n):
-        t = k * period
-        v_ref, yaw_ref = operator_command(scenario, t)
+        v_ref, yaw_ref = v_refs[k], yaw_refs[k]
         # read: the last period's sensor samples (at t = 0: one of the machine at rest)
         frames = eng.read()
         if not passive:  # the passive machine decides nothing from an estimate
@@ -746,9 +519,7 @@ def run_closed_loop(
         command, margin = side.decide(k, frames, est, truth, v_ref, yaw_ref, rec)
         eng.write(command)
         # record the row at t (state now, command now)
-        state = truth.state
-        rec.row(k, truth, command, stroke_length(hyd, state.alpha) - hyd.length_min,
-                height_above_terrain(scenario, state), margin, yaw_ref)
+        rec.row(k, truth, command, margin, yaw_ref)
         if k == n - 1:  # the rates of the last step taken
             rec.rates(k, truth)
             break
@@ -756,5 +527,6 @@ def run_closed_loop(
         eng.advance(period)
         truth = eng.truth()
         rec.rates(k, truth)
+    rec.finish(scenario, side)
     wall = _time.perf_counter() - start
     return rec.control_run(period, engine_label(engine), side, wall)

@@ -11,7 +11,8 @@ import numpy as np
 
 from ..machine import Machine, machine_hydraulics
 from ..scenario import Scenario
-from .closed_loop import LIMIT_TOL_M, ControlConfig, ControlRun
+from .closed_loop import ControlConfig
+from .run_record import LIMIT_TOL_M, ControlRun
 
 __all__ = ["control_metrics"]
 

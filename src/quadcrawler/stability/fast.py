@@ -23,7 +23,7 @@ from ..terrain import Terrain
 from .measures import CriticalEdge
 from .support import COLLINEAR_TOL_M, FLAT_GROUND, SUPPORTS, TIE_TOL
 
-__all__ = ["StabilityMargins", "stability_margins"]
+__all__ = ["StabilityMargins", "margins_along_run", "stability_margins"]
 
 
 # --------------------------------------------------------------------------- fast path
@@ -113,6 +113,50 @@ def stability_margins(
                         (int(hull_idx[i_s]) // 4 + 1, int(hull_idx[j]) // 4 + 1))
     return StabilityMargins(float(ssm), float(fasm), float(nesm), edge, int(i_f), int(i_n), int(k),
                             support, float(roll_over_margin(state.R_ab, normals, P)))
+
+
+def margins_along_run(machine: Machine, position_a: np.ndarray, R_ab: np.ndarray,
+                      alpha: np.ndarray, outrigger: np.ndarray, terrain: Terrain | None = None,
+                      support: str = "patch") -> tuple[np.ndarray, np.ndarray]:
+    """The static margin and the crawlers' roll-over margin of every state of a run, in
+    one compiled call (:func:`quadcrawler._stability_kernels.margins_along`).
+
+    What :func:`stability_margins` gives state by state (at rest: no acceleration), for
+    a recorded run, e.g. the passive machine's (its margins decide nothing).
+
+    Parameters
+    ----------
+    machine : Machine
+    position_a : ndarray, shape (n, 3), m
+    R_ab : ndarray, shape (n, 3, 3)
+    alpha : ndarray, shape (n, 4), rad
+    outrigger : ndarray, shape (4,), m
+        The run's outriggers (held for the whole run).
+    terrain : Terrain, optional
+        Default flat ground.
+    support : str
+        ``"patch"`` or ``"axle"`` (:func:`stability_margins`).
+
+    Returns
+    -------
+    static_margin_m, roll_over_margin_rad : ndarray, shape (n,)
+    """
+    from .._stability_kernels import margins_along
+
+    if support not in SUPPORTS:
+        raise ValueError(f"support must be one of {SUPPORTS}, got {support!r}")
+    terrain = FLAT_GROUND if terrain is None else terrain
+    p = np.ascontiguousarray(position_a, dtype=float).reshape(-1, 3)
+    n = p.shape[0]
+    R = np.ascontiguousarray(R_ab, dtype=float).reshape(n, 3, 3)
+    a = np.ascontiguousarray(alpha, dtype=float).reshape(n, 4)
+    e = np.ascontiguousarray(outrigger, dtype=float).reshape(4)
+    tkind, tparams = terrain.kernel_params()
+    static, roll = np.empty(n), np.empty(n)
+    margins_along(p, R, a, e, machine_params(machine, e), mass_params(machine), tkind,
+                  np.ascontiguousarray(tparams, dtype=float), COLLINEAR_TOL_M, TIE_TOL,
+                  1 if support == "axle" else 0, static, roll)
+    return static, roll
 
 
 def roll_over_margin(R_ab: np.ndarray, normals_a: np.ndarray, params: np.ndarray) -> float:
