@@ -260,6 +260,12 @@ def _add_controller(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--machine", default="default", help="machine (default: default)")
     p.add_argument("--duration", type=float, default=10.0, help="run length, s (default 10)")
     p.add_argument("--log-format", choices=("blf", "asc"), default="blf")
+    p.add_argument("--cpu", type=int, default=None, metavar="N",
+                   help="pin the process to core N (os.sched_setaffinity; a warning where "
+                   "refused)")
+    p.add_argument("--realtime-priority", type=int, default=None, metavar="P",
+                   help="run at SCHED_FIFO priority P, 1-99 (needs the privilege; a warning "
+                   "where refused)")
     p.add_argument("--out", required=True, type=Path, help="output folder (replaced)")
     p.set_defaults(func=_controller)
 
@@ -676,6 +682,10 @@ def _sil_engine(args: argparse.Namespace) -> int:
 
 def _controller(args: argparse.Namespace) -> int:
     from ..hardware.can_bus import open_bus
+    from ..hardware.codec import FrameCodec
+    from ..hardware.loop import realtime_setup
+    from ..hardware.node import command_latency
+    from ..hardware.replay import read_log
     from ..hardware.sil import run_controller_side
     from .output import atomic_output_dir, check_output_dir, write_json
 
@@ -683,18 +693,34 @@ def _controller(args: argparse.Namespace) -> int:
     if not 0.1 <= args.duration <= 86400.0:
         raise InputError("must be from 0.1 to 86400 s", file="<argument>", key="--duration",
                          value=args.duration)
+    if args.cpu is not None and args.cpu < 0:
+        raise InputError("must be a core index >= 0", file="<argument>", key="--cpu",
+                         value=args.cpu)
+    if args.realtime_priority is not None and not 1 <= args.realtime_priority <= 99:
+        raise InputError("must be from 1 to 99", file="<argument>", key="--realtime-priority",
+                         value=args.realtime_priority)
     controller = _bus_controller(args.scenario, args.machine)
     open_bus(args.bus, args.channel).shutdown()  # an unknown interface or channel: exit 2 now
+    for line in realtime_setup(args.cpu, args.realtime_priority):
+        print(f"quadcrawler: warning: {line}", file=sys.stderr)
     with atomic_output_dir(args.out) as tmp:
+        log = tmp / f"bus.{args.log_format}"
         _, metrics = run_controller_side(controller, args.duration, interface=args.bus,
-                                         channel=args.channel,
-                                         log_path=tmp / f"bus.{args.log_format}")
+                                         channel=args.channel, log_path=log)
+        ids = FrameCodec().frame_ids  # the node's latency again, from the logged frames
+        try:
+            frames = read_log(log)
+        except InputError:  # nothing logged (no bus traffic at all)
+            frames = []
+        metrics.update(command_latency(frames, ids["ECU_STATUS"],
+                                       {ids["VALVE_CMD"], ids["DRIVE_CMD"]}))
         write_json(tmp / "metrics.json", metrics)
-    lat = metrics["latency_p99_ms"]
+    lat, bus_lat = metrics["latency_p99_ms"], metrics["bus_latency_p99_ms"]
     print(f"controller ({args.bus} {args.channel}): {metrics['cycles']} cycles, "
           f"{metrics['cycles_without_feedback']} without feedback, deadline misses "
           f"{metrics['deadline_misses']}, latency p99 "
-          f"{'n/a' if lat is None else f'{lat:.3f} ms'}, latched: {metrics['latched']}"
+          f"{'n/a' if lat is None else f'{lat:.3f} ms'} (from the bus log: "
+          f"{'n/a' if bus_lat is None else f'{bus_lat:.3f} ms'}), latched: {metrics['latched']}"
           f" -> {args.out}")
     return 0
 

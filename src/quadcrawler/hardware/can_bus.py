@@ -26,8 +26,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..errors import InputError
-from .codec import AliveMonitor, FrameCodec
-from .dbc import ECU_STATES, FEEDBACK_MESSAGES
+from .codec import AliveMonitor, FrameCodec, PackedCodec
+from .dbc import COMMAND_MESSAGES, ECU_STATES, FEEDBACK_MESSAGES, crc8_j1850
 from .interface import ActuatorCommand, HardwareInterface, SensorFrame, empty_frame
 
 if TYPE_CHECKING:  # annotations only: python-can and cantools load when a bus is used
@@ -119,29 +119,107 @@ class BusFeedback:
 class ControllerEndpoint:
     """What the controller side knows of the bus, fed one frame at a time (no bus inside).
 
+    Two paths, the same answers: the packed one (default) unpacks each frame by hand
+    (:class:`~quadcrawler.hardware.codec.PackedCodec`) into lists allocated once and
+    fills one :class:`SensorFrame`'s arrays in place; the reference one
+    (``reference=True``, and any database whose frames the packed codec does not cover)
+    decodes with cantools (:meth:`FrameCodec.decode`) into dicts and builds a new frame
+    per call. The tests feed recorded frame sequences to both and compare.
+
     Parameters
     ----------
     db : cantools database, optional
         Default: the shipped DBC.
     stale_cycles : int
         A message not received fresh for this many controller cycles is stale.
+    reference : bool
+        Use the plain cantools path.
+
+    Notes
+    -----
+    On the packed path :meth:`feedback` returns the same :class:`BusFeedback` and
+    :class:`SensorFrame` objects while nothing but the readings changed: the frame's
+    (read-only) arrays and its ``t`` are overwritten by the next call. Copy to keep.
     """
 
-    def __init__(self, db: Database | None = None, stale_cycles: int = 10) -> None:
+    def __init__(self, db: Database | None = None, stale_cycles: int = 10,
+                 reference: bool = False) -> None:
         self.codec = FrameCodec(db)
         self.alive = AliveMonitor()
         self.stale_cycles = stale_cycles
         self.values: dict[str, dict[str, float]] = {}
+        """The reference path's decoded values per message (empty on the packed path)."""
         self.fresh_cycle: dict[str, int] = {}
         self.checksum_in_row: dict[str, int] = {}
         self.cycle = 0
         self.frames_received = 0
         self.checksum_errors = 0
         self.unknown_frames = 0
-        self._beta_raw: np.ndarray | None = None
+        self._beta_raw: Any = None
         self.beta = np.zeros(4)
         """Unwrapped sprocket angles, rad (continuous from the first ``SPROCKET_ENC``)."""
         self._command_ids = {self.codec.frame_ids[n] for n in ("VALVE_CMD", "DRIVE_CMD")}
+        pc = PackedCodec(self.codec.db)
+        self._packed = pc
+        self.reference = reference or not all(
+            pc.supports(n) for n in (*FEEDBACK_MESSAGES, "OPERATOR_CMD", *COMMAND_MESSAGES))
+        self._setup_packed(pc)
+
+    def _setup_packed(self, pc: PackedCodec) -> None:
+        """Buffers, signal positions and the reusable frame of the packed path."""
+        idx = {name: i for i, name in enumerate(pc.names)}
+        self._raw = [[0.0] * len(names) for names in pc.signal_names]
+        self._have = [False] * len(pc.names)
+
+        def pos(msg: str, signals: list[str]) -> tuple[int, tuple[int, ...]]:
+            names = pc.signal_names[idx[msg]]
+            return idx[msg], tuple(names.index(s) for s in signals if s in names)
+
+        xyz, legs = "XYZ", range(1, 5)
+        self._i_status, p_status = pos("ECU_STATUS", ["EcuTime", "EcuState"] + [
+            f for f, _ in _CHANNEL_MESSAGES])
+        self._p_status = p_status
+        self._i_sprocket, self._p_sprocket = pos("SPROCKET_ENC", [f"Sprocket{i}" for i in legs])
+        self._i_operator, self._p_operator = pos("OPERATOR_CMD",
+                                                 ["ForwardSpeed", "YawRate", "Deadman"])
+        self._i_feedback = tuple(idx[n] for n in FEEDBACK_MESSAGES)
+        self._channel_msgs = tuple(tuple(idx[n] for n in names) for _, names in _CHANNEL_MESSAGES)
+        self._gyro, self._accel = np.zeros(3), np.zeros(3)
+        self._alpha, self._stroke, self._beta_out = np.zeros(4), np.zeros(4), np.zeros(4)
+        self._drive = np.zeros(4)
+        self._pressure = np.zeros((4, 2))
+        flat = self._pressure.reshape(-1)
+        # (message index, signal positions, target array): the frame's arrays filled in place
+        self._fills = tuple((i, p, out) for (i, p), out in (
+            (pos("IMU_GYRO", [f"Gyro{a}" for a in xyz]), self._gyro),
+            (pos("IMU_ACCEL", [f"Accel{a}" for a in xyz]), self._accel),
+            (pos("HIP_ENC", [f"Hip{i}" for i in legs]), self._alpha),
+            (pos("STROKE", [f"Stroke{i}" for i in legs]), self._stroke),
+            (pos("DRIVE_TORQUE", [f"DriveTorque{i}" for i in legs]), self._drive)))
+        self._pressure_fills = (pos("PRESSURE_CAP", [f"PCap{i}" for i in legs]),
+                                pos("PRESSURE_ROD", [f"PRod{i}" for i in legs]))
+        self._pressure_flat = flat
+
+        def readonly(a: np.ndarray) -> np.ndarray:
+            v = a.view()
+            v.flags.writeable = False
+            return v
+
+        self._frame = SensorFrame(0.0, readonly(self._gyro), readonly(self._accel),
+                                  readonly(self._alpha), readonly(self._stroke),
+                                  readonly(self._beta_out), readonly(self._pressure),
+                                  (False,) * 6, readonly(self._drive))
+        self._feedback: BusFeedback | None = None
+        self._no_feedback = BusFeedback(empty_frame(), "NO_FEEDBACK", ("no_feedback",))
+        self._operator = OperatorInput()
+        self._i_valve, self._i_drive = idx["VALVE_CMD"], idx["DRIVE_CMD"]
+        valve = pc.signal_names[self._i_valve]
+        self._valve_vals = [0.0] * len(valve)
+        self._p_valve = tuple(valve.index(f"Spool{i}") for i in legs)
+        self._p_safe = valve.index("SafeStop")
+        drive = pc.signal_names[self._i_drive]
+        self._drive_vals = [0.0] * len(drive)
+        self._p_drive = tuple(drive.index(f"Drive{i}") for i in legs)
 
     def is_command(self, frame: can.Message) -> bool:
         """Whether ``frame`` is one of the controller's own command frames."""
@@ -149,6 +227,35 @@ class ControllerEndpoint:
 
     def accept(self, frame: can.Message) -> bool:
         """Take one received frame; True when it ends a feedback cycle (a fresh ``ECU_STATUS``)."""
+        if self.reference:
+            return self._accept_reference(frame)
+        self.frames_received += 1
+        pc = self._packed
+        i = pc.index.get(frame.arbitration_id) if frame.is_extended_id else None
+        if i is None:
+            self.unknown_frames += 1
+            return False
+        if frame.arbitration_id in self._command_ids:
+            return False
+        name = pc.names[i]
+        data = frame.data
+        if len(data) != 8 or crc8_j1850(data[:7]) != data[7]:
+            self.checksum_errors += 1
+            self.checksum_in_row[name] = self.checksum_in_row.get(name, 0) + 1
+            return False
+        self.checksum_in_row[name] = 0
+        if self.alive.check(name, pc.counter(i, data)) == "repeat":
+            return False
+        raw = self._raw[i]
+        pc.decode_into(i, data, raw)
+        self._have[i] = True
+        self.fresh_cycle[name] = self.cycle
+        if i == self._i_sprocket:
+            p = self._p_sprocket
+            self._unwrap_packed([raw[p[0]], raw[p[1]], raw[p[2]], raw[p[3]]])
+        return i == self._i_status
+
+    def _accept_reference(self, frame: can.Message) -> bool:
         self.frames_received += 1
         d = self.codec.decode(frame)
         if d.status == "unknown" or frame.arbitration_id in self._command_ids:
@@ -178,6 +285,18 @@ class ControllerEndpoint:
             self.beta = self.beta + (step - 2.0 * math.pi * np.round(step / (2.0 * math.pi)))
         self._beta_raw = raw
 
+    def _unwrap_packed(self, raw: list[float]) -> None:
+        """:meth:`_unwrap` in place, leg by leg (the same operations, so the same floats)."""
+        beta, prev = self.beta, self._beta_raw
+        if prev is None:
+            self._beta_raw = list(raw)
+            beta[:] = raw
+            return
+        for k in range(4):
+            step = raw[k] - prev[k]
+            beta[k] = beta[k] + (step - _TWO_PI * round(step / _TWO_PI))
+            prev[k] = raw[k]
+
     def end_cycle(self) -> None:
         """Mark the end of one controller cycle (freshness is counted in cycles)."""
         self.cycle += 1
@@ -187,8 +306,82 @@ class ControllerEndpoint:
         return [n for n in FEEDBACK_MESSAGES
                 if self.cycle - self.fresh_cycle.get(n, -10**9) > self.stale_cycles]
 
+    def any_stale(self) -> bool:
+        """Whether :meth:`stale` is not empty (without building the list)."""
+        limit = self.cycle - self.stale_cycles
+        fresh = self.fresh_cycle
+        for n in FEEDBACK_MESSAGES:
+            if fresh.get(n, -10**9) < limit:
+                return True
+        return False
+
     def feedback(self) -> BusFeedback:
         """The latest feedback (held values where a frame was lost; see :class:`BusFeedback`)."""
+        if self.reference:
+            return self._feedback_reference()
+        if not self._have[self._i_status]:
+            return self._no_feedback
+        raw, have = self._raw, self._have
+        for i, p, out in self._fills:
+            r = raw[i]
+            if have[i]:
+                for k in range(len(p)):
+                    out[k] = r[p[k]]
+            else:
+                out[:] = 0.0
+        flat = self._pressure_flat
+        for col, (i, p) in enumerate(self._pressure_fills):
+            r = raw[i]
+            for k in range(4):
+                flat[2 * k + col] = r[p[k]] if have[i] else 0.0
+        self._beta_out[:] = self.beta
+        status = raw[self._i_status]
+        ps = self._p_status
+        # stale: not received fresh within stale_cycles (a message never received is too)
+        limit = self.cycle - self.stale_cycles
+        fresh = self.fresh_cycle
+        ok = True
+        for n in FEEDBACK_MESSAGES:
+            if fresh.get(n, -10**9) < limit:
+                ok = False
+                break
+        if ok:
+            for c in range(6):
+                if status[ps[2 + c]] < 0.5:
+                    ok = False
+                    break
+        frame = self._frame
+        object.__setattr__(frame, "t", float(status[ps[0]]))
+        if ok:
+            valid, flags = _ALL_VALID, ()
+        else:
+            valid, flags = self._validity(status)
+        if frame.valid is not valid:
+            object.__setattr__(frame, "valid", valid)
+        state = ECU_STATES.get(int(status[ps[1]]), "?")
+        fb = self._feedback
+        if fb is None or fb.ecu_state != state or fb.flags != flags:
+            fb = self._feedback = BusFeedback(frame, state, flags)
+        return fb
+
+    def _validity(self, status: list[float]) -> tuple[tuple[bool, ...], tuple[str, ...]]:
+        """Per-channel validity and the flags, when something is stale, missing or invalid."""
+        ps, have = self._p_status, self._have
+        names = FEEDBACK_MESSAGES
+        stale = {n for n in names if self.cycle - self.fresh_cycle.get(n, -10**9)
+                 > self.stale_cycles}
+        missing = [n for n, i in zip(names, self._i_feedback, strict=True) if not have[i]]
+        flags = tuple(f"{n.lower()}_stale" for n in names if n in stale)
+        flags += tuple(f"{flag[:-5].lower()}_invalid" for c, (flag, _) in
+                       enumerate(_CHANNEL_MESSAGES) if status[ps[2 + c]] < 0.5)
+        flags += tuple(f"{n.lower()}_missing" for n in missing)
+        valid = tuple(status[ps[2 + c]] >= 0.5 and not any(
+            n in stale or not have[i]
+            for n, i in zip(msg_names, self._channel_msgs[c], strict=True))
+            for c, (_, msg_names) in enumerate(_CHANNEL_MESSAGES))
+        return valid, flags
+
+    def _feedback_reference(self) -> BusFeedback:
         v = self.values
         if _BURST_END not in v:
             return BusFeedback(empty_frame(), "NO_FEEDBACK", ("no_feedback",))
@@ -224,20 +417,47 @@ class ControllerEndpoint:
 
     def operator(self) -> OperatorInput:
         """The latest operator command; not fresh when older than ``stale_cycles``."""
-        m = self.values.get("OPERATOR_CMD")
-        if m is None:
-            return OperatorInput()
+        if self.reference:
+            m = self.values.get("OPERATOR_CMD")
+            if m is None:
+                return OperatorInput()
+            fresh = self.cycle - self.fresh_cycle["OPERATOR_CMD"] <= self.stale_cycles
+            return OperatorInput(m["ForwardSpeed"], m["YawRate"], m["Deadman"] >= 0.5, fresh)
+        i = self._i_operator
+        if not self._have[i]:
+            return _NO_OPERATOR
+        r, p = self._raw[i], self._p_operator
         fresh = self.cycle - self.fresh_cycle["OPERATOR_CMD"] <= self.stale_cycles
-        return OperatorInput(m["ForwardSpeed"], m["YawRate"], m["Deadman"] >= 0.5, fresh)
+        op = self._operator
+        vx, wz, deadman = r[p[0]], r[p[1]], r[p[2]] >= 0.5
+        if (op.forward_speed != vx or op.yaw_rate != wz or op.deadman != deadman
+                or op.fresh != fresh):
+            op = self._operator = OperatorInput(vx, wz, deadman, fresh)
+        return op
 
     def encode(self, command: ActuatorCommand) -> list[can.Message]:
         """The two command frames (``VALVE_CMD``, ``DRIVE_CMD``) of ``command``."""
         spool = command.spool_percent.tolist()
         drive = command.drive_rad_s.tolist()
-        valve = {f"Spool{i + 1}": spool[i] for i in range(4)}
-        valve["SafeStop"] = 1.0 if command.safe else 0.0
-        return [self.codec.encode("VALVE_CMD", valve),
-                self.codec.encode("DRIVE_CMD", {f"Drive{i + 1}": drive[i] for i in range(4)})]
+        if self.reference:
+            valve = {f"Spool{i + 1}": spool[i] for i in range(4)}
+            valve["SafeStop"] = 1.0 if command.safe else 0.0
+            return [self.codec.encode("VALVE_CMD", valve),
+                    self.codec.encode("DRIVE_CMD",
+                                      {f"Drive{i + 1}": drive[i] for i in range(4)})]
+        vv, dv = self._valve_vals, self._drive_vals
+        pv, pd = self._p_valve, self._p_drive
+        for k in range(4):
+            vv[pv[k]] = spool[k]
+            dv[pd[k]] = drive[k]
+        vv[self._p_safe] = 1.0 if command.safe else 0.0
+        pc = self._packed
+        return [pc.encode(self._i_valve, vv), pc.encode(self._i_drive, dv)]
+
+
+_TWO_PI = 2.0 * math.pi
+_ALL_VALID = (True,) * 6
+_NO_OPERATOR = OperatorInput()
 
 
 class CanHardware(HardwareInterface):

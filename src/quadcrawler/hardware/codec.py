@@ -21,7 +21,7 @@ if TYPE_CHECKING:  # annotations only: python-can and cantools load when a bus i
     import can
     from cantools.database.can import Database
 
-__all__ = ["AliveMonitor", "Decoded", "FrameCodec", "load_database"]
+__all__ = ["AliveMonitor", "Decoded", "FrameCodec", "PackedCodec", "load_database"]
 
 
 def load_database(path: str | Path | None = None) -> Database:
@@ -171,3 +171,115 @@ class AliveMonitor:
         self.jumps += 1
         self.lost += (counter - last - 1) & 0xF
         return "jump"
+
+
+class PackedCodec:
+    """The database's frames packed and unpacked by hand: integer bit fields of one 64-bit word.
+
+    The fast path of the controller node
+    (:class:`~quadcrawler.hardware.can_bus.ControllerEndpoint`): a frame's 8 bytes are
+    read as one little-endian integer and each signal is ``raw = (word >> start) & mask``
+    (sign-extended for a signed signal), scaled as cantools scales it
+    (``raw * scale + offset``, the same two operations, so the values are the same
+    floats); encoding holds each value to its signal's range (NaN -> 0), converts it with
+    the signal's own cantools conversion, ORs the fields together and writes the CRC-8
+    into byte 7. :class:`FrameCodec` (cantools) stays the reference; the tests check the
+    two agree on every message, in and out of range and NaN.
+
+    Only messages of 8 bytes whose signals are all little-endian integers, with the
+    ``Checksum`` in byte 7, are packed here (:meth:`supports`); a database with others
+    (a user's DBC) leaves those to :class:`FrameCodec`.
+
+    Parameters
+    ----------
+    db : cantools.database.can.Database
+    """
+
+    def __init__(self, db: Database) -> None:
+        import can
+
+        self._can = can
+        self.index: dict[int, int] = {}
+        """Extended frame identifier -> message index."""
+        self.names: list[str] = []
+        self.frame_ids: list[int] = []
+        self.signal_names: list[tuple[str, ...]] = []
+        """Per message, its signals other than ``AliveCounter`` and ``Checksum``, in the
+        database's order (the order of :meth:`decode_into`'s values)."""
+        self._fields: list[tuple[tuple[int, int, int, float, float, bool], ...]] = []
+        self._encoders: list[tuple] = []
+        self._counter_at: list[tuple[int, int]] = []
+        self._supported: list[bool] = []
+        self._counters: list[int] = []
+        for i, m in enumerate(db.messages):
+            sigs = [s for s in m.signals if s.name not in ("AliveCounter", "Checksum")]
+            by_name = {s.name: s for s in m.signals}
+            ok = (m.length == 8 and "AliveCounter" in by_name and "Checksum" in by_name
+                  and all(s.byte_order == "little_endian" and not s.is_float
+                          and s.start + s.length <= 64 for s in m.signals))
+            cs = by_name.get("Checksum")
+            ok = ok and cs is not None and cs.start == 56 and cs.length == 8
+            ac = by_name.get("AliveCounter")
+            self.index[m.frame_id] = i
+            self.names.append(m.name)
+            self.frame_ids.append(m.frame_id)
+            self.signal_names.append(tuple(s.name for s in sigs))
+            self._supported.append(bool(ok))
+            self._counters.append(0)
+            self._counter_at.append((ac.start, (1 << ac.length) - 1) if ac is not None
+                                    else (0, 0))
+            fields = []
+            enc = []
+            for s in sigs:
+                conv = s.conversion
+                identity = type(conv).__name__ == "IdentityConversion"
+                fields.append((s.start, (1 << s.length) - 1,
+                               (1 << (s.length - 1)) if s.is_signed else 0,
+                               conv.scale, conv.offset, identity))
+                enc.append((s.start, (1 << s.length) - 1, s.minimum, s.maximum,
+                            conv.numeric_scaled_to_raw))
+            self._fields.append(tuple(fields))
+            self._encoders.append(tuple(enc))
+
+    def supports(self, name: str) -> bool:
+        """Whether message ``name`` is packed here (else use :class:`FrameCodec`)."""
+        return self._supported[self.names.index(name)]
+
+    def counter(self, index: int, data: bytes | bytearray) -> int:
+        """The alive counter of message ``index``'s 8 bytes ``data``."""
+        start, mask = self._counter_at[index]
+        return (int.from_bytes(data, "little") >> start) & mask
+
+    def decode_into(self, index: int, data: bytes | bytearray, out: list[float]) -> int:
+        """Unpack message ``index``'s checked 8 bytes into ``out`` (its signals in
+        :attr:`signal_names` order, written in place); returns the alive counter.
+
+        The caller has checked the length and the checksum (as :meth:`FrameCodec.decode`).
+        """
+        word = int.from_bytes(data, "little")
+        j = 0
+        for start, mask, sign, scale, offset, identity in self._fields[index]:
+            raw = (word >> start) & mask
+            if sign and raw & sign:
+                raw -= sign << 1
+            out[j] = raw if identity else raw * scale + offset
+            j += 1
+        start, mask = self._counter_at[index]
+        return (word >> start) & mask
+
+    def encode(self, index: int, values: list[float], timestamp: float = 0.0) -> can.Message:
+        """The next frame of message ``index`` from ``values`` (its signals in
+        :attr:`signal_names` order): as :meth:`FrameCodec.encode`, byte for byte."""
+        word = 0
+        for (start, mask, lo, hi, to_raw), v in zip(self._encoders[index], values, strict=True):
+            x = float(v)
+            x = min(max(x, lo), hi) if x == x else 0.0  # NaN -> 0
+            word |= (to_raw(x) & mask) << start
+        counter = self._counters[index]
+        self._counters[index] = (counter + 1) & 0xF
+        start, mask = self._counter_at[index]
+        word |= (counter & mask) << start
+        raw = bytearray(word.to_bytes(8, "little"))
+        raw[7] = crc8_j1850(raw[:7])
+        return self._can.Message(arbitration_id=self.frame_ids[index], data=raw,
+                                 is_extended_id=True, dlc=8, timestamp=timestamp, is_rx=False)

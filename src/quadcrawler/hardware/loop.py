@@ -19,24 +19,32 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["LoopStats", "latency_summary", "paused_gc", "run_fixed_rate"]
+__all__ = ["LoopStats", "latency_summary", "paused_gc", "realtime_setup", "run_fixed_rate"]
 
 
 @contextmanager
 def paused_gc() -> Iterator[None]:
-    """Collect once, then keep the garbage collector off inside the block.
+    """Collect once, freeze what survives, and keep the garbage collector off inside the block.
 
-    It is turned back on after the block only if it was on before, so
-    nested pauses (one per node of a run) restore what the outermost found.
+    ``gc.freeze()`` moves every object alive after start-up (modules, compiled kernels,
+    the node's buffers) into the permanent generation, so a collection (if one is ever
+    run inside the block) does not walk them, and their reference counts stay the only
+    writes to their pages. The cycle itself allocates nothing that outlives it (the
+    tests check it with ``tracemalloc``), so nothing accumulates while the collector is
+    off. It is turned back on (and the frozen objects handed back) after the block only
+    if it was on before, so nested pauses (one per node of a run) restore what the
+    outermost found.
     """
     was_enabled = gc.isenabled()
     if was_enabled:
         gc.collect()
+        gc.freeze()
     gc.disable()
     try:
         yield
     finally:
         if was_enabled:
+            gc.unfreeze()
             gc.enable()
 
 
@@ -123,3 +131,41 @@ def latency_summary(latency_s: np.ndarray) -> dict[str, float | None]:
     return {"latency_median_ms": 1e3 * float(np.median(x)),
             "latency_p99_ms": 1e3 * float(np.percentile(x, 99)),
             "latency_max_ms": 1e3 * float(np.max(x))}
+
+
+def realtime_setup(cpu: int | None = None, priority: int | None = None) -> list[str]:
+    """Pin this process to core ``cpu`` and ask for ``SCHED_FIFO`` at ``priority``.
+
+    Where the OS refuses (no such core, no permission, not Linux), the request is
+    skipped and one line saying so is returned for the caller to print as a warning;
+    the process goes on at its normal scheduling.
+
+    Parameters
+    ----------
+    cpu : int, optional
+        Core index for ``os.sched_setaffinity``.
+    priority : int, optional
+        ``SCHED_FIFO`` priority (1-99 on Linux) for ``os.sched_setscheduler``.
+
+    Returns
+    -------
+    list of str
+        The warnings (empty when everything asked for was granted).
+    """
+    import os
+
+    warnings: list[str] = []
+    if cpu is not None:
+        try:
+            os.sched_setaffinity(0, {int(cpu)})
+        except (AttributeError, OSError, ValueError) as exc:
+            warnings.append(f"cannot pin the process to CPU {cpu} "
+                            f"({getattr(exc, 'strerror', None) or exc}); running unpinned")
+    if priority is not None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+        except (AttributeError, OSError, ValueError) as exc:
+            warnings.append(f"cannot set real-time priority SCHED_FIFO {priority} "
+                            f"({getattr(exc, 'strerror', None) or exc}); running at normal "
+                            "priority")
+    return warnings

@@ -56,8 +56,12 @@ __all__ = [
     "NodeController",
     "NodeSettings",
     "ScriptedOperator",
+    "command_latency",
     "run_controller",
 ]
+
+_ZEROS4 = (0.0, 0.0, 0.0, 0.0)
+
 
 class NodeController(Protocol):
     """What the controller node runs each cycle: ``controller(frame, operator) -> command``.
@@ -155,6 +159,8 @@ class ControllerNode:
         self.cycles_without_feedback = 0
         self.max_cycles_without_feedback = 0
         self.stopping = False
+        self._slew = self.settings.stop_deceleration * self.settings.period
+        self._observe = getattr(controller, "observe", None)
 
     def latch(self, cycle: int, reason: str) -> None:
         """Enter the safe state (once; the first reason is kept), and latch the controller's."""
@@ -174,7 +180,8 @@ class ControllerNode:
         self.max_cycles_without_feedback = max(self.max_cycles_without_feedback,
                                                self.cycles_without_feedback)
         self.had_feedback |= burst
-        if self.had_feedback and (self.cycles_without_feedback > s.stale_cycles or ep.stale()):
+        if self.had_feedback and (self.cycles_without_feedback > s.stale_cycles
+                                  or ep.any_stale()):
             self.latch(ep.cycle, "feedback stale")
         for name, n in ep.checksum_in_row.items():
             if n >= s.checksum_limit:
@@ -183,20 +190,28 @@ class ControllerNode:
             if n >= s.alive_limit:
                 self.latch(ep.cycle, f"{name}: alive counter stopped")
 
-    def _ramp(self, target: np.ndarray) -> np.ndarray:
-        step = self.settings.stop_deceleration * self.settings.period
-        self.drive = self.drive + np.clip(target - self.drive, -step, step)
+    def _ramp(self, target) -> np.ndarray:
+        """The drive commands one slew step towards ``target`` (rad/s; a new array)."""
+        step = self._slew
+        drive = self.drive.tolist()
+        for i in range(4):
+            d = drive[i]
+            drive[i] = d + min(max(float(target[i]) - d, -step), step)
+        self.drive = np.array(drive)
         return self.drive
+
+    def _stop(self, safe: bool) -> ActuatorCommand:
+        return ActuatorCommand.stop(self._ramp(_ZEROS4), safe=safe)
 
     def cycle(self, ep: ControllerEndpoint, burst: bool) -> ActuatorCommand:
         """The command of one cycle; ``burst``: a feedback cycle completed in it."""
         self._supervise(ep, burst)
         fb = ep.feedback()
-        observe = getattr(self.controller, "observe", None)
+        observe = self._observe
         if burst and observe is not None and fb.ecu_state != "NO_FEEDBACK":
             observe(fb.frame)
         if self.latched is not None or not self.had_feedback:
-            cmd = ActuatorCommand.stop(self._ramp(np.zeros(4)), safe=self.latched is not None)
+            cmd = self._stop(self.latched is not None)
         else:
             op = ep.operator()
             stop = not (op.fresh and op.deadman and fb.usable)
@@ -208,17 +223,17 @@ class ControllerNode:
                                     else "drive enabled"))
                 self.stopping = stop
             if stop:
-                cmd = ActuatorCommand.stop(self._ramp(np.zeros(4)), safe=False)
+                cmd = self._stop(False)
             else:
                 wanted = self.controller(fb.frame, op)
-                if not (np.all(np.isfinite(wanted.spool_percent)) and np.all(
-                        np.isfinite(wanted.drive_rad_s))):
+                if not (np.isfinite(wanted.spool_percent).all()
+                        and np.isfinite(wanted.drive_rad_s).all()):
                     # nothing non-finite reaches a valve: latch and stop instead
                     self.latch(ep.cycle, "non-finite command from the controller")
-                    cmd = ActuatorCommand.stop(self._ramp(np.zeros(4)), safe=True)
+                    cmd = self._stop(True)
                 elif getattr(wanted, "safe", False):
                     self.latch(ep.cycle, "controller safe state")
-                    cmd = ActuatorCommand.stop(self._ramp(np.zeros(4)), safe=True)
+                    cmd = self._stop(True)
                 else:
                     cmd = ActuatorCommand(wanted.spool_percent, self._ramp(wanted.drive_rad_s))
         ep.end_cycle()
@@ -375,3 +390,57 @@ def _controller_loop(hw, node, n, stop, silent_after, latency, work,
                          ep.alive.lost, ep.alive.repeats, no_feedback, max_gap,
                          time.monotonic() - t0, latency[:n_lat].copy(), work[:n_lat].copy(),
                          node.latched, list(node.events), error)
+
+
+def command_latency(frames, status_id: int, command_ids: set[int] | frozenset[int]) -> dict:
+    """The node's latency from bus timestamps: each feedback cycle's ``ECU_STATUS`` to the
+    last command frame sent before the next one.
+
+    Measured on the bus (python-can's frame timestamps in a log: the send times on
+    ``virtual``, the receiving socket's times on ``udp_multicast`` and ``socketcan``),
+    not by the node's own clock, so it holds what the node's self-reported
+    ``latency_*`` cannot see (its send queue, the bus, the other process).
+
+    Parameters
+    ----------
+    frames : iterable of can.Message
+        A bus log (any order; sorted by timestamp here).
+    status_id : int
+        Identifier of ``ECU_STATUS``.
+    command_ids : set of int
+        Identifiers of the node's command frames (``VALVE_CMD``, ``DRIVE_CMD``).
+
+    Returns
+    -------
+    dict
+        ``bus_latency_median_ms`` / ``_p99_ms`` / ``_max_ms`` (None without an answered
+        cycle), ``bus_cycles_answered`` and ``bus_cycles_unanswered`` (an ``ECU_STATUS``
+        no command frame followed before the next).
+    """
+    lat: list[float] = []
+    unanswered = 0
+    t_status: float | None = None
+    t_last: float | None = None
+
+    def close() -> None:
+        nonlocal unanswered
+        if t_status is not None:
+            if t_last is None:
+                unanswered += 1
+            else:
+                lat.append(t_last - t_status)
+
+    for f in sorted(frames, key=lambda f: f.timestamp):
+        if not f.is_extended_id:
+            continue
+        if f.arbitration_id == status_id:
+            close()
+            t_status, t_last = f.timestamp, None
+        elif f.arbitration_id in command_ids and t_status is not None:
+            t_last = f.timestamp
+    close()
+    summary = latency_summary(np.array(lat))
+    out = {f"bus_{k}": v for k, v in summary.items()}
+    out["bus_cycles_answered"] = len(lat)
+    out["bus_cycles_unanswered"] = unanswered
+    return out

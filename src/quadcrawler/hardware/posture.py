@@ -30,13 +30,71 @@ makes the same commands bit for bit.
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any
+
+import numpy as np
 
 from .actuators import ValveParams, drive_command, spool_from_joint_rate
 from .can_bus import OperatorInput
 from .interface import ActuatorCommand, SensorFrame
 
-__all__ = ["PostureController"]
+__all__ = ["PostureController", "ValveMap"]
+
+DEFAULT_TRACE_CYCLES = 1 << 19
+"""Estimates a :class:`PostureController` records by default (about 87 min at 100 Hz; the
+buffer is allocated once, later estimates are counted, not kept)."""
+
+
+class ValveMap:
+    """:func:`~quadcrawler.hardware.actuators.spool_from_joint_rate` and
+    :func:`~quadcrawler.hardware.actuators.drive_command` leg by leg, on floats.
+
+    The same formulas (``dL/dalpha = a c sin(theta) / L`` by the triangle law, the
+    chamber area of the flow's sign, the deadband offset, the limits) with the
+    machine's constants taken once: no array is made per call, which the NumPy form
+    spends most of its ~25 us on. The tests hold it to the NumPy form.
+
+    Parameters
+    ----------
+    valve : ValveParams
+    hydraulics : HydraulicSystem
+    """
+
+    def __init__(self, valve: ValveParams, hydraulics: Any) -> None:
+        h = hydraulics
+        self._legs = tuple(
+            (float(h.theta0[i]), float(h.a[i]) ** 2 + float(h.c[i]) ** 2,
+             2.0 * float(h.a[i]) * float(h.c[i]), float(h.a[i]) * float(h.c[i]),
+             float(h.cap_area[i]), float(h.rod_area[i])) for i in range(4))
+        self._deadband = float(valve.deadband_percent)
+        self._max_flow = float(valve.max_flow)
+        self._zero_flow = float(valve.zero_flow)
+        self._max_rate = float(valve.max_sprocket_rate)
+
+    def spool(self, alpha: Any, alpha_rate: Any) -> list[float]:
+        """Spool commands (%) for joint rates ``alpha_rate`` (rad/s) at angles ``alpha`` (rad)."""
+        d, qmax, zf = self._deadband, self._max_flow, self._zero_flow
+        out = [0.0, 0.0, 0.0, 0.0]
+        for i in range(4):
+            theta0, a2c2, two_ac, ac, cap, rod = self._legs[i]
+            theta = theta0 + float(alpha[i])
+            length = math.sqrt(a2c2 - two_ac * math.cos(theta))
+            speed = ac * math.sin(theta) / length * float(alpha_rate[i])
+            q = cap * speed if speed >= 0.0 else rod * speed
+            if q != q:
+                out[i] = math.nan
+                continue
+            if abs(q) < zf or q == 0.0:
+                continue
+            u = d + (100.0 - d) * abs(q) / qmax
+            out[i] = min(u, 100.0) if q > 0.0 else max(-u, -100.0)
+        return out
+
+    def drive(self, sprocket_rate: Any) -> list[float]:
+        """Drive commands (rad/s): the sprocket rates held to ``max_sprocket_rate``."""
+        r = self._max_rate
+        return [min(max(float(x), -r), r) for x in sprocket_rate]
 
 
 class PostureController:
@@ -52,6 +110,9 @@ class PostureController:
         The controller's valve model (default ``ValveParams.for_hydraulics`` of the machine).
     period : float, s
         The bus's control period (the estimator's sample period).
+    trace_cycles : int
+        Estimates kept in :attr:`estimates` (a buffer allocated once; later ones are
+        counted in ``estimates_dropped``).
 
     Attributes
     ----------
@@ -62,7 +123,7 @@ class PostureController:
     """
 
     def __init__(self, scenario: Any, valve: ValveParams | None = None,
-                 period: float = 0.01) -> None:
+                 period: float = 0.01, trace_cycles: int = DEFAULT_TRACE_CYCLES) -> None:
         from ..control.closed_loop import closed_loop_estimator_settings, control_config
         from ..control.controller import Controller, Reference
         from ..control.estimator import Estimator, estimate_from
@@ -88,8 +149,16 @@ class PostureController:
         self.height_ref: float | None = cfg.height_ref
         self.status_counts: dict[str, int] = {}
         self.t = 0.0
-        self.estimates: list[tuple[float, float, float, bool]] = []
-        """``(t, roll, pitch, ready)`` of every estimate (s, rad; for scoring and plots)."""
+        self.valve_map = ValveMap(self.valve, self.hydraulics)
+        self._trace = np.zeros((int(trace_cycles), 4))
+        self._n_trace = 0
+        self.estimates_dropped = 0
+        self._ref = Reference(height=math.nan)  # replaced at the first command
+
+    @property
+    def estimates(self) -> list[tuple[float, float, float, bool]]:
+        """``(t, roll, pitch, ready)`` of every estimate kept (s, rad; for scoring and plots)."""
+        return [(t, r, p, ready > 0.5) for t, r, p, ready in self._trace[:self._n_trace].tolist()]
 
     @property
     def safe_events(self) -> list:
@@ -100,7 +169,14 @@ class PostureController:
         """Fold one feedback cycle's readings into the estimator (its clock: ``frame.t``)."""
         self.t = float(frame.t)
         est = self.estimate = self.estimator.step(frame, t_now=self.t)
-        self.estimates.append((self.t, est.roll, est.pitch, est.status != "initialising"))
+        k = self._n_trace
+        if k < self._trace.shape[0]:
+            row = self._trace[k]
+            row[0], row[1], row[2] = self.t, est.roll, est.pitch
+            row[3] = 0.0 if est.status == "initialising" else 1.0
+            self._n_trace = k + 1
+        else:
+            self.estimates_dropped += 1
 
     def latch(self, reason: str) -> None:
         """Latch the controller's safe state (the node's watchdog latched)."""
@@ -114,12 +190,21 @@ class PostureController:
         cfg = self.config
         if self.height_ref is None and est.status != "initialising":
             self.height_ref = float(est.height / est.support_normal_h[2])
-        ref = self._reference(cfg.roll_ref, cfg.pitch_ref,
-                              0.0 if self.height_ref is None else self.height_ref,
-                              float(op.forward_speed), float(op.yaw_rate))
+        height = 0.0 if self.height_ref is None else self.height_ref
+        ref = self._ref
+        vx, wz = float(op.forward_speed), float(op.yaw_rate)
+        if (ref.height != height or ref.forward_speed != vx or ref.yaw_rate != wz
+                or ref.roll != cfg.roll_ref or ref.pitch != cfg.pitch_ref):
+            ref = self._ref = self._reference(cfg.roll_ref, cfg.pitch_ref, height, vx, wz)
         cmd = self.controller.step(est, ref)
         self.status_counts[cmd.status] = self.status_counts.get(cmd.status, 0) + 1
         if cmd.status == "safe_state":
             return ActuatorCommand.stop(safe=True)
-        spool = spool_from_joint_rate(self.valve, self.hydraulics, est.alpha, cmd.alpha_rate)
-        return ActuatorCommand(spool, drive_command(self.valve, cmd.sprocket_rate))
+        vm = self.valve_map
+        return ActuatorCommand(vm.spool(est.alpha, cmd.alpha_rate), vm.drive(cmd.sprocket_rate))
+
+    def command_reference(self, est: Any, alpha_rate: Any, sprocket_rate: Any
+                          ) -> ActuatorCommand:
+        """The actuator command by the NumPy mapping (the reference of :class:`ValveMap`)."""
+        spool = spool_from_joint_rate(self.valve, self.hydraulics, est.alpha, alpha_rate)
+        return ActuatorCommand(spool, drive_command(self.valve, sprocket_rate))
