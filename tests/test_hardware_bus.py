@@ -57,7 +57,11 @@ def test_a_run_counts_its_frames_and_replays_bit_for_bit(tmp_path, suffix):
     assert 0 < m["latency_median_ms"] <= m["latency_p99_ms"] <= m["latency_max_ms"] < 100
     assert m["ecu"]["state"] == "RUN" and m["ecu"]["frames_received"] >= 2 * c - 4
     frames = sorted(read_log(log), key=lambda f: f.timestamp)
-    assert len(frames) == m["frames_sent"] + m["ecu"]["frames_sent"] + m["ecu"]["cycles"]
+    # and the two J1939 address claims (ECU, controller); no fault, so no DM1
+    claims = [f for f in frames if (f.arbitration_id >> 8) & 0xFFFF == 0xEEFF]
+    assert {f.arbitration_id for f in claims} == {0x18EEFF10, 0x18EEFF80} and len(claims) == 2
+    assert len(frames) == (m["frames_sent"] + m["ecu"]["frames_sent"] + m["ecu"]["cycles"]
+                           + len(claims))
     assert all(f.is_extended_id for f in frames)
     replay = replay_log(log, HoldPostureController.for_machine(MACHINE))
     assert replay.commands_identical and replay.cycles == c

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .._pyplot import pyplot
+from ..errors import InputError
 from ..hardware.dbc import build_database
 from ..hardware.replay import ReplayResult
 from ..hardware.sil import EngineRun
@@ -72,15 +73,17 @@ def write_engine_run(run: EngineRun, out: Path) -> None:
     plt.close(fig)
 
 
-def write_dbc(path: str | Path) -> Path:
+def write_dbc(path: str | Path, addresses: dict[str, int] | None = None) -> Path:
     """Write the CAN database as a DBC file, atomically.
 
-    A bad path raises :class:`~quadcrawler.errors.InputError`.
+    A bad path or address raises :class:`~quadcrawler.errors.InputError`.
 
     Parameters
     ----------
     path : str or Path
         File to write (replaced when it exists).
+    addresses : dict of str to int, optional
+        The nodes' source addresses (``{"ECU": 0x20}``), others the defaults.
 
     Returns
     -------
@@ -88,7 +91,11 @@ def write_dbc(path: str | Path) -> Path:
         The path written.
     """
     out = check_output_file(path)
-    text = build_database().as_dbc_string()
+    try:
+        text = build_database(addresses).as_dbc_string()
+    except ValueError as exc:
+        raise InputError(str(exc), file="<argument>", key="--*-address",
+                         value=addresses) from None
     with atomic_output_file(out) as tmp:
         tmp.write_text(text)
     return out

@@ -206,6 +206,10 @@ def _add_dbc(sub: argparse._SubParsersAction) -> None:
     """The ``dbc`` subcommand's arguments."""
     p = sub.add_parser("dbc", help="write the machine's CAN database (DBC file)")
     p.add_argument("-o", "--output", required=True, type=Path, help="DBC file to write")
+    for node, default in (("controller", "0x80"), ("ecu", "0x10"), ("operator", "0x30")):
+        p.add_argument(f"--{node}-address", default=None, metavar="SA",
+                       help=f"the {node}'s J1939 source address (default {default}; "
+                       "decimal or 0x hex)")
     p.set_defaults(func=_dbc)
 
 
@@ -579,7 +583,16 @@ def _identify(args: argparse.Namespace) -> int:
 def _dbc(args: argparse.Namespace) -> int:
     from .bus_report import write_dbc
 
-    print(f"wrote {write_dbc(args.output)}")
+    addresses = {}
+    for node in ("controller", "ecu", "operator"):
+        text = getattr(args, f"{node}_address")
+        if text is not None:
+            try:
+                addresses[node.upper()] = int(text, 0)
+            except ValueError:
+                raise InputError("not an integer source address", file="<argument>",
+                                 key=f"--{node}-address", value=text) from None
+    print(f"wrote {write_dbc(args.output, addresses or None)}")
     return 0
 
 

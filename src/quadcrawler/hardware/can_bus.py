@@ -26,9 +26,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..errors import InputError
-from .codec import AliveMonitor, FrameCodec
+from .codec import PGN_SA_MASK, AliveMonitor, FrameCodec
 from .dbc import ECU_STATES, FEEDBACK_MESSAGES
 from .interface import ActuatorCommand, HardwareInterface, SensorFrame, empty_frame
+from .j1939 import DEFAULT_NAMES, J1939Node, source_addresses
 
 if TYPE_CHECKING:  # annotations only: python-can and cantools load when a bus is used
     import can
@@ -141,17 +142,22 @@ class ControllerEndpoint:
         self._beta_raw: np.ndarray | None = None
         self.beta = np.zeros(4)
         """Unwrapped sprocket angles, rad (continuous from the first ``SPROCKET_ENC``)."""
-        self._command_ids = {self.codec.frame_ids[n] for n in ("VALVE_CMD", "DRIVE_CMD")}
+        self._command_ids = {self.codec.frame_ids[n] & PGN_SA_MASK
+                             for n in ("VALVE_CMD", "DRIVE_CMD")}
+        self.network: J1939Node | None = None
+        """The node's J1939 part (set by :class:`CanHardware`): takes the network frames."""
 
     def is_command(self, frame: can.Message) -> bool:
-        """Whether ``frame`` is one of the controller's own command frames."""
-        return frame.arbitration_id in self._command_ids
+        """Whether ``frame`` is one of the controller's own command frames (by PGN and SA)."""
+        return frame.arbitration_id & PGN_SA_MASK in self._command_ids
 
     def accept(self, frame: can.Message) -> bool:
         """Take one received frame; True when it ends a feedback cycle (a fresh ``ECU_STATUS``)."""
-        self.frames_received += 1
         d = self.codec.decode(frame)
-        if d.status == "unknown" or frame.arbitration_id in self._command_ids:
+        if d.status == "unknown" and self.network is not None and self.network.accept(frame):
+            return False  # a J1939 network frame, for the node's network part (not counted)
+        self.frames_received += 1
+        if d.status == "unknown" or frame.arbitration_id & PGN_SA_MASK in self._command_ids:
             self.unknown_frames += d.status == "unknown"
             return False
         if d.status == "checksum":
@@ -248,11 +254,24 @@ class CanHardware(HardwareInterface):
     bus : can.BusABC
         From :func:`open_bus`.
     endpoint : ControllerEndpoint, optional
+    j1939 : bool
+        Give the node its J1939 part (:class:`~quadcrawler.hardware.j1939.J1939Node`,
+        NAME ``DEFAULT_NAMES["CONTROLLER"]`` or ``name``, the DBC's controller
+        address): :func:`~quadcrawler.hardware.node.run_controller` claims the
+        address and broadcasts DM1 through :meth:`serve_network`.
     """
 
-    def __init__(self, bus: can.BusABC, endpoint: ControllerEndpoint | None = None) -> None:
+    def __init__(self, bus: can.BusABC, endpoint: ControllerEndpoint | None = None,
+                 j1939: bool = True, name=None) -> None:
         self.bus = bus
         self.endpoint = endpoint or ControllerEndpoint()
+        self.network = (J1939Node(name or DEFAULT_NAMES["CONTROLLER"],
+                                  source_addresses(self.endpoint.codec.db)["CONTROLLER"])
+                        if j1939 else None)
+        self.endpoint.network = self.network
+        import can
+
+        self._can_error = can.CanError
         self.frames_sent = 0
         self.feedback_stamp = 0.0
         """Bus timestamp (s, ``time.time`` scale) of the last frame that ended a feedback cycle:
@@ -277,6 +296,21 @@ class CanHardware(HardwareInterface):
 
     def read(self) -> SensorFrame:
         return self.endpoint.sensor_frame()
+
+    def serve_network(self, now: float, fault_keys: list[str], start: bool = False) -> bool:
+        """Send the J1939 frames due at ``now`` (the claim with ``start``, answers, DM1);
+        False once the address claim is lost. Outside the timed cycle; a bus failure here
+        is left to the command path to report."""
+        net = self.network
+        if net is None:
+            return True
+        frames = net.start(now) if start else net.poll(now, fault_keys)
+        try:
+            for f in frames:
+                self.bus.send(f.message())
+        except self._can_error:
+            pass
+        return not net.lost
 
     def write(self, command: ActuatorCommand) -> None:
         """Encode and send the command frames (a bus failure raises ``can.CanError``)."""

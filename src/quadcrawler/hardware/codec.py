@@ -3,7 +3,8 @@
 :class:`FrameCodec` encodes a message's signal values (held to the signal
 ranges of the database) with its next alive counter and the CRC-8 over bytes
 0-6 into a ``can.Message``, and decodes a received frame after checking its
-length and checksum. :class:`AliveMonitor` classifies each frame's counter
+length and checksum; a frame is found by its PGN and source address, whatever
+its priority bits. :class:`AliveMonitor` classifies each frame's counter
 (next, repeated, jumped). Both the controller side and the ECU use them;
 nothing here touches a bus.
 """
@@ -21,7 +22,11 @@ if TYPE_CHECKING:  # annotations only: python-can and cantools load when a bus i
     import can
     from cantools.database.can import Database
 
-__all__ = ["AliveMonitor", "Decoded", "FrameCodec", "load_database"]
+__all__ = ["PGN_SA_MASK", "AliveMonitor", "Decoded", "FrameCodec", "load_database"]
+
+PGN_SA_MASK = 0x03FFFFFF
+"""The bits of a 29-bit identifier that name a message: the PGN (EDP, DP, PF, PS) and the
+source address, without the priority (bits 26-28)."""
 
 
 def load_database(path: str | Path | None = None) -> Database:
@@ -88,7 +93,9 @@ class FrameCodec:
         self._can = can
         self.db = load_database() if db is None else db
         self._by_name = {m.name: m for m in self.db.messages}
-        self._by_id = {m.frame_id: m for m in self.db.messages}
+        # by PGN and source address (the identifier without its 3 priority bits): a frame
+        # sent at another priority is the same message (J1939-21)
+        self._by_key = {m.frame_id & PGN_SA_MASK: m for m in self.db.messages}
         self._ranges = {m.name: [(s.name, s.minimum, s.maximum) for s in m.signals
                                  if s.name not in ("AliveCounter", "Checksum")]
                         for m in self.db.messages}
@@ -130,7 +137,8 @@ class FrameCodec:
 
     def decode(self, frame: can.Message) -> Decoded:
         """Check and decode a received ``can.Message``."""
-        msg = self._by_id.get(frame.arbitration_id) if frame.is_extended_id else None
+        msg = (self._by_key.get(frame.arbitration_id & PGN_SA_MASK) if frame.is_extended_id
+               else None)
         if msg is None:
             return Decoded("", {}, -1, "unknown")
         data = bytes(frame.data)

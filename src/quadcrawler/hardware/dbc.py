@@ -10,7 +10,11 @@ Every frame is an 8-byte J1939-style frame with a 29-bit identifier::
     bits 7-0    source address SA of the sending node
 
 so the parameter group number is ``PGN = 0xFF00 + group extension`` (65280 + GE).
-Source addresses: controller 0x80, ECU 0x10, operator station 0x30.
+Source addresses: controller 0x80, ECU 0x10, operator station 0x30 by default
+(``build_database(addresses=...)`` writes a DBC with others; the nodes take
+theirs from the DBC they load, and frames are matched by PGN and source
+address, whatever their priority bits). The J1939 network frames (address
+claim, DM1) are ``j1939.py``'s, not in the DBC.
 
 Signals are little-endian (Intel). Every message carries, at the same place,
 
@@ -44,6 +48,7 @@ __all__ = [
     "MessageSpec",
     "SignalSpec",
     "build_database",
+    "check_addresses",
     "crc8_j1850",
     "frame_id",
     "shipped_dbc_path",
@@ -56,7 +61,7 @@ CHECKSUM_START = 56
 PDU_FORMAT = 0xFF
 SOURCE_ADDRESS = {"CONTROLLER": 0x80, "ECU": 0x10, "OPERATOR": 0x30}
 ECU_STATES = {0: "INIT", 1: "RUN", 2: "SAFE_CMD_TIMEOUT", 3: "SAFE_ALIVE", 4: "SAFE_STOP_REQUEST",
-              5: "SAFE_CHECKSUM"}
+              5: "SAFE_CHECKSUM", 6: "SAFE_ADDRESS_LOST"}
 """The ECU's states as sent in ``ECU_STATUS.EcuState``; every state but RUN is safe."""
 
 
@@ -193,8 +198,36 @@ def _crc_table() -> tuple[int, ...]:
 _CRC_TABLE = _crc_table()
 
 
-def build_database() -> Database:
+def check_addresses(addresses: dict[str, int] | None) -> dict[str, int]:
+    """The node source addresses: :data:`SOURCE_ADDRESS` updated with ``addresses``.
+
+    Raises
+    ------
+    ValueError
+        An unknown node, an address outside 0-253 (0xFE is the null address, 0xFF
+        the global one), or two nodes on one address.
+    """
+    out = dict(SOURCE_ADDRESS)
+    for node, sa in (addresses or {}).items():
+        if node not in out:
+            raise ValueError(f"unknown node {node!r} (one of {', '.join(sorted(out))})")
+        if not (isinstance(sa, int) and 0 <= sa <= 0xFD):
+            raise ValueError(f"source address of {node} must be 0-253 (0x00-0xFD), got {sa!r}")
+        out[node] = sa
+    if len(set(out.values())) != len(out):
+        raise ValueError(f"two nodes on one source address: {out}")
+    return out
+
+
+def build_database(addresses: dict[str, int] | None = None) -> Database:
     """The CAN database as a ``cantools.database.can.Database`` (built, not read).
+
+    Parameters
+    ----------
+    addresses : dict of str to int, optional
+        Source addresses of the nodes (``{"ECU": 0x20}``; the others keep
+        :data:`SOURCE_ADDRESS`), for a machine whose ECUs use other addresses;
+        checked by :func:`check_addresses`.
 
     Returns
     -------
@@ -215,7 +248,8 @@ def build_database() -> Database:
                       minimum=raw_lo * s.scale + s.offset, maximum=raw_hi * s.scale + s.offset,
                       unit=s.unit or None, comment=s.comment or None, receivers=receivers)
 
-    nodes = sorted(SOURCE_ADDRESS)
+    sa = check_addresses(addresses)
+    nodes = sorted(sa)
     messages = []
     for m in MESSAGES:
         receivers = [n for n in nodes if n != m.sender]
@@ -227,11 +261,11 @@ def build_database() -> Database:
                            minimum=0, maximum=255, receivers=receivers,
                            comment="CRC-8/SAE-J1850 over bytes 0-6"))
         messages.append(Message(
-            frame_id=frame_id(m.priority, m.group_extension, SOURCE_ADDRESS[m.sender]),
+            frame_id=frame_id(m.priority, m.group_extension, sa[m.sender]),
             name=m.name, length=8, signals=sigs, comment=m.comment, senders=[m.sender],
             cycle_time=m.cycle_ms, is_extended_frame=True))
     return Database(messages=messages,
-                    nodes=[Node(n, comment=f"source address 0x{SOURCE_ADDRESS[n]:02X}")
+                    nodes=[Node(n, comment=f"source address 0x{sa[n]:02X}")
                            for n in nodes],
                     version="quadcrawler-1")
 

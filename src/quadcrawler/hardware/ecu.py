@@ -13,7 +13,9 @@ Watchdog (states of ``ECU_STATUS.EcuState``, :data:`~quadcrawler.hardware.dbc.EC
   (200 ms), so a stopped alive counter also ends here;
 - ``SAFE_ALIVE``: ``alive_limit`` (3) repeats in a row of a command counter;
 - ``SAFE_CHECKSUM``: ``checksum_limit`` (3) bad frames in a row of one command message;
-- ``SAFE_STOP_REQUEST``: the controller set ``VALVE_CMD.SafeStop``.
+- ``SAFE_STOP_REQUEST``: the controller set ``VALVE_CMD.SafeStop``;
+- ``SAFE_ADDRESS_LOST``: its J1939 address claim was lost (:mod:`~quadcrawler.hardware.j1939`);
+  for good, and nothing is sent but Cannot Claim.
 
 In every safe state the valves are closed (spool 0) and the drive commands
 ramp from their last value to zero at ``track_deceleration`` (rad/s^2 of
@@ -32,6 +34,7 @@ import numpy as np
 from .codec import AliveMonitor, FrameCodec
 from .dbc import ECU_STATES, MESSAGES
 from .interface import ActuatorCommand, SimulatedHardware
+from .j1939 import DEFAULT_NAMES, J1939Node, Name, ecu_fault_keys, source_addresses
 
 if TYPE_CHECKING:  # annotations only: python-can and cantools load when a bus is used
     import can
@@ -103,11 +106,18 @@ class EcuEmulator:
     trace_cycles : int
         Cycles of the preallocated trace (``t``, ``state``, applied ``spool``
         and ``drive``).
+    name : Name, optional
+        Its J1939 NAME (default ``DEFAULT_NAMES["ECU"]``); its source address
+        is the DBC's. It claims the address in its first cycle, broadcasts DM1
+        while in a safe state or a device is invalid, and on a lost claim
+        enters ``SAFE_ADDRESS_LOST`` (valves closed, tracks stopped, nothing
+        sent but Cannot Claim). ``j1939=False``: none of this.
     """
 
     def __init__(self, plant: SimulatedHardware, bus: can.BusABC,
                  settings: EcuSettings | None = None, fault: FeedbackFault | None = None,
-                 db: Database | None = None, trace_cycles: int = 100_000) -> None:
+                 db: Database | None = None, trace_cycles: int = 100_000,
+                 name: Name | None = None, j1939: bool = True) -> None:
         import can
 
         self._can_error = can.CanError
@@ -116,6 +126,9 @@ class EcuEmulator:
         self.settings = settings or EcuSettings()
         self.fault = fault
         self.codec = FrameCodec(db)
+        self.network = (J1939Node(name or DEFAULT_NAMES["ECU"],
+                                  source_addresses(self.codec.db)["ECU"]) if j1939 else None)
+        self._valid: tuple = ()
         self.alive = AliveMonitor()
         self.state = "INIT"
         self.k = 0
@@ -147,6 +160,8 @@ class EcuEmulator:
             frame = self.bus.recv(timeout=0.0)
             if frame is None:
                 return
+            if self.network is not None and self.network.accept(frame):
+                continue
             d = self.codec.decode(frame)
             if d.name not in self._cmd:
                 continue
@@ -164,6 +179,8 @@ class EcuEmulator:
     def _watchdog(self, now: float) -> None:
         s = self.settings
         valve, drive = self._cmd["VALVE_CMD"], self._cmd["DRIVE_CMD"]
+        if self.state == "SAFE_ADDRESS_LOST":
+            return  # for good: the address is another node's
         if valve is None or drive is None:
             return  # INIT until both command messages arrived
         age = now - min(self._fresh_at.values())
@@ -221,6 +238,7 @@ class EcuEmulator:
                                   ("PRESSURE_ROD", "PRod", f.pressure[:, 1]),
                                   ("DRIVE_TORQUE", "DriveTorque", f.drive_torque)):
             v[name] = {f"{prefix}{i + 1}": float(x) for i, x in enumerate(arr)}
+        self._valid = tuple(f.valid)
         ok = [1.0 if x else 0.0 for x in f.valid]
         v["ECU_STATUS"] = {"EcuTime": self.time % 16777.0, "EcuState": _STATE_CODE[self.state],
                            "CmdChecksumErrors": min(self.checksum_errors, 255),
@@ -253,8 +271,15 @@ class EcuEmulator:
 
     def cycle(self, now: float) -> bool:
         """One ECU cycle at monotonic time ``now`` (s); False once the bus failed."""
+        net = self.network
         try:
+            if net is not None and self.k == 0:
+                for f in net.start(now):
+                    self.bus.send(f.message())
             self._receive(now)
+            if net is not None and net.lost and self.state != "SAFE_ADDRESS_LOST":
+                self.state = "SAFE_ADDRESS_LOST"
+                self.safe_since = now
             self._watchdog(now)
             self._apply()
             self.plant.write(ActuatorCommand(self.spool, self.drive, self.state != "RUN"))
@@ -269,9 +294,14 @@ class EcuEmulator:
                 elif self._held:
                     frames = self._held + frames
                     self._held = []
+            if self.state == "SAFE_ADDRESS_LOST":
+                frames = []  # no address: no feedback
             for frame in frames:
                 self.bus.send(frame)
                 self.frames_sent += 1
+            if net is not None:  # after the feedback cycle: claim answers, DM1
+                for f in net.poll(now, ecu_fault_keys(self.state, self._valid)):
+                    self.bus.send(f.message())
         except self._can_error as exc:
             self.error = f"CAN bus error on the ECU side: {' '.join(str(exc).split())}"
             self.state = "SAFE_CMD_TIMEOUT"

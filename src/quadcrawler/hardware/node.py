@@ -47,7 +47,10 @@ from ..hydraulics.system import HydraulicSystem
 from .actuators import ValveParams, drive_command, spool_from_joint_rate
 from .can_bus import CanHardware, ControllerEndpoint, OperatorInput
 from .interface import ActuatorCommand, SensorFrame
+from .j1939 import GUARD_REJECTS, node_fault_keys
 from .loop import latency_summary, paused_gc
+
+_NO_FAULTS: list[str] = []  # never appended to
 
 __all__ = [
     "ControllerNode",
@@ -164,6 +167,13 @@ class ControllerNode:
             latch = getattr(self.controller, "latch", None)
             if latch is not None:
                 latch(reason)
+
+    def fault_keys(self) -> list[str]:
+        """The node's active J1939 fault keys (its latch, the sensor guards' rejects)."""
+        rejects = getattr(getattr(self.controller, "estimate", None), "consecutive_rejects", None)
+        if self.latched is None and (not rejects or max(rejects) < GUARD_REJECTS):
+            return _NO_FAULTS  # the usual case, allocation-free
+        return node_fault_keys(self.latched, rejects)
 
     def _supervise(self, ep: ControllerEndpoint, burst: bool) -> None:
         s = self.settings
@@ -330,6 +340,7 @@ def _controller_loop(hw, node, n, stop, silent_after, latency, work,
     expected: float | None = None
     last_arrival: float | None = None
     ep = hw.endpoint
+    hw.serve_network(t0, [], start=True)  # the J1939 address claim
     while cycles < n - 2 and not (stop is not None and stop.is_set()):
         now = time.monotonic()
         if silent_after is not None and now - t0 >= silent_after:
@@ -371,6 +382,10 @@ def _controller_loop(hw, node, n, stop, silent_after, latency, work,
         # waiting (counted in cycles_without_feedback) has half a period more to send them
         if sent > deadline + (0.0 if arrival is not None else 0.5 * period):
             misses += 1
+        if not hw.serve_network(time.monotonic(), node.fault_keys()):  # after the timing
+            node.latch(ep.cycle, "address claim lost")
+            error = "J1939 address claim lost: " + hw.network.claim.events[-1][1]
+            break
     return ControllerRun(cycles, misses, hw.frames_sent, ep.frames_received, ep.checksum_errors,
                          ep.alive.lost, ep.alive.repeats, no_feedback, max_gap,
                          time.monotonic() - t0, latency[:n_lat].copy(), work[:n_lat].copy(),

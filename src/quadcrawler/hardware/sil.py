@@ -46,8 +46,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .can_bus import CanHardware, open_bus
-from .codec import FrameCodec
+from .can_bus import CanHardware, ControllerEndpoint, open_bus
+from .codec import FrameCodec, load_database
 from .ecu import EcuEmulator, EcuSettings, FeedbackFault
 from .interface import SimulatedHardware
 from .loop import LoopStats, paused_gc, run_fixed_rate
@@ -83,12 +83,16 @@ class BusSetup:
         Python's thread switch interval during a run of two threads (default
         0.2 ms, not 5 ms): the nodes share one interpreter, and a node woken by
         a frame otherwise waits up to the interval for the thread holding the GIL.
+    dbc : str or Path, optional
+        The CAN database every node of the run loads (default: the shipped one;
+        ``quadcrawler dbc --ecu-address ...`` writes one with other source addresses).
     """
 
     interface: str = "virtual"
     channel: str | None = None
     log_path: str | Path | None = None
     switch_interval: float = 2e-4
+    dbc: str | Path | None = None
 
 
 @dataclass(frozen=True)
@@ -249,11 +253,12 @@ def run_bus(plant: SimulatedHardware, controller: NodeController, duration: floa
             logger = can.Logger(str(log))
             forward = _Forward(logger)
             notifier = can.Notifier(log_bus, [forward], timeout=0.05)
+        db = None if bus.dbc is None else load_database(bus.dbc)
         ecu = EcuEmulator(plant, ecu_bus, ecu_settings, events.feedback_fault,
-                          trace_cycles=int(duration / 0.01) + 10)
-        op_codec = FrameCodec()
+                          trace_cycles=int(duration / 0.01) + 10, db=db)
+        op_codec = FrameCodec(db)
         node = ControllerNode(controller, settings)
-        hw = CanHardware(ctl_bus)
+        hw = CanHardware(ctl_bus, ControllerEndpoint(db))
         stop = threading.Event()
         result: dict[str, ControllerRun] = {}
         failure: list[BaseException] = []
@@ -516,10 +521,12 @@ def _lockstep(plant: SimulatedHardware, ctrl: NodeController, operator: Scripted
     error = None
     try:
         with _logged(log_bus, log) as forward:
-            ecu = EcuEmulator(plant, ecu_bus, fault=fault, trace_cycles=n + 10)
-            op_codec = FrameCodec()
+            db = None if bus.dbc is None else load_database(bus.dbc)
+            ecu = EcuEmulator(plant, ecu_bus, fault=fault, trace_cycles=n + 10, db=db)
+            op_codec = FrameCodec(db)
             node = ControllerNode(ctrl)
-            hw = CanHardware(ctl_bus)
+            hw = CanHardware(ctl_bus, ControllerEndpoint(db))
+            hw.serve_network(0.0, [], start=True)  # the J1939 address claim
             ep = hw.endpoint
             ecu_failed = False
             with paused_gc():
@@ -570,6 +577,9 @@ def _lockstep(plant: SimulatedHardware, ctrl: NodeController, operator: Scripted
                         if n_lat == latency.size:
                             break
                         catching_up, wait_until = True, time.monotonic()
+                    if error is None and not hw.serve_network(t, node.fault_keys()):
+                        node.latch(ep.cycle, "address claim lost")
+                        error = "J1939 address claim lost: " + hw.network.claim.events[-1][1]
         m = ControllerRun(cycles, int(misses), hw.frames_sent, ep.frames_received,
                           ep.checksum_errors, ep.alive.lost, ep.alive.repeats, no_feedback, 0.0,
                           0.0, latency[:n_lat].copy(), work[:n_lat].copy(), node.latched,
