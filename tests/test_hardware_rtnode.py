@@ -76,11 +76,15 @@ def test_packed_encoding_is_cantools_encoding_on_every_message_in_and_out_of_ran
 
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory):
-    """The frames of a 4 s lockstep course on the kinematic engine, per controller cycle."""
+    """The DBC's frames of a 4 s lockstep course on the kinematic engine, per controller
+    cycle (the J1939 network frames, address claims, left out: the endpoints here have no
+    network part)."""
     log = tmp_path_factory.mktemp("rt") / "bus.blf"
     run_engine_sil(COURSE, "kinematic", duration=4.0, bus=BusSetup(log_path=log))
-    frames = sorted(read_log(log), key=lambda f: f.timestamp)
     ep = ControllerEndpoint()
+    known = {m.frame_id for m in ep.codec.db.messages}
+    frames = sorted((f for f in read_log(log) if f.arbitration_id in known),
+                    key=lambda f: f.timestamp)
     groups, pending = [], []
     for f in frames:
         if ep.is_command(f):
