@@ -71,3 +71,18 @@ def test_closed_loop_figures_attribute_time_to_the_kernels():
     assert f["kinematic_course_realtime_factor"] > f[
         "kinematic_course_with_passive_realtime_factor"] > 0.0
     assert 0.0 < f["node_cycle_median_us"] <= f["node_cycle_p99_us"]
+
+
+def test_targets_table_says_met_from_the_figures():
+    # the targets table is computed from the figures: met, not met, absent keys left out
+    figs = {"mujoco_course_realtime_factor": 16.0, "kinematic_course_realtime_factor": 20.0,
+            "node_cycle_p99_us": 300.0, "estimator_step_us_median": None}
+    rows = {line.split("|")[1].strip(" `"): line for line in
+            bench.targets_markdown(figs).splitlines()[2:]}
+    assert set(rows) == set(figs)
+    assert rows["mujoco_course_realtime_factor"].rstrip(" |").endswith("yes")
+    assert rows["kinematic_course_realtime_factor"].rstrip(" |").endswith("**no**")
+    assert rows["node_cycle_p99_us"].rstrip(" |").endswith("yes")  # <= 300 holds at 300
+    assert rows["estimator_step_us_median"].rstrip(" |").endswith("-")
+    assert bench.targets_markdown({"cpu": "x"}) == ""
+    assert "Against the targets:" in bench.figures_markdown(figs)

@@ -746,6 +746,48 @@ RATIO_KEYS = (
 """Keys measured side by side in one run: listed first by :func:`figures_markdown`."""
 
 
+TARGETS = (
+    # (key, ">=" or "<=", target, what)
+    ("mujoco_course_realtime_factor", ">=", 15.0, "MuJoCo course, controlled run (issue 26)"),
+    ("kinematic_course_realtime_factor", ">=", 60.0,
+     "kinematic course, controlled run (issue 26)"),
+    ("estimator_step_us_median", "<=", 50.0, "estimator step, median, us (issue 26)"),
+    ("estimator_step_us_p99", "<=", 100.0, "estimator step, p99, us (issue 26)"),
+    ("node_cycle_p99_us", "<=", 300.0, "bus node's cycle, p99, us (issue 26)"),
+    ("node_cycle_max_after_start_us", "<=", 1000.0,
+     "bus node's cycle, max after start-up, us (issue 26)"),
+)
+"""The issues' speed targets the figures are held to by :func:`targets_markdown`."""
+
+
+def closed_loop_benchmarks() -> dict[str, Any]:
+    """``quadcrawler bench --only closed-loop``: the CPU, :func:`estimator_timing` and
+    :func:`closed_loop_figures` (both engines), without the rest of
+    :func:`run_benchmarks`."""
+    figures: dict[str, Any] = {"cpu": _cpu_name(), "cores": os.cpu_count(),
+                               "versions": _versions()}
+    figures.update(estimator_timing())
+    figures.update(closed_loop_figures())
+    return figures
+
+
+def targets_markdown(figures: dict[str, Any]) -> str:
+    """The figures against :data:`TARGETS` as a Markdown table (empty when the figures
+    hold none of the keys): key, what, target, measured, met."""
+    rows = []
+    for key, op, target, what in TARGETS:
+        if key not in figures:
+            continue
+        v = figures[key]
+        met = "-" if v is None else (
+            "yes" if (v >= target if op == ">=" else v <= target) else "**no**")
+        rows.append(f"| `{key}` | {what} | {op} {target:g} | {v} | {met} |")
+    if not rows:
+        return ""
+    return "\n".join(["| key | what | target | measured | met |", "|---|---|---|---|---|",
+                      *rows]) + "\n"
+
+
 def figures_markdown(figures: dict[str, Any]) -> str:
     """The figures of :func:`run_benchmarks` as a Markdown table, ratios first.
 
@@ -762,4 +804,7 @@ def figures_markdown(figures: dict[str, Any]) -> str:
     out = [f"CPU: {figures.get('cpu')} ({figures.get('cores')} cores); {versions}", "",
            "| key | value |", "|---|---|"]
     out += [f"| `{k}` | {cell(figures[k])} |" for k in rows]
+    targets = targets_markdown(figures)
+    if targets:
+        out += ["", "Against the targets:", "", targets.rstrip("\n")]
     return "\n".join(out) + "\n"
