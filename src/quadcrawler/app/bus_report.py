@@ -2,7 +2,8 @@
 
 ``quadcrawler replay`` (:func:`write_replay`: ``metrics.json``,
 ``commands.png``), ``quadcrawler sil SCENARIO`` (:func:`write_engine_run`:
-``metrics.json``, ``truth.csv``, ``attitude.png``) and ``quadcrawler dbc``
+``metrics.json``, ``truth.csv``, ``attitude.png``), ``quadcrawler machine``
+(:func:`write_machine_run`: ``metrics.json``, ``truth.csv``) and ``quadcrawler dbc``
 (:func:`write_dbc`, atomically). The runs themselves are
 :mod:`quadcrawler.hardware`'s (:func:`~quadcrawler.hardware.replay.replay_log`,
 :func:`~quadcrawler.hardware.sil.run_engine_sil`,
@@ -17,11 +18,12 @@ import numpy as np
 
 from .._pyplot import pyplot
 from ..hardware.dbc import build_database
+from ..hardware.machine_node import MachineRun
 from ..hardware.replay import ReplayResult
 from ..hardware.sil import EngineRun
 from .output import atomic_output_file, check_output_file, write_json
 
-__all__ = ["write_dbc", "write_engine_run", "write_replay"]
+__all__ = ["write_dbc", "write_engine_run", "write_machine_run", "write_replay"]
 
 
 def write_replay(result: ReplayResult, out: Path, title: str = "") -> None:
@@ -70,6 +72,26 @@ def write_engine_run(run: EngineRun, out: Path) -> None:
     fig.tight_layout()
     fig.savefig(out / "attitude.png", dpi=100)
     plt.close(fig)
+
+
+MACHINE_TRUTH_HEADER = ("t,roll_deg,pitch_deg,yaw_deg,x,y,z,alpha1_deg,alpha2_deg,alpha3_deg,"
+                        "alpha4_deg,track_rate1,track_rate2,track_rate3,track_rate4,ecu_state,"
+                        "bus_time")
+"""Columns of the machine's ``truth.csv``: the course clock (s), the true pose (deg, m in
+{A}), hip angles (deg), the sprocket rates the tracks ran at (rad/s), the ECU state code
+(``ECU_STATUS.EcuState``) and the cycle's ``time.time`` (s, the bus log's clock)."""
+
+
+def write_machine_run(run: MachineRun, out: Path, metrics: dict | None = None) -> None:
+    """``metrics.json`` and ``truth.csv`` (one row per cycle of the course) into ``out``."""
+    write_json(out / "metrics.json", run.metrics() if metrics is None else metrics)
+    tr = run.plant.truth
+    n = min(tr.t.size, run.row_bus_time.size)
+    table = np.column_stack([tr.t[:n], np.degrees(tr.rpy[:n]), tr.position_a[:n],
+                             np.degrees(tr.alpha[:n]), tr.sprocket_rate[:n],
+                             run.row_state[:n].astype(float), run.row_bus_time[:n]])
+    np.savetxt(out / "truth.csv", table, delimiter=",", comments="",
+               fmt=["%.8g"] * 15 + ["%d", "%.6f"], header=MACHINE_TRUTH_HEADER)
 
 
 def write_dbc(path: str | Path) -> Path:

@@ -53,6 +53,7 @@ def _build_parser() -> argparse.ArgumentParser:
     _add_replay(sub)
     _add_sil(sub)
     _add_controller(sub)
+    _add_machine(sub)
     _add_list(sub)
     return p
 
@@ -215,10 +216,11 @@ def _add_replay(sub: argparse._SubParsersAction) -> None:
     p.add_argument("log", type=Path, help="bus log of a run (.blf or .asc)")
     p.add_argument("--out", required=True, type=Path, help="output folder (replaced)")
     p.add_argument("--scenario", default=None,
-                   help="the scenario of a 'sil SCENARIO' run (its posture controller); "
-                   "absent: the stand-in controller of a fake-plant run")
-    p.add_argument("--machine", default="default",
-                   help="machine the run's controller was made for (default: default)")
+                   help="the scenario whose posture controller made the log (default: the "
+                   "one its provenance sidecar LOG.json names; must agree with it)")
+    p.add_argument("--machine", default=None,
+                   help="machine the run's controller was made for (default: the sidecar's; "
+                   "without a sidecar: the stand-in controller of this machine)")
     p.add_argument("--dbc", type=Path, default=None,
                    help="CAN database of the run (default: the shipped one)")
     p.set_defaults(func=_replay)
@@ -258,10 +260,37 @@ def _add_controller(sub: argparse._SubParsersAction) -> None:
                    help="run the posture controller of this scenario (its machine and "
                    "[control] table); absent: the stand-in controller of --machine")
     p.add_argument("--machine", default="default", help="machine (default: default)")
-    p.add_argument("--duration", type=float, default=10.0, help="run length, s (default 10)")
+    p.add_argument("--duration", type=float, default=10.0,
+                   help="run length from the machine's first feedback, s (default 10)")
+    p.add_argument("--wait", type=float, default=None, metavar="S",
+                   help="give up after S s without the machine's feedback (default: wait "
+                   "until SIGINT/SIGTERM)")
     p.add_argument("--log-format", choices=("blf", "asc"), default="blf")
     p.add_argument("--out", required=True, type=Path, help="output folder (replaced)")
     p.set_defaults(func=_controller)
+
+
+def _add_machine(sub: argparse._SubParsersAction) -> None:
+    """The ``machine`` subcommand's arguments."""
+    p = sub.add_parser("machine", help="the simulated machine alone on a CAN bus in real time: "
+                       "ECU emulator, engine, scripted operator (docs/hardware.md)")
+    p.add_argument("scenario", help="scenario file or shipped name (course, slope, ...)")
+    p.add_argument("--engine", choices=("kinematic", "mujoco"), default="mujoco",
+                   help="plant behind the ECU (default mujoco)")
+    p.add_argument("--bus", required=True, help="python-can interface (udp_multicast, "
+                   "socketcan, virtual, ...)")
+    p.add_argument("--channel", required=True, help="python-can channel (a multicast group "
+                   "such as 239.74.163.2, can0, ...)")
+    p.add_argument("--duration", type=float, default=None,
+                   help="the course, s from the first command frame (default the scenario's)")
+    p.add_argument("--wait", type=float, default=None, metavar="S",
+                   help="end after S s without a command frame (default: wait until "
+                   "SIGINT/SIGTERM)")
+    p.add_argument("--no-operator", action="store_true",
+                   help="send no operator frames (an operator station elsewhere on the bus)")
+    p.add_argument("--log-format", choices=("blf", "asc"), default="blf")
+    p.add_argument("--out", required=True, type=Path, help="output folder (replaced)")
+    p.set_defaults(func=_machine)
 
 
 def _add_list(sub: argparse._SubParsersAction) -> None:
@@ -597,7 +626,9 @@ def _bus_controller(scenario_name: str | None, machine_name: str):
 
 
 def _replay(args: argparse.Namespace) -> int:
+    from .. import __version__
     from ..hardware.codec import load_database
+    from ..hardware.provenance import replay_controller
     from ..hardware.replay import read_log, replay_log
     from .bus_report import write_replay
     from .output import atomic_output_dir, check_output_dir
@@ -605,7 +636,12 @@ def _replay(args: argparse.Namespace) -> int:
     check_output_dir(args.out)
     db = load_database(args.dbc)  # a malformed DBC or log: exit 2 before any work
     read_log(args.log)
-    result = replay_log(args.log, _bus_controller(args.scenario, args.machine), db=db)
+    # the controller the sidecar names (missing, or disagreeing with the arguments: exit 2)
+    controller, view, info = replay_controller(args.log, args.scenario, args.machine)
+    if info is not None and info.get("package_version") != __version__:
+        print(f"quadcrawler: warning: {args.log.name} was written by quadcrawler "
+              f"{info.get('package_version')}, this is {__version__}", file=sys.stderr)
+    result = replay_log(args.log, controller, db=db, view=view)
     with atomic_output_dir(args.out) as tmp:
         write_replay(result, tmp, title=f"{args.log.name}: replayed commands")
     print(f"{args.log.name}: {result.frames} frames, {result.cycles} cycles, commands "
@@ -660,8 +696,7 @@ def _sil_engine(args: argparse.Namespace) -> int:
                              clock=args.clock)
         m = run.metrics
         m["log"] = str(args.out / f"bus.{args.log_format}")
-        m["replay_command"] = (f"quadcrawler replay {m['log']} --scenario {args.scenario} "
-                               "--out DIR")
+        m["replay_command"] = f"quadcrawler replay {m['log']} --out DIR"
         write_engine_run(run, tmp)
     lat = m["latency_p99_ms"]
     print(f"sil {scenario.name} ({args.engine}, {args.bus}, {m['clock']}): "
@@ -674,28 +709,92 @@ def _sil_engine(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_seconds(value: float | None, key: str, high: float) -> None:
+    if value is not None and not 0.1 <= value <= high:
+        raise InputError(f"must be from 0.1 to {high:g} s", file="<argument>", key=key,
+                         value=value)
+
+
 def _controller(args: argparse.Namespace) -> int:
     from ..hardware.can_bus import open_bus
+    from ..hardware.machine_node import stop_on_signals
+    from ..hardware.provenance import controller_info, log_provenance
     from ..hardware.sil import run_controller_side
     from .output import atomic_output_dir, check_output_dir, write_json
 
     check_output_dir(args.out)
-    if not 0.1 <= args.duration <= 86400.0:
-        raise InputError("must be from 0.1 to 86400 s", file="<argument>", key="--duration",
-                         value=args.duration)
+    _check_seconds(args.duration, "--duration", 86400.0)
+    _check_seconds(args.wait, "--wait", 86400.0)
     controller = _bus_controller(args.scenario, args.machine)
+    if args.scenario is not None:
+        from ..scenario import load_scenario
+
+        sc = load_scenario(args.scenario)
+        prov = log_provenance("controller", view="node", scenario=sc,
+                              controller=controller_info(scenario=sc,
+                                                         scenario_given=args.scenario),
+                              scenario_given=args.scenario)
+    else:
+        from ..machine import load_machine
+
+        mach = load_machine(args.machine)
+        prov = log_provenance("controller", view="node", machine=mach,
+                              controller=controller_info(machine=mach))
     open_bus(args.bus, args.channel).shutdown()  # an unknown interface or channel: exit 2 now
-    with atomic_output_dir(args.out) as tmp:
+    with atomic_output_dir(args.out) as tmp, stop_on_signals() as stop:
         _, metrics = run_controller_side(controller, args.duration, interface=args.bus,
                                          channel=args.channel,
-                                         log_path=tmp / f"bus.{args.log_format}")
+                                         log_path=tmp / f"bus.{args.log_format}",
+                                         stop=stop, wait_timeout=args.wait, provenance=prov)
+        metrics["log"] = str(args.out / f"bus.{args.log_format}")
         write_json(tmp / "metrics.json", metrics)
+    after = metrics["safe_state_after_last_feedback_ms"]
+    if metrics["latched"] is not None:
+        when = "" if after is None else f" {after:.0f} ms after the machine's last feedback"
+        print(f"controller: safe state latched{when} ({metrics['latched']})", file=sys.stderr)
     lat = metrics["latency_p99_ms"]
-    print(f"controller ({args.bus} {args.channel}): {metrics['cycles']} cycles, "
+    print(f"controller ({args.bus} {args.channel}): {metrics['cycles']} cycles "
+          f"(waited {metrics['waited_for_machine_s']:.1f} s for the machine), "
           f"{metrics['cycles_without_feedback']} without feedback, deadline misses "
           f"{metrics['deadline_misses']}, latency p99 "
-          f"{'n/a' if lat is None else f'{lat:.3f} ms'}, latched: {metrics['latched']}"
-          f" -> {args.out}")
+          f"{'n/a' if lat is None else f'{lat:.3f} ms'}, latched: {metrics['latched']}, "
+          f"ended by {metrics['ended_by']} -> {args.out}")
+    return 0
+
+
+def _machine(args: argparse.Namespace) -> int:
+    from ..hardware.can_bus import open_bus
+    from ..hardware.machine_node import run_machine, stop_on_signals
+    from ..hardware.provenance import log_provenance
+    from ..scenario import load_scenario
+    from .bus_report import write_machine_run
+    from .output import atomic_output_dir, check_output_dir
+
+    check_output_dir(args.out)
+    _check_seconds(args.duration, "--duration", 86400.0)
+    _check_seconds(args.wait, "--wait", 86400.0)
+    scenario = load_scenario(args.scenario)
+    open_bus(args.bus, args.channel).shutdown()  # an unknown interface or channel: exit 2 now
+    prov = log_provenance("machine", scenario=scenario, engine=args.engine,
+                          scenario_given=args.scenario)
+    with atomic_output_dir(args.out) as tmp, stop_on_signals() as stop:
+        log = tmp / f"bus.{args.log_format}"
+        run = run_machine(scenario, args.engine, interface=args.bus, channel=args.channel,
+                          duration=args.duration, log_path=log, stop=stop,
+                          operator=not args.no_operator, wait_timeout=args.wait,
+                          provenance=prov)
+        m = run.metrics()
+        m["log"] = str(args.out / log.name)
+        write_machine_run(run, tmp, m)
+    rms = m["roll_rms_deg"]
+    att = ("no course run" if rms is None else
+           f"roll rms/max {m['roll_rms_deg']:.3f}/{m['roll_max_deg']:.3f} deg, pitch rms/max "
+           f"{m['pitch_rms_deg']:.3f}/{m['pitch_max_deg']:.3f} deg")
+    trips = ", ".join(f"{t['state']} at {t['t_s']:.2f} s" for t in m["watchdog_trips"])
+    print(f"machine {scenario.name} ({args.engine}, {args.bus} {args.channel}): waited "
+          f"{m['waited_for_controller_s']:.1f} s for a controller, {m['truth_rows']} cycles "
+          f"of course, {att}, deadline misses {m['loop']['deadline_misses']}, watchdog "
+          f"trips: {trips or 'none'}, ended by {m['ended_by']} -> {args.out}")
     return 0
 
 

@@ -14,7 +14,12 @@ Since the node's decisions depend only on the frames and the cycle count,
 a run replays identically on the same machine and versions
 (``commands_identical``). A cycle whose feedback arrived between the node's
 deadline and its send could be assigned differently; that is the one race
-the log cannot resolve (docs/hardware.md).
+a listener's log cannot resolve (docs/hardware.md). A controller node's own log
+(``view="node"``, written by ``quadcrawler controller``: the frames in the order
+the node took them off its bus, its own command frames marked as sent) has no
+such race: it is replayed in file order, its sent command frames are the record,
+and command frames it received (its own echo on ``udp_multicast``, another
+sender's) are input like any other frame.
 """
 
 from __future__ import annotations
@@ -103,7 +108,7 @@ class ReplayResult:
 
 def replay_log(path: str | Path, controller: NodeController,
                settings: NodeSettings | None = None,
-               db: Database | None = None) -> ReplayResult:
+               db: Database | None = None, view: str = "bus") -> ReplayResult:
     """Replay the log at ``path`` through ``controller`` (a fresh one, as in the run).
 
     Parameters
@@ -115,11 +120,19 @@ def replay_log(path: str | Path, controller: NodeController,
     settings : NodeSettings, optional
         The node's settings in the run.
     db : cantools database, optional
+    view : str
+        ``"bus"`` (a listener's log: bus-timestamp order, every command frame is
+        the record) or ``"node"`` (the node's own log: file order, its sent
+        command frames are the record).
     """
     # bus time order: a frame reaches the logger's queue after the other receivers', so a
     # command sent in answer to a frame can be logged before it; the bus timestamps (taken
     # when sending on virtual, the kernel's receive times on socketcan) keep the causal order
-    frames = sorted(read_log(path), key=lambda f: f.timestamp)
+    if view not in ("bus", "node"):
+        raise ValueError(f"view must be 'bus' or 'node', got {view!r}")
+    frames = read_log(path)
+    if view == "bus":
+        frames.sort(key=lambda f: f.timestamp)
     settings = settings or NodeSettings()
     ep = ControllerEndpoint(db, stale_cycles=settings.stale_cycles)
     node = ControllerNode(controller, settings)
@@ -144,7 +157,9 @@ def replay_log(path: str | Path, controller: NodeController,
                          "replayed": bytes(replayed.data).hex()}
 
     for frame in frames:
-        if frame.arbitration_id == valve_id and frame.is_extended_id:
+        if view == "node" and frame.is_rx:
+            pending.append(frame)  # what the node received, its own echo included
+        elif frame.arbitration_id == valve_id and frame.is_extended_id:
             burst = False
             while pending and not burst:
                 burst = ep.accept(pending.popleft())

@@ -63,8 +63,9 @@ from .node import (
 if TYPE_CHECKING:  # annotations only
     import can
 
-__all__ = ["BusEvents", "BusRun", "BusSetup", "EngineRun", "run_bus", "run_controller_side",
-           "run_engine_sil", "run_fake_sil", "scenario_operator"]
+__all__ = ["BusEvents", "BusRun", "BusSetup", "EngineRun", "NodeLog", "TappedBus", "logged_bus",
+           "run_bus", "run_controller_side", "run_engine_sil", "run_fake_sil",
+           "scenario_operator"]
 
 
 @dataclass(frozen=True)
@@ -316,62 +317,228 @@ def run_fake_sil(duration: float, log_path: str | Path | None, *, interface: str
     from ..machine import load_machine
     from .interface import FakeHydraulicPlant
     from .node import HoldPostureController
+    from .provenance import controller_info, log_provenance, write_sidecar
 
     machine = machine or load_machine("default")
     t_release = 0.8 * duration
     operator = ScriptedOperator(np.array([0.0, 1.0, t_release]), np.array([0.0, 0.3, 0.3]),
                                 np.array([0.0, 0.05, 0.05]), np.array([True, True, False]))
-    return run_bus(FakeHydraulicPlant.for_machine(machine),
-                   HoldPostureController.for_machine(machine), duration, operator=operator,
-                   bus=BusSetup(interface, channel, log_path))
+    started = log_provenance("sil", machine=machine, engine="fake",
+                             controller=controller_info(machine=machine))
+    run = run_bus(FakeHydraulicPlant.for_machine(machine),
+                  HoldPostureController.for_machine(machine), duration, operator=operator,
+                  bus=BusSetup(interface, channel, log_path))
+    if log_path is not None:
+        write_sidecar(log_path, started)
+    return run
+
+
+class NodeLog:
+    """The controller node's own bus log, written by a thread (the node's cycle only queues).
+
+    Every frame the node takes off its bus is logged as received (``is_rx``),
+    every frame it sends as sent, in that order: the log is the node's view
+    (``view = "node"`` in its sidecar), which a replay consumes in file order.
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        import queue
+
+        import can
+
+        self._message = can.Message
+        self.logger = can.Logger(str(path))
+        self.queue: queue.SimpleQueue = queue.SimpleQueue()
+        self.errors = 0
+        self.first_error: str | None = None
+        self._first_stamp: float | None = None
+        self.thread = threading.Thread(target=self._write, name="node-log", daemon=True)
+        self.thread.start()
+
+    def put(self, frame: can.Message, sent: bool) -> None:
+        """Queue one frame (a sent one is copied: its object may be reused by the sender)."""
+        if sent:
+            frame = self._message(timestamp=time.time(), arbitration_id=frame.arbitration_id,
+                                  is_extended_id=frame.is_extended_id, data=bytes(frame.data),
+                                  is_rx=False)
+        elif self._first_stamp is not None and frame.timestamp < self._first_stamp:
+            # a BLF log counts from its first frame; keep the order, not a negative offset
+            frame = self._message(timestamp=self._first_stamp,
+                                  arbitration_id=frame.arbitration_id,
+                                  is_extended_id=frame.is_extended_id, data=bytes(frame.data))
+        if self._first_stamp is None:
+            self._first_stamp = frame.timestamp
+        frame.channel = None
+        self.queue.put(frame)
+
+    def _write(self) -> None:
+        while (frame := self.queue.get()) is not None:
+            try:
+                self.logger(frame)
+            except Exception as exc:  # a struct or OS error of the writer
+                self.errors += 1
+                if self.first_error is None:
+                    self.first_error = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
+
+    def close(self) -> None:
+        """Write what is queued, then close the file."""
+        self.queue.put(None)
+        self.thread.join()
+        self.logger.stop()
+
+
+class TappedBus:
+    """A python-can bus as the controller node uses it, logged and watched.
+
+    ``recv`` and ``send`` pass through to ``bus``, putting every frame in the
+    :class:`NodeLog` (if any) and noting the wall time (``time.time``) of the
+    last ``ECU_STATUS`` taken and of the first frame sent after the node
+    latched. :meth:`wait_for_feedback` holds the frames that came before the
+    machine's first feedback cycle (not yet the node's: they are handed to it,
+    and logged, when it starts).
+    """
+
+    def __init__(self, bus: can.BusABC, log: NodeLog | None, node: ControllerNode,
+                 feedback_id: int) -> None:
+        from collections import deque
+
+        self.bus = bus
+        self.log = log
+        self.node = node
+        self.feedback_id = feedback_id
+        self._held: deque = deque(maxlen=256)
+        self.first_feedback_at: float | None = None
+        self.last_feedback_at: float | None = None
+        self.latched_sent_at: float | None = None
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        frame = self._held.popleft() if self._held else self.bus.recv(timeout=timeout)
+        if frame is None:
+            return None
+        if self.log is not None:
+            self.log.put(frame, sent=False)
+        if frame.arbitration_id == self.feedback_id:
+            self.last_feedback_at = time.time()
+        return frame
+
+    def send(self, frame: can.Message, timeout: float | None = None) -> None:
+        self.bus.send(frame, timeout)
+        if self.log is not None:
+            self.log.put(frame, sent=True)
+        if self.latched_sent_at is None and self.node.latched is not None:
+            self.latched_sent_at = time.time()
+
+    def wait_for_feedback(self, stop: threading.Event, timeout: float | None = None) -> bool:
+        """Take frames (held) until an ``ECU_STATUS`` arrives; False on ``stop`` or timeout."""
+        t_end = None if timeout is None else time.monotonic() + timeout
+        while not stop.is_set() and (t_end is None or time.monotonic() < t_end):
+            frame = self.bus.recv(timeout=0.05)
+            if frame is None:
+                continue
+            self._held.append(frame)
+            if frame.arbitration_id == self.feedback_id:
+                self.first_feedback_at = time.time()
+                return True
+        return False
+
+
+def _warm_up(controller: NodeController, cycles: int = 20) -> None:
+    """Run a throwaway copy of ``controller`` a few cycles on an empty frame before the bus,
+    so its first real cycle does not load compiled kernels (a stall the ECU's 200 ms
+    watchdog would see). The copy is dropped; the controller itself is untouched."""
+    import copy
+
+    from .can_bus import OperatorInput
+    from .interface import empty_frame
+
+    try:
+        twin = copy.deepcopy(controller)
+        frame = empty_frame()
+        for _ in range(cycles):
+            if hasattr(twin, "observe"):
+                twin.observe(frame)
+            twin(frame, OperatorInput(0.0, 0.0, True, True))
+    except Exception:  # a controller that cannot be copied or fails on zeros: no warm-up
+        pass
 
 
 def run_controller_side(controller: NodeController, duration: float, *, interface: str,
                         channel: str, log_path: str | Path | None = None,
-                        settings: NodeSettings | None = None) -> tuple[ControllerRun, dict]:
-    """The controller node alone on a bus (a machine's ECU, or an emulator elsewhere).
+                        settings: NodeSettings | None = None,
+                        stop: threading.Event | None = None,
+                        wait_timeout: float | None = None,
+                        provenance=None) -> tuple[ControllerRun, dict]:
+    """The controller node alone on a bus (a machine's ECU, or an emulator in another process).
 
-    Opens two bus objects on ``interface``/``channel`` (the node's and the
-    logger's), logs the bus like :func:`run_bus`, runs
-    :func:`~quadcrawler.hardware.node.run_controller` for ``duration`` s.
+    The node waits for the machine's first feedback cycle (an ``ECU_STATUS``
+    frame; the frames before it are held for the node), then runs
+    :func:`~quadcrawler.hardware.node.run_controller` for ``duration`` s from
+    there, or until ``stop`` is set (a signal). The bus is logged as the node
+    saw it (:class:`NodeLog`), with its sidecar when ``provenance`` is given.
+
+    Parameters
+    ----------
+    controller : NodeController
+    duration : float, s
+        From the first feedback.
+    interface, channel : str
+    log_path : str or Path, optional
+        ``.blf`` or ``.asc``.
+    settings : NodeSettings, optional
+    stop : threading.Event, optional
+        Ends the wait or the run when set.
+    wait_timeout : float, s, optional
+        Give up waiting for the machine after this long (default: wait until ``stop``).
+    provenance : LogProvenance, optional
+        Written beside the log (:func:`~quadcrawler.hardware.provenance.write_sidecar`).
 
     Returns
     -------
     ControllerRun, dict
-        The node's run and its metrics (with ``log``, ``log_errors``).
+        The node's run and its metrics: the node's figures, ``log``,
+        ``log_errors``, ``waited_for_machine_s``, ``first_feedback_at`` (epoch
+        s), ``last_feedback_at``, ``safe_state_sent_at`` (the first command frame
+        sent latched) and ``safe_state_after_last_feedback_ms``, ``ended_by``.
     """
-    import can
+    from .provenance import write_sidecar
 
+    stop = stop or threading.Event()
+    _warm_up(controller)
     node_bus = open_bus(interface, channel)
-    log_bus = open_bus(interface, channel) if log_path is not None else None
-    notifier = logger = forward = None
+    log = None
+    node = ControllerNode(controller, settings)
+    t_open = time.time()
     try:
-        if log_bus is not None:
-            logger = can.Logger(str(log_path))
-            forward = _Forward(logger)
-            notifier = can.Notifier(log_bus, [forward], timeout=0.05)
-        node = ControllerNode(controller, settings)
+        if log_path is not None:
+            log = NodeLog(log_path)
+        tap = TappedBus(node_bus, log, node, FrameCodec().frame_ids["ECU_STATUS"])
         with _switch_interval(2e-4):
-            run = run_controller(CanHardware(node_bus), node, duration)
+            came = tap.wait_for_feedback(stop, wait_timeout)
+            t_wait = time.time() - t_open
+            run = run_controller(CanHardware(tap), node, duration if came else 0.0, stop)
     finally:
-        t_end = time.time()  # the bus's clock (python-can stamps frames with time.time())
         try:
-            if notifier is not None:
-                notifier.stop()
-                # what arrived before the node stopped; the machine's side may go on sending
-                while ((frame := log_bus.recv(timeout=0.05)) is not None
-                       and frame.timestamp <= t_end):
-                    forward(frame)
-            if logger is not None:
-                logger.stop()
+            if log is not None:
+                log.close()
         finally:
             node_bus.shutdown()
-            if log_bus is not None:
-                log_bus.shutdown()
+    if log_path is not None and provenance is not None:
+        write_sidecar(log_path, provenance)
     m = run.metrics()
     m["log"] = None if log_path is None else str(log_path)
-    m["log_errors"] = 0 if forward is None else forward.errors
-    m["log_error"] = None if forward is None else forward.first_error
+    m["log_errors"] = 0 if log is None else log.errors
+    m["log_error"] = None if log is None else log.first_error
+    m["log_view"] = "node"
+    m["machine_feedback_seen"] = came
+    m["waited_for_machine_s"] = t_wait
+    m["first_feedback_at"] = tap.first_feedback_at
+    m["last_feedback_at"] = tap.last_feedback_at
+    m["safe_state_sent_at"] = tap.latched_sent_at
+    after = None
+    if tap.latched_sent_at is not None and tap.last_feedback_at is not None:
+        after = 1e3 * (tap.latched_sent_at - tap.last_feedback_at)
+    m["safe_state_after_last_feedback_ms"] = after
+    m["ended_by"] = ("stop" if stop.is_set() else "duration" if came else "no machine")
     return run, m
 
 
@@ -400,8 +567,12 @@ class EngineRun:
 
 
 @contextmanager
-def _logged(log_bus, log_path: Path | None) -> Iterator[_Forward | None]:
-    """Log every frame seen by ``log_bus`` to ``log_path`` (BLF/ASC) inside the block."""
+def logged_bus(log_bus, log_path: Path | None) -> Iterator[_Forward | None]:
+    """Log every frame seen by ``log_bus`` to ``log_path`` (BLF/ASC) inside the block.
+
+    At the end, what the notifier had not taken yet is logged up to the block's
+    end (by bus timestamp: another process on the bus may go on sending).
+    """
     import can
 
     if log_path is None:
@@ -413,9 +584,11 @@ def _logged(log_bus, log_path: Path | None) -> Iterator[_Forward | None]:
     try:
         yield forward
     finally:
+        t_end = time.time()  # the bus's clock (python-can stamps frames on time.time's scale)
         try:
             notifier.stop()
-            while (frame := log_bus.recv(timeout=0.05)) is not None:
+            while ((frame := log_bus.recv(timeout=0.05)) is not None
+                   and frame.timestamp <= t_end):
                 forward(frame)
         finally:
             logger.stop()
@@ -460,6 +633,7 @@ def run_engine_sil(scenario, engine: str = "kinematic", *, duration: float | Non
     from ..control.closed_loop import control_config
     from .engines import EngineHardware
     from .posture import PostureController
+    from .provenance import controller_info, log_provenance, write_sidecar
 
     bus = bus or BusSetup()
     events = events or BusEvents()
@@ -479,6 +653,8 @@ def run_engine_sil(scenario, engine: str = "kinematic", *, duration: float | Non
     operator = scenario_operator(scenario, T, period, events.deadman_release)
     log = None if bus.log_path is None else Path(bus.log_path)
     bus = dataclasses.replace(bus, log_path=log)
+    started = log_provenance("sil", scenario=scenario, engine=engine,
+                             controller=controller_info(scenario=scenario))
     setup_s = time.perf_counter() - wall0
     if clock == "realtime":
         run = run_bus(plant, ctrl, T, operator=operator, bus=bus, events=BusEvents(
@@ -489,6 +665,8 @@ def run_engine_sil(scenario, engine: str = "kinematic", *, duration: float | Non
     else:
         node, ecu, m = _lockstep(plant, ctrl, operator, n, period, bus, events)
     wall = time.perf_counter() - wall0
+    if log is not None:
+        write_sidecar(log, started)
     m = _engine_metrics(m, scenario, engine, plant, ctrl, node, T)
     m["wall_time_s"] = wall
     m["setup_time_s"] = setup_s
@@ -515,7 +693,7 @@ def _lockstep(plant: SimulatedHardware, ctrl: NodeController, operator: Scripted
     n_lat = misses = cycles = no_feedback = n_cyc = 0
     error = None
     try:
-        with _logged(log_bus, log) as forward:
+        with logged_bus(log_bus, log) as forward:
             ecu = EcuEmulator(plant, ecu_bus, fault=fault, trace_cycles=n + 10)
             op_codec = FrameCodec()
             node = ControllerNode(ctrl)

@@ -1,0 +1,187 @@
+"""The machine and the controller as two processes on a real socket bus (``udp_multicast``).
+
+``quadcrawler machine`` (the kinematic engine behind the ECU emulator) and
+``quadcrawler controller`` run as subprocesses on a fresh multicast group and
+port; one of them is killed with SIGKILL mid-run. The timing is asserted from
+the logged frames (the machine's listener log, the controller's own log) and
+the machine's truth CSV, never from the wall clock of the test: the ECU must
+close the valves within 250 ms of the last command frame and stop the tracks
+at its 4 rad/s^2 ramp, the node must send its safe state within 250 ms of the
+last feedback frame it took.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from quadcrawler.hardware.can_bus import open_bus
+from quadcrawler.hardware.codec import load_database
+from quadcrawler.hardware.replay import read_log
+
+pytestmark = pytest.mark.slow  # two interpreters start, then seconds of wall-clock bus
+
+SRC = Path(__file__).resolve().parents[1] / "src"
+DB = load_database()
+ID = {m.name: m.frame_id for m in DB.messages}
+TRACK_DECELERATION = 4.0  # rad/s^2, the ECU's ramp (EcuSettings, docs/hardware.md)
+
+
+def _bus_env() -> tuple[str, int, dict]:
+    group = f"239.{random.randint(64, 250)}.{random.randint(0, 255)}.{random.randint(1, 254)}"
+    port = random.randint(40000, 60000)
+    env = dict(os.environ, PYTHONPATH=f"{SRC}{os.pathsep}{os.environ.get('PYTHONPATH', '')}",
+               CAN_CONFIG=json.dumps({"port": port}), MUJOCO_GL="egl")
+    return group, port, env
+
+
+def _start(args: list[str], env: dict, out: Path) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "quadcrawler", *args, "--out", str(out)],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _machine(group: str, env: dict, out: Path, duration: float) -> subprocess.Popen:
+    return _start(["machine", "course", "--engine", "kinematic", "--bus", "udp_multicast",
+                   "--channel", group, "--duration", str(duration), "--wait", "90"], env, out)
+
+
+def _controller(group: str, env: dict, out: Path, duration: float) -> subprocess.Popen:
+    return _start(["controller", "--bus", "udp_multicast", "--channel", group, "--scenario",
+                   "course", "--duration", str(duration), "--wait", "90"], env, out)
+
+
+def _wait_for_commands(group: str, port: int, seconds: float, procs) -> None:
+    """Listen on the bus until command frames have flowed for ``seconds`` (the pair runs)."""
+    bus = open_bus("udp_multicast", group, port=port)
+    try:
+        first = None
+        t_give_up = time.monotonic() + 90.0
+        while time.monotonic() < t_give_up:
+            assert all(p.poll() is None for p in procs), [p.communicate() for p in procs]
+            frame = bus.recv(timeout=0.2)
+            if frame is not None and frame.arbitration_id == ID["VALVE_CMD"]:
+                first = first or time.monotonic()
+                if time.monotonic() - first >= seconds:
+                    return
+        raise AssertionError("the pair never exchanged commands")
+    finally:
+        bus.shutdown()
+
+
+def _finish(proc: subprocess.Popen, timeout: float = 60.0) -> tuple[str, str]:
+    out, err = proc.communicate(timeout=timeout)
+    assert proc.returncode == 0, err
+    return out, err
+
+
+def _decoded(frames, name: str) -> tuple[np.ndarray, list[dict]]:
+    rows = [(f.timestamp, DB.decode_message(f.arbitration_id, f.data)) for f in frames
+            if f.arbitration_id == ID[name]]
+    return np.array([r[0] for r in rows]), [r[1] for r in rows]
+
+
+def test_controller_killed_mid_course_the_machine_watchdog_closes_valves_and_stops(tmp_path):
+    group, port, env = _bus_env()
+    mach = _machine(group, env, tmp_path / "m", 7.0)
+    ctl = _controller(group, env, tmp_path / "c", 60.0)
+    try:
+        _wait_for_commands(group, port, 3.0, [mach, ctl])
+        ctl.send_signal(signal.SIGKILL)
+        ctl.wait(10)
+        _finish(mach)
+    finally:
+        for p in (mach, ctl):
+            if p.poll() is None:
+                p.kill()
+    frames = sorted(read_log(tmp_path / "m" / "bus.blf"), key=lambda f: f.timestamp)
+    t_cmd, _ = _decoded(frames, "VALVE_CMD")
+    t_status, status = _decoded(frames, "ECU_STATUS")
+    t_last = t_cmd[-1]
+    after = t_status > t_last
+    closed = np.array([s["ValvesClosed"] == 1 and s["EcuState"] != 1 for s in status])
+    m = json.loads((tmp_path / "m" / "metrics.json").read_text())
+    assert np.all(~closed[~after][-50:]), m  # driving in RUN, valves open, before the kill
+    t_safe = t_status[after & closed][0]
+    assert 0.19 < t_safe - t_last < 0.25  # the 200 ms command timeout, within 250 ms
+    assert all(closed[t_status >= t_safe])  # latched: stays safe with valves closed
+    assert [t["state"] for t in m["watchdog_trips"]] == ["SAFE_CMD_TIMEOUT"]
+    # the truth CSV: tracks ramp down from the trip at 4 rad/s^2 to zero; upright
+    csv = np.genfromtxt(tmp_path / "m" / "truth.csv", delimiter=",", names=True)
+    rate = np.column_stack([csv[f"track_rate{i}"] for i in range(1, 5)])
+    at_trip = np.abs(rate[csv["bus_time"] <= t_safe][-1])
+    assert at_trip.max() > 0.2  # it was driving when the controller died
+    stopped_by = t_safe + at_trip.max() / TRACK_DECELERATION + 0.02
+    assert np.all(rate[csv["bus_time"] >= stopped_by] == 0.0)
+    assert np.sum(csv["bus_time"] >= stopped_by) > 50  # and it stayed stopped a while
+    gone = csv["bus_time"] > t_last
+    assert np.max(np.abs(csv["roll_deg"][gone])) < 2.0
+    assert np.max(np.abs(csv["pitch_deg"][gone])) < 2.0
+
+
+def test_machine_killed_the_controller_latches_within_250_ms_and_says_so(tmp_path):
+    group, port, env = _bus_env()
+    ctl = _controller(group, env, tmp_path / "c", 6.0)
+    mach = _machine(group, env, tmp_path / "m", 60.0)
+    try:
+        _wait_for_commands(group, port, 2.5, [mach, ctl])
+        mach.send_signal(signal.SIGKILL)
+        mach.wait(10)
+        _, err = _finish(ctl)
+    finally:
+        for p in (mach, ctl):
+            if p.poll() is None:
+                p.kill()
+    m = json.loads((tmp_path / "c" / "metrics.json").read_text())
+    assert m["latched"] == "feedback stale"
+    assert "safe state latched" in err and "feedback stale" in err
+    # from the node's own log: the last feedback it took, the first SafeStop it sent
+    frames = read_log(tmp_path / "c" / "bus.blf")
+    t_fb = max(f.timestamp for f in frames if f.arbitration_id == ID["ECU_STATUS"])
+    sent = [f for f in frames if not f.is_rx and f.arbitration_id == ID["VALVE_CMD"]]
+    t_sent = np.array([f.timestamp for f in sent])
+    stop = np.array([DB.decode_message(f.arbitration_id, f.data)["SafeStop"] for f in sent])
+    assert np.all(stop[t_sent <= t_fb] == 0)
+    t_safe = t_sent[stop == 1][0]
+    assert 0.09 < t_safe - t_fb < 0.25  # 10 stale cycles (100 ms), within 250 ms
+    assert np.all(stop[t_sent >= t_safe] == 1)  # latched
+    assert abs(m["safe_state_after_last_feedback_ms"] - 1e3 * (t_safe - t_fb)) < 20
+
+
+def test_a_controller_started_first_waits_then_runs_and_its_log_replays(tmp_path):
+    group, _port, env = _bus_env()
+    ctl = _controller(group, env, tmp_path / "c", 5.0)
+    time.sleep(4.0)  # the controller is up and waiting (its metrics below say so)
+    mach = _machine(group, env, tmp_path / "m", 6.0)
+    try:
+        _finish(ctl)
+        _finish(mach)
+    finally:
+        for p in (mach, ctl):
+            if p.poll() is None:
+                p.kill()
+    c = json.loads((tmp_path / "c" / "metrics.json").read_text())
+    m = json.loads((tmp_path / "m" / "metrics.json").read_text())
+    assert c["waited_for_machine_s"] > 0.5 and c["machine_feedback_seen"]
+    assert c["latched"] is None and c["ended_by"] == "duration"
+    assert c["cycles"] == 500 and c["cycles_without_feedback"] <= 5
+    # the course's attitude targets, truth-scored on the machine; the watchdog tripped
+    # only once the controller had ended (at 5 s of its 6 s course)
+    assert m["attitude_targets_met"] and m["roll_max_deg"] < 2.0 and m["pitch_max_deg"] < 2.0
+    assert [t["state"] for t in m["watchdog_trips"]] == ["SAFE_CMD_TIMEOUT"]
+    assert m["watchdog_trips"][0]["t_s"] > 4.9
+    # the controller's log replays with no other argument (its sidecar names the controller)
+    from quadcrawler.app.cli import main
+
+    assert main(["replay", str(tmp_path / "c" / "bus.blf"), "--out",
+                 str(tmp_path / "rp")]) == 0
+    rp = json.loads((tmp_path / "rp" / "metrics.json").read_text())
+    assert rp["commands_identical"] and rp["cycles"] == 500
