@@ -208,8 +208,12 @@ def test_cli_controller_alone_against_an_ecu_elsewhere_on_the_bus(tmp_path, caps
     during = (t > t[np.argmax(st == 1)]) & (t <= ecu.last_command_at)
     assert during.sum() >= 70 and np.all(st[during] == 1)
     assert ecu.state == "SAFE_CMD_TIMEOUT" and ecu.safe_since - ecu.last_command_at > 0.19
-    replay = replay_log(out / "bus.blf", HoldPostureController.for_machine(MACHINE))
-    assert replay.commands_identical
+    # the node's own log (what it took off its bus, in that order, its sends marked as sent)
+    side = json.loads((out / "bus.blf.json").read_text())
+    assert side["view"] == "node" and side["controller"]["kind"] == "stand-in"
+    replay = replay_log(out / "bus.blf", HoldPostureController.for_machine(MACHINE),
+                        view="node")
+    assert replay.commands_identical and replay.cycles == m["cycles"]
     assert main(["controller", "--bus", "nosuch", "--channel", "x", "--out",
                  str(tmp_path / "c2")]) == 2
 

@@ -152,10 +152,27 @@ def test_cli_sil_scenario_then_replay_with_its_controller(tmp_path, capsys):
         assert key in m, key
     assert m["engine"] == "kinematic" and m["cycles"] == 100 and m["clock"] == "lockstep"
     assert (out / "bus.blf").is_file() and (out / "truth.csv").is_file()
-    assert main(["replay", str(out / "bus.blf"), "--scenario", "slope", "--out",
-                 str(tmp_path / "rp")]) == 0
+    # the log's sidecar names the controller: no other argument needed
+    side = json.loads((out / "bus.blf.json").read_text())
+    assert side["written_by"] == "sil" and side["view"] == "bus"
+    assert side["controller"]["kind"] == "posture"
+    assert side["controller"]["scenario"]["name"] == "slope" and side["engine"] == "kinematic"
+    assert main(["replay", str(out / "bus.blf"), "--out", str(tmp_path / "rp")]) == 0
     assert json.loads((tmp_path / "rp" / "metrics.json").read_text())["commands_identical"]
+    assert main(["replay", str(out / "bus.blf"), "--scenario", "slope", "--out",
+                 str(tmp_path / "rp")]) == 0  # naming what the sidecar says is fine
     capsys.readouterr()
+    # naming another controller, or a log without its sidecar: one line, exit 2, no output
+    assert main(["replay", str(out / "bus.blf"), "--scenario", "course", "--out",
+                 str(tmp_path / "rp3")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "bus.blf.json" in err[0] and "'slope'" in err[0]
+    bare = tmp_path / "bare.blf"
+    bare.write_bytes((out / "bus.blf").read_bytes())
+    assert main(["replay", str(bare), "--out", str(tmp_path / "rp3")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no provenance sidecar" in err[0]
+    assert not (tmp_path / "rp3").exists()
     assert main(["sil", "nosuchscenario", "--out", str(tmp_path / "bad")]) == 2
     assert len(capsys.readouterr().err.strip().splitlines()) == 1
     assert not (tmp_path / "bad").exists()

@@ -1,5 +1,8 @@
 """The ``quadcrawler`` command: a thin shell over the Python API.
 
+The parser and its small subcommand functions are one coherent unit (all argparse in one
+place, STYLE.md: the CLI is a thin shell), so the module stays whole past 800 lines.
+
 Bad input (a missing file, malformed TOML, a wrong key, type or value, a bad
 argument) ends with exit status 2 and one line on stderr naming the file,
 the key and the value; outputs are written to a temporary folder and renamed
@@ -626,9 +629,8 @@ def _bus_controller(scenario_name: str | None, machine_name: str):
 
 
 def _replay(args: argparse.Namespace) -> int:
-    from .. import __version__
     from ..hardware.codec import load_database
-    from ..hardware.provenance import replay_controller
+    from ..hardware.provenance import package_version, replay_controller
     from ..hardware.replay import read_log, replay_log
     from .bus_report import write_replay
     from .output import atomic_output_dir, check_output_dir
@@ -638,9 +640,9 @@ def _replay(args: argparse.Namespace) -> int:
     read_log(args.log)
     # the controller the sidecar names (missing, or disagreeing with the arguments: exit 2)
     controller, view, info = replay_controller(args.log, args.scenario, args.machine)
-    if info is not None and info.get("package_version") != __version__:
+    if info is not None and info.get("package_version") != package_version():
         print(f"quadcrawler: warning: {args.log.name} was written by quadcrawler "
-              f"{info.get('package_version')}, this is {__version__}", file=sys.stderr)
+              f"{info.get('package_version')}, this is {package_version()}", file=sys.stderr)
     result = replay_log(args.log, controller, db=db, view=view)
     with atomic_output_dir(args.out) as tmp:
         write_replay(result, tmp, title=f"{args.log.name}: replayed commands")

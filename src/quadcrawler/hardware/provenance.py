@@ -38,11 +38,16 @@ from typing import Any
 
 from ..errors import InputError
 
-__all__ = ["LogProvenance", "controller_info", "file_digest", "log_provenance",
+__all__ = ["LogProvenance", "controller_info", "file_digest", "log_provenance", "package_version",
            "read_sidecar", "replay_controller", "sidecar_path", "write_sidecar"]
 
 FORMAT = "quadcrawler-bus-log-provenance"
 VERSION = 1
+
+
+def package_version() -> str:
+    """quadcrawler's version (the root package is loaded whenever this module is)."""
+    return str(sys.modules[__name__.split(".")[0]].__version__)
 
 
 def sidecar_path(log_path: str | Path) -> Path:
@@ -114,13 +119,11 @@ def log_provenance(written_by: str, *, view: str = "bus", scenario=None, machine
                    engine: str | None = None, controller: dict | None = None,
                    scenario_given: str | None = None) -> LogProvenance:
     """The provenance of a log being written now (the command line is this process's)."""
-    from .. import __version__
-
     if machine is None and scenario is not None:
         machine = scenario.machine
     return LogProvenance(
         written_by, view, None if scenario is None else _scenario_info(scenario, scenario_given),
-        None if machine is None else _machine_info(machine), engine, controller, __version__,
+        None if machine is None else _machine_info(machine), engine, controller, package_version(),
         list(sys.argv), _dt.datetime.now(_dt.UTC).isoformat(timespec="milliseconds"))
 
 

@@ -34,7 +34,6 @@ does; a bus that fails under one side (``bus_off_at``) leaves the other running
 from __future__ import annotations
 
 import dataclasses
-import sys
 import threading
 import time
 import uuid
@@ -48,6 +47,7 @@ import numpy as np
 
 from .can_bus import CanHardware, open_bus
 from .codec import FrameCodec
+from .controller_side import run_controller_side, switch_interval
 from .ecu import EcuEmulator, EcuSettings, FeedbackFault
 from .interface import SimulatedHardware
 from .loop import LoopStats, paused_gc, run_fixed_rate
@@ -63,9 +63,8 @@ from .node import (
 if TYPE_CHECKING:  # annotations only
     import can
 
-__all__ = ["BusEvents", "BusRun", "BusSetup", "EngineRun", "NodeLog", "TappedBus", "logged_bus",
-           "run_bus", "run_controller_side", "run_engine_sil", "run_fake_sil",
-           "scenario_operator"]
+__all__ = ["BusEvents", "BusRun", "BusSetup", "EngineRun", "logged_bus", "run_bus",
+           "run_controller_side", "run_engine_sil", "run_fake_sil", "scenario_operator"]
 
 
 @dataclass(frozen=True)
@@ -152,17 +151,6 @@ class BusRun:
         m["log_errors"] = self.log_errors
         m["log_error"] = self.log_error
         return m
-
-
-@contextmanager
-def _switch_interval(seconds: float) -> Iterator[None]:
-    """Python's thread switch interval set to ``seconds`` inside the block."""
-    before = sys.getswitchinterval()
-    sys.setswitchinterval(seconds)
-    try:
-        yield
-    finally:
-        sys.setswitchinterval(before)
 
 
 class _Forward:
@@ -278,7 +266,7 @@ def run_bus(plant: SimulatedHardware, controller: NodeController, duration: floa
             if not stop.wait(shutdown_controller_bus_at):
                 ctl_bus.shutdown()
 
-        with paused_gc(), _switch_interval(bus.switch_interval):
+        with paused_gc(), switch_interval(bus.switch_interval):
             threads = [threading.Thread(target=controller_thread, name="controller")]
             if shutdown_controller_bus_at is not None:
                 threads.append(threading.Thread(target=killer, name="bus-failure", daemon=True))
@@ -331,215 +319,6 @@ def run_fake_sil(duration: float, log_path: str | Path | None, *, interface: str
     if log_path is not None:
         write_sidecar(log_path, started)
     return run
-
-
-class NodeLog:
-    """The controller node's own bus log, written by a thread (the node's cycle only queues).
-
-    Every frame the node takes off its bus is logged as received (``is_rx``),
-    every frame it sends as sent, in that order: the log is the node's view
-    (``view = "node"`` in its sidecar), which a replay consumes in file order.
-    """
-
-    def __init__(self, path: str | Path) -> None:
-        import queue
-
-        import can
-
-        self._message = can.Message
-        self.logger = can.Logger(str(path))
-        self.queue: queue.SimpleQueue = queue.SimpleQueue()
-        self.errors = 0
-        self.first_error: str | None = None
-        self._first_stamp: float | None = None
-        self.thread = threading.Thread(target=self._write, name="node-log", daemon=True)
-        self.thread.start()
-
-    def put(self, frame: can.Message, sent: bool) -> None:
-        """Queue one frame (a sent one is copied: its object may be reused by the sender)."""
-        if sent:
-            frame = self._message(timestamp=time.time(), arbitration_id=frame.arbitration_id,
-                                  is_extended_id=frame.is_extended_id, data=bytes(frame.data),
-                                  is_rx=False)
-        elif self._first_stamp is not None and frame.timestamp < self._first_stamp:
-            # a BLF log counts from its first frame; keep the order, not a negative offset
-            frame = self._message(timestamp=self._first_stamp,
-                                  arbitration_id=frame.arbitration_id,
-                                  is_extended_id=frame.is_extended_id, data=bytes(frame.data))
-        if self._first_stamp is None:
-            self._first_stamp = frame.timestamp
-        frame.channel = None
-        self.queue.put(frame)
-
-    def _write(self) -> None:
-        while (frame := self.queue.get()) is not None:
-            try:
-                self.logger(frame)
-            except Exception as exc:  # a struct or OS error of the writer
-                self.errors += 1
-                if self.first_error is None:
-                    self.first_error = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
-
-    def close(self) -> None:
-        """Write what is queued, then close the file."""
-        self.queue.put(None)
-        self.thread.join()
-        self.logger.stop()
-
-
-class TappedBus:
-    """A python-can bus as the controller node uses it, logged and watched.
-
-    ``recv`` and ``send`` pass through to ``bus``, putting every frame in the
-    :class:`NodeLog` (if any) and noting the wall time (``time.time``) of the
-    last ``ECU_STATUS`` taken and of the first frame sent after the node
-    latched. :meth:`wait_for_feedback` holds the frames that came before the
-    machine's first feedback cycle (not yet the node's: they are handed to it,
-    and logged, when it starts).
-    """
-
-    def __init__(self, bus: can.BusABC, log: NodeLog | None, node: ControllerNode,
-                 feedback_id: int) -> None:
-        from collections import deque
-
-        self.bus = bus
-        self.log = log
-        self.node = node
-        self.feedback_id = feedback_id
-        self._held: deque = deque(maxlen=256)
-        self.first_feedback_at: float | None = None
-        self.last_feedback_at: float | None = None
-        self.latched_sent_at: float | None = None
-
-    def recv(self, timeout: float | None = None) -> can.Message | None:
-        frame = self._held.popleft() if self._held else self.bus.recv(timeout=timeout)
-        if frame is None:
-            return None
-        if self.log is not None:
-            self.log.put(frame, sent=False)
-        if frame.arbitration_id == self.feedback_id:
-            self.last_feedback_at = time.time()
-        return frame
-
-    def send(self, frame: can.Message, timeout: float | None = None) -> None:
-        self.bus.send(frame, timeout)
-        if self.log is not None:
-            self.log.put(frame, sent=True)
-        if self.latched_sent_at is None and self.node.latched is not None:
-            self.latched_sent_at = time.time()
-
-    def wait_for_feedback(self, stop: threading.Event, timeout: float | None = None) -> bool:
-        """Take frames (held) until an ``ECU_STATUS`` arrives; False on ``stop`` or timeout."""
-        t_end = None if timeout is None else time.monotonic() + timeout
-        while not stop.is_set() and (t_end is None or time.monotonic() < t_end):
-            frame = self.bus.recv(timeout=0.05)
-            if frame is None:
-                continue
-            self._held.append(frame)
-            if frame.arbitration_id == self.feedback_id:
-                self.first_feedback_at = time.time()
-                return True
-        return False
-
-
-def _warm_up(controller: NodeController, cycles: int = 20) -> None:
-    """Run a throwaway copy of ``controller`` a few cycles on an empty frame before the bus,
-    so its first real cycle does not load compiled kernels (a stall the ECU's 200 ms
-    watchdog would see). The copy is dropped; the controller itself is untouched."""
-    import copy
-
-    from .can_bus import OperatorInput
-    from .interface import empty_frame
-
-    try:
-        twin = copy.deepcopy(controller)
-        frame = empty_frame()
-        for _ in range(cycles):
-            if hasattr(twin, "observe"):
-                twin.observe(frame)
-            twin(frame, OperatorInput(0.0, 0.0, True, True))
-    except Exception:  # a controller that cannot be copied or fails on zeros: no warm-up
-        pass
-
-
-def run_controller_side(controller: NodeController, duration: float, *, interface: str,
-                        channel: str, log_path: str | Path | None = None,
-                        settings: NodeSettings | None = None,
-                        stop: threading.Event | None = None,
-                        wait_timeout: float | None = None,
-                        provenance=None) -> tuple[ControllerRun, dict]:
-    """The controller node alone on a bus (a machine's ECU, or an emulator in another process).
-
-    The node waits for the machine's first feedback cycle (an ``ECU_STATUS``
-    frame; the frames before it are held for the node), then runs
-    :func:`~quadcrawler.hardware.node.run_controller` for ``duration`` s from
-    there, or until ``stop`` is set (a signal). The bus is logged as the node
-    saw it (:class:`NodeLog`), with its sidecar when ``provenance`` is given.
-
-    Parameters
-    ----------
-    controller : NodeController
-    duration : float, s
-        From the first feedback.
-    interface, channel : str
-    log_path : str or Path, optional
-        ``.blf`` or ``.asc``.
-    settings : NodeSettings, optional
-    stop : threading.Event, optional
-        Ends the wait or the run when set.
-    wait_timeout : float, s, optional
-        Give up waiting for the machine after this long (default: wait until ``stop``).
-    provenance : LogProvenance, optional
-        Written beside the log (:func:`~quadcrawler.hardware.provenance.write_sidecar`).
-
-    Returns
-    -------
-    ControllerRun, dict
-        The node's run and its metrics: the node's figures, ``log``,
-        ``log_errors``, ``waited_for_machine_s``, ``first_feedback_at`` (epoch
-        s), ``last_feedback_at``, ``safe_state_sent_at`` (the first command frame
-        sent latched) and ``safe_state_after_last_feedback_ms``, ``ended_by``.
-    """
-    from .provenance import write_sidecar
-
-    stop = stop or threading.Event()
-    _warm_up(controller)
-    node_bus = open_bus(interface, channel)
-    log = None
-    node = ControllerNode(controller, settings)
-    t_open = time.time()
-    try:
-        if log_path is not None:
-            log = NodeLog(log_path)
-        tap = TappedBus(node_bus, log, node, FrameCodec().frame_ids["ECU_STATUS"])
-        with _switch_interval(2e-4):
-            came = tap.wait_for_feedback(stop, wait_timeout)
-            t_wait = time.time() - t_open
-            run = run_controller(CanHardware(tap), node, duration if came else 0.0, stop)
-    finally:
-        try:
-            if log is not None:
-                log.close()
-        finally:
-            node_bus.shutdown()
-    if log_path is not None and provenance is not None:
-        write_sidecar(log_path, provenance)
-    m = run.metrics()
-    m["log"] = None if log_path is None else str(log_path)
-    m["log_errors"] = 0 if log is None else log.errors
-    m["log_error"] = None if log is None else log.first_error
-    m["log_view"] = "node"
-    m["machine_feedback_seen"] = came
-    m["waited_for_machine_s"] = t_wait
-    m["first_feedback_at"] = tap.first_feedback_at
-    m["last_feedback_at"] = tap.last_feedback_at
-    m["safe_state_sent_at"] = tap.latched_sent_at
-    after = None
-    if tap.latched_sent_at is not None and tap.last_feedback_at is not None:
-        after = 1e3 * (tap.latched_sent_at - tap.last_feedback_at)
-    m["safe_state_after_last_feedback_ms"] = after
-    m["ended_by"] = ("stop" if stop.is_set() else "duration" if came else "no machine")
-    return run, m
 
 
 def scenario_operator(scenario, duration: float, period: float = 0.01,
