@@ -226,3 +226,36 @@ def test_bus_events_name_a_side_and_run_bus_refuses_what_it_cannot_do():
     for events in (BusEvents(bus_off_at=("ecu", 1.0)), BusEvents(deadman_release=1.0)):
         with pytest.raises(ValueError, match="run_bus"):
             run_bus(plant, ctrl, 1.0, events=events)
+
+
+def test_a_second_machine_on_a_channel_is_refused_and_a_bad_interface_exits_2(tmp_path, capsys):
+    import threading
+    import uuid
+
+    from quadcrawler.hardware.codec import FrameCodec
+    from quadcrawler.hardware.machine_node import check_no_other_machine
+
+    channel = f"m-{uuid.uuid4().hex[:8]}"
+    check_no_other_machine("virtual", channel, listen=0.05)  # a quiet channel is fine
+    bus, codec, stop = open_bus("virtual", channel), FrameCodec(), threading.Event()
+    status = {"EcuTime": 0.0, "EcuState": 1.0, "CmdChecksumErrors": 0.0, "ValvesClosed": 1.0,
+              "ImuValid": 1.0, "HipValid": 1.0, "StrokeValid": 1.0, "SprocketValid": 1.0,
+              "PressureValid": 1.0, "DriveValid": 1.0}
+
+    def other_machine() -> None:
+        while not stop.wait(0.01):
+            bus.send(codec.encode("ECU_STATUS", status))
+
+    thread = threading.Thread(target=other_machine)
+    thread.start()
+    try:
+        with pytest.raises(InputError, match="another machine"):
+            check_no_other_machine("virtual", channel, listen=0.3)
+    finally:
+        stop.set()
+        thread.join()
+        bus.shutdown()
+    assert main(["machine", "course", "--bus", "nosuch", "--channel", "x", "--out",
+                 str(tmp_path / "m")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--bus" in err[0] and not (tmp_path / "m").exists()

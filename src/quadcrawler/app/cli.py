@@ -766,7 +766,7 @@ def _controller(args: argparse.Namespace) -> int:
 
 def _machine(args: argparse.Namespace) -> int:
     from ..hardware.can_bus import open_bus
-    from ..hardware.machine_node import run_machine, stop_on_signals
+    from ..hardware.machine_node import check_no_other_machine, run_machine, stop_on_signals
     from ..hardware.provenance import log_provenance
     from ..scenario import load_scenario
     from .bus_report import write_machine_run
@@ -777,6 +777,7 @@ def _machine(args: argparse.Namespace) -> int:
     _check_seconds(args.wait, "--wait", 86400.0)
     scenario = load_scenario(args.scenario)
     open_bus(args.bus, args.channel).shutdown()  # an unknown interface or channel: exit 2 now
+    check_no_other_machine(args.bus, args.channel)
     prov = log_provenance("machine", scenario=scenario, engine=args.engine,
                           scenario_given=args.scenario)
     with atomic_output_dir(args.out) as tmp, stop_on_signals() as stop:

@@ -125,6 +125,7 @@ class TappedBus:
         self.first_feedback_at: float | None = None
         self.last_feedback_at: float | None = None
         self.latched_sent_at: float | None = None
+        self.feedback_before_latch: float | None = None
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         frame = self._held.popleft() if self._held else self.bus.recv(timeout=timeout)
@@ -142,6 +143,7 @@ class TappedBus:
             self.log.put(frame, sent=True)
         if self.latched_sent_at is None and self.node.latched is not None:
             self.latched_sent_at = time.time()
+            self.feedback_before_latch = self.last_feedback_at
 
     def wait_for_feedback(self, stop: threading.Event, timeout: float | None = None) -> bool:
         """Take frames (held) until an ``ECU_STATUS`` arrives; False on ``stop`` or timeout."""
@@ -213,7 +215,9 @@ def run_controller_side(controller: NodeController, duration: float, *, interfac
         The node's run and its metrics: the node's figures, ``log``,
         ``log_errors``, ``waited_for_machine_s``, ``first_feedback_at`` (epoch
         s), ``last_feedback_at``, ``safe_state_sent_at`` (the first command frame
-        sent latched) and ``safe_state_after_last_feedback_ms``, ``ended_by``.
+        sent latched), ``last_feedback_before_safe_state_at`` and
+        ``safe_state_after_last_feedback_ms`` (from that feedback to that
+        frame), ``ended_by``.
     """
     from .provenance import write_sidecar
 
@@ -248,10 +252,11 @@ def run_controller_side(controller: NodeController, duration: float, *, interfac
     m["waited_for_machine_s"] = t_wait
     m["first_feedback_at"] = tap.first_feedback_at
     m["last_feedback_at"] = tap.last_feedback_at
+    m["last_feedback_before_safe_state_at"] = tap.feedback_before_latch
     m["safe_state_sent_at"] = tap.latched_sent_at
     after = None
-    if tap.latched_sent_at is not None and tap.last_feedback_at is not None:
-        after = 1e3 * (tap.latched_sent_at - tap.last_feedback_at)
+    if tap.latched_sent_at is not None and tap.feedback_before_latch is not None:
+        after = 1e3 * (tap.latched_sent_at - tap.feedback_before_latch)
     m["safe_state_after_last_feedback_ms"] = after
     m["ended_by"] = ("stop" if stop.is_set() else "duration" if came else "no machine")
     return run, m

@@ -13,8 +13,9 @@ bus drives it: ``quadcrawler controller`` in another process, a PLC, a C++ node.
 Before the first command frame the machine **stands**: the ECU is in
 ``INIT`` (valves closed, drives zero), it sends its feedback each cycle so a
 controller can lock on, and the engine is held at its settled initial pose
-(not stepped), so the course, the operator's script and the truth trace all
-start at the first command frame (``first_command_at``). From there the
+(not stepped; a throwaway copy of the engine was stepped before the bus opened,
+so its compiled kernels are loaded), so the course, the operator's script and
+the truth trace all start at the first command frame (``first_command_at``). From there the
 engine steps in real time; the run ends ``duration`` s later (default the
 scenario's), or when ``stop`` is set (SIGINT/SIGTERM in the command:
 :func:`stop_on_signals`), or after ``wait_timeout`` s without a controller.
@@ -43,7 +44,8 @@ from .ecu import EcuEmulator, EcuSettings
 from .interface import ActuatorCommand, SensorFrame, SimulatedHardware
 from .loop import LoopStats, run_fixed_rate
 
-__all__ = ["MachineRun", "WatchdogTrip", "run_machine", "stop_on_signals"]
+__all__ = ["MachineRun", "WatchdogTrip", "check_no_other_machine", "run_machine",
+           "stop_on_signals"]
 
 
 @contextmanager
@@ -69,6 +71,26 @@ def stop_on_signals(signals: tuple[int, ...] = (signal.SIGINT, signal.SIGTERM)
     finally:
         for s, h in before.items():
             signal.signal(s, h)
+
+
+def check_no_other_machine(interface: str, channel: str, listen: float = 0.3) -> None:
+    """Listen ``listen`` s on the channel; another machine's ``ECU_STATUS`` there ->
+    :class:`~quadcrawler.errors.InputError` (two ECUs answering one controller)."""
+    from ..errors import InputError
+    from .can_bus import open_bus
+    from .codec import FrameCodec
+
+    status_id = FrameCodec().frame_ids["ECU_STATUS"]
+    bus = open_bus(interface, channel)
+    try:
+        t_end = time.monotonic() + listen
+        while (left := t_end - time.monotonic()) > 0:
+            frame = bus.recv(timeout=left)
+            if frame is not None and frame.arbitration_id == status_id:
+                raise InputError("another machine (ECU_STATUS frames) is already on this "
+                                 "channel", file="<argument>", key="--channel", value=channel)
+    finally:
+        bus.shutdown()
 
 
 class _StandsUntilCommanded(SimulatedHardware):
@@ -234,6 +256,13 @@ def run_machine(scenario, engine: str = "kinematic", *, interface: str, channel:
     period = settings.period
     n_course = int(round(T / period)) + 10
     cfg = control_config(scenario)
+    # a throwaway engine stepped a few periods first: its kernels compile (or load from the
+    # cache) now, not in the first cycle of the course (a stall of seconds on the bus)
+    twin = EngineHardware(scenario, engine, seed=cfg.seed, trace_cycles=4)
+    for _ in range(3):
+        twin.write(ActuatorCommand.stop(safe=True))
+        twin.advance(period)
+    del twin
     plant = EngineHardware(scenario, engine, seed=cfg.seed, trace_cycles=n_course)
     held = _StandsUntilCommanded(plant)
     t_op = np.arange(int(round(T / period)) + 1) * period
