@@ -19,6 +19,7 @@ Before the bus opens, a throwaway copy of the controller runs a few cycles
 
 from __future__ import annotations
 
+import signal
 import sys
 import threading
 import time
@@ -258,5 +259,7 @@ def run_controller_side(controller: NodeController, duration: float, *, interfac
     if tap.latched_sent_at is not None and tap.feedback_before_latch is not None:
         after = 1e3 * (tap.latched_sent_at - tap.feedback_before_latch)
     m["safe_state_after_last_feedback_ms"] = after
-    m["ended_by"] = ("stop" if stop.is_set() else "duration" if came else "no machine")
+    signum = getattr(stop, "signum", None)  # set by machine_node.stop_on_signals
+    m["ended_by"] = ((f"signal {signal.Signals(signum).name}" if signum else "stop")
+                     if stop.is_set() else "duration" if came else "no machine")
     return run, m
