@@ -2,7 +2,9 @@
 
 Speed targets live here, not in timed tests. Every figure is a median over
 ``repeat`` timings, after a warm-up that compiles the kernels. What each key
-measures is in ``docs/performance.md``.
+measures is in ``docs/performance.md``; the issues' targets the figures are held to are
+:data:`TARGETS`. The benchmarks and the table they make are one coherent unit (one place
+for every figure of ``quadcrawler bench``, each a small function beside the others).
 """
 
 from __future__ import annotations

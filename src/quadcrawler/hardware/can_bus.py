@@ -19,6 +19,7 @@ command frames. :class:`CanHardware` puts it on a bus.
 from __future__ import annotations
 
 import math
+import threading
 import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -70,7 +71,8 @@ def open_bus(interface: str, channel: str, **config: Any) -> can.BusABC:
                                                                 can.interfaces.VALID_INTERFACES),
                          file="<argument>", key="--bus", value=interface)
     try:
-        return can.Bus(interface=interface, channel=channel, **config)
+        bus = can.Bus(interface=interface, channel=channel, **config)
+        return _without_echo(bus) if interface in ECHOING_INTERFACES else bus
     except can.exceptions.CanInterfaceNotImplementedError as exc:
         raise InputError(f"CAN interface not available here: {' '.join(str(exc).split())}",
                          file="<argument>", key="--bus", value=interface) from None
@@ -78,6 +80,71 @@ def open_bus(interface: str, channel: str, **config: Any) -> can.BusABC:
         raise InputError(f"cannot open CAN channel on interface {interface!r}: "
                          f"{' '.join(str(exc).split())}", file="<argument>", key="--channel",
                          value=channel) from None
+
+
+ECHOING_INTERFACES = ("udp_multicast",)
+"""python-can interfaces whose bus objects receive their own frames back (the multicast
+group's loopback: python-can does not filter them); :func:`open_bus` wraps them so that a
+node sees, as on CAN, only the other nodes' frames."""
+
+
+def _without_echo(bus: can.BusABC) -> can.BusABC:
+    """``bus`` behind :class:`EchoFilter` (built here: python-can loads only with a bus)."""
+    import can
+
+    class EchoFilter(can.BusABC):
+        """A bus that drops its own frames coming back: each frame sent is counted by its
+        identifier and bytes, and as many received frames equal to it are dropped. (A
+        frame of another node equal to one sent here, identifier and source address
+        included, is indistinguishable from the echo: the count keeps the number of the
+        others' frames right.)"""
+
+        def __init__(self, inner: can.BusABC) -> None:
+            self._inner = inner
+            self._sent: dict[tuple[int, bytes], int] = {}
+            self._lock = threading.Lock()
+            super().__init__(channel=getattr(inner, "channel_info", None))
+            self.channel_info = getattr(inner, "channel_info", "")
+
+        def send(self, msg: can.Message, timeout: float | None = None) -> None:
+            key = (msg.arbitration_id, bytes(msg.data))
+            with self._lock:
+                self._sent[key] = self._sent.get(key, 0) + 1
+            try:
+                self._inner.send(msg, timeout)
+            except BaseException:
+                with self._lock:
+                    self._sent[key] -= 1
+                raise
+
+        def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+            deadline = None if timeout is None else time.monotonic() + timeout
+            while True:
+                left = None if deadline is None else max(0.0, deadline - time.monotonic())
+                msg = self._inner.recv(left)
+                if msg is None:
+                    return None, False
+                key = (msg.arbitration_id, bytes(msg.data))
+                with self._lock:
+                    n = self._sent.get(key, 0)
+                    if n:
+                        if n == 1:
+                            del self._sent[key]
+                        else:
+                            self._sent[key] = n - 1
+                        continue  # our own frame, back from the group
+                return msg, False
+
+        def fileno(self) -> int:
+            return self._inner.fileno()
+
+        def shutdown(self) -> None:
+            try:
+                self._inner.shutdown()
+            finally:
+                super().shutdown()
+
+    return EchoFilter(bus)
 
 
 @dataclass(frozen=True)

@@ -34,7 +34,6 @@ does; a bus that fails under one side (``bus_off_at``) leaves the other running
 from __future__ import annotations
 
 import dataclasses
-import sys
 import threading
 import time
 import uuid
@@ -48,6 +47,7 @@ import numpy as np
 
 from .can_bus import CanHardware, ControllerEndpoint, open_bus
 from .codec import FrameCodec, load_database
+from .controller_side import run_controller_side, switch_interval
 from .ecu import EcuEmulator, EcuSettings, FeedbackFault
 from .interface import SimulatedHardware
 from .loop import LoopStats, paused_gc, run_fixed_rate
@@ -63,8 +63,8 @@ from .node import (
 if TYPE_CHECKING:  # annotations only
     import can
 
-__all__ = ["BusEvents", "BusRun", "BusSetup", "EngineRun", "run_bus", "run_controller_side",
-           "run_engine_sil", "run_fake_sil", "scenario_operator"]
+__all__ = ["BusEvents", "BusRun", "BusSetup", "EngineRun", "logged_bus", "run_bus",
+           "run_controller_side", "run_engine_sil", "run_fake_sil", "scenario_operator"]
 
 
 @dataclass(frozen=True)
@@ -155,17 +155,6 @@ class BusRun:
         m["log_errors"] = self.log_errors
         m["log_error"] = self.log_error
         return m
-
-
-@contextmanager
-def _switch_interval(seconds: float) -> Iterator[None]:
-    """Python's thread switch interval set to ``seconds`` inside the block."""
-    before = sys.getswitchinterval()
-    sys.setswitchinterval(seconds)
-    try:
-        yield
-    finally:
-        sys.setswitchinterval(before)
 
 
 class _Forward:
@@ -282,7 +271,7 @@ def run_bus(plant: SimulatedHardware, controller: NodeController, duration: floa
             if not stop.wait(shutdown_controller_bus_at):
                 ctl_bus.shutdown()
 
-        with paused_gc(), _switch_interval(bus.switch_interval):
+        with paused_gc(), switch_interval(bus.switch_interval):
             threads = [threading.Thread(target=controller_thread, name="controller")]
             if shutdown_controller_bus_at is not None:
                 threads.append(threading.Thread(target=killer, name="bus-failure", daemon=True))
@@ -321,63 +310,20 @@ def run_fake_sil(duration: float, log_path: str | Path | None, *, interface: str
     from ..machine import load_machine
     from .interface import FakeHydraulicPlant
     from .node import HoldPostureController
+    from .provenance import controller_info, log_provenance, write_sidecar
 
     machine = machine or load_machine("default")
     t_release = 0.8 * duration
     operator = ScriptedOperator(np.array([0.0, 1.0, t_release]), np.array([0.0, 0.3, 0.3]),
                                 np.array([0.0, 0.05, 0.05]), np.array([True, True, False]))
-    return run_bus(FakeHydraulicPlant.for_machine(machine),
-                   HoldPostureController.for_machine(machine), duration, operator=operator,
-                   bus=BusSetup(interface, channel, log_path))
-
-
-def run_controller_side(controller: NodeController, duration: float, *, interface: str,
-                        channel: str, log_path: str | Path | None = None,
-                        settings: NodeSettings | None = None) -> tuple[ControllerRun, dict]:
-    """The controller node alone on a bus (a machine's ECU, or an emulator elsewhere).
-
-    Opens two bus objects on ``interface``/``channel`` (the node's and the
-    logger's), logs the bus like :func:`run_bus`, runs
-    :func:`~quadcrawler.hardware.node.run_controller` for ``duration`` s.
-
-    Returns
-    -------
-    ControllerRun, dict
-        The node's run and its metrics (with ``log``, ``log_errors``).
-    """
-    import can
-
-    node_bus = open_bus(interface, channel)
-    log_bus = open_bus(interface, channel) if log_path is not None else None
-    notifier = logger = forward = None
-    try:
-        if log_bus is not None:
-            logger = can.Logger(str(log_path))
-            forward = _Forward(logger)
-            notifier = can.Notifier(log_bus, [forward], timeout=0.05)
-        node = ControllerNode(controller, settings)
-        with _switch_interval(2e-4):
-            run = run_controller(CanHardware(node_bus), node, duration)
-    finally:
-        t_end = time.time()  # the bus's clock (python-can stamps frames with time.time())
-        try:
-            if notifier is not None:
-                notifier.stop()
-                # what arrived before the node stopped; the machine's side may go on sending
-                while ((frame := log_bus.recv(timeout=0.05)) is not None
-                       and frame.timestamp <= t_end):
-                    forward(frame)
-            if logger is not None:
-                logger.stop()
-        finally:
-            node_bus.shutdown()
-            if log_bus is not None:
-                log_bus.shutdown()
-    m = run.metrics()
-    m["log"] = None if log_path is None else str(log_path)
-    m["log_errors"] = 0 if forward is None else forward.errors
-    m["log_error"] = None if forward is None else forward.first_error
-    return run, m
+    started = log_provenance("sil", machine=machine, engine="fake",
+                             controller=controller_info(machine=machine))
+    run = run_bus(FakeHydraulicPlant.for_machine(machine),
+                  HoldPostureController.for_machine(machine), duration, operator=operator,
+                  bus=BusSetup(interface, channel, log_path))
+    if log_path is not None:
+        write_sidecar(log_path, started)
+    return run
 
 
 def scenario_operator(scenario, duration: float, period: float = 0.01,
@@ -405,8 +351,12 @@ class EngineRun:
 
 
 @contextmanager
-def _logged(log_bus, log_path: Path | None) -> Iterator[_Forward | None]:
-    """Log every frame seen by ``log_bus`` to ``log_path`` (BLF/ASC) inside the block."""
+def logged_bus(log_bus, log_path: Path | None) -> Iterator[_Forward | None]:
+    """Log every frame seen by ``log_bus`` to ``log_path`` (BLF/ASC) inside the block.
+
+    At the end, what the notifier had not taken yet is logged up to the block's
+    end (by bus timestamp: another process on the bus may go on sending).
+    """
     import can
 
     if log_path is None:
@@ -418,9 +368,11 @@ def _logged(log_bus, log_path: Path | None) -> Iterator[_Forward | None]:
     try:
         yield forward
     finally:
+        t_end = time.time()  # the bus's clock (python-can stamps frames on time.time's scale)
         try:
             notifier.stop()
-            while (frame := log_bus.recv(timeout=0.05)) is not None:
+            while ((frame := log_bus.recv(timeout=0.05)) is not None
+                   and frame.timestamp <= t_end):
                 forward(frame)
         finally:
             logger.stop()
@@ -465,6 +417,7 @@ def run_engine_sil(scenario, engine: str = "kinematic", *, duration: float | Non
     from ..control.closed_loop import control_config
     from .engines import EngineHardware
     from .posture import PostureController
+    from .provenance import controller_info, log_provenance, write_sidecar
 
     bus = bus or BusSetup()
     events = events or BusEvents()
@@ -484,6 +437,8 @@ def run_engine_sil(scenario, engine: str = "kinematic", *, duration: float | Non
     operator = scenario_operator(scenario, T, period, events.deadman_release)
     log = None if bus.log_path is None else Path(bus.log_path)
     bus = dataclasses.replace(bus, log_path=log)
+    started = log_provenance("sil", scenario=scenario, engine=engine,
+                             controller=controller_info(scenario=scenario))
     setup_s = time.perf_counter() - wall0
     if clock == "realtime":
         run = run_bus(plant, ctrl, T, operator=operator, bus=bus, events=BusEvents(
@@ -494,6 +449,8 @@ def run_engine_sil(scenario, engine: str = "kinematic", *, duration: float | Non
     else:
         node, ecu, m = _lockstep(plant, ctrl, operator, n, period, bus, events)
     wall = time.perf_counter() - wall0
+    if log is not None:
+        write_sidecar(log, started)
     m = _engine_metrics(m, scenario, engine, plant, ctrl, node, T)
     m["wall_time_s"] = wall
     m["setup_time_s"] = setup_s
@@ -520,7 +477,7 @@ def _lockstep(plant: SimulatedHardware, ctrl: NodeController, operator: Scripted
     n_lat = misses = cycles = no_feedback = n_cyc = 0
     error = None
     try:
-        with _logged(log_bus, log) as forward:
+        with logged_bus(log_bus, log) as forward:
             db = None if bus.dbc is None else load_database(bus.dbc)
             ecu = EcuEmulator(plant, ecu_bus, fault=fault, trace_cycles=n + 10, db=db)
             op_codec = FrameCodec(db)
