@@ -263,3 +263,32 @@ def test_a_second_machine_on_a_channel_is_refused_and_a_bad_interface_exits_2(tm
                  str(tmp_path / "m")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--bus" in err[0] and not (tmp_path / "m").exists()
+
+
+def test_udp_multicast_bus_sees_only_the_other_nodes_frames():
+    # python-can's udp_multicast bus receives its own frames back (the group's loopback);
+    # open_bus drops them by count, so a node sees what it would on CAN, and a second node
+    # sending the very same frame (a clone on the same address) is still seen once
+    import random
+
+    import can
+
+    from quadcrawler.hardware.can_bus import open_bus
+
+    group = f"239.74.{random.randrange(1, 250)}.{random.randrange(1, 250)}"
+    port = random.randrange(40000, 60000)
+    a, b = (open_bus("udp_multicast", group, port=port) for _ in range(2))
+    try:
+        frame = can.Message(arbitration_id=0x18EEFF80, data=bytes(range(8)), is_extended_id=True)
+        a.send(frame)
+        got = b.recv(1.0)
+        assert got is not None and bytes(got.data) == bytes(range(8))
+        assert a.recv(0.3) is None  # its own frame, dropped
+        a.send(frame)
+        b.send(frame)  # the clone's frame: equal to a's
+        seen_a = [m for m in iter(lambda: a.recv(0.3), None)]
+        seen_b = [m for m in iter(lambda: b.recv(0.3), None)]
+        assert len(seen_a) == 1 and len(seen_b) == 1  # each sees the other's one frame
+    finally:
+        a.shutdown()
+        b.shutdown()
