@@ -63,6 +63,7 @@ LAZY_THIRD_PARTY = {
     "scipy": "rotations, solvers and spatial queries of the model's heavier paths",
     "can": "python-can: the bus (hardware/)",
     "cantools": "the DBC database (hardware/)",
+    "mcap": "MCAP files of a decoded bus log (calibration/convert.py)",
     "tqdm": "progress bars (_progress)",
     "rich": "tables and bars of the commands (app/)",
     "imageio": "videos of the MuJoCo plant (engines/mujoco/render)",

@@ -1,0 +1,393 @@
+"""The calibration test plan: what to drive, in which order, and what each segment identifies.
+
+:func:`build_plan` lays out, for a machine standing on level ground with the posture
+controller off (the plan drives the spools and the sprockets open loop):
+
+1. ``settle`` and ``stand_still`` (all valves closed, drives at rest): the IMU's gyro
+   and accelerometer biases (the machine level, standing still);
+2. ``steps_leg{i}`` per leg, one leg at a time: spool steps of both signs at several
+   openings (the extensions fitted; a retraction lowers through the counterbalance valve):
+   the valve's deadband, flow gain (``max_flow_lpm``), dead time and time constant;
+3. ``sweep``: all four legs raised and lowered together in small steps, held still at
+   each: the static chamber pressures against the leg angles, so the platform mass
+   and the payload's centre of gravity;
+4. ``drive``: a straight drive at two sprocket speeds: the track speed gain (effective
+   sprocket radius), where a ground-speed reference is logged beside the bus;
+5. ``held_out``: all four legs stepped together at openings the fit never sees:
+   the validation of the fitted machine;
+6. ``stand_still_end``.
+
+:class:`CalibrationPlan` holds the script (one spool and drive command per 10 ms
+cycle), its segments and an operator's table; :func:`write_plan` writes it as
+``plan.toml`` (a scenario-like file: the machine, the initial pose, the segments and
+the command breakpoints) and ``plan.md``/``plan.csv`` (the table an operator follows);
+:func:`load_plan` reads it back. :class:`PlanPlayer` plays it on the controller node
+(a :class:`~quadcrawler.hardware.node.NodeController`), and :func:`record_plan` runs
+it over a bus in lockstep against a simulated machine and logs the bus (the round
+trip of the tests).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import tomllib
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+
+__all__ = ["PERIOD", "CalibrationPlan", "PlanPlayer", "Segment", "build_plan", "load_plan",
+           "plan_scenario", "record_plan", "write_plan"]
+
+PERIOD = 0.01
+"""The plan's command period, s (the bus cycle)."""
+
+STEP_OPENINGS = (14.0, 22.0, 40.0, 70.0)
+"""Spool openings of the step segments, % (the default deadband is 10 %)."""
+
+HELD_OUT_OPENINGS = (28.0, -34.0, 45.0, -18.0, 33.0, -26.0)
+"""Spool openings of the held-out segment, % (leg i starts i places further on)."""
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One segment of the plan: ``[start, end)`` s, its kind, legs and what it identifies."""
+
+    name: str
+    kind: str
+    start: float
+    end: float
+    identifies: str
+    legs: tuple[int, ...] = ()
+
+
+@dataclass(frozen=True, eq=False)
+class CalibrationPlan:
+    """The script: per 10 ms cycle the spool (%) and drive (rad/s) commands; its segments."""
+
+    machine: str
+    alpha0_deg: tuple[float, float, float, float]
+    spool: np.ndarray
+    drive: np.ndarray
+    segments: tuple[Segment, ...]
+    period: float = PERIOD
+
+    @property
+    def duration(self) -> float:
+        return self.spool.shape[0] * self.period
+
+    @property
+    def n(self) -> int:
+        return int(self.spool.shape[0])
+
+    def segment(self, name: str) -> Segment:
+        for s in self.segments:
+            if s.name == name:
+                return s
+        raise KeyError(name)
+
+
+class _Script:
+    def __init__(self, period: float) -> None:
+        self.period = period
+        self.spool: list[np.ndarray] = []
+        self.drive: list[np.ndarray] = []
+        self.segments: list[Segment] = []
+
+    @property
+    def t(self) -> float:
+        return len(self.spool) * self.period
+
+    def hold(self, seconds: float, spool=(0.0,) * 4, drive=(0.0,) * 4) -> None:
+        n = max(1, int(round(seconds / self.period)))
+        self.spool += [np.array(spool, dtype=float)] * n
+        self.drive += [np.array(drive, dtype=float)] * n
+
+    def segment(self, name: str, kind: str, t0: float, identifies: str,
+                legs: tuple[int, ...] = ()) -> None:
+        self.segments.append(Segment(name, kind, round(t0, 6), round(self.t, 6), identifies,
+                                     legs))
+
+
+def build_plan(machine, machine_ref: str = "default", *, alpha0_deg: float = 60.0,
+               drive_rates: tuple[float, float] = (1.0, 2.0)) -> CalibrationPlan:
+    """The test plan of ``machine`` (see the module docstring).
+
+    Parameters
+    ----------
+    machine : Machine
+    machine_ref : str
+        How the plan file names the machine (a shipped name or a path).
+    alpha0_deg : float
+        The legs' starting angle, deg (within every leg's limits).
+    drive_rates : (float, float), rad/s
+        The two sprocket speeds of the drive segment.
+    """
+    from ..machine import machine_hydraulics
+
+    hyd = machine_hydraulics(machine)
+    for leg in machine.legs:
+        lo, hi = (math.degrees(a) for a in leg.alpha_limits)
+        if not lo + 8.0 <= alpha0_deg <= hi - 8.0:
+            raise InputError(f"the plan's start angle must lie 8 deg inside leg "
+                             f"{leg.name}'s limits [{lo:g}, {hi:g}]", key="alpha0_deg",
+                             value=alpha0_deg)
+    ratio = np.asarray(hyd.rod_area / hyd.cap_area, dtype=float)
+    s = _Script(PERIOD)
+    s.hold(1.0)
+    s.segment("settle", "rest", 0.0, "nothing (the machine settles)")
+    t0 = s.t
+    s.hold(3.0)
+    s.segment("stand_still", "stand_still", t0, "IMU gyro and accelerometer biases")
+    for i in range(4):
+        t0 = s.t
+        for u in STEP_OPENINGS:
+            cmd = np.zeros(4)
+            cmd[i] = u
+            s.hold(0.4, cmd)
+            s.hold(0.5)
+            cmd[i] = -u
+            s.hold(0.4, cmd)
+            s.hold(0.5)
+        s.segment(f"steps_leg{i + 1}", "steps", t0, "valve deadband, flow gain "
+                  "(max_flow_lpm), dead time, time constant of this leg", (i,))
+    t0 = s.t
+    for u, seconds in ((25.0, 1.2), (25.0, 1.2), (-25.0, 1.2), (-25.0, 1.2), (-25.0, 1.2),
+                       (25.0, 1.2)):
+        s.hold(seconds if u > 0 else seconds * float(np.mean(ratio)), (u,) * 4)
+        s.hold(1.2)
+    s.segment("sweep", "sweep", t0, "static chamber pressures against the leg angles: "
+              "platform mass, payload centre of gravity", (0, 1, 2, 3))
+    t0 = s.t
+    for rate in drive_rates:
+        s.hold(3.0, drive=(rate,) * 4)
+    s.hold(1.5)
+    s.segment("drive", "drive", t0, "track speed gain (effective sprocket radius) against a "
+              "ground-speed reference")
+    t0 = s.t
+    k = len(HELD_OUT_OPENINGS)
+    for j in range(k):
+        cmd = np.array([HELD_OUT_OPENINGS[(j + i) % k] for i in range(4)])
+        s.hold(0.5, cmd)
+        s.hold(0.4)
+    s.segment("held_out", "held_out", t0, "nothing: the validation of the fitted machine",
+              (0, 1, 2, 3))
+    t0 = s.t
+    s.hold(1.5)
+    s.segment("stand_still_end", "rest", t0, "nothing (rest at the end)")
+    return CalibrationPlan(machine_ref, (alpha0_deg,) * 4, np.array(s.spool),
+                           np.array(s.drive), tuple(s.segments))
+
+
+def _breakpoints(plan: CalibrationPlan) -> list[int]:
+    """Cycles at which the commands change (and the first)."""
+    both = np.hstack([plan.spool, plan.drive])
+    change = np.any(np.diff(both, axis=0) != 0.0, axis=1)
+    return [0] + [int(k) + 1 for k in np.flatnonzero(change)]
+
+
+def write_plan(plan: CalibrationPlan, folder: Path) -> list[Path]:
+    """Write ``plan.toml``, ``plan.md`` and ``plan.csv`` into ``folder``."""
+    ks = _breakpoints(plan)
+    lines = ["# quadcrawler calibration plan (quadcrawler calibrate plan): commands held",
+             "# between the breakpoints; the posture controller off, level ground.",
+             f'machine = "{plan.machine}"', f"duration = {plan.duration:.2f}",
+             f"period = {plan.period}", "", "[initial]",
+             f"alpha_deg = [{', '.join(f'{a:g}' for a in plan.alpha0_deg)}]", ""]
+    for seg in plan.segments:
+        lines += ["[[segment]]", f'name = "{seg.name}"', f'kind = "{seg.kind}"',
+                  f"start = {seg.start:.2f}", f"end = {seg.end:.2f}",
+                  f'identifies = "{seg.identifies}"',
+                  f"legs = [{', '.join(str(i + 1) for i in seg.legs)}]", ""]
+    lines += ["[commands]", f"time = [{', '.join(f'{k * plan.period:.2f}' for k in ks)}]",
+              "spool_percent = [" + ", ".join(
+                  "[" + ", ".join(f"{v:g}" for v in plan.spool[k]) + "]" for k in ks) + "]",
+              "drive_rad_s = [" + ", ".join(
+                  "[" + ", ".join(f"{v:g}" for v in plan.drive[k]) + "]" for k in ks) + "]", ""]
+    toml = folder / "plan.toml"
+    toml.write_text("\n".join(lines), encoding="utf-8")
+    rows = []
+    for j, k in enumerate(ks):
+        end = ks[j + 1] if j + 1 < len(ks) else plan.n
+        t = k * plan.period
+        seg = next(s.name for s in plan.segments if s.start - 1e-9 <= t < s.end - 1e-9)
+        rows.append((f"{t:.2f}", f"{(end - k) * plan.period:.2f}", seg,
+                     *(f"{v:g}" for v in plan.spool[k]), *(f"{v:g}" for v in plan.drive[k])))
+    head = ("t_s", "hold_s", "segment", "spool1_pct", "spool2_pct", "spool3_pct",
+            "spool4_pct", "drive1_rad_s", "drive2_rad_s", "drive3_rad_s", "drive4_rad_s")
+    with open(folder / "plan.csv", "w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(head)
+        w.writerows(rows)
+    md = ["# Calibration plan", "",
+          f"Machine `{plan.machine}`, {plan.duration:.1f} s, commands every "
+          f"{plan.period * 1e3:.0f} ms. Level ground, room around the machine, the posture "
+          "controller off: the spools and sprockets are driven open loop (`plan.toml` played "
+          "by the controller node, or by an operator from the table below). Start with every "
+          f"leg at {plan.alpha0_deg[0]:g} deg. Record the bus for the whole plan.", "",
+          "| segment | start s | end s | identifies |", "|---|---|---|---|"]
+    md += [f"| {s.name} | {s.start:.2f} | {s.end:.2f} | {s.identifies} |"
+           for s in plan.segments]
+    md += ["", "## Commands (held until the next row)", "",
+           "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    md += ["| " + " | ".join(r) + " |" for r in rows]
+    (folder / "plan.md").write_text("\n".join(md) + "\n", encoding="utf-8")
+    return [toml, folder / "plan.md", folder / "plan.csv"]
+
+
+def load_plan(path: str | Path) -> CalibrationPlan:
+    """Read a ``plan.toml`` written by :func:`write_plan`; bad input -> InputError."""
+    from .._validate import Table
+
+    file = Path(path)
+    try:
+        data = tomllib.loads(file.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError("no such file", file=file) from None
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise InputError(f"not a readable plan file: {exc}", file=file) from None
+    top = Table(data, file)
+    period = top.number("period", PERIOD, positive=True)
+    duration = top.number("duration", positive=True)
+    alpha = top.table("initial", required=True).vector("alpha_deg", 4)
+    cmd = top.table("commands", required=True)
+    t = cmd.vector("time", None)
+    spool = cmd.matrix("spool_percent", 4, low=-100.0, high=100.0)
+    drive = cmd.matrix("drive_rad_s", 4, low=-20.0, high=20.0)
+    if spool.shape[0] != t.size or drive.shape[0] != t.size:
+        raise cmd.error("time", "expected one spool and drive row per time", t.size)
+    n = int(round(duration / period))
+    k = np.clip(np.round(t / period).astype(int), 0, n)
+    idx = np.searchsorted(k, np.arange(n), side="right") - 1
+    segs = []
+    for j, seg in enumerate(data.get("segment", [])):
+        st = Table(seg, file, f"segment[{j}]")
+        segs.append(Segment(st.string("name"), st.string("kind"), st.number("start"),
+                            st.number("end"), st.string("identifies", ""),
+                            tuple(int(x) - 1 for x in st.raw("legs", []))))
+    return CalibrationPlan(top.string("machine", "default"), tuple(float(a) for a in alpha),
+                           spool[idx], drive[idx], tuple(segs), period)
+
+
+class PlanPlayer:
+    """A :class:`~quadcrawler.hardware.node.NodeController` playing a plan open loop.
+
+    The node calls it once per cycle with usable feedback; call ``k`` returns the
+    plan's command of cycle ``k`` (after the plan: valves closed, drives at rest).
+    """
+
+    def __init__(self, plan: CalibrationPlan) -> None:
+        self.plan = plan
+        self.k = 0
+
+    def __call__(self, frame, operator):
+        from ..hardware.interface import ActuatorCommand
+
+        k = self.k
+        self.k += 1
+        if k >= self.plan.n:
+            return ActuatorCommand(np.zeros(4), np.zeros(4))
+        return ActuatorCommand(self.plan.spool[k], self.plan.drive[k])
+
+
+def plan_scenario(machine_path: str | Path, alpha0_deg, duration: float, name: str = "calibration"):
+    """The scenario a plan runs in: the machine on flat ground, legs at ``alpha0_deg``,
+    no scenario inputs (the plan's commands come over the bus)."""
+    from ..scenario import scenario_from_dict
+
+    data = {"name": name, "machine": str(Path(machine_path).absolute())
+            if Path(str(machine_path)).suffix == ".toml" else str(machine_path),
+            "duration": float(duration), "dt": 0.01,
+            "initial": {"alpha_deg": [float(a) for a in alpha0_deg]},
+            "terrain": {"kind": "flat"},
+            "inputs": {"time": [0.0, float(duration)],
+                       "alpha_rate_deg_s": [[0.0] * 4, [0.0] * 4],
+                       "sprocket_rate": [[0.0] * 4, [0.0] * 4]}}
+    return scenario_from_dict(data)
+
+
+@dataclass
+class PlanRecording:
+    """What :func:`record_plan` did: the log, the truth CSV, the plant and the node."""
+
+    log_path: Path
+    truth_path: Path | None
+    plant: object
+    node: object
+    cycles: int
+
+
+def record_plan(plan: CalibrationPlan, machine_path: str | Path, log_path: str | Path, *,
+                engine: str = "kinematic", truth_path: str | Path | None = None,
+                seed: int = 0) -> PlanRecording:
+    """Play ``plan`` over a virtual bus in lockstep against a simulated machine, logged.
+
+    The machine of ``machine_path`` on ``engine`` behind the ECU emulator, the
+    operator station holding the deadman at standstill, the controller node running
+    :class:`PlanPlayer`: each 10 ms the operator's frame, the ECU's cycle (commands in,
+    the plant stepped, feedback out), then the node's cycle on the feedback -- as
+    :func:`~quadcrawler.hardware.sil.run_engine_sil` runs its lockstep clock. Every
+    frame is logged to ``log_path`` (``.blf``/``.asc``); ``truth_path`` (optional)
+    gets the engine's true pose per cycle as a CSV (``t,x,y,z,roll,pitch,yaw``: the
+    ground-speed reference of the drive segment).
+    """
+    import time
+
+    import can
+
+    from ..hardware.can_bus import CanHardware, open_bus
+    from ..hardware.codec import FrameCodec
+    from ..hardware.ecu import EcuEmulator
+    from ..hardware.engines import EngineHardware
+    from ..hardware.loop import paused_gc
+    from ..hardware.node import ControllerNode
+
+    scenario = plan_scenario(machine_path, plan.alpha0_deg, plan.duration + 1.0)
+    n = plan.n + 2
+    plant = EngineHardware(scenario, engine, seed=seed, trace_cycles=n + 10)
+    player = PlanPlayer(plan)
+    channel = f"quadcrawler-calib-{uuid.uuid4().hex[:8]}"
+    buses = [open_bus("virtual", channel) for _ in range(4)]
+    ecu_bus, op_bus, ctl_bus, log_bus = buses
+    log = Path(log_path)
+    try:
+        logger = can.Logger(str(log))
+
+        def forward(msg) -> None:
+            msg.channel = None
+            logger(msg)
+
+        notifier = can.Notifier(log_bus, [forward], timeout=0.05)
+        try:
+            ecu = EcuEmulator(plant, ecu_bus, trace_cycles=n + 10)
+            op_codec = FrameCodec()
+            node = ControllerNode(player)
+            hw = CanHardware(ctl_bus)
+            op = {"ForwardSpeed": 0.0, "YawRate": 0.0, "Deadman": 1.0}
+            with paused_gc():
+                for k in range(n):
+                    op_bus.send(op_codec.encode("OPERATOR_CMD", op))
+                    if not ecu.cycle(k * plan.period):
+                        break
+                    arrival = hw.wait_feedback(time.monotonic() + plan.period)
+                    hw.write(node.cycle(hw.endpoint, arrival is not None))
+        finally:
+            notifier.stop()
+            while (frame := log_bus.recv(timeout=0.05)) is not None:
+                forward(frame)
+            logger.stop()
+    finally:
+        for b in buses:
+            b.shutdown()
+    truth = None
+    if truth_path is not None:
+        truth = Path(truth_path)
+        tr = plant.truth
+        data = np.column_stack([tr.t, tr.position_a, tr.rpy])
+        np.savetxt(truth, data, delimiter=",", header="t,x,y,z,roll,pitch,yaw", comments="",
+                   fmt="%.9g")
+    return PlanRecording(log, truth, plant, node, n)
