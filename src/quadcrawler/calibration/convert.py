@@ -45,7 +45,7 @@ def write_mcap(log: DecodedLog, path: str | Path) -> Path:
     from mcap.writer import Writer
 
     out = Path(path)
-    fd, name = tempfile.mkstemp(prefix=f".{out.name}.tmp-", dir=out.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.tmp-", dir=out.parent)
     try:
         with os.fdopen(fd, "wb") as stream:
             w = Writer(stream)
@@ -68,10 +68,10 @@ def write_mcap(log: DecodedLog, path: str | Path) -> Path:
                               data=json.dumps(obj).encode(), sequence=seq)
                 seq += 1
             w.finish()
-        os.chmod(name, 0o644)
-        os.replace(name, out)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, out)
     except BaseException:
-        Path(name).unlink(missing_ok=True)
+        Path(tmp).unlink(missing_ok=True)
         raise
     return out
 
