@@ -89,7 +89,7 @@ node sees, as on CAN, only the other nodes' frames."""
 
 
 def _without_echo(bus: can.BusABC) -> can.BusABC:
-    """``bus`` behind :class:`EchoFilter` (built here: python-can loads only with a bus)."""
+    """``bus`` behind ``EchoFilter`` (built here: python-can loads only with a bus)."""
     import can
 
     class EchoFilter(can.BusABC):
