@@ -566,6 +566,14 @@ class CanHardware(HardwareInterface):
         self.feedback_stamp = 0.0
         """Bus timestamp (s, ``time.time`` scale) of the last frame that ended a feedback cycle:
         the send time on ``virtual``, the kernel's receive time on ``socketcan``."""
+        self._decoding = 0.0
+        self.decode_s = 0.0
+        """Wall time (s) the endpoint spent taking the last feedback cycle's frames (their
+        checks and decoding, not the waits for them)."""
+        self.encode_s = 0.0
+        """Wall time (s) of the last :meth:`write`'s encoding."""
+        self.send_s = 0.0
+        """Wall time (s) of the last :meth:`write`'s sends (python-can's)."""
 
     def wait_feedback(self, deadline: float) -> float | None:
         """Take frames until a feedback cycle ends or the monotonic ``deadline`` (s) passes.
@@ -575,13 +583,18 @@ class CanHardware(HardwareInterface):
         float or None
             Monotonic time (s) the cycle's last frame was taken, or None at the deadline.
         """
+        clock = time.perf_counter
         while True:
             remaining = deadline - time.monotonic()
             frame = self.bus.recv(timeout=max(remaining, 0.0))
             if frame is None:
                 return None
-            if self.endpoint.accept(frame):
+            d0 = clock()
+            done = self.endpoint.accept(frame)
+            self._decoding += clock() - d0
+            if done:
                 self.feedback_stamp = frame.timestamp
+                self.decode_s, self._decoding = self._decoding, 0.0
                 return time.monotonic()
 
     def read(self) -> SensorFrame:
@@ -603,7 +616,13 @@ class CanHardware(HardwareInterface):
         return not net.lost
 
     def write(self, command: ActuatorCommand) -> None:
-        """Encode and send the command frames (a bus failure raises ``can.CanError``)."""
-        for frame in self.endpoint.encode(command):
+        """Encode and send the command frames (a bus failure raises ``can.CanError``);
+        the encoding's and the sending's wall times in :attr:`encode_s`, :attr:`send_s`."""
+        clock = time.perf_counter
+        e0 = clock()
+        frames = self.endpoint.encode(command)
+        e1 = clock()
+        for frame in frames:
             self.bus.send(frame)
             self.frames_sent += 1
+        self.encode_s, self.send_s = e1 - e0, clock() - e1

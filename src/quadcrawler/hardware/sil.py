@@ -473,7 +473,8 @@ def _lockstep(plant: SimulatedHardware, ctrl: NodeController, operator: Scripted
     latency = np.empty(n)
     work = np.empty(n)
     ecu_wall = np.empty(n)
-    cycle_wall = np.empty(n)  # the node's cycle (estimator, controller) and its send
+    cycle_wall = np.empty(n)  # the node's cycle: decode, estimator, controller, encode
+    send_wall = np.empty(n)  # and its sends
     n_lat = misses = cycles = no_feedback = n_cyc = 0
     error = None
     try:
@@ -512,9 +513,12 @@ def _lockstep(plant: SimulatedHardware, ctrl: NodeController, operator: Scripted
                                 break  # nothing more queued
                             n0 = time.perf_counter()
                             cmd = node.cycle(ep, arrival is not None)
+                            n1 = time.perf_counter()
                             hw.write(cmd)
-                            if n_cyc < n:
-                                cycle_wall[n_cyc] = time.perf_counter() - n0
+                            if n_cyc < n:  # decode + estimator and controller + encode
+                                decode = hw.decode_s if arrival is not None else 0.0
+                                cycle_wall[n_cyc] = decode + (n1 - n0) + hw.encode_s
+                                send_wall[n_cyc] = hw.send_s
                                 n_cyc += 1
                         except can_error() as exc:
                             why = " ".join(str(exc).split())
@@ -551,6 +555,9 @@ def _lockstep(plant: SimulatedHardware, ctrl: NodeController, operator: Scripted
         m["ecu_cycle_median_ms"] = 1e3 * float(np.median(ecu_wall[:k_done]))
         m["ecu_cycle_p99_ms"] = 1e3 * float(np.percentile(ecu_wall[:k_done], 99))
         m.update(node_cycle_summary(cycle_wall[:n_cyc]))
+        sends = 1e6 * send_wall[:n_cyc]
+        m["node_send_median_us"] = round(float(np.median(sends)), 1) if n_cyc else None
+        m["node_send_p99_us"] = round(float(np.percentile(sends, 99)), 1) if n_cyc else None
         m["log"] = None if log is None else str(log)
         m["log_errors"] = 0 if forward is None else forward.errors
         m["log_error"] = None if forward is None else forward.first_error
@@ -566,11 +573,12 @@ fill caches)."""
 
 
 def node_cycle_summary(cycle_s: np.ndarray) -> dict:
-    """Median, p99 and maximum (us) of the controller node's cycles: ``node.cycle`` (the
-    estimator on the cycle's frame, the controller, the supervisor) and the command
-    frames' encoding and send, from the wall clock around them (decoding happens as the
-    frames arrive and is in ``pickup_to_send_*``); the maximum after
-    :data:`NODE_CYCLE_WARMUP` cycles."""
+    """Median, p99 and maximum (us) of the controller node's cycles as the issue defines
+    them: the feedback cycle's frames taken (checks and decoding, not the waits for them),
+    ``node.cycle`` (the estimator on the cycle's frame, the controller, the supervisor) and
+    the command frames' encoding, from the wall clock around each; the sends (python-can's
+    own cost, on ``virtual`` a copy to every other bus object) are apart, in
+    ``node_send_*``; the maximum after :data:`NODE_CYCLE_WARMUP` cycles."""
     us = 1e6 * np.asarray(cycle_s, dtype=float)
     if us.size == 0:
         return {"node_cycle_median_us": None, "node_cycle_p99_us": None,
