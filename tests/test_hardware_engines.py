@@ -265,3 +265,27 @@ def test_the_ecu_bus_failing_is_a_clear_error_and_the_node_latches_safe():
     assert run.ecu.state == "SAFE_CMD_TIMEOUT"
     assert m["latched"] == "feedback stale" and m["error"] is None
     assert _upright(run)
+
+
+def test_replay_lists_the_dm1_codes_the_machine_broadcast(tmp_path):
+    # the controller node falls silent at 0.5 s: the ECU's command watchdog trips and it
+    # broadcasts the command-timeout DM1 (SPN 520208 FMI 9) once a second; the replay of the
+    # log lists it under its key, from the ECU's address, after the last command (log time:
+    # a lockstep run's log runs faster than the simulated clock)
+    from quadcrawler.hardware.j1939 import FAULT_CODES
+    from quadcrawler.hardware.posture import PostureController
+    from quadcrawler.hardware.replay import replay_log
+    from quadcrawler.hardware.sil import BusEvents, BusSetup, run_engine_sil
+
+    sc = load_scenario("slope")
+    log = tmp_path / "bus.blf"
+    run_engine_sil(sc, "kinematic", duration=3.0, bus=BusSetup(log_path=log),
+                   events=BusEvents(controller_silent_after=0.5))
+    result = replay_log(log, PostureController(sc))
+    codes = result.metrics()["dm1_codes"]
+    timeout = next(c for c in FAULT_CODES if c.key == "ecu_cmd_timeout")
+    mine = [c for c in codes if (c["spn"], c["fmi"]) == (timeout.spn, timeout.fmi)]
+    assert len(mine) == 1 and mine[0]["source"] == "0x10" and mine[0]["key"] == timeout.key
+    assert result.cycles == 50 and mine[0]["first_s"] > result.time[-1]
+    assert mine[0]["messages"] >= 2  # repeated each second while active
+    assert all(d["key"] is not None for d in result.diagnostics)

@@ -673,6 +673,10 @@ def _replay(args: argparse.Namespace) -> int:
     print(f"{args.log.name}: {result.frames} frames, {result.cycles} cycles, commands "
           f"identical: {str(result.commands_identical).lower()} ({result.mismatches} "
           f"mismatches) -> {args.out}")
+    for c in result.metrics()["dm1_codes"]:  # the diagnostics the nodes broadcast
+        print(f"  DM1 from {c['source']} at {c['first_s']:.2f} s: SPN {c['spn']} FMI "
+              f"{c['fmi']} ({c['key'] or 'not in the fault table'}), in {c['messages']} "
+              "messages")
     return 0 if result.commands_identical else 1
 
 

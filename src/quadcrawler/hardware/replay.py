@@ -39,7 +39,7 @@ if TYPE_CHECKING:  # annotations only: python-can and cantools load when a bus i
     import can
     from cantools.database.can import Database
 
-__all__ = ["ReplayResult", "read_log", "replay_log"]
+__all__ = ["ReplayResult", "active_codes", "log_diagnostics", "read_log", "replay_log"]
 
 
 def read_log(path: str | Path) -> list[can.Message]:
@@ -81,6 +81,8 @@ class ReplayResult:
         Log time of each recorded ``VALVE_CMD`` from the first frame.
     latched : str or None
         The replayed node's latch reason.
+    diagnostics : tuple of dict
+        Every DTC of the log's DM1 messages (:func:`log_diagnostics`), in order.
     """
 
     frames: int
@@ -93,6 +95,7 @@ class ReplayResult:
     safe: np.ndarray
     time: np.ndarray
     latched: str | None
+    diagnostics: tuple = ()
 
     @property
     def commands_identical(self) -> bool:
@@ -103,7 +106,43 @@ class ReplayResult:
         return {"commands_identical": self.commands_identical, "frames": self.frames,
                 "cycles": self.cycles, "command_frames": self.command_frames,
                 "mismatches": self.mismatches, "first_mismatch": self.first_mismatch,
-                "latched": self.latched}
+                "latched": self.latched, "dm1": list(self.diagnostics),
+                "dm1_codes": active_codes(self.diagnostics)}
+
+
+def log_diagnostics(frames: list) -> tuple[dict, ...]:
+    """The DTCs of every DM1 in ``frames`` (single-frame or over BAM,
+    :func:`~quadcrawler.hardware.j1939.decode_dm1_frames`): ``t_s`` (from the first
+    frame), ``source`` (its address), ``spn``, ``fmi``, ``oc`` and the project's ``key``
+    for the code (:data:`~quadcrawler.hardware.j1939.FAULT_CODES`; ``"no active faults"``
+    for a DM1 that lists none, None for a code the table does not hold)."""
+    from .j1939 import FAULT_CODES, decode_dm1_frames
+
+    if not frames:
+        return ()
+    t0 = min(f.timestamp for f in frames)
+    keys = {(c.spn, c.fmi): c.key for c in FAULT_CODES}
+    out = []
+    for t, source, spn, fmi, oc in decode_dm1_frames(sorted(frames, key=lambda f: f.timestamp)):
+        key = "no active faults" if spn == 0 and fmi == 0 else keys.get((spn, fmi))
+        out.append({"t_s": round(t - t0, 4), "source": f"0x{source:02X}", "spn": spn,
+                    "fmi": fmi, "oc": oc, "key": key})
+    return tuple(out)
+
+
+def active_codes(diagnostics: tuple[dict, ...]) -> list[dict]:
+    """Each code the DM1s raised, once: ``source``, ``spn``, ``fmi``, ``key``, ``first_s``
+    (its first DM1) and ``messages`` (how many DM1s listed it)."""
+    seen: dict[tuple, dict] = {}
+    for d in diagnostics:
+        if d["spn"] == 0 and d["fmi"] == 0:
+            continue
+        k = (d["source"], d["spn"], d["fmi"])
+        if k not in seen:
+            seen[k] = {"source": d["source"], "spn": d["spn"], "fmi": d["fmi"],
+                       "key": d["key"], "first_s": d["t_s"], "messages": 0}
+        seen[k]["messages"] += 1
+    return list(seen.values())
 
 
 def replay_log(path: str | Path, controller: NodeController,
@@ -184,4 +223,5 @@ def replay_log(path: str | Path, controller: NodeController,
     n = len(times)
     return ReplayResult(len(frames), n, command_frames, mismatches, first,
                         np.array(spool).reshape(n, 4), np.array(drive).reshape(n, 4),
-                        np.array(safe, dtype=bool), np.array(times), node.latched)
+                        np.array(safe, dtype=bool), np.array(times), node.latched,
+                        log_diagnostics(frames))
