@@ -48,6 +48,21 @@ class State:
         put(self, "outrigger", frozen(self.outrigger, (4,)))
 
     @classmethod
+    def from_arrays(cls, position_a: np.ndarray, R_ab: np.ndarray, alpha: np.ndarray,
+                    beta: np.ndarray, outrigger: np.ndarray) -> State:
+        """A state from float arrays already of the fields' shapes (an engine's own
+        state, each step): each copied and made read-only, without the reshapes and
+        conversions of the constructor (the caller vouches for shape and dtype)."""
+        st = object.__new__(cls)
+        put = object.__setattr__
+        for name, a in (("position_a", position_a), ("R_ab", R_ab), ("alpha", alpha),
+                        ("beta", beta), ("outrigger", outrigger)):
+            c = a.copy()
+            c.flags.writeable = False
+            put(st, name, c)
+        return st
+
+    @classmethod
     def from_rpy(
         cls,
         machine: Machine,

@@ -148,7 +148,7 @@ class KinematicEngine(SampledEngine):
 
     def state(self) -> State:
         """The true :class:`~quadcrawler.state.State` now."""
-        return State(self.p, self.R, self.alpha, self.beta, self.e)
+        return State.from_arrays(self.p, self.R, self.alpha, self.beta, self.e)
 
     def gaps(self) -> np.ndarray:
         """Contact gaps (m, (4,)) of the true state on the ground."""
@@ -257,11 +257,14 @@ class KinematicEngine(SampledEngine):
             self._sc[2])
         bank.speed, bank.flow = self._bank_out[1].copy(), self._bank_out[2].copy()
         self._gaps = self._gap_buf.copy()
-        for row in self._rows[:ns]:
-            self.samples.append(SensorTruth(
-                float(row[0]), row[1:4].copy(), row[4:7].copy(), row[7:11].copy(),
-                row[11:15].copy(), row[15:19].copy(), np.column_stack([row[19:23], row[23:27]]),
-                np.zeros(4)))
+        if ns:  # the period's samples: views of one copy of their rows
+            block = self._rows[:ns].copy()
+            pressure = block[:, 19:27].reshape(ns, 2, 4).transpose(0, 2, 1).copy()
+            for i in range(ns):  # (its drives hold no torque: its statics carry no track force)
+                row = block[i]
+                self.samples.append(SensorTruth(float(row[0]), row[1:4], row[4:7], row[7:11],
+                                                row[11:15], row[15:19], pressure[i],
+                                                np.zeros(4)))
 
     def _rest_on_three(self, before: State, four: State) -> State:
         """One-sided contact: if the least-squares pose leaves one crawler clearly
@@ -291,3 +294,4 @@ class KinematicEngine(SampledEngine):
         if contact_gaps(self.m, three, self.terrain)[j] < 0.0:
             return four
         return three
+

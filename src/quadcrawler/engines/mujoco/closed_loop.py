@@ -345,11 +345,13 @@ class ClosedLoopPlant:
             float(self.sample_period), acc, rows)
         self._imu_sum[:], self._drive_sum[:] = acc[:6], acc[6:10]
         self._imu_n, self._next_sample = int(acc[10]), float(acc[11])
-        for row in rows[:ns]:
-            r = row.copy()
-            self.samples.append(SensorTruth(
-                float(r[0]), r[1:4], r[4:7], r[7:11], r[11:15], r[27:31],
-                np.column_stack([r[15:19], r[19:23]]), r[23:27]))
+        if ns:  # the period's samples: views of one copy of their rows
+            block = rows[:ns].copy()
+            pressure = block[:, 15:23].reshape(ns, 2, 4).transpose(0, 2, 1).copy()
+            for i in range(ns):
+                r = block[i]
+                self.samples.append(SensorTruth(float(r[0]), r[1:4], r[4:7], r[7:11],
+                                                r[11:15], r[27:31], pressure[i], r[23:27]))
         self._ar = data.qvel[plant.hip_dof].copy()
         self.bank.flow = legs.flow_in
         self._mj.mj_forward(self.model, data)
@@ -423,7 +425,7 @@ class ClosedLoopPlant:
         R = R9.reshape(3, 3).copy()
         twist = np.concatenate([pose[7:10] @ R, pose[10:13] @ R])  # R^T v, R^T w
         alpha = sens[self._i_alpha]
-        state = State(pos, R, alpha, outrigger=self.initial.outrigger)
+        state = State.from_arrays(pos, R, alpha, _NO_SPROCKET, self.initial.outrigger)
         norm = max(math.hypot(R[0, 0], R[1, 0]), 1e-9)
         if self._patch_kernel is not None:
             gap = np.empty(4)
@@ -447,6 +449,10 @@ class ClosedLoopPlant:
         stroke = stroke_length(self.hydraulics, alpha) - self.hydraulics.length_min
         return PlantReading(float(data.time), state, twist, self._ar.copy(), stroke,
                             self.bank.flow.copy(), gap, math.sqrt(slip2))
+
+
+_NO_SPROCKET = np.zeros(4)
+"""The reading's sprocket angles (its state's: the plant keeps them apart, ``beta``)."""
 
 
 # ---------------------------------------------------------------------------
