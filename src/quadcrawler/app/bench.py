@@ -748,6 +748,98 @@ RATIO_KEYS = (
 """Keys measured side by side in one run: listed first by :func:`figures_markdown`."""
 
 
+def two_process_figures(engine: str = "mujoco", duration: float = 85.0, *,
+                        hog: bool = False, scenario: str = "course") -> dict[str, Any]:
+    """The machine and the controller as two processes over ``udp_multicast`` (issue 27):
+    ``quadcrawler controller`` started first, then ``quadcrawler machine``, on a fresh
+    group and port, for ``duration`` s of course; with ``hog`` a CPU-bound process runs
+    beside them the whole time (one core's worth of a busy loop).
+
+    Returns
+    -------
+    dict
+        ``two_process_*``: the scenario, engine and load; the machine's truth-scored
+        ``roll_rms_deg`` / ``roll_max_deg`` / ``pitch_rms_deg`` / ``pitch_max_deg`` and
+        ``attitude_targets_met``; the controller's ``cycles``, ``deadline_misses`` (latency
+        over half a period), ``late_share`` (their share of the cycles), ``late_over_period``
+        (latency over one period), ``cycles_without_feedback``, the node's own work per
+        cycle (``cycle_p99_ms``, ``cycle_max_ms``: feedback taken to commands sent), the
+        latency from the bus log (``bus_latency_p99_ms``), the machine loop's deadline
+        misses, and whether the controller's log replays identically.
+    """
+    import json
+    import random
+    import tempfile
+
+    exe = [sys.executable, "-m", "quadcrawler"]
+    group = f"239.74.{random.randrange(1, 250)}.{random.randrange(1, 250)}"
+    env = _user_env(CAN_CONFIG=json.dumps({"port": random.randrange(40000, 60000)}))
+    bus = ["--bus", "udp_multicast", "--channel", group, "--duration", f"{duration:g}",
+           "--wait", "180"]
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp)
+        hog_proc = (subprocess.Popen([sys.executable, "-c", "while True: pass"])
+                    if hog else None)
+        try:
+            ctl = subprocess.Popen([*exe, "controller", "--scenario", scenario, *bus, "--out",
+                                    str(out / "ctl")], env=env, stdout=subprocess.DEVNULL,
+                                   stderr=subprocess.DEVNULL)
+            time.sleep(1.0)
+            subprocess.run([*exe, "machine", scenario, "--engine", engine, *bus, "--out",
+                            str(out / "machine")], env=env, check=True,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            ctl.wait(timeout=300)
+        finally:
+            if hog_proc is not None:
+                hog_proc.kill()
+                hog_proc.wait()
+        c = json.loads((out / "ctl" / "metrics.json").read_text())
+        m = json.loads((out / "machine" / "metrics.json").read_text())
+        replay = subprocess.run([*exe, "replay", str(out / "ctl" / "bus.blf"), "--out",
+                                 str(out / "rp")], env=env, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL)
+        identical = (replay.returncode == 0
+                     and json.loads((out / "rp" / "metrics.json").read_text())[
+                         "commands_identical"])
+        late = _log_latencies(out / "ctl" / "bus.blf")
+    cycles = int(c["cycles"])
+    k = "two_process_"
+    return {
+        k + "scenario": f"{scenario}, {duration:g} s, {engine}",
+        k + "cpu_hog": hog,
+        k + "roll_rms_deg": _r(m["roll_rms_deg"]), k + "roll_max_deg": _r(m["roll_max_deg"]),
+        k + "pitch_rms_deg": _r(m["pitch_rms_deg"]),
+        k + "pitch_max_deg": _r(m["pitch_max_deg"]),
+        k + "attitude_targets_met": m["attitude_targets_met"],
+        k + "cycles": cycles, k + "deadline_misses": c["deadline_misses"],
+        k + "late_share": round(c["deadline_misses"] / max(cycles, 1), 5),
+        k + "late_over_period": sum(x > 0.01 for x in late),
+        k + "cycles_without_feedback": c["cycles_without_feedback"],
+        k + "cycle_p99_ms": _r(c["pickup_to_send_p99_ms"]),
+        k + "cycle_max_ms": _r(c["pickup_to_send_max_ms"]),
+        k + "latency_p99_ms": _r(c["latency_p99_ms"]),
+        k + "bus_latency_p99_ms": _r(c["bus_latency_p99_ms"]),
+        k + "machine_deadline_misses": m["loop"]["deadline_misses"],
+        k + "commands_identical": bool(identical),
+    }
+
+
+def _r(x: Any, nd: int = 3) -> Any:
+    return None if x is None else round(float(x), nd)
+
+
+def _log_latencies(log: Path) -> list[float]:
+    """Each answered cycle's latency (s) in a controller's log, from its bus timestamps
+    (:func:`~quadcrawler.hardware.node.command_latencies`)."""
+    from ..hardware.codec import FrameCodec
+    from ..hardware.node import command_latencies
+    from ..hardware.replay import read_log
+
+    ids = FrameCodec().frame_ids
+    return command_latencies(read_log(log), ids["ECU_STATUS"],
+                             {ids["VALVE_CMD"], ids["DRIVE_CMD"]})[0]
+
+
 TARGETS = (
     # (key, ">=" or "<=", target, what)
     ("mujoco_course_realtime_factor", ">=", 15.0, "MuJoCo course, controlled run (issue 26)"),
@@ -758,8 +850,30 @@ TARGETS = (
     ("node_cycle_p99_us", "<=", 300.0, "bus node's cycle, p99, us (issue 26)"),
     ("node_cycle_max_after_start_us", "<=", 1000.0,
      "bus node's cycle, max after start-up, us (issue 26)"),
+    ("two_process_cycle_p99_ms", "<=", 2.0, "two processes: controller cycle p99, ms (issue 27)"),
+    ("two_process_cycle_max_ms", "<=", 5.0, "two processes: controller cycle max, ms (issue 27)"),
+    ("two_process_roll_rms_deg", "<=", 0.5, "two processes: roll RMS, deg (issue 27)"),
+    ("two_process_pitch_rms_deg", "<=", 0.5, "two processes: pitch RMS, deg (issue 27)"),
+    ("two_process_roll_max_deg", "<=", 2.0, "two processes: roll max, deg (issue 27)"),
+    ("two_process_pitch_max_deg", "<=", 2.0, "two processes: pitch max, deg (issue 27)"),
+    ("two_process_deadline_misses", "<=", 0, "two processes: deadline misses (issue 27)"),
+    ("two_process_hog_late_share", "<=", 0.001,
+     "two processes + a CPU-bound job: share of cycles late (issue 27)"),
+    ("two_process_hog_late_over_period", "<=", 0,
+     "two processes + a CPU-bound job: cycles later than one period (issue 27)"),
 )
 """The issues' speed targets the figures are held to by :func:`targets_markdown`."""
+
+
+def two_process_benchmarks(duration: float = 85.0) -> dict[str, Any]:
+    """``quadcrawler bench --only two-process``: the CPU, then :func:`two_process_figures`
+    on the MuJoCo course idle and with a CPU-bound job beside it (``*_hog_*`` keys)."""
+    figures: dict[str, Any] = {"cpu": _cpu_name(), "cores": os.cpu_count(),
+                               "versions": _versions()}
+    figures.update(two_process_figures(duration=duration))
+    hog = two_process_figures(duration=duration, hog=True)
+    figures.update({k.replace("two_process_", "two_process_hog_"): v for k, v in hog.items()})
+    return figures
 
 
 def closed_loop_benchmarks() -> dict[str, Any]:

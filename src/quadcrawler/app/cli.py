@@ -105,9 +105,11 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--from-json", type=Path, metavar="FILE",
                    help="format the figures of an earlier 'bench --json' run instead of running")
     p.add_argument("--repeat", type=int, default=7, help="timing repeats (median is reported)")
-    p.add_argument("--only", choices=("closed-loop",),
+    p.add_argument("--only", choices=("closed-loop", "two-process"),
                    help="only these figures: closed-loop (the estimator's step, the course "
-                   "on both engines, the bus node's cycle; a few minutes)")
+                   "on both engines, the bus node's cycle; a few minutes), two-process (the "
+                   "machine and the controller processes over udp_multicast on the MuJoCo "
+                   "course, idle and beside a CPU-bound job; about 3 minutes)")
     p.set_defaults(func=_bench)
 
 
@@ -428,7 +430,12 @@ def _export(args: argparse.Namespace) -> int:
 def _bench(args: argparse.Namespace) -> int:
     import json
 
-    from .bench import closed_loop_benchmarks, figures_markdown, run_benchmarks
+    from .bench import (
+        closed_loop_benchmarks,
+        figures_markdown,
+        run_benchmarks,
+        two_process_benchmarks,
+    )
 
     if not 1 <= args.repeat <= 1000:
         raise InputError("must be from 1 to 1000", file="<argument>", key="--repeat",
@@ -442,6 +449,8 @@ def _bench(args: argparse.Namespace) -> int:
             raise InputError("expected a JSON object", file=str(args.from_json))
     elif args.only == "closed-loop":
         figures = closed_loop_benchmarks()
+    elif args.only == "two-process":
+        figures = two_process_benchmarks()
     else:
         figures = run_benchmarks(repeat=args.repeat)
     if args.markdown:

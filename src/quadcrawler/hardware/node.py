@@ -407,6 +407,35 @@ def _controller_loop(hw, node, n, stop, silent_after, latency, work,
                          node.latched, list(node.events), error)
 
 
+def command_latencies(frames, status_id: int, command_ids: set[int] | frozenset[int]
+                      ) -> tuple[list[float], int]:
+    """Each answered feedback cycle's latency (s) by :func:`command_latency`'s rule, in bus
+    time order, and the number of unanswered cycles."""
+    lat: list[float] = []
+    unanswered = 0
+    t_status: float | None = None
+    t_last: float | None = None
+
+    def close() -> None:
+        nonlocal unanswered
+        if t_status is not None:
+            if t_last is None:
+                unanswered += 1
+            else:
+                lat.append(t_last - t_status)
+
+    for f in sorted(frames, key=lambda f: f.timestamp):
+        if not f.is_extended_id:
+            continue
+        if f.arbitration_id == status_id:
+            close()
+            t_status, t_last = f.timestamp, None
+        elif f.arbitration_id in command_ids and t_status is not None:
+            t_last = f.timestamp
+    close()
+    return lat, unanswered
+
+
 def command_latency(frames, status_id: int, command_ids: set[int] | frozenset[int]) -> dict:
     """The node's latency from bus timestamps: each feedback cycle's ``ECU_STATUS`` to the
     last command frame sent before the next one.
@@ -432,28 +461,7 @@ def command_latency(frames, status_id: int, command_ids: set[int] | frozenset[in
         cycle), ``bus_cycles_answered`` and ``bus_cycles_unanswered`` (an ``ECU_STATUS``
         no command frame followed before the next).
     """
-    lat: list[float] = []
-    unanswered = 0
-    t_status: float | None = None
-    t_last: float | None = None
-
-    def close() -> None:
-        nonlocal unanswered
-        if t_status is not None:
-            if t_last is None:
-                unanswered += 1
-            else:
-                lat.append(t_last - t_status)
-
-    for f in sorted(frames, key=lambda f: f.timestamp):
-        if not f.is_extended_id:
-            continue
-        if f.arbitration_id == status_id:
-            close()
-            t_status, t_last = f.timestamp, None
-        elif f.arbitration_id in command_ids and t_status is not None:
-            t_last = f.timestamp
-    close()
+    lat, unanswered = command_latencies(frames, status_id, command_ids)
     summary = latency_summary(np.array(lat))
     out = {f"bus_{k}": v for k, v in summary.items()}
     out["bus_cycles_answered"] = len(lat)
