@@ -57,9 +57,10 @@ def test_a_run_counts_its_frames_and_replays_bit_for_bit(tmp_path, suffix):
     assert 0 < m["latency_median_ms"] <= m["latency_p99_ms"] <= m["latency_max_ms"] < 100
     assert m["ecu"]["state"] == "RUN" and m["ecu"]["frames_received"] >= 2 * c - 4
     frames = sorted(read_log(log), key=lambda f: f.timestamp)
-    # and the two J1939 address claims (ECU, controller); no fault, so no DM1
+    # and the three J1939 address claims (ECU, controller, operator); no fault, so no DM1
     claims = [f for f in frames if (f.arbitration_id >> 8) & 0xFFFF == 0xEEFF]
-    assert {f.arbitration_id for f in claims} == {0x18EEFF10, 0x18EEFF80} and len(claims) == 2
+    assert {f.arbitration_id for f in claims} == {0x18EEFF10, 0x18EEFF80, 0x18EEFF30} \
+        and len(claims) == 3
     assert len(frames) == (m["frames_sent"] + m["ecu"]["frames_sent"] + m["ecu"]["cycles"]
                            + len(claims))
     assert all(f.is_extended_id for f in frames)

@@ -198,7 +198,7 @@ def test_dm1_sender_follows_the_j1939_73_rule():
 def test_fault_codes_are_proprietary_spns_with_standard_fmis_and_cover_the_latches():
     spns = [c.spn for c in FAULT_CODES]
     assert len(set(spns)) == len(spns) and all(520192 <= s <= 524287 for s in spns)
-    assert {c.fmi for c in FAULT_CODES} <= {2, 7, 9, 12, 14, 19, 31}
+    assert {c.fmi for c in FAULT_CODES} <= {2, 7, 9, 12, 13, 14, 18, 19, 31}
     reasons = ["feedback stale", "VALVE_CMD: 3 checksum failures in a row",
                "HIP_ENC: alive counter stopped", "bus_error",
                "non-finite command from the controller", "controller safe state",

@@ -248,6 +248,10 @@ def _add_sil(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=float, default=None,
                    help="run length, s (default: the scenario's; 10 for the fake plant)")
     p.add_argument("--log-format", choices=("blf", "asc"), default="blf")
+    p.add_argument("--fault", action="append", default=[], metavar="SWEEP:NAME",
+                   help="inject the fault [faults.NAME] of a sweep file or shipped sweep "
+                   "(the fault campaigns' tables, e.g. faults_hydraulic:spool_closed_fr); "
+                   "repeatable; the node's fault monitor broadcasts its detections as DM1")
     p.add_argument("--out", required=True, type=Path, help="output folder (replaced)")
     p.set_defaults(func=_sil)
 
@@ -648,6 +652,9 @@ def _sil(args: argparse.Namespace) -> int:
         open_bus(args.bus, args.channel).shutdown()
     if args.scenario is not None:
         return _sil_engine(args)
+    if args.fault:
+        raise InputError("faults need a scenario (the fake plant takes none)",
+                         file="<argument>", key="--fault", value=args.fault[0])
     from ..hardware.sil import run_fake_sil
 
     with atomic_output_dir(args.out) as tmp:
@@ -673,10 +680,11 @@ def _sil_engine(args: argparse.Namespace) -> int:
     from .output import atomic_output_dir
 
     scenario = load_scenario(args.scenario)
+    faults = tuple(_campaign_fault(ref, scenario) for ref in args.fault)
     with atomic_output_dir(args.out) as tmp:
         bus = BusSetup(args.bus, args.channel, tmp / f"bus.{args.log_format}")
         run = run_engine_sil(scenario, args.engine, duration=args.duration, bus=bus,
-                             clock=args.clock)
+                             clock=args.clock, faults=faults)
         m = run.metrics
         m["log"] = str(args.out / f"bus.{args.log_format}")
         m["replay_command"] = (f"quadcrawler replay {m['log']} --scenario {args.scenario} "
@@ -691,6 +699,38 @@ def _sil_engine(args: argparse.Namespace) -> int:
           f"received {m['frames_received']}, checksum errors {m['checksum_errors_total']}, "
           f"safe-state events {m['safe_state_events']} -> {args.out}")
     return 0
+
+
+def _campaign_fault(ref: str, scenario):
+    """The fault ``SWEEP:NAME``: the ``[faults.NAME]`` table of a sweep file or shipped sweep,
+    read as the fault campaigns read it
+    (:func:`~quadcrawler.control.faults.spec.fault_from_table`), checked against the scenario.
+
+    Raises
+    ------
+    InputError
+        No ``:``, a sweep that does not exist, no such table, a bad table.
+    """
+    from .._files import read_toml, resolve
+    from .._validate import Table
+    from ..control.faults.injection import check_fault_for_scenario
+    from ..control.faults.spec import fault_from_table
+
+    sweep, sep, name = ref.rpartition(":")
+    if not sep or not sweep or not name:
+        raise InputError("expected SWEEP:NAME (a sweep file or shipped sweep, and one of its "
+                         "[faults.NAME] tables)", file="<argument>", key="--fault", value=ref)
+    file = resolve(sweep, "sweep")
+    top = Table(read_toml(file), file)
+    faults = top.table("faults") if top.has("faults") else None
+    if faults is None or name not in faults.data:
+        known = ", ".join(faults.data) if faults is not None else "none"
+        raise InputError(f"no [faults.{name}] table (known: {known})", file=str(file),
+                         key=f"faults.{name}", value=ref)
+    table = faults.table(name)
+    fault = fault_from_table(table, name)
+    check_fault_for_scenario(fault, scenario, table)
+    return fault
 
 
 def _controller(args: argparse.Namespace) -> int:

@@ -17,6 +17,20 @@ Watchdog (states of ``ECU_STATUS.EcuState``, :data:`~quadcrawler.hardware.dbc.EC
 - ``SAFE_ADDRESS_LOST``: its J1939 address claim was lost (:mod:`~quadcrawler.hardware.j1939`);
   for good, and nothing is sent but Cannot Claim.
 
+**Valve check** (:class:`ValveCheck`, J1939 code ``ecu_valve_stuck``): a leg whose
+spool is held open beyond the deadband in one direction for
+:data:`~quadcrawler.hardware.j1939.VALVE_STUCK_WINDOW` (0.3 s), long enough for
+the valve model (the plant's valve parameters: flow from the spool, cylinder
+speed from the chamber area) to predict at least
+:data:`~quadcrawler.hardware.j1939.VALVE_STUCK_MIN_TRAVEL` (3 mm) of stroke, while
+the stroke sensor moved less than
+:data:`~quadcrawler.hardware.j1939.VALVE_STUCK_FRACTION` (20 %) of it in the commanded
+direction (not at all, or the other way: a spool stuck closed or open), is stuck; it
+clears when a later window sees the leg follow. It is reported (DM1), not acted on.
+
+:class:`OperatorStation` is the scripted operator's node: its ``OPERATOR_CMD``
+each cycle and its J1939 address claim (0x30 by default).
+
 In every safe state the valves are closed (spool 0) and the drive commands
 ramp from their last value to zero at ``track_deceleration`` (rad/s^2 of
 sprocket rate). The safe state latches: it is left only after fresh
@@ -34,13 +48,22 @@ import numpy as np
 from .codec import AliveMonitor, FrameCodec
 from .dbc import ECU_STATES, MESSAGES
 from .interface import ActuatorCommand, SimulatedHardware
-from .j1939 import DEFAULT_NAMES, J1939Node, Name, ecu_fault_keys, source_addresses
+from .j1939 import (
+    DEFAULT_NAMES,
+    VALVE_STUCK_FRACTION,
+    VALVE_STUCK_MIN_TRAVEL,
+    VALVE_STUCK_WINDOW,
+    J1939Node,
+    Name,
+    ecu_fault_keys,
+    source_addresses,
+)
 
 if TYPE_CHECKING:  # annotations only: python-can and cantools load when a bus is used
     import can
     from cantools.database.can import Database
 
-__all__ = ["EcuEmulator", "EcuSettings", "FeedbackFault"]
+__all__ = ["EcuEmulator", "EcuSettings", "FeedbackFault", "OperatorStation", "ValveCheck"]
 
 _STATE_CODE = {v: k for k, v in ECU_STATES.items()}
 _FEEDBACK = tuple(m for m in MESSAGES if m.sender == "ECU")
@@ -70,7 +93,9 @@ class FeedbackFault:
         checksum fails), ``"delay"`` (every feedback frame of ``cycles``
         cycles held back by ``delay`` and then sent at once: a stall),
         ``"freeze_counter"`` (the frame of cycle ``cycle`` sent again in place
-        of every later one: the sender's application stopped).
+        of every later one: the sender's application stopped),
+        ``"out_of_range"`` (the message's first signal sent at its DBC maximum, a
+        good frame carrying a full-scale reading: the controller's guards reject it).
     cycle : int
         First ECU cycle affected.
     cycles : int
@@ -88,6 +113,79 @@ class FeedbackFault:
 
     def active(self, k: int) -> bool:
         return self.cycle <= k < self.cycle + self.cycles
+
+
+class ValveCheck:
+    """The ECU's own view of its leg valves: a spool held open, a stroke that stays still.
+
+    Parameters
+    ----------
+    valve : ValveParams
+        The valves' deadband and flow (the plant's).
+    hydraulics : HydraulicSystem
+        The chamber areas.
+
+    Attributes
+    ----------
+    stuck : list of bool
+        Legs found stuck (cleared when a later window sees the leg follow).
+    events : list of (float, str)
+    """
+
+    def __init__(self, valve, hydraulics) -> None:
+        self.deadband = float(valve.deadband_percent)
+        self.max_flow = float(valve.max_flow)
+        self.cap = [float(x) for x in hydraulics.cap_area]
+        self.rod = [float(x) for x in hydraulics.rod_area]
+        self.stuck = [False] * 4
+        self.events: list[tuple[float, str]] = []
+        self._since: list[float | None] = [None] * 4
+        self._sign = [0] * 4
+        self._predicted = [0.0] * 4
+        self._from = [0.0] * 4
+        self._last: list[float] | None = None
+
+    @property
+    def any_stuck(self) -> bool:
+        return any(self.stuck)
+
+    def update(self, now: float, spool, dt: float, stroke, stroke_valid: bool) -> None:
+        """One cycle: ``spool`` (%) applied over the last ``dt`` s, ``stroke`` (m) read after.
+
+        ``spool`` is what the ECU applied (zero in a safe state, which restarts the watch)."""
+        if not stroke_valid:
+            self._last = None
+            self._since = [None] * 4
+            return
+        x = [float(v) for v in stroke]
+        last, self._last = self._last, x
+        if last is None:
+            return
+        d = self.deadband
+        for i in range(4):
+            u = float(spool[i])
+            sign = (u > d) - (u < -d)
+            if sign == 0 or sign != self._sign[i] or self._since[i] is None:
+                self._sign[i] = sign
+                self._since[i] = None if sign == 0 else now - dt
+                self._predicted[i] = 0.0
+                self._from[i] = last[i]
+                if sign == 0:
+                    continue
+            q = self.max_flow * (abs(u) - d) / (100.0 - d)
+            self._predicted[i] += q / (self.cap[i] if sign > 0 else self.rod[i]) * dt
+            since = self._since[i]
+            if since is None or now - since < VALVE_STUCK_WINDOW - 1e-9:
+                continue
+            predicted, moved = self._predicted[i], self._sign[i] * (x[i] - self._from[i])
+            if predicted >= VALVE_STUCK_MIN_TRAVEL:
+                stuck = moved < VALVE_STUCK_FRACTION * predicted
+                if stuck != self.stuck[i]:
+                    self.stuck[i] = stuck
+                    self.events.append((now, f"valve {i + 1} {'stuck' if stuck else 'follows'}"
+                                        f": stroke {1e3 * moved:.1f} mm of {1e3 * predicted:.1f}"
+                                        f" mm predicted over {now - since:.2f} s"))
+            self._since[i], self._predicted[i], self._from[i] = now, 0.0, x[i]
 
 
 class EcuEmulator:
@@ -112,12 +210,16 @@ class EcuEmulator:
         while in a safe state or a device is invalid, and on a lost claim
         enters ``SAFE_ADDRESS_LOST`` (valves closed, tracks stopped, nothing
         sent but Cannot Claim). ``j1939=False``: none of this.
+    valve_check : bool
+        Run the :class:`ValveCheck` (a plant with ``valve`` and ``hydraulics``
+        attributes; others: off) and report ``ecu_valve_stuck``.
     """
 
     def __init__(self, plant: SimulatedHardware, bus: can.BusABC,
                  settings: EcuSettings | None = None, fault: FeedbackFault | None = None,
                  db: Database | None = None, trace_cycles: int = 100_000,
-                 name: Name | None = None, j1939: bool = True) -> None:
+                 name: Name | None = None, j1939: bool = True,
+                 valve_check: bool = True) -> None:
         import can
 
         self._can_error = can.CanError
@@ -129,6 +231,9 @@ class EcuEmulator:
         self.network = (J1939Node(name or DEFAULT_NAMES["ECU"],
                                   source_addresses(self.codec.db)["ECU"]) if j1939 else None)
         self._valid: tuple = ()
+        valve, hyd = getattr(plant, "valve", None), getattr(plant, "hydraulics", None)
+        self.valve_check = (ValveCheck(valve, hyd) if valve_check and valve is not None
+                            and hyd is not None else None)
         self.alive = AliveMonitor()
         self.state = "INIT"
         self.k = 0
@@ -239,6 +344,9 @@ class EcuEmulator:
                                   ("DRIVE_TORQUE", "DriveTorque", f.drive_torque)):
             v[name] = {f"{prefix}{i + 1}": float(x) for i, x in enumerate(arr)}
         self._valid = tuple(f.valid)
+        if self.valve_check is not None:
+            self.valve_check.update(self.time + self.settings.period, self.spool,
+                                    self.settings.period, f.stroke, bool(f.valid[2]))
         ok = [1.0 if x else 0.0 for x in f.valid]
         v["ECU_STATUS"] = {"EcuTime": self.time % 16777.0, "EcuState": _STATE_CODE[self.state],
                            "CmdChecksumErrors": min(self.checksum_errors, 255),
@@ -253,7 +361,14 @@ class EcuEmulator:
         fault = self.fault
         out = []
         for spec in _FEEDBACK:
-            frame = self.codec.encode(spec.name, values[spec.name])
+            vals = values[spec.name]
+            if fault is not None and fault.kind == "out_of_range" and \
+                    spec.name == fault.message and fault.active(self.k):
+                vals = dict(vals)
+                first = next(iter(vals))
+                sig = self.codec.db.get_message_by_name(spec.name).get_signal_by_name(first)
+                vals[first] = float(sig.maximum)
+            frame = self.codec.encode(spec.name, vals)
             if fault is not None and spec.name == fault.message:
                 if fault.kind == "freeze_counter" and self.k >= fault.cycle:
                     frame = self._frozen.setdefault(spec.name, frame)
@@ -300,7 +415,10 @@ class EcuEmulator:
                 self.bus.send(frame)
                 self.frames_sent += 1
             if net is not None:  # after the feedback cycle: claim answers, DM1
-                for f in net.poll(now, ecu_fault_keys(self.state, self._valid)):
+                keys = ecu_fault_keys(self.state, self._valid)
+                if self.valve_check is not None and self.valve_check.any_stuck:
+                    keys.append("ecu_valve_stuck")
+                for f in net.poll(now, keys):
                     self.bus.send(f.message())
         except self._can_error as exc:
             self.error = f"CAN bus error on the ECU side: {' '.join(str(exc).split())}"
@@ -316,3 +434,52 @@ class EcuEmulator:
         self.k += 1
         self.time += self.settings.period
         return True
+
+
+class OperatorStation:
+    """The scripted operator's node: ``OPERATOR_CMD`` each cycle, its J1939 address claim.
+
+    Parameters
+    ----------
+    operator : object
+        ``operator.values(t) -> dict`` of the ``OPERATOR_CMD`` signals (a
+        :class:`~quadcrawler.hardware.node.ScriptedOperator`).
+    bus : can.BusABC
+        Its own bus object; every frame waiting on it is taken each cycle (the
+        network frames handed to its :class:`~quadcrawler.hardware.j1939.J1939Node`).
+    db : cantools database, optional
+        Default: the shipped DBC (its source address: the DBC's ``OPERATOR``).
+    name : Name, optional
+        Default ``DEFAULT_NAMES["OPERATOR"]``.
+    j1939 : bool
+        Claim the address (at the first cycle; a lost claim stops its frames).
+    """
+
+    def __init__(self, operator, bus: can.BusABC, db: Database | None = None,
+                 name: Name | None = None, j1939: bool = True) -> None:
+        self.operator = operator
+        self.bus = bus
+        self.codec = FrameCodec(db)
+        self.network = (J1939Node(name or DEFAULT_NAMES["OPERATOR"],
+                                  source_addresses(self.codec.db)["OPERATOR"]) if j1939 else None)
+        self.k = 0
+        self.frames_sent = 0
+
+    def cycle(self, t: float, now: float | None = None) -> None:
+        """Send the operator's frame of time ``t`` (s into the script); ``now``: the node's
+        clock for the J1939 timers (default ``t``)."""
+        now = t if now is None else now
+        net = self.network
+        if net is not None:
+            if self.k == 0:
+                for f in net.start(now):
+                    self.bus.send(f.message())
+            while (frame := self.bus.recv(timeout=0.0)) is not None:
+                net.accept(frame)
+        if net is None or not net.lost:
+            self.bus.send(self.codec.encode("OPERATOR_CMD", self.operator.values(t)))
+            self.frames_sent += 1
+        if net is not None:
+            for f in net.poll(now):
+                self.bus.send(f.message())
+        self.k += 1

@@ -92,11 +92,23 @@ class EngineHardware(SimulatedHardware):
         MuJoCo plant settings.
     trace_cycles : int
         Rows preallocated for :attr:`truth`.
+    faults : sequence of Fault, optional
+        Faults injected into the plant and its sensors, as in the direct closed loop
+        (a :class:`~quadcrawler.control.faults.injection.FaultInjector` handed to the
+        engine; a hole dug into the ground the plant drives on). A fault that exists
+        only in the oil (a stuck spool, a leak orifice, ...) needs the pressure model:
+        with ``hydraulics`` not given the run uses it, ``hydraulics="flow"`` is refused.
+
+    Raises
+    ------
+    ValueError
+        ``hydraulics="flow"`` with a fault of the oil.
     """
 
     def __init__(self, scenario: Any, engine: str | EngineFactory = "kinematic", *,
                  seed: int = 0, valve: ValveParams | None = None, hydraulics: str | None = None,
-                 plant_settings: Any = None, trace_cycles: int = 10_000) -> None:
+                 plant_settings: Any = None, trace_cycles: int = 10_000,
+                 faults: tuple | list = ()) -> None:
         from ..control.closed_loop import control_config
         from ..machine import machine_hydraulics
         from ..sensors import SensorModel
@@ -105,6 +117,18 @@ class EngineHardware(SimulatedHardware):
         m = scenario.machine
         cfg = control_config(scenario)
         model = cfg.hydraulics if hydraulics is None else hydraulics
+        self.injector = None
+        if faults:
+            from ..control.faults.injection import FaultInjector
+
+            self.injector = FaultInjector(tuple(faults))
+            if model == "flow" and self.injector.hydraulic:
+                if hydraulics is not None:
+                    raise ValueError("physical faults of the oil need hydraulics='pressure'")
+                model = "pressure"
+            self.injector.oil = model == "pressure"
+        self.model = model
+        """The engine's cylinders, ``"pressure"`` or ``"flow"``."""
         self.engine = engine
         self.machine = m
         self.hydraulics = machine_hydraulics(m)
@@ -119,7 +143,7 @@ class EngineHardware(SimulatedHardware):
         self.sim = open_engine(scenario,
                                SensorModel(self.spec, np.random.default_rng([seed, 7])),
                                EngineOptions(hydraulics=model, inner_dt=cfg.inner_dt,
-                                             plant_settings=plant_settings))
+                                             plant_settings=plant_settings), self.injector)
         self._truth: EngineTruth = self.sim.truth()
         self._frame = self._frame_from(self.sim.read())  # the machine at rest
         n = trace_cycles

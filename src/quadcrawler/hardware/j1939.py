@@ -26,6 +26,10 @@ expected to send, encoded and decoded here without a J1939 stack:
   (the ECU emulator and the controller node), and :func:`decode_dm1_frames`
   for a bus log.
 
+The module is one coherent unit (over 800 lines): the network frames, the claim
+and DM1 state machines and the fault table they broadcast are one protocol layer,
+tested together; split, each part would import the others.
+
 Frames are :class:`Frame` (identifier, data); :meth:`Frame.message` makes the
 ``can.Message``. Identifiers are read by PGN and source address
 (:func:`split_id`), never compared whole, so any priority is accepted.
@@ -60,14 +64,49 @@ if TYPE_CHECKING:  # annotations only: python-can loads when a frame is made a m
     import can
 
 __all__ = [
-    "ADDRESS_CLAIM_TIMEOUT", "CONTENTION_HOLD", "DEFAULT_NAMES", "FAULT_CODES",
-    "GLOBAL_ADDRESS", "GUARD_REJECTS", "NULL_ADDRESS", "PGN_ADDRESS_CLAIMED", "PGN_DM1",
-    "PGN_REQUEST", "PGN_TP_CM", "PGN_TP_DT", "AddressClaim", "BamReassembler", "Dm1Sender",
-    "Dtc", "FaultCode", "Frame", "J1939Node", "Lamps", "Name", "NetworkMonitor",
-    "address_claimed_frame", "bam_frames", "cannot_claim_frame", "decode_dm1",
-    "decode_dm1_frames", "dm1_frames", "ecu_fault_keys", "encode_dm1", "fault_code_table",
-    "fmi_name", "latch_fault_key", "make_id", "node_fault_keys", "request_frame",
-    "source_addresses", "split_id"
+    "ADDRESS_CLAIM_TIMEOUT",
+    "CONTENTION_HOLD",
+    "DEFAULT_NAMES",
+    "FAULT_CODES",
+    "GLOBAL_ADDRESS",
+    "GUARD_REJECTS",
+    "NULL_ADDRESS",
+    "PGN_ADDRESS_CLAIMED",
+    "PGN_DM1",
+    "PGN_REQUEST",
+    "PGN_TP_CM",
+    "PGN_TP_DT",
+    "VALVE_STUCK_FRACTION",
+    "VALVE_STUCK_MIN_TRAVEL",
+    "VALVE_STUCK_WINDOW",
+    "AddressClaim",
+    "BamReassembler",
+    "Dm1Sender",
+    "Dtc",
+    "FaultCode",
+    "Frame",
+    "J1939Node",
+    "Lamps",
+    "Name",
+    "NetworkMonitor",
+    "address_claimed_frame",
+    "bam_frames",
+    "cannot_claim_frame",
+    "decode_dm1",
+    "decode_dm1_frames",
+    "dm1_frames",
+    "ecu_fault_keys",
+    "encode_dm1",
+    "fault_code_table",
+    "fmi_name",
+    "latch_fault_key",
+    "make_id",
+    "monitor_fault_key",
+    "monitor_fault_keys",
+    "node_fault_keys",
+    "request_frame",
+    "source_addresses",
+    "split_id"
 ]
 
 PGN_ADDRESS_CLAIMED = 0xEE00
@@ -485,8 +524,9 @@ class FaultCode:
 
 _FMI = {2: "data erratic, intermittent or incorrect", 7: "mechanical system not responding",
         9: "abnormal update rate", 12: "bad intelligent device or component",
-        14: "special instructions", 19: "received network data in error",
-        31: "condition exists"}
+        13: "out of calibration", 14: "special instructions",
+        18: "data valid but below normal operating range - moderately severe",
+        19: "received network data in error", 31: "condition exists"}
 """The FMIs the table uses, with their J1939-73 names."""
 
 
@@ -521,7 +561,11 @@ def _codes() -> tuple[FaultCode, ...]:
         FaultCode("ecu_checksum", 520211, 19, "ECU", "stop",
                   "ECU safe state SAFE_CHECKSUM: 3 bad command frames in a row"),
         FaultCode("ecu_valve_stuck", 520212, 7, "ECU", "stop",
-                  "a valve not responding (listed; the ECU emulator does not detect it yet)"),
+                  "a leg valve not responding: spool commanded open beyond the deadband, the "
+                  f"valve model's stroke travel over {VALVE_STUCK_WINDOW:g} s at least "
+                  f"{1e3 * VALVE_STUCK_MIN_TRAVEL:g} mm, the stroke sensor's under "
+                  f"{VALVE_STUCK_FRACTION:g} of it in the commanded direction (ECU "
+                  "emulator; clears when the leg follows again)"),
     ]
     for k, ch in enumerate(CHANNELS):
         rows.append(FaultCode(f"guard_{ch}", 520224 + k, 2, "CONTROLLER", "warning",
@@ -530,7 +574,70 @@ def _codes() -> tuple[FaultCode, ...]:
     for k, ch in enumerate(CHANNELS):
         rows.append(FaultCode(f"ecu_{ch}_invalid", 520240 + k, 12, "ECU", "warning",
                               f"the ECU's {ch} device reports invalid (ECU_STATUS flag 0)"))
+    for k, (kind, leg, fmi, lamp, what) in enumerate(_monitor_rows()):
+        rows.append(FaultCode(monitor_fault_key(kind, leg), 520256 + k, fmi, "CONTROLLER",
+                              lamp, f"fault monitor (control/faults/detection.py) `{kind}`"
+                              f"{'' if leg is None else f' leg {leg}'}: {what}"))
     return tuple(rows)
+
+
+_MONITOR_KINDS = (  # (kind, per leg, FMI, lamp, what), the FaultEvent kinds
+    ("stuck_cylinder", True, 7, "stop", "the cylinder does not follow its valve (tracking "
+     "or oil balance)"),
+    ("pressure_loss", True, 18, "stop", "oil lost from the cap chamber (a leak, a relief "
+     "open)"),
+    ("lost_contact", True, 31, "stop", "the crawler lost its support"),
+    ("track_stopped", True, 7, "stop", "the sprocket stands against its command"),
+    ("imu_bias", False, 13, "warning", "the IMU's tilt disagrees with its gyro"),
+    ("sensor_dropout", False, 9, "warning", "the IMU missing, rejected or frozen"),
+    ("sensor_dropout", True, 9, "warning", "the hip encoder missing or frozen"),
+    ("track_slip", False, 31, "warning", "the gyro's yaw rate disagrees with the tracks"),
+    ("pump_unloaded", False, 31, "stop", "the pump unloaded (a frozen leg ran away)"),
+)
+"""Detections of :class:`~quadcrawler.control.faults.detection.FaultMonitor` broadcast as
+DM1 codes (``sensor_recovered`` clears a ``sensor_dropout``)."""
+
+
+def _monitor_rows() -> list[tuple[str, int | None, int, str, str]]:
+    out = []
+    for kind, per_leg, fmi, lamp, what in _MONITOR_KINDS:
+        legs: tuple[int | None, ...] = (1, 2, 3, 4) if per_leg else (None,)
+        out += [(kind, leg, fmi, lamp, what) for leg in legs]
+    return out
+
+
+def monitor_fault_key(kind: str, leg: int | None) -> str:
+    """The fault key of a monitor detection (``FaultEvent`` kind and leg; pump_unloaded
+    and track_slip have no leg, a ``sensor_dropout`` without one is the IMU's)."""
+    if kind in ("pump_unloaded", "track_slip"):
+        leg = None
+    return f"monitor_{kind}" if leg is None else f"monitor_{kind}_{leg}"
+
+
+def monitor_fault_keys(events: Iterable[Any]) -> list[str]:
+    """The active fault keys of a monitor's events, oldest first: every detection since
+    the start, a ``sensor_dropout`` until its ``sensor_recovered``."""
+    active: dict[str, None] = {}
+    for e in events:
+        if e.kind == "sensor_recovered":
+            active.pop(monitor_fault_key("sensor_dropout", e.leg), None)
+        else:
+            key = monitor_fault_key(e.kind, e.leg)
+            if key in _BY_KEY:
+                active[key] = None
+    return list(active)
+
+
+VALVE_STUCK_WINDOW = 0.3
+"""s: how long the ECU's valve check watches a spool held open in one direction."""
+VALVE_STUCK_MIN_TRAVEL = 0.003
+"""m: the stroke travel the valve model must predict over the window before a still stroke
+counts. At 1 mm the fault-free course (kinematic engine, pressure model) trips it: the
+static valve model overpredicts small commands (the spool's dead time and lag, the load);
+at 3 mm nothing on the course trips it, fault-free or with a stuck spool (the posture
+commands are smaller): the check catches large commands only."""
+VALVE_STUCK_FRACTION = 0.2
+"""The measured travel, as a fraction of the predicted, under which the valve is stuck."""
 
 
 FAULT_CODES: tuple[FaultCode, ...] = _codes()

@@ -175,11 +175,13 @@ class ControllerNode:
                 latch(reason)
 
     def fault_keys(self) -> list[str]:
-        """The node's active J1939 fault keys (its latch, the sensor guards' rejects)."""
+        """The node's active J1939 fault keys (its latch, the sensor guards' rejects, the
+        controller's own ``monitor_keys`` where it has them)."""
         rejects = getattr(getattr(self.controller, "estimate", None), "consecutive_rejects", None)
-        if self.latched is None and (not rejects or max(rejects) < GUARD_REJECTS):
+        extra = getattr(self.controller, "monitor_keys", None)
+        if self.latched is None and not extra and (not rejects or max(rejects) < GUARD_REJECTS):
             return _NO_FAULTS  # the usual case, allocation-free
-        return node_fault_keys(self.latched, rejects)
+        return node_fault_keys(self.latched, rejects) + list(extra or ())
 
     def _supervise(self, ep: ControllerEndpoint, burst: bool) -> None:
         s = self.settings

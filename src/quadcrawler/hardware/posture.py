@@ -22,6 +22,16 @@ the IMU's mean rate and specific force over the period (its decimation
 filter), whose noise is that of the 200 Hz samples over sqrt(2)
 (:class:`~quadcrawler.hardware.engines.EngineHardware`).
 
+With ``monitor=True`` it also runs the project's fault detectors
+(:class:`~quadcrawler.control.faults.detection.FaultMonitor`) on what the node
+reads (each feedback cycle's frame, the estimate) and the joint and sprocket rate
+commands it sent the cycle before (zero when the node did not ask it for one: a
+stop, a latch); its detections (:attr:`PostureController.fault_events`) are the
+node's DM1 codes ``monitor_*`` (:func:`~quadcrawler.hardware.j1939.monitor_fault_keys`,
+:attr:`PostureController.monitor_keys`). The monitor reports only: the controller
+does not react to it on the bus (no :class:`~quadcrawler.control.controller.Degradation`),
+so the commands, and a replay of them, are those of a run without it.
+
 Everything it computes comes from the frames it is given and the cycle count,
 so a replay of the logged frames (:func:`~quadcrawler.hardware.replay.replay_log`)
 makes the same commands bit for bit.
@@ -35,7 +45,7 @@ from typing import Any
 
 import numpy as np
 
-from .actuators import ValveParams, drive_command, spool_from_joint_rate
+from .actuators import ValveParams, drive_command, joint_rate_from_spool, spool_from_joint_rate
 from .can_bus import OperatorInput
 from .interface import ActuatorCommand, SensorFrame
 
@@ -113,6 +123,11 @@ class PostureController:
     trace_cycles : int
         Estimates kept in :attr:`estimates` (a buffer allocated once; later ones are
         counted in ``estimates_dropped``).
+    monitor : bool
+        Run the fault monitor (see the module docstring).
+    hydraulics : str, optional
+        The cylinder model the monitor predicts with (default: the ``[control]``
+        table's, ``"pressure"`` unless set).
 
     Attributes
     ----------
@@ -123,7 +138,8 @@ class PostureController:
     """
 
     def __init__(self, scenario: Any, valve: ValveParams | None = None,
-                 period: float = 0.01, trace_cycles: int = DEFAULT_TRACE_CYCLES) -> None:
+                 period: float = 0.01, trace_cycles: int = DEFAULT_TRACE_CYCLES,
+                 monitor: bool = False, hydraulics: str | None = None) -> None:
         from ..control.closed_loop import closed_loop_estimator_settings, control_config
         from ..control.controller import Controller, Reference
         from ..control.estimator import Estimator, estimate_from
@@ -154,6 +170,18 @@ class PostureController:
         self._n_trace = 0
         self.estimates_dropped = 0
         self._ref = Reference(height=math.nan)  # replaced at the first command
+        self.monitor: Any = None
+        self.monitor_keys: list[str] = []
+        """The monitor's active DM1 fault keys (the node broadcasts them)."""
+        self._sent_ar = np.zeros(4)  # the rates commanded since the last feedback cycle
+        self._sent_br = np.zeros(4)
+        self._asked = False
+        self._zero4 = np.zeros(4)
+        self._n_events = 0
+        if monitor:
+            from ..control.faults.detection import FaultMonitor
+
+            self.monitor = FaultMonitor(m, settings, hydraulics=hydraulics or cfg.hydraulics)
 
     @property
     def estimates(self) -> list[tuple[float, float, float, bool]]:
@@ -165,10 +193,29 @@ class PostureController:
         """The controller's :class:`~quadcrawler.control.controller.SafeStateEvent` list."""
         return self.controller.safe_events
 
+    @property
+    def fault_events(self) -> list:
+        """The monitor's :class:`~quadcrawler.control.faults.detection.FaultEvent` list
+        (empty without the monitor)."""
+        return [] if self.monitor is None else list(self.monitor.events)
+
     def observe(self, frame: SensorFrame) -> None:
         """Fold one feedback cycle's readings into the estimator (its clock: ``frame.t``)."""
         self.t = float(frame.t)
         est = self.estimate = self.estimator.step(frame, t_now=self.t)
+        mon = self.monitor
+        if mon is not None:
+            if self._asked:
+                ar, br = self._sent_ar, self._sent_br
+            else:
+                ar = br = self._zero4
+            mon.update((frame,), est, ar, br)
+            self._asked = False
+            if len(mon.events) != self._n_events:
+                from .j1939 import monitor_fault_keys
+
+                self._n_events = len(mon.events)
+                self.monitor_keys = monitor_fault_keys(mon.events)
         k = self._n_trace
         if k < self._trace.shape[0]:
             row = self._trace[k]
@@ -199,9 +246,16 @@ class PostureController:
         cmd = self.controller.step(est, ref)
         self.status_counts[cmd.status] = self.status_counts.get(cmd.status, 0) + 1
         if cmd.status == "safe_state":
+            self._asked = False
             return ActuatorCommand.stop(safe=True)
         vm = self.valve_map
-        return ActuatorCommand(vm.spool(est.alpha, cmd.alpha_rate), vm.drive(cmd.sprocket_rate))
+        out = ActuatorCommand(vm.spool(est.alpha, cmd.alpha_rate), vm.drive(cmd.sprocket_rate))
+        if self.monitor is not None:  # the rates the sent spools ask for (zero-flow cut, limits)
+            self._asked = True
+            self._sent_ar[:] = joint_rate_from_spool(self.valve, self.hydraulics, est.alpha,
+                                                     out.spool_percent)
+            self._sent_br[:] = out.drive_rad_s
+        return out
 
     def command_reference(self, est: Any, alpha_rate: Any, sprocket_rate: Any
                           ) -> ActuatorCommand:

@@ -47,8 +47,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .can_bus import CanHardware, ControllerEndpoint, open_bus
-from .codec import FrameCodec, load_database
-from .ecu import EcuEmulator, EcuSettings, FeedbackFault
+from .codec import load_database
+from .ecu import EcuEmulator, EcuSettings, FeedbackFault, OperatorStation
 from .interface import SimulatedHardware
 from .loop import LoopStats, paused_gc, run_fixed_rate
 from .node import (
@@ -256,7 +256,7 @@ def run_bus(plant: SimulatedHardware, controller: NodeController, duration: floa
         db = None if bus.dbc is None else load_database(bus.dbc)
         ecu = EcuEmulator(plant, ecu_bus, ecu_settings, events.feedback_fault,
                           trace_cycles=int(duration / 0.01) + 10, db=db)
-        op_codec = FrameCodec(db)
+        station = OperatorStation(operator, op_bus, db)
         node = ControllerNode(controller, settings)
         hw = CanHardware(ctl_bus, ControllerEndpoint(db))
         stop = threading.Event()
@@ -267,7 +267,7 @@ def run_bus(plant: SimulatedHardware, controller: NodeController, duration: floa
         def machine_step(now: float, k: int) -> bool:
             if k == 0:
                 t_start[0] = now
-            op_bus.send(op_codec.encode("OPERATOR_CMD", operator.values(now - t_start[0])))
+            station.cycle(now - t_start[0], now)
             return ecu.cycle(now)
 
         def controller_thread() -> None:
@@ -429,7 +429,8 @@ def _logged(log_bus, log_path: Path | None) -> Iterator[_Forward | None]:
 def run_engine_sil(scenario, engine: str = "kinematic", *, duration: float | None = None,
                    bus: BusSetup | None = None, clock: str = "lockstep",
                    events: BusEvents | None = None, plant_settings=None,
-                   hydraulics: str | None = None) -> EngineRun:
+                   hydraulics: str | None = None, faults: tuple = (),
+                   monitor: bool | None = None) -> EngineRun:
     """A scenario's engine behind the ECU, the posture controller on the node, over one bus.
 
     Parameters
@@ -453,6 +454,13 @@ def run_engine_sil(scenario, engine: str = "kinematic", *, duration: float | Non
     plant_settings : PlantSettings, optional
     hydraulics : str, optional
         The engine's cylinders, ``"pressure"`` or ``"flow"``.
+    faults : sequence of Fault, optional
+        Faults injected into the engine and its sensors
+        (:class:`~quadcrawler.hardware.engines.EngineHardware`).
+    monitor : bool, optional
+        Run the fault monitor on the node
+        (:class:`~quadcrawler.hardware.posture.PostureController`; its detections
+        are broadcast as DM1). Default: on when ``faults`` are given.
 
     Returns
     -------
@@ -479,8 +487,10 @@ def run_engine_sil(scenario, engine: str = "kinematic", *, duration: float | Non
     cfg = control_config(scenario)
     wall0 = time.perf_counter()
     plant = EngineHardware(scenario, engine, seed=cfg.seed, hydraulics=hydraulics,
-                           plant_settings=plant_settings, trace_cycles=n + 10)
-    ctrl = PostureController(scenario, valve=plant.valve, period=period)
+                           plant_settings=plant_settings, trace_cycles=n + 10, faults=faults)
+    ctrl = PostureController(scenario, valve=plant.valve, period=period,
+                             monitor=bool(faults) if monitor is None else monitor,
+                             hydraulics="flow")  # see docs/hardware.md, "DM1"
     operator = scenario_operator(scenario, T, period, events.deadman_release)
     log = None if bus.log_path is None else Path(bus.log_path)
     bus = dataclasses.replace(bus, log_path=log)
@@ -495,6 +505,8 @@ def run_engine_sil(scenario, engine: str = "kinematic", *, duration: float | Non
         node, ecu, m = _lockstep(plant, ctrl, operator, n, period, bus, events)
     wall = time.perf_counter() - wall0
     m = _engine_metrics(m, scenario, engine, plant, ctrl, node, T)
+    m["fault_events"] = [e.as_dict() for e in ctrl.fault_events]
+    m["ecu_valve_events"] = [] if ecu.valve_check is None else list(ecu.valve_check.events)
     m["wall_time_s"] = wall
     m["setup_time_s"] = setup_s
     m["realtime_factor"] = T / max(wall - setup_s, 1e-9)
@@ -523,7 +535,7 @@ def _lockstep(plant: SimulatedHardware, ctrl: NodeController, operator: Scripted
         with _logged(log_bus, log) as forward:
             db = None if bus.dbc is None else load_database(bus.dbc)
             ecu = EcuEmulator(plant, ecu_bus, fault=fault, trace_cycles=n + 10, db=db)
-            op_codec = FrameCodec(db)
+            station = OperatorStation(operator, op_bus, db)
             node = ControllerNode(ctrl)
             hw = CanHardware(ctl_bus, ControllerEndpoint(db))
             hw.serve_network(0.0, [], start=True)  # the J1939 address claim
@@ -537,7 +549,7 @@ def _lockstep(plant: SimulatedHardware, ctrl: NodeController, operator: Scripted
                         bus_off_at = None
                     c0 = time.perf_counter()
                     if not ecu_failed:
-                        op_bus.send(op_codec.encode("OPERATOR_CMD", operator.values(t)))
+                        station.cycle(t)
                         ecu_failed = not ecu.cycle(t)
                     ecu_wall[k] = time.perf_counter() - c0
                     if ecu_failed and node.latched is not None:
