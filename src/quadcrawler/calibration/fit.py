@@ -48,6 +48,7 @@ __all__ = [
     "CORRELATION_LIMIT",
     "REST_MIN_S",
     "FitParameter",
+    "LegLoads",
     "Segments",
     "check_machine_matches",
     "find_segments",
@@ -55,7 +56,9 @@ __all__ = [
     "fit_sprocket",
     "fit_statics",
     "fit_valve",
-    "leg_stroke_model",
+    "leg_loads",
+    "valve_replay",
+    "with_valve",
 ]
 
 CORRELATION_LIMIT = 0.95
@@ -110,9 +113,27 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True))
 
 
+GROUP_GAP_S = 2.0
+"""Commands further apart than this, s, belong to different passes of a segment."""
+
+
+def _first_group(k: np.ndarray, gap: int) -> tuple[int, int]:
+    """The first group of the sorted cycles ``k`` (split where they lie ``gap`` apart)."""
+    split = np.flatnonzero(np.diff(k) > gap)
+    end = int(k[split[0]]) if split.size else int(k[-1])
+    return int(k[0]), end
+
+
 def find_segments(c: MachineCycles) -> Segments:
-    """The segments of a log, from its commands (see the module docstring)."""
+    """The segments of a log, from its commands (see the module docstring).
+
+    A log of the plan played more than once (a long recording) gives each segment's
+    first pass (commands more than :data:`GROUP_GAP_S` apart start a new pass); the
+    rest windows of every pass go to the statics.
+    """
     P = c.period
+    gap = int(GROUP_GAP_S / P)
+    tail = int(0.5 / P)
     spool_on = np.abs(c.spool) > 1e-6
     drive_on = np.any(np.abs(c.drive) > 1e-6, axis=1)
     rest = ~spool_on.any(axis=1) & ~drive_on & ~c.safe
@@ -126,20 +147,16 @@ def find_segments(c: MachineCycles) -> Segments:
     for i in range(4):
         only = spool_on[:, i] & (n_on == 1)
         if only.any():
-            k = np.flatnonzero(only)
-            seg.steps[i] = (int(k[0]), min(int(k[-1]) + int(0.5 / P), c.n))
-    unequal = (n_on >= 2) & (np.ptp(np.where(spool_on, c.spool, np.nan), axis=1,
-                                      ) > 1e-6 if False else (n_on >= 2))
-    if unequal.any():
-        vals = c.spool
-        diff = (n_on >= 2) & (np.max(vals, axis=1) - np.min(vals, axis=1) > 1e-6) & ~(
-            np.all(spool_on, axis=1) & (np.ptp(vals, axis=1) < 1e-6))
-        if diff.any():
-            k = np.flatnonzero(diff)
-            seg.held_out = (int(k[0]), min(int(k[-1]) + int(0.5 / P), c.n))
+            a, b = _first_group(np.flatnonzero(only), gap)
+            seg.steps[i] = (a, min(b + tail, c.n))
+    # held out: several legs open, not all at one opening (the sweep opens all four equally)
+    several = (n_on >= 2) & ~(np.all(spool_on, axis=1) & (np.ptp(c.spool, axis=1) < 1e-6))
+    if several.any():
+        a, b = _first_group(np.flatnonzero(several), gap)
+        seg.held_out = (a, min(b + tail, c.n))
     if drive_on.any():
-        k = np.flatnonzero(drive_on)
-        seg.drive = (int(k[0]), int(k[-1]) + 1)
+        a, b = _first_group(np.flatnonzero(drive_on), gap)
+        seg.drive = (a, b + 1)
     return seg
 
 
@@ -161,158 +178,180 @@ def _stat_errors(res, n_params: int) -> tuple[np.ndarray, np.ndarray]:
 
 # -- the valve --------------------------------------------------------------------
 
-VALVE_SUBSTEPS = 5
-"""Substeps of the valve model per cycle (2 ms at 100 Hz, the kinematic engine's step)."""
+VALVE_STEP = 0.002
+"""The replay's hydraulic step, s (the kinematic engine's ``inner_dt``: five per 10 ms cycle)."""
+
+VALVE_NAMES = ("spool_deadband", "valve_dead_time", "valve_time_constant", "max_flow")
+
+STROKE_SCALE = 1e-4
+"""Residual scale of the strokes, m (the stroke sensor's resolution, 0.1 mm)."""
+PRESSURE_SCALE = 3e5
+"""Residual scale of the chamber pressures, Pa (3 bar: the sensors' noise and the
+pressure ripple the replay does not hold)."""
 
 
-def leg_stroke_model(theta: np.ndarray, spool_pct: np.ndarray, stroke0: float, period: float,
-                     const: dict, p_load: float = 0.0) -> np.ndarray:
-    """The stroke of one leg at each cycle's end under the logged spool commands.
+def with_valve(hyd, theta: np.ndarray):
+    """``hyd`` with the valve parameters ``theta`` = (deadband fraction, dead time s,
+    time constant s, max flow m^3/s); the dead time is set to zero here, as
+    :func:`valve_replay` applies it (continuously) to the command."""
+    import dataclasses
+
+    d, _td, tau, q = (float(x) for x in theta)
+    cyl = tuple(dataclasses.replace(cy, max_flow=q) for cy in hyd.cylinders)
+    return dataclasses.replace(hyd, cylinders=cyl, valve_time_constant=tau, valve_dead_time=0.0,
+                               circuit=dataclasses.replace(hyd.circuit, spool_deadband=d))
+
+
+@dataclass(frozen=True, eq=False)
+class LegLoads:
+    """The static leg loads at the logged hip angles of cycles ``[k0 - 1, k1 - 1)``.
+
+    Attributes
+    ----------
+    force : ndarray, shape (n, 4), N (opposing extension)
+    mass : ndarray, shape (n, 4), kg (effective, at the piston)
+    """
+
+    force: np.ndarray
+    mass: np.ndarray
+
+
+def leg_loads(machine, c: MachineCycles, k0: int, k1: int) -> LegLoads:
+    """:func:`~quadcrawler.hydraulics.statics.static_loads` (four crawlers down, the
+    kinematic engine's once-per-command load) at each logged cycle's hip angles."""
+    from ..hydraulics.statics import static_loads
+
+    rows = [static_loads(machine, c.alpha[k - 1], None) for k in range(k0, k1)]
+    return LegLoads(np.array([r.cylinder_force for r in rows]),
+                    np.array([r.effective_mass for r in rows]))
+
+
+def valve_replay(machine, theta: np.ndarray, c: MachineCycles, loads: LegLoads, k0: int,
+                 k1: int) -> np.ndarray:
+    """The package's pressure model replayed on the logged commands of cycles ``[k0, k1)``.
+
+    Per cycle, as the ECU and the kinematic engine do it: the logged spool command
+    mapped to a joint-rate command at the logged hip angles
+    (:func:`~quadcrawler.hardware.actuators.joint_rate_from_spool`, the valve's
+    deadband and flow), then :data:`VALVE_STEP` steps of
+    :class:`~quadcrawler.hydraulics.pressure.PressureCylinderBank` (the inverse
+    valve, the spool's hysteresis, lag and rate limit, the chambers filling to
+    pressure with the oil's bulk modulus and the chamber volumes, the load-sensing
+    pump, the counterbalance valves) against the logged static loads, the hip
+    angles integrated from its joint rates. The dead time is applied to the joint-rate
+    command as each step's mean of the command delayed by it (continuous in it, where
+    the engine's queue holds whole steps). Starts from the logged strokes and chamber
+    pressures of cycle ``k0 - 1``.
 
     Parameters
     ----------
-    theta : (deadband fraction, dead time s, time constant s, max flow m^3/s)
-    spool_pct : ndarray, shape (n,), %
-        The command applied in each cycle.
-    stroke0 : float, m
-        The stroke at the start of the first cycle.
-    p_load : float, Pa
-        The cap pressure the leg holds (an extension's meter-in works against it: the
-        load-sensing pump rises from its standby margin to it with its pressure lag,
-        and its displacement follows the demand with the swash lag).
-    const : dict
-        ``cap_area``, ``rod_area`` (m^2), ``exponent``, ``hysteresis``, ``rate``
-        (strokes/s), ``lowering_share`` (a retracting valve's compensated flow over
-        its ``max_flow``).
+    theta : ndarray, shape (4,)
+        Deadband (fraction), dead time (s), time constant (s), max flow (m^3/s).
+
+    Returns
+    -------
+    ndarray, shape (k1 - k0, 3, 4)
+        Per cycle's end: strokes (m), cap and rod pressures (Pa) of the four legs.
     """
-    d, td, tau, qmax = (float(x) for x in theta)
-    u = np.clip(np.asarray(spool_pct, dtype=float) / 100.0, -1.0, 1.0)
-    # the bus mapping: flow past the deadband, linear in the opening
-    qw = np.sign(u) * qmax * np.maximum(np.abs(u) - d, 0.0) / (1.0 - d)
-    # the inverse valve of the plant's cylinders (spool_command, compensated)
-    n_exp, hy = const["exponent"], const["hysteresis"]
-    qref = np.where(qw >= 0.0, qmax, qmax * const["lowering_share"])
-    share = np.clip(np.abs(qw) / qref, 0.0, 1.0)
-    x = np.where(np.abs(qw) > 1e-4 * qmax,
-                 np.sign(qw) * np.minimum(d + (1.0 - d) * share ** (1.0 / n_exp) + 0.5 * hy,
-                                          1.0), 0.0)
-    # hysteresis (backlash) on the command
-    y = np.empty_like(x)
-    prev = 0.0
-    half = 0.5 * hy
-    for k, xk in enumerate(x.tolist()):
-        prev = min(max(prev, xk - half), xk + half)
-        y[k] = prev
-    # the dead time: each substep's mean delayed command (continuous in td)
-    m = VALVE_SUBSTEPS
-    h = period / m
-    n = y.size
-    cum = np.concatenate([[0.0], np.cumsum(y) * period])
-    grid = np.arange(n + 1) * period
-    ts = np.arange(n * m + 1) * h - td
-    C = np.interp(ts, grid, cum, left=0.0, right=cum[-1])
-    cmd = np.diff(C) / h
-    # first-order lag with the spool's rate limit; the pump's pressure and displacement lags
-    a = 1.0 - math.exp(-h / max(tau, 1e-6))
-    lim = const["rate"] * h
-    margin, dpc, plam = const["margin"], const["dpc"], const["plam"]
-    a_ps = 1.0 - math.exp(-h / const["tau_ps"]) if const["tau_ps"] > 0.0 else 1.0
-    a_sw = 1.0 - math.exp(-h / const["tau_sw"])
-    qpump = const["pump_flow"]
-    f_rated = dpc / math.sqrt(dpc + plam)
-    lshare = const["lowering_share"]
-    s = 0.0
-    ps = margin
-    eps = 0.0
-    v = np.empty(cmd.size)
-    for j, cj in enumerate(cmd.tolist()):
-        mv = a * (cj - s)
-        s += lim if mv > lim else (-lim if mv < -lim else mv)
-        mag = min(abs(s), 1.0)
-        op = ((mag - d) / (1.0 - d)) ** n_exp if mag > d else 0.0
-        if s > 0.0:
-            ps += a_ps * (min(p_load + margin, const["pmax"]) - ps) if op > 0.0 else \
-                a_ps * (margin - ps)
-            dp = min(max(ps - p_load, 0.0), dpc)
-            qd = qmax * op * (dp / math.sqrt(dp + plam)) / f_rated
-        else:
-            ps += a_ps * (margin - ps)
-            qd = qmax * lshare * op
-        q = min(qd, eps * qpump) if qd > eps * qpump else qd
-        eps += a_sw * (min(qd / qpump, 1.0) - eps)
-        v[j] = q / const["cap_area"] if s >= 0.0 else -q / const["rod_area"]
-    stroke = stroke0 + np.cumsum(v) * h
-    return stroke[m - 1::m]
+    from ..hardware.actuators import ValveParams, joint_rate_from_spool
+    from ..hydraulics.pressure import PressureCylinderBank
+    from ..hydraulics.system import stroke_length
+    from ..machine import machine_hydraulics
+
+    hyd = with_valve(machine_hydraulics(machine), theta)
+    valve = ValveParams.for_hydraulics(hyd)
+    P = c.period
+    sub = max(1, int(round(P / VALVE_STEP)))
+    h = P / sub
+    lower, upper = machine.alpha_lower, machine.alpha_upper
+    alpha = c.alpha[k0 - 1].copy()
+    bank = PressureCylinderBank(machine, hyd, (lower, upper), h, alpha)
+    bank.legs.S[:, 0] = stroke_length(hyd, alpha) - hyd.length_min
+    bank.legs.set_pressures(np.nan_to_num(c.p_cap[k0 - 1]), np.nan_to_num(c.p_rod[k0 - 1]))
+    n = k1 - k0
+    rate = np.array([joint_rate_from_spool(valve, hyd, c.alpha[k - 1], c.spool[k])
+                     for k in range(k0, k1)])
+    # the dead time: each step's mean of the command delayed by it
+    cum = np.vstack([np.zeros(4), np.cumsum(rate, axis=0) * P])
+    grid = np.arange(n + 1) * P
+    ts = np.arange(n * sub + 1) * h - float(theta[1])
+    C = np.column_stack([np.interp(ts, grid, cum[:, i], left=0.0) for i in range(4)])
+    cmd = np.diff(C, axis=0) / h
+    out = np.empty((n, 3, 4))
+    for k in range(n):
+        bank.load, bank.mass = loads.force[k], loads.mass[k]
+        for j in range(sub):
+            ar = bank.step(alpha, cmd[k * sub + j])
+            alpha = np.clip(alpha + ar * h, lower, upper)
+        out[k, 0] = stroke_length(hyd, alpha) - hyd.length_min
+        out[k, 1] = bank.legs.p_cap
+        out[k, 2] = bank.legs.p_rod
+    return out
 
 
-def valve_constants(machine, leg: int) -> dict:
-    """The fixed constants of :func:`leg_stroke_model` from the machine file."""
-    from ..hydraulics.pressure import lowering_flow
+def valve_start(machine, leg: int) -> np.ndarray:
+    """The machine file's valve parameters of ``leg`` (:func:`valve_replay`'s ``theta``)."""
     from ..machine import machine_hydraulics
 
     hyd = machine_hydraulics(machine)
-    c = hyd.circuit
-    return {"cap_area": float(np.atleast_1d(hyd.cap_area)[leg]) if np.ndim(hyd.cap_area)
-            else float(hyd.cap_area),
-            "rod_area": float(np.atleast_1d(hyd.rod_area)[leg]) if np.ndim(hyd.rod_area)
-            else float(hyd.rod_area),
-            "exponent": float(c.flow_gain_exponent), "hysteresis": float(c.spool_hysteresis),
-            "rate": float(c.spool_rate),
-            "lowering_share": float(lowering_flow(hyd)[leg] / hyd.max_flow[leg]),
-            "max_flow": float(hyd.max_flow[leg]), "deadband": float(c.spool_deadband),
-            "dead_time": float(hyd.valve_dead_time),
-            "time_constant": float(hyd.valve_time_constant),
-            "margin": float(c.pump_margin), "dpc": float(c.valve_pressure_drop),
-            "plam": float(c.laminar_pressure), "pmax": float(c.pump_pressure),
-            "tau_ps": float(c.pump_pressure_time_constant),
-            "tau_sw": float(c.swash_time_constant), "pump_flow": float(hyd.pump_flow)}
+    return np.array([hyd.circuit.spool_deadband, hyd.valve_dead_time, hyd.valve_time_constant,
+                     float(hyd.max_flow[leg])])
+
+
+VALVE_DIFF_STEP = 0.05
+"""least_squares' relative finite-difference step: 1 ms of a 20 ms dead time. The
+kinematic engine's dead time is a queue of whole 2 ms steps, so the residual has kinks
+every 2 ms of dead time; a step of 2e-5 s (1e-3) stalled the fit in the dead-time /
+time-constant valley (dead time -13 %, time constant +11 % on the round trip of
+``tests/test_calibration.py``), 0.05 and 0.02 reach both within 2.1 %."""
 
 
 def fit_valve(c: MachineCycles, leg: int, k0: int, k1: int, machine) -> dict:
-    """Fit one leg's valve on cycles ``[k0, k1)`` (its step segment).
+    """Fit one leg's valve on cycles ``[k0, k1)`` (its step segment, both signs).
+
+    The residuals: the leg's strokes over :data:`STROKE_SCALE` and its cap and rod
+    pressures over :data:`PRESSURE_SCALE`, replayed by :func:`valve_replay` (the
+    machine's mass properties as given: fit the statics first).
 
     Returns
     -------
     dict
-        ``theta`` (fitted), ``start``, ``std_error``, ``corr``, ``names``, ``bounds``,
-        ``rms_m`` (residual), ``model`` (the fitted strokes), ``measured``, ``start_model``.
+        ``names``, ``theta`` (fitted), ``start``, ``std_error``, ``corr``, ``bounds``,
+        ``bound_hit``, ``rms_stroke_m``, ``rms_pressure_pa``, ``model`` and
+        ``start_model`` (:func:`valve_replay`'s output), ``measured`` (shape (n, 3)).
     """
     from scipy.optimize import least_squares
 
-    const = valve_constants(machine, leg)
-    names = ("spool_deadband", "valve_dead_time", "valve_time_constant", "max_flow")
-    start = np.array([const["deadband"], const["dead_time"], const["time_constant"],
-                      const["max_flow"]])
+    start = valve_start(machine, leg)
     lo = np.array([0.0, 0.0, 0.005, 0.2 * start[3]])
     hi = np.array([0.45, 0.25, 0.5, 5.0 * start[3]])
     x0 = np.clip(start, lo + 1e-9, hi - 1e-9)
-    if np.isnan(c.stroke[k0:k1, leg]).any() or k1 - k0 < 20:
-        raise InputError("the step segment lacks stroke feedback", key=f"leg {leg + 1}")
-    P = c.period
-    windows = extension_windows(c.spool[:, leg], k0, k1)
-    if not windows:
-        raise InputError("the step segment holds no extending step", key=f"leg {leg + 1}")
-    meas = np.concatenate([c.stroke[a:b, leg] for a, b in windows])
-
-    def simulate(th):
-        return np.concatenate([leg_stroke_model(th, c.spool[a:b, leg],
-                                                float(c.stroke[a - 1, leg]), P, const,
-                                                _finite(c.p_cap[a - 1, leg]))
-                               for a, b in windows])
+    k0 = max(k0, 1)
+    meas = np.column_stack([c.stroke[k0:k1, leg], c.p_cap[k0:k1, leg], c.p_rod[k0:k1, leg]])
+    if k1 - k0 < 20 or np.isnan(meas).any() or np.isnan(c.alpha[k0 - 1:k1]).any():
+        raise InputError("the step segment lacks strokes, hip angles or chamber pressures",
+                         key=f"leg {leg + 1}")
+    loads = leg_loads(machine, c, k0, k1)
+    scale = np.array([STROKE_SCALE, PRESSURE_SCALE, PRESSURE_SCALE])
 
     def resid(th):
-        return simulate(th) - meas
+        out = valve_replay(machine, th, c, loads, k0, k1)[:, :, leg]
+        return ((out - meas) / scale).ravel()
 
-    scale = np.array([0.01, 0.005, 0.01, 0.1 * start[3]])
-    res = least_squares(resid, x0, bounds=(lo, hi), x_scale=scale, diff_step=1e-3,
-                        method="trf", max_nfev=200)
+    res = least_squares(resid, x0, bounds=(lo, hi), diff_step=VALVE_DIFF_STEP,
+                        x_scale=np.array([0.01, 0.005, 0.01, 0.1 * start[3]]), method="trf",
+                        max_nfev=200)
     se, corr = _stat_errors(res, 4)
     hit = (np.abs(res.x - lo) < 1e-6 * np.maximum(1.0, np.abs(lo))) | (
         np.abs(res.x - hi) < 1e-6 * np.maximum(1.0, np.abs(hi)))
-    return {"names": names, "theta": res.x, "start": start, "std_error": se, "corr": corr,
-            "bounds": (lo, hi), "bound_hit": hit, "rms_m": float(np.sqrt(np.mean(res.fun ** 2))),
-            "model": simulate(res.x), "start_model": simulate(x0), "measured": meas,
-            "windows": windows, "k0": k0, "k1": k1}
+    r = res.fun.reshape(-1, 3)
+    return {"names": VALVE_NAMES, "theta": res.x, "start": start, "std_error": se,
+            "corr": corr, "bounds": (lo, hi), "bound_hit": hit,
+            "rms_stroke_m": float(np.sqrt(np.mean(r[:, 0] ** 2))) * STROKE_SCALE,
+            "rms_pressure_pa": float(np.sqrt(np.mean(r[:, 1:] ** 2))) * PRESSURE_SCALE,
+            "model": valve_replay(machine, res.x, c, loads, k0, k1),
+            "start_model": valve_replay(machine, x0, c, loads, k0, k1), "measured": meas,
+            "k0": k0, "k1": k1, "nfev": int(res.nfev)}
 
 
 def _finite(x: float) -> float:
