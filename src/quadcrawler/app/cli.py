@@ -57,6 +57,8 @@ def _build_parser() -> argparse.ArgumentParser:
     _add_sil(sub)
     _add_controller(sub)
     _add_machine(sub)
+    _add_convert(sub)
+    _add_calibrate(sub)
     _add_list(sub)
     return p
 
@@ -307,6 +309,44 @@ def _add_machine(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--log-format", choices=("blf", "asc"), default="blf")
     p.add_argument("--out", required=True, type=Path, help="output folder (replaced)")
     p.set_defaults(func=_machine)
+
+
+def _add_convert(sub: argparse._SubParsersAction) -> None:
+    """The ``convert`` subcommand's arguments."""
+    p = sub.add_parser("convert", help="a bus log decoded as MCAP (Foxglove) or CSV")
+    p.add_argument("log", type=Path, help="bus log (.blf or .asc)")
+    p.add_argument("--to", required=True, choices=("mcap", "csv"))
+    p.add_argument("--out", required=True, type=Path,
+                   help="output file (mcap) or folder of one CSV per message (csv)")
+    p.set_defaults(func=_convert)
+
+
+def _add_calibrate(sub: argparse._SubParsersAction) -> None:
+    """The ``calibrate plan|record|fit`` subcommands' arguments."""
+    p = sub.add_parser("calibrate", help="calibrate the twin: a test plan, its recording, "
+                       "the fit of a machine file to a bus log")
+    cal = p.add_subparsers(dest="step", required=True, parser_class=_Parser)
+    q = cal.add_parser("plan", help="the test plan to drive (plan.toml, plan.md, plan.csv)")
+    q.add_argument("machine", help="shipped machine name or machine file")
+    q.add_argument("--out", required=True, type=Path, help="output folder (replaced)")
+    q.set_defaults(func=_calibrate)
+    q = cal.add_parser("record", help="play a plan over a virtual bus against a SIMULATED "
+                       "machine (the stand-in for driving a real one): run.blf, truth.csv")
+    q.add_argument("plan", type=Path, help="plan folder (or its plan.toml)")
+    q.add_argument("--machine", required=True, help="the simulated (true) machine")
+    q.add_argument("--engine", default="kinematic", help="kinematic or mujoco")
+    q.add_argument("--seed", type=int, default=0, help="sensor noise seed")
+    q.add_argument("--out", required=True, type=Path, help="output folder (replaced)")
+    q.set_defaults(func=_calibrate)
+    q = cal.add_parser("fit", help="fit a machine file to a bus log: machine.toml, "
+                       "calibration.json, validation.json, plots")
+    q.add_argument("log", type=Path, help="bus log of the plan (.blf or .asc)")
+    q.add_argument("--machine", required=True, help="the machine file to start from")
+    q.add_argument("--truth", type=Path, default=None,
+                   help="ground-speed reference, a t,x,y CSV (the sprocket radius)")
+    q.add_argument("--no-plots", action="store_true")
+    q.add_argument("--out", required=True, type=Path, help="output folder (replaced)")
+    q.set_defaults(func=_calibrate)
 
 
 def _add_list(sub: argparse._SubParsersAction) -> None:
@@ -842,6 +882,34 @@ def _machine(args: argparse.Namespace) -> int:
           f"{m['waited_for_controller_s']:.1f} s for a controller, {m['truth_rows']} cycles "
           f"of course, {att}, deadline misses {m['loop']['deadline_misses']}, watchdog "
           f"trips: {trips or 'none'}, ended by {m['ended_by']} -> {args.out}")
+    return 0
+
+
+def _convert(args: argparse.Namespace) -> int:
+    from ..calibration.convert import convert_log
+
+    log, out = convert_log(args.log, args.to, args.out)
+    print(f"{sum(m.time.size for m in log.messages.values())} frames of "
+          f"{len(log.messages)} messages -> {out}")
+    return 0
+
+
+def _calibrate(args: argparse.Namespace) -> int:
+    from . import calibration_report as cr
+
+    if args.step == "plan":
+        plan = cr.run_plan(args.machine, args.out)
+        print(f"plan of {plan.duration:.1f} s, {len(plan.segments)} segments -> {args.out}")
+    elif args.step == "record":
+        rec = cr.run_record(args.plan, args.machine, args.out, engine=args.engine,
+                            seed=args.seed)
+        print(f"recorded {rec.cycles} cycles in simulation ({args.engine} engine, not a real "
+              f"machine) -> {args.out}")
+    else:
+        cal = cr.run_fit(args.log, args.machine, args.out, truth=args.truth,
+                         plots=not args.no_plots)
+        print(cr.format_fit(cal), end="")
+        print(f"-> {args.out}")
     return 0
 
 
