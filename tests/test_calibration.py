@@ -77,4 +77,184 @@ def test_convert_bad_logs_write_nothing(short_log, tmp_path):
             convert_log(log, "mcap", tmp_path / "x.mcap")
     assert not (tmp_path / "x.mcap").exists()
     assert not any(p.name.startswith(".x.mcap") for p in tmp_path.iterdir())
-    _ = main  # the CLI's convert is not wired yet
+    assert main(["convert", str(bad), "--to", "csv", "--out", str(tmp_path / "csv")]) == 2
+    assert not (tmp_path / "csv").exists()
+    assert main(["convert", str(short_log), "--to", "csv", "--out", str(tmp_path / "csv")]) == 0
+    assert (tmp_path / "csv" / "STROKE.csv").is_file()
+
+
+# -- the fit: a round trip over the bus -----------------------------------------------
+
+TRUE = {"platform_mass": 8800.0, "payload_x": 0.4, "payload_y": -0.25,
+        "spool_deadband": 0.13, "valve_dead_time": 0.04, "valve_time_constant": 0.07,
+        "max_flow": 46.0, "sprocket_radius": 0.3}
+"""The recorded machine: the default with these values (default: 8000 kg, no payload,
+0.10, 0.02 s, 0.05 s, 40 L/min; its 0.3 m sprocket radius kept), a 1500 kg payload."""
+
+
+def _machine_files(folder):
+    from quadcrawler._files import resolve
+
+    text = resolve("default", "machine").read_text()
+    swaps = [("mass = 8000.0 ", "mass = 8800.0 "),
+             ("mass = 0.0                    # kg\nposition = [0.0, 0.0, 0.5]",
+              "mass = 1500.0\nposition = [0.4, -0.25, 0.5]"),
+             ("valve_time_constant = 0.05 ", "valve_time_constant = 0.07 "),
+             ("valve_dead_time = 0.02 ", "valve_dead_time = 0.04 "),
+             ("spool_deadband = 0.10 ", "spool_deadband = 0.13 "),
+             ("max_flow_lpm = 40.0 ", "max_flow_lpm = 46.0 ")]
+    true = text
+    for a, b in swaps:
+        assert a in true, a
+        true = true.replace(a, b)
+    # the start: the default, with the payload weighed (its mass known, its place not)
+    start = text.replace("mass = 0.0                    # kg", "mass = 1500.0")
+    (folder / "true.toml").write_text(true)
+    (folder / "start.toml").write_text(start)
+    return folder / "true.toml", folder / "start.toml"
+
+
+@pytest.fixture(scope="module")
+def round_trip(tmp_path_factory):
+    """The plan recorded over a virtual bus (lockstep, kinematic engine) from the true
+    machine, fitted from the start machine through the CLI (one recording, one fit)."""
+    from quadcrawler.app.cli import main
+
+    d = tmp_path_factory.mktemp("calib")
+    true, start = _machine_files(d)
+    assert main(["calibrate", "plan", str(true), "--out", str(d / "plan")]) == 0
+    assert main(["calibrate", "record", str(d / "plan"), "--machine", str(true),
+                 "--out", str(d / "rec")]) == 0
+    assert main(["calibrate", "fit", str(d / "rec" / "run.blf"), "--machine", str(start),
+                 "--truth", str(d / "rec" / "truth.csv"), "--out", str(d / "fit")]) == 0
+    return d
+
+
+@pytest.mark.slow
+def test_round_trip_every_identifiable_parameter_within_ten_percent(round_trip):
+    import tomllib
+
+    from quadcrawler.machine import load_machine, machine_hydraulics
+
+    cal = json.loads((round_trip / "fit" / "calibration.json").read_text())
+    params = cal["parameters"]
+    for name, true in TRUE.items():
+        p = params[name]
+        assert p["identifiable"], (name, p["note"])
+        if name.startswith("payload"):
+            assert abs(p["fitted"] - true) < 0.05, (name, p["fitted"])
+        else:
+            assert p["fitted"] == pytest.approx(true, rel=0.10), (name, p["fitted"])
+        assert p["std_error"] is not None and p["std_error"] >= 0.0
+    skipped = {s["parameter"]: s["reason"] for s in cal["skipped"]}
+    assert "payload_mass" in skipped and "payload_z" in skipped
+    # the machine file written: the fitted keys, each with its comment; it loads
+    text = (round_trip / "fit" / "machine.toml").read_text()
+    assert "valve_dead_time = 0.04" in text.replace("0.039", "0.04").replace("0.040", "0.04")
+    assert text.count("# calibrate fit:") == 7  # mass, position, 3 valve, flow, radius
+    m = load_machine(round_trip / "fit" / "machine.toml")
+    hyd = machine_hydraulics(m)
+    assert hyd.valve_dead_time == pytest.approx(TRUE["valve_dead_time"], rel=0.10)
+    assert float(hyd.max_flow[0]) * 60000 == pytest.approx(TRUE["max_flow"], rel=0.10)
+    assert m.platform_mass == pytest.approx(TRUE["platform_mass"], rel=0.10)
+    tomllib.loads(text)
+    for f in ("held_out.png", "valve_fit_leg1.png", "validation.json"):
+        assert (round_trip / "fit" / f).is_file()
+
+
+@pytest.mark.slow
+def test_round_trip_held_out_three_times_closer(round_trip):
+    """The held-out segment replayed through the engine (same commands): the fitted
+    machine's NRMSE at least 3x below the start machine's, strokes and pressures each."""
+    v = json.loads((round_trip / "fit" / "validation.json").read_text())["nrmse"]
+    for name in ("stroke", "p_cap", "p_rod", "all"):
+        assert v[name]["start"] > 3.0 * v[name]["fitted"], (name, v[name])
+
+
+@pytest.mark.slow
+def test_imu_bias_against_the_sensor_models_truth(round_trip):
+    """The stand-still window's gyro mean against the recorded run's drawn constant bias
+    (the sensor model's truth, seed 0, drawn again here the way EngineHardware draws it)."""
+    from quadcrawler.machine import load_machine
+    from quadcrawler.sensors import SensorModel
+
+    cal = json.loads((round_trip / "fit" / "calibration.json").read_text())
+    m = load_machine(round_trip / "true.toml")
+    sm = SensorModel(m.sensors, np.random.default_rng([0, 7]))
+    gyro = np.array(cal["imu"]["gyro_bias_rad_s"])
+    spec = m.sensors
+    # the constant bias plus a slow Gauss-Markov part of stationary sigma bias_instability
+    tol = 4.0 * spec.gyro_bias_instability + 5.0 * np.array(cal["imu"]["gyro_bias_se"]) + 1e-6
+    assert np.all(np.abs(gyro - sm.gyro_bias_constant) < tol), (gyro, sm.gyro_bias_constant)
+
+
+def _filtered_log(src, dst, drop):
+    import can
+
+    from quadcrawler.hardware.codec import PGN_SA_MASK, load_database
+
+    db = load_database()
+    ids = {db.get_message_by_name(n).frame_id & PGN_SA_MASK for n in drop}
+    with can.BLFReader(str(src)) as reader, can.Logger(str(dst)) as out:
+        for msg in reader:
+            if (msg.arbitration_id & PGN_SA_MASK) not in ids:
+                out(msg)
+
+
+@pytest.mark.slow
+def test_fit_skips_what_the_log_lacks_and_refuses_nothing_to_fit(round_trip, tmp_path):
+    from quadcrawler.app.cli import main
+
+    log = tmp_path / "nopressure.blf"
+    _filtered_log(round_trip / "rec" / "run.blf", log, ("PRESSURE_CAP", "PRESSURE_ROD"))
+    start = str(round_trip / "start.toml")
+    out = tmp_path / "fit"
+    assert main(["calibrate", "fit", str(log), "--machine", start, "--truth",
+                 str(round_trip / "rec" / "truth.csv"), "--out", str(out)]) == 0
+    cal = json.loads((out / "calibration.json").read_text())
+    assert set(cal["parameters"]) == {"sprocket_radius"}
+    reasons = {s["parameter"]: s["reason"] for s in cal["skipped"]}
+    assert "platform_mass" in reasons and "rest windows" in reasons["platform_mass"]
+    assert "pressures" in reasons["valve_dead_time[leg1]"]
+    # without the ground-speed reference nothing is left: exit 2, no folder
+    assert main(["calibrate", "fit", str(log), "--machine", start, "--out",
+                 str(tmp_path / "none")]) == 2
+    assert not (tmp_path / "none").exists()
+
+
+@pytest.mark.slow
+def test_fit_refuses_a_machine_that_is_not_the_logs(round_trip, tmp_path, capsys):
+    from quadcrawler.app.cli import main
+
+    text = (round_trip / "start.toml").read_text()
+    # the leg pin 5 cm further out: another linkage (a changed closed length would not
+    # show, the strokes count from it)
+    assert "leg_pin = [1.0, 0.0]" in text
+    other = text.replace("leg_pin = [1.0, 0.0]", "leg_pin = [1.05, 0.0]")
+    (tmp_path / "other.toml").write_text(other)
+    assert main(["calibrate", "fit", str(round_trip / "rec" / "run.blf"), "--machine",
+                 str(tmp_path / "other.toml"), "--out", str(tmp_path / "fit")]) == 2
+    assert "does not match the log's machine" in capsys.readouterr().err
+    assert not (tmp_path / "fit").exists()
+
+
+def test_fit_refuses_corrupt_and_foreign_logs(short_log, tmp_path, capsys):
+    import can
+
+    from quadcrawler.app.cli import main
+
+    bad = tmp_path / "cut.blf"
+    bad.write_bytes(short_log.read_bytes()[:100])
+    foreign = tmp_path / "foreign.blf"
+    with can.Logger(str(foreign)) as out:
+        for k in range(50):
+            out(can.Message(timestamp=k * 0.01, arbitration_id=0x12345 + k % 3,
+                            data=bytes(8), is_extended_id=True))
+    for log, words in ((bad, ""), (foreign, "another DBC"),
+                       (tmp_path / "missing.blf", "")):
+        out = tmp_path / f"fit-{log.stem}"
+        assert main(["calibrate", "fit", str(log), "--machine", "default", "--out",
+                     str(out)]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and words in err and str(log.name) in err
+        assert not out.exists()

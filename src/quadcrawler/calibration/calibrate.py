@@ -193,8 +193,8 @@ def calibrate_log(log_path: str | Path, machine_path: str | Path,
                     pos[j] = p[n].value
             data.setdefault("payload", {})["position"] = pos
             changes.append(("payload", "position", "[" + ", ".join(f"{v:.4f}" for v in pos)
-                            + "]", "x " + _note(p["payload_x"], "m", "{:.4f}") + "; y "
-                            + _note(p["payload_y"], "m", "{:.4f}")))
+                            + "]", "calibrate fit: x " + _note(p["payload_x"], "m", "{:.4f}", "")
+                            + "; y " + _note(p["payload_y"], "m", "{:.4f}", "")))
         fitted_machine = machine_from_dict(data, file=mfile)
 
     # 2. valves
@@ -278,12 +278,13 @@ def calibrate_log(log_path: str | Path, machine_path: str | Path,
     return cal
 
 
-def _note(p: F.FitParameter, unit: str, fmt: str) -> str:
-    se = "n/a" if p.std_error is None else fmt.format(p.std_error)
+def _note(p: F.FitParameter, unit: str, fmt: str, head: str = "calibrate fit: ") -> str:
+    """The comment beside a fitted key: value, standard error, start, segment."""
+    se = "n/a" if p.std_error is None else f"{p.std_error:.2g}"
     if p.value is None:
-        return f"calibrate fit: not identifiable ({p.note}); segment {p.segment}"
-    return (f"calibrate fit: {fmt.format(p.value)} +- {se} {unit}, was "
-            f"{fmt.format(p.start)}; segment {p.segment}").replace("  ", " ")
+        return f"{head}not identifiable ({p.note}); segment {p.segment}"
+    return (f"{head}{fmt.format(p.value)} +- {se} {unit}, was "
+            f"{fmt.format(p.start)}; segment {p.segment}").replace(" ,", ",")
 
 
 def machine_text(text: str, changes: list[tuple[str, str, str, str]]) -> str:
