@@ -5,16 +5,14 @@ windows (every valve closed and the drives at rest for at least ``REST_MIN_S``),
 step segment of each leg (only that leg's spool open), the drive (sprocket commands
 not zero), the held-out segment (several legs open at unequal openings).
 
-- **Valve, per leg** (:func:`fit_valve`): the strokes of the leg's extending steps
-  against the package's valve model on the logged spool commands -- the bus mapping
-  (:func:`~quadcrawler.hardware.actuators.flow_from_spool`'s deadband and flow),
-  the inverse valve (:func:`~quadcrawler.hydraulics.pressure.spool_command`: the
-  overlap jumped, the flow-gain curve inverted, half the hysteresis added), the dead
-  time, the spool's hysteresis, first-order lag and rate limit, the metering edge's
-  opening (:func:`~quadcrawler.hydraulics.pressure.spool_opening`) at the valve's
-  compensated flow, the piston speed over the cap or rod area: four parameters
-  (``spool_deadband``, ``valve_dead_time``, ``valve_time_constant``,
-  ``max_flow_lpm``) by ``scipy.optimize.least_squares`` within bounds.
+- **Valve, per leg** (:func:`fit_valve`): the leg's strokes and chamber pressures over
+  its step segment (both signs) against the package's own pressure model replayed on
+  the logged commands (:func:`valve_replay`: the ECU's mapping, then
+  :class:`~quadcrawler.hydraulics.pressure.PressureCylinderBank` with the oil's
+  compressibility, the counterbalance valves and the load-sensing pump, against the
+  logged static loads): four parameters (``spool_deadband``, ``valve_dead_time``,
+  ``valve_time_constant``, ``max_flow_lpm``) by ``scipy.optimize.least_squares``
+  within bounds.
 - **Mass properties** (:func:`fit_statics`): the cylinder forces ``p_cap A_cap -
   p_rod A_rod`` of every rest window against
   :func:`~quadcrawler.hydraulics.statics.static_loads` at the logged hip angles:
