@@ -716,3 +716,28 @@ def test_fuzz_covers_every_command():
     tested = {n[len("test_fuzz_"):].replace("_", "-") for n in globals()
               if n.startswith("test_fuzz_") and n != "test_fuzz_covers_every_command"}
     assert verbs <= tested, verbs - tested
+
+
+@_BUS_FUZZ
+@given(blob=st.binary(max_size=300), to=st.sampled_from(["mcap", "csv"]))
+def test_fuzz_convert(blob, to):
+    """convert: a log of random bytes (cut, corrupt, empty) is exit 2, nothing written."""
+    with case_folder(True) as folder:
+        (folder / "run.blf").write_bytes(blob)
+        code, stdout, stderr = run_cli(["convert", "run.blf", "--to", to, "--out", "out"])
+        assert code == 2 and stdout == ""
+        assert_one_error_line(stderr, "run.blf")
+        assert sorted(p.name for p in folder.iterdir()) == ["run.blf"]
+
+
+@_BUS_FUZZ
+@given(blob=st.binary(max_size=300))
+def test_fuzz_calibrate(blob):
+    """calibrate fit: a log of random bytes is exit 2, no output folder."""
+    with case_folder(True) as folder:
+        (folder / "run.blf").write_bytes(blob)
+        code, stdout, stderr = run_cli(["calibrate", "fit", "run.blf", "--machine", "default",
+                                        "--out", "out"])
+        assert code == 2 and stdout == ""
+        assert_one_error_line(stderr, "run.blf")
+        assert sorted(p.name for p in folder.iterdir()) == ["run.blf"]
