@@ -709,6 +709,29 @@ def test_fuzz_controller(case):
         assert sorted(p.name for p in folder.iterdir()) == []
 
 
+@_BUS_FUZZ
+@given(case=st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True).filter(
+        lambda x: not 0.1 <= x <= 86400.0).map(lambda x: ["--bus", "virtual", "--channel", "c",
+                                                         "--duration", repr(x)]),
+    st.floats(allow_nan=True, allow_infinity=True).filter(
+        lambda x: not 0.1 <= x <= 86400.0).map(lambda x: ["--bus", "virtual", "--channel", "c",
+                                                         "--wait", repr(x)]),
+    st.text(alphabet="abcdefxyz-_", min_size=1, max_size=10).filter(
+        lambda s: not s.startswith("-")).map(lambda b: ["--bus", f"q{b}", "--channel", "c"])))
+def test_fuzz_machine(case):
+    """machine: a duration or wait out of range, an unknown interface: exit 2, nothing
+    written."""
+    with case_folder(True) as folder:
+        code, stdout, stderr = run_cli(["machine", "course", "--engine", "kinematic", *case,
+                                        "--out", "out"])
+        assert code == 2 and stdout == ""
+        key = next(k for k in ("--duration", "--wait") if k in case) if (
+            "--duration" in case or "--wait" in case) else "--bus"
+        assert_one_error_line(stderr, key)
+        assert sorted(p.name for p in folder.iterdir()) == []
+
+
 def test_fuzz_covers_every_command():
     from quadcrawler.app.cli import _build_parser
 

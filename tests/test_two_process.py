@@ -172,7 +172,10 @@ def test_a_controller_started_first_waits_then_runs_and_its_log_replays(tmp_path
     m = json.loads((tmp_path / "m" / "metrics.json").read_text())
     assert c["waited_for_machine_s"] > 0.5 and c["machine_feedback_seen"]
     assert c["latched"] is None and c["ended_by"] == "duration"
-    assert c["cycles"] == 500 and c["cycles_without_feedback"] <= 5
+    # a cycle without feedback only where the machine's own loop missed its slot (a loaded
+    # CI box: the machine process preempted), and a few at the start
+    assert c["cycles"] == 500
+    assert c["cycles_without_feedback"] <= 5 + m["loop"]["deadline_misses"], (c, m["loop"])
     # the course's attitude targets, truth-scored on the machine; the watchdog tripped
     # only once the controller had ended (at 5 s of its 6 s course)
     assert m["attitude_targets_met"] and m["roll_max_deg"] < 2.0 and m["pitch_max_deg"] < 2.0
