@@ -153,7 +153,11 @@ def test_a_stuck_spool_is_detected_and_its_dm1_is_in_the_bus_log(tmp_path):
     events = run.metrics["fault_events"]
     assert events and events[0]["kind"] == "stuck_cylinder" and events[0]["leg"] == 2, events
     t_detect = events[0]["t_s"]
-    assert t0 < t_detect <= t0 + 2.0  # measured 1.48 s (tracking window 1 s)
+    # the pressure model's oil balance on the bus (its hip resolution filtered out):
+    # measured 1.01 s (the direct loop at this onset: 1.49 s, the window still filling)
+    assert events[0].get("evidence", {}).get("check") == "oil_balance", events
+    assert t0 < t_detect <= t0 + 1.5
+    assert run.controller.monitor.pressure and run.controller.monitor.resolution == 0.0008
     log = read_log(tmp_path / "bus.blf")
     when = _sim_time(log, FrameCodec())
     by_t = {float(m.timestamp): when[id(m)] for m in log}
@@ -170,3 +174,26 @@ def test_a_stuck_spool_is_detected_and_its_dm1_is_in_the_bus_log(tmp_path):
     replayed = replay_log(tmp_path / "bus.blf", run.controller)
     listed = [c for c in replayed.metrics()["dm1_codes"] if c["key"] == code.key]
     assert len(listed) == 1 and listed[0]["source"] == "0x80", replayed.metrics()["dm1_codes"]
+
+
+def test_the_hip_tracker_gains_are_the_steady_state_kalman_filter():
+    """``alpha_beta_gains`` (Kalata's closed form) against the Riccati recursion of the
+    constant-velocity joint with white acceleration, iterated to its fixed point."""
+    import numpy as np
+
+    from quadcrawler.control.faults.detection import alpha_beta_gains
+
+    for q, acc, dt in ((0.0008, 3.0, 0.01), (2 * np.pi / 2**16, 3.0, 0.01), (0.001, 0.5, 0.02)):
+        F = np.array([[1.0, dt], [0.0, 1.0]])
+        G = np.array([[0.5 * dt * dt], [dt]])
+        Q = acc**2 * (G @ G.T)
+        R = q * q / 12.0
+        P = np.eye(2)
+        for _ in range(20000):
+            Pm = F @ P @ F.T + Q
+            K = Pm[:, 0] / (Pm[0, 0] + R)
+            P = (np.eye(2) - np.outer(K, [1.0, 0.0])) @ Pm
+        g, h = alpha_beta_gains(q, acc, dt)
+        assert g == pytest.approx(K[0], rel=1e-6) and h == pytest.approx(K[1] * dt, rel=1e-6)
+    g, h = alpha_beta_gains(0.0008, 3.0, 0.01)  # the bus's: docs/control.md
+    assert (round(g, 2), round(h, 2)) == (0.79, 0.59)

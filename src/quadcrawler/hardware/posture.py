@@ -30,7 +30,12 @@ stop, a latch); its detections (:attr:`PostureController.fault_events`) are the
 node's DM1 codes ``monitor_*`` (:func:`~quadcrawler.hardware.j1939.monitor_fault_keys`,
 :attr:`PostureController.monitor_keys`). The monitor reports only: the controller
 does not react to it on the bus (no :class:`~quadcrawler.control.controller.Degradation`),
-so the commands, and a replay of them, are those of a run without it.
+so the commands, and a replay of them, are those of a run without it. It predicts
+with the engine's cylinder model (the pressure model's oil balance unless the
+``[control]`` table says ``flow``) and is told the hip angles' resolution on the bus
+(:func:`hip_resolution`: the DBC's ``HIP_ENC`` scale, 0.0008 rad, over the encoder's
+2 pi / 2^16), whose quantisation it filters out of the oil balance
+(:class:`~quadcrawler.control.faults.detection.FaultMonitor`, ``resolution``).
 
 Everything it computes comes from the frames it is given and the cycle count,
 so a replay of the logged frames (:func:`~quadcrawler.hardware.replay.replay_log`)
@@ -49,11 +54,22 @@ from .actuators import ValveParams, drive_command, joint_rate_from_spool, spool_
 from .can_bus import OperatorInput
 from .interface import ActuatorCommand, SensorFrame
 
-__all__ = ["PostureController", "ValveMap"]
+__all__ = ["PostureController", "ValveMap", "hip_resolution"]
 
 DEFAULT_TRACE_CYCLES = 1 << 19
 """Estimates a :class:`PostureController` records by default (about 87 min at 100 Hz; the
 buffer is allocated once, later estimates are counted, not kept)."""
+
+
+def hip_resolution(machine: Any) -> float:
+    """The hip angles' quantisation step as the node reads them, rad: the coarser of the
+    machine's encoder and the DBC's ``HIP_ENC`` scale
+    (:data:`~quadcrawler.hardware.dbc.MESSAGES`)."""
+    from .dbc import MESSAGES
+
+    hip = next(m for m in MESSAGES if m.name == "HIP_ENC")
+    return max(float(machine.sensors.hip_encoder_resolution),
+               max(float(s.scale) for s in hip.signals))
 
 
 class ValveMap:
@@ -181,7 +197,8 @@ class PostureController:
         if monitor:
             from ..control.faults.detection import FaultMonitor
 
-            self.monitor = FaultMonitor(m, settings, hydraulics=hydraulics or cfg.hydraulics)
+            self.monitor = FaultMonitor(m, settings, hydraulics=hydraulics or cfg.hydraulics,
+                                        resolution=hip_resolution(m))
 
     @property
     def estimates(self) -> list[tuple[float, float, float, bool]]:

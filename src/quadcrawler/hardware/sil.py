@@ -443,7 +443,7 @@ def run_engine_sil(scenario, engine: str = "kinematic", *, duration: float | Non
                            plant_settings=plant_settings, trace_cycles=n + 10, faults=faults)
     ctrl = PostureController(scenario, valve=plant.valve, period=period,
                              monitor=bool(faults) if monitor is None else monitor,
-                             hydraulics="flow")  # see docs/hardware.md, "DM1"
+                             hydraulics=plant.model)  # the engine's cylinders
     operator = scenario_operator(scenario, T, period, events.deadman_release)
     log = None if bus.log_path is None else Path(bus.log_path)
     bus = dataclasses.replace(bus, log_path=log)

@@ -255,6 +255,25 @@ class _Persist:
         return self.count >= self.need
 
 
+def alpha_beta_gains(resolution: float, accel: float, dt: float) -> tuple[float, float]:
+    """Steady-state gains ``(g, h)`` of the alpha-beta tracker of a quantised angle.
+
+    The Kalman filter of a constant-velocity joint driven by white acceleration of
+    1-sigma ``accel`` (rad/s^2), measured every ``dt`` s with the quantisation error of
+    a step ``resolution`` (rad; uniform, 1-sigma ``resolution / sqrt(12)``), in its steady
+    state: with the tracking index ``lam = accel dt^2 / sigma``,
+    ``r = (4 + lam - sqrt(8 lam + lam^2)) / 4``, ``g = 1 - r^2``,
+    ``h = 2 (2 - g) - 4 sqrt(1 - g)`` (Kalata 1984). The update is
+    ``x+ = x- + g e``, ``v+ = v- + h e / dt`` with ``e`` the reading minus the prediction
+    ``x- = x + v dt``.
+    """
+    sigma = resolution / math.sqrt(12.0)
+    lam = accel * dt * dt / sigma
+    r = (4.0 + lam - math.sqrt(8.0 * lam + lam * lam)) / 4.0
+    g = 1.0 - r * r
+    return g, 2.0 * (2.0 - g) - 4.0 * math.sqrt(max(1.0 - g, 0.0))
+
+
 def _roll_pitch(R: np.ndarray) -> np.ndarray:
     """ZYX roll and pitch (rad) of a rotation matrix."""
     return np.array([math.atan2(R[2, 1], R[2, 2]), -math.asin(max(-1.0, min(1.0, R[2, 0])))])
@@ -271,6 +290,15 @@ class FaultMonitor:
     hydraulics : str
         The cylinder model the monitor predicts with: ``"pressure"`` (the
         pressure model: cylinder tracking and the oil balance) or ``"flow"``.
+    resolution : float, rad, optional
+        The quantisation step of the hip angles the monitor is given (default the
+        machine's encoder, ``machine.sensors.hip_encoder_resolution``, what its
+        thresholds were measured with). A coarser step (a bus signal's scale: 0.0008 rad
+        on the DBC's ``HIP_ENC``) is filtered out of the piston motion that drives the
+        oil balance (:func:`alpha_beta_gains`, the controller's ``max_alpha_accel`` as
+        the joint's acceleration): the valve model's orifices are nonlinear in the
+        flow, so the velocity noise of a differenced quantised angle (one step in
+        0.01 s is 0.08 rad/s) does not average out over the window.
 
     Attributes
     ----------
@@ -291,7 +319,8 @@ class FaultMonitor:
     step's samples; see the module docstring for what it reads.
     """
 
-    def __init__(self, machine: Any, settings: Any, hydraulics: str = "pressure") -> None:
+    def __init__(self, machine: Any, settings: Any, hydraulics: str = "pressure",
+                 resolution: float | None = None) -> None:
         from ...hydraulics.pressure import PressureCylinderBank
         from ...hydraulics.system import CylinderBank
         from ...machine import machine_hydraulics
@@ -357,6 +386,16 @@ class FaultMonitor:
                                        1.0 / ((~left).sum() * gauge))
         self.live_imu = self.spec.gyro_noise_density > 0.0 and \
             self.spec.accel_noise_density > 0.0
+        q = self.spec.hip_encoder_resolution if resolution is None else float(resolution)
+        if not (math.isfinite(q) and q > 0.0):
+            raise ValueError(f"resolution must be a positive angle (rad), got {resolution!r}")
+        self.resolution = q
+        """The hip angles' quantisation step the monitor was given, rad."""
+        self._track_gains = None  # the alpha-beta tracker of coarse hip readings
+        if q > self.spec.hip_encoder_resolution * (1.0 + 1e-9):
+            self._track_gains = alpha_beta_gains(q, settings.max_alpha_accel, self.period)
+        self._a_f: np.ndarray | None = None  # the tracker's angles and rates
+        self._v_f = np.zeros(4)
 
     # -- helpers ----------------------------------------------------------------
 
@@ -397,7 +436,9 @@ class FaultMonitor:
             alpha[:] = math.nan
         pressures = None
         if frame.valid[4]:
-            p = np.asarray(frame.pressure, dtype=float).T  # (2, 4): cap, rod
+            # a copy: kept as the next step's starting pressures, and a bus node's frame
+            # arrays are views of its decoder's buffers, refilled in place each cycle
+            p = np.array(frame.pressure, dtype=float).T  # (2, 4): cap, rod
             pressures = p if np.all(np.isfinite(p)) else None
         stroke_alpha = None
         if frame.valid[2]:
@@ -406,6 +447,7 @@ class FaultMonitor:
             st = np.asarray(frame.stroke, dtype=float)
             if np.all(np.isfinite(st)):
                 stroke_alpha = alpha_of_length(self.hyd, st + self.hyd.length_min)
+        a_oil = self._track(alpha)
         self._check_sensors(t, frames, est, stroke_alpha)
         imu_fresh = not self._stale.get("imu", {}).get("bad", False)
         self._check_tilt(t, frames, est, imu_fresh)
@@ -413,7 +455,7 @@ class FaultMonitor:
         if self._prev is not None:
             self._check_tracking(t, alpha, alpha_rate_cmd)
             if self.oil is not None:
-                self._check_oil(t, pressures, alpha, alpha_rate_cmd, float(frame.t))
+                self._check_oil(t, pressures, a_oil, alpha_rate_cmd, float(frame.t))
             self._check_tracks(t, frame, est, sprocket_rate_cmd, imu_fresh)
         else:
             if self.pressure and np.all(np.isfinite(alpha)):
@@ -423,10 +465,30 @@ class FaultMonitor:
         a_prev = est.alpha if self._prev is None else self._prev["alpha"]
         self._prev = {"alpha": np.where(np.isfinite(alpha), alpha, a_prev), "t": float(frame.t),
                       "ok": np.isfinite(alpha), "pressures": pressures,
+                      "alpha_oil": np.where(np.isfinite(a_oil), a_oil, a_prev),
                       "beta": np.array(frame.beta, dtype=float), "beta_ok": bool(
                           frame.valid[3] and np.all(np.isfinite(frame.beta)))}
 
     # -- cylinders ------------------------------------------------------------------
+
+    def _track(self, alpha: np.ndarray) -> np.ndarray:
+        """The hip angles the oil balance is driven with: the readings, or, for readings
+        coarser than the machine's encoder, the alpha-beta tracker's angles (a leg whose
+        reading is missing coasts on its rate)."""
+        if self._track_gains is None:
+            return alpha
+        ok = np.isfinite(alpha)
+        if self._a_f is None:
+            if not np.all(ok):
+                return alpha
+            self._a_f = alpha.copy()
+            return self._a_f.copy()
+        g, h = self._track_gains
+        pred = self._a_f + self._v_f * self.period
+        e = np.where(ok, alpha - pred, 0.0)
+        self._a_f = pred + g * e
+        self._v_f = self._v_f + h * e / self.period
+        return np.where(ok, self._a_f, math.nan)
 
     def _check_tracking(self, t: float, alpha: np.ndarray, alpha_rate_cmd: np.ndarray
                         ) -> None:
@@ -499,7 +561,7 @@ class FaultMonitor:
         p1 = np.asarray(p1, dtype=float)
         ok = prev["ok"] & np.isfinite(alpha) & np.all(np.isfinite(p1), axis=0) \
             & np.all(np.isfinite(p0), axis=0)
-        a0 = prev["alpha"]
+        a0 = prev["alpha_oil"]
         a1 = np.where(ok, alpha, a0)
         x0 = stroke_length(hyd, a0) - hyd.length_min
         x1 = stroke_length(hyd, a1) - hyd.length_min
