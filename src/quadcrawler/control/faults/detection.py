@@ -263,9 +263,7 @@ def alpha_beta_gains(resolution: float, accel: float, dt: float) -> tuple[float,
     a step ``resolution`` (rad; uniform, 1-sigma ``resolution / sqrt(12)``), in its steady
     state: with the tracking index ``lam = accel dt^2 / sigma``,
     ``r = (4 + lam - sqrt(8 lam + lam^2)) / 4``, ``g = 1 - r^2``,
-    ``h = 2 (2 - g) - 4 sqrt(1 - g)`` (Kalata 1984). The update is
-    ``x+ = x- + g e``, ``v+ = v- + h e / dt`` with ``e`` the reading minus the prediction
-    ``x- = x + v dt``.
+    ``h = 2 (2 - g) - 4 sqrt(1 - g)`` (Kalata 1984), for ``x += g e``, ``v += h e / dt``.
     """
     sigma = resolution / math.sqrt(12.0)
     lam = accel * dt * dt / sigma
@@ -291,14 +289,11 @@ class FaultMonitor:
         The cylinder model the monitor predicts with: ``"pressure"`` (the
         pressure model: cylinder tracking and the oil balance) or ``"flow"``.
     resolution : float, rad, optional
-        The quantisation step of the hip angles the monitor is given (default the
-        machine's encoder, ``machine.sensors.hip_encoder_resolution``, what its
-        thresholds were measured with). A coarser step (a bus signal's scale: 0.0008 rad
-        on the DBC's ``HIP_ENC``) is filtered out of the piston motion that drives the
-        oil balance (:func:`alpha_beta_gains`, the controller's ``max_alpha_accel`` as
-        the joint's acceleration): the valve model's orifices are nonlinear in the
-        flow, so the velocity noise of a differenced quantised angle (one step in
-        0.01 s is 0.08 rad/s) does not average out over the window.
+        The hip angles' quantisation step (default the machine's encoder, with which the
+        thresholds were measured). A coarser one (a bus signal's scale) is filtered out
+        of the piston motion driving the oil balance (:func:`alpha_beta_gains`, with
+        ``max_alpha_accel``): the valve's orifices are nonlinear in the flow, so the
+        velocity noise of a differenced quantised angle biases the window's sum.
 
     Attributes
     ----------
@@ -386,11 +381,10 @@ class FaultMonitor:
                                        1.0 / ((~left).sum() * gauge))
         self.live_imu = self.spec.gyro_noise_density > 0.0 and \
             self.spec.accel_noise_density > 0.0
-        q = self.spec.hip_encoder_resolution if resolution is None else float(resolution)
+        q = self.resolution = (self.spec.hip_encoder_resolution if resolution is None
+                               else float(resolution))  # rad
         if not (math.isfinite(q) and q > 0.0):
             raise ValueError(f"resolution must be a positive angle (rad), got {resolution!r}")
-        self.resolution = q
-        """The hip angles' quantisation step the monitor was given, rad."""
         self._track_gains = None  # the alpha-beta tracker of coarse hip readings
         if q > self.spec.hip_encoder_resolution * (1.0 + 1e-9):
             self._track_gains = alpha_beta_gains(q, settings.max_alpha_accel, self.period)
@@ -472,9 +466,8 @@ class FaultMonitor:
     # -- cylinders ------------------------------------------------------------------
 
     def _track(self, alpha: np.ndarray) -> np.ndarray:
-        """The hip angles the oil balance is driven with: the readings, or, for readings
-        coarser than the machine's encoder, the alpha-beta tracker's angles (a leg whose
-        reading is missing coasts on its rate)."""
+        """The hip angles driving the oil balance: the readings, or the alpha-beta tracker's
+        for readings coarser than the encoder (a missing reading coasts on its rate)."""
         if self._track_gains is None:
             return alpha
         ok = np.isfinite(alpha)
