@@ -38,7 +38,7 @@ def test_shipped_dbc_is_what_the_generator_makes_now():
     shipped = cantools.database.load_file(str(shipped_dbc_path()))
     rebuilt = cantools.database.load_string(build_database().as_dbc_string(), "dbc")
     assert _summary(shipped) == _summary(rebuilt)
-    assert len(shipped.messages) == 12
+    assert len(shipped.messages) == 13
 
 
 def test_identifiers_follow_the_j1939_layout():
@@ -49,10 +49,14 @@ def test_identifiers_follow_the_j1939_layout():
         assert m.is_extended_frame and fid < 2**29
         assert fid >> 26 == spec.priority
         pgn = (fid >> 8) & 0x3FFFF
-        assert pgn == 0xFF00 + spec.group_extension  # proprietary B, PDU2
         assert fid & 0xFF == SOURCE_ADDRESS[spec.sender]
         assert m.cycle_time == 10
         sig = {s.name: s for s in m.signals}
+        if spec.name == "SSI2":  # the standard one: J1939-71 PGN 61481, no counter or CRC
+            assert (pgn, fid, spec.checked) == (61481, 0x0CF029E2, False)
+            assert "AliveCounter" not in sig and "Checksum" not in sig
+            continue
+        assert pgn == 0xFF00 + spec.group_extension  # proprietary B, PDU2
         assert (sig["AliveCounter"].start, sig["AliveCounter"].length) == (COUNTER_START, 4)
         assert (sig["Checksum"].start, sig["Checksum"].length) == (CHECKSUM_START, 8)
         starts = sorted((s.start, s.start + s.length) for s in m.signals)
@@ -149,7 +153,7 @@ def test_single_pass_encoding_is_the_two_pass_strict_one():
     from quadcrawler.hardware.codec import FrameCodec
 
     fast, ref = FrameCodec(), FrameCodec()
-    assert all(fast._crc_in_byte7.values())
+    assert all(v for k, v in fast._crc_in_byte7.items() if k != "SSI2")
     ref._crc_in_byte7 = {k: False for k in ref._crc_in_byte7}
     rng = np.random.default_rng(0)
     for name, ranges in fast._ranges.items():
@@ -164,3 +168,58 @@ def test_single_pass_encoding_is_the_two_pass_strict_one():
             a, b = fast.encode(name, vals), ref.encode(name, vals)
             assert bytes(a.data) == bytes(b.data), (name, vals)
             assert fast.decode(a).status == "ok"
+
+
+def test_ssi2_frame_by_hand_and_decoded_on_both_endpoint_paths():
+    """SSI2 (J1939-71 PGN 61481) for roll 5 deg, pitch -3 deg (SAE J670: nose down), by
+    hand: pitch raw (-3 + 250) * 32768 = 8093696 = 0x7B8000, bytes 00 80 7B; roll raw
+    255 * 32768 = 0x7F8000, bytes 00 80 7F; byte 7: pitch compensation 3 (bits 0-1),
+    pitch figure of merit 0, roll compensation 3 (bits 4-5), roll figure of merit 0 =
+    0x33; byte 8: latency 0. Identifier: priority 3, PGN 0xF029, source 0xE2."""
+    import math
+
+    import can
+
+    from quadcrawler.hardware.can_bus import ControllerEndpoint
+
+    want = bytes.fromhex("00807B00807F3300")
+    codec = FrameCodec()
+    f = codec.encode("SSI2", {"PitchAngleExtRange": -3.0, "RollAngleExtRange": 5.0,
+                              "PitchCompensation": 3, "RollCompensation": 3,
+                              "PitchFigureOfMerit": 0, "RollFigureOfMerit": 0,
+                              "MeasurementLatency": 0.0})
+    assert (f.arbitration_id, bytes(f.data)) == (0x0CF029E2, want)
+    d = codec.decode(can.Message(arbitration_id=0x18F029E2, data=want, is_extended_id=True))
+    assert (d.name, d.status, d.counter) == ("SSI2", "ok", -1)  # any priority; no counter
+    assert d.values["RollAngleExtRange"] == 5.0 and d.values["PitchAngleExtRange"] == -3.0
+    status = codec.encode("ECU_STATUS", {"EcuState": 1})
+    for reference in (False, True):
+        ep = ControllerEndpoint(reference=reference)
+        assert ep.feedback().tilt is None
+        ep.accept(can.Message(arbitration_id=0x0CF029E2, data=want, is_extended_id=True))
+        assert ep.checksum_errors == 0 and ep.ssi2_frames == 1
+        ep.accept(status)
+        tilt = ep.feedback().tilt  # the project's convention: + roll lifts the left side,
+        assert tilt[0] == math.radians(5.0) and tilt[1] == math.radians(3.0)  # + pitch down
+    # the figure of merit not 0 (byte 7 bit 6: roll degraded): no tilt
+    ep = ControllerEndpoint()
+    ep.accept(can.Message(arbitration_id=0x0CF029E2, data=want[:6] + b"\x73\x00",
+                          is_extended_id=True))
+    ep.accept(status)
+    assert ep.feedback().tilt is None
+
+
+def test_a_dbc_without_ssi2_loads_and_one_with_a_broken_ssi2_does_not(tmp_path):
+    db = build_database()
+    text = db.as_dbc_string()
+    keep = [ln for ln in text.splitlines() if "PitchAngleExtRange" not in ln]
+    p = tmp_path / "no_pitch.dbc"
+    p.write_text("\n".join(keep) + "\n")
+    with pytest.raises(InputError, match=r"key 'SSI2\.PitchAngleExtRange'"):
+        load_database(p)
+    from cantools.database.can import Database
+
+    other = Database(messages=[m for m in db.messages if m.name != "SSI2"], nodes=db.nodes)
+    q = tmp_path / "no_ssi2.dbc"
+    q.write_text(other.as_dbc_string())
+    assert "SSI2" not in {m.name for m in load_database(q).messages}

@@ -43,14 +43,16 @@ def test_packed_decoding_is_cantools_decoding_on_every_message():
     patterns += [rng.integers(0, 256, 8, dtype=np.uint8).tobytes() for _ in range(200)]
     for i, m in enumerate(ref.db.messages):
         assert pc.supports(m.name)
+        assert pc.checked[i] == (m.name != "SSI2")  # the standard message: no counter, CRC
         out = [math.nan] * len(pc.signal_names[i])
         for raw in patterns:  # every bit pattern: signs, raw values past the DBC's min/max
-            data = _with_crc(raw)
+            data = _with_crc(raw) if pc.checked[i] else raw
             d = ref.decode(can.Message(arbitration_id=m.frame_id, data=data,
                                        is_extended_id=True))
             assert d.status == "ok"
             counter = pc.decode_into(i, data, out)
-            assert counter == d.counter == pc.counter(i, data)
+            if pc.checked[i]:
+                assert counter == d.counter == pc.counter(i, data)
             assert out == [d.values[s] for s in pc.signal_names[i]], (m.name, data.hex())
 
 
@@ -93,7 +95,38 @@ def recorded(tmp_path_factory):
                 pending = []
         else:
             pending.append(f)
-    return groups
+    # the cycles held back before the first command (the J1939 hold-off): one a burst
+    status, first, held = ep.codec.frame_ids["ECU_STATUS"], groups[0], []
+    while sum(f.arbitration_id == status for f in first) > 1:
+        k = next(j for j, f in enumerate(first) if f.arbitration_id == status)
+        held.append(first[:k + 1])
+        first = first[k + 1:]
+    assert len(held) >= 25  # 250 ms at 10 ms
+    return held + [first] + groups[1:]
+
+
+def _with_ssi2(groups):
+    """The groups with the inclinometer's SSI2 frame before each ECU_STATUS (the ECU's
+    rule, from the group's IMU_ACCEL), its figures of merit degraded in cycles 200-209 and
+    no SSI2 at all in cycles 250-269 (stale after 10)."""
+    from quadcrawler.hardware.ecu import ssi2_values
+
+    codec = FrameCodec()
+    status, accel = codec.frame_ids["ECU_STATUS"], codec.frame_ids["IMU_ACCEL"]
+    out = []
+    for k, g in enumerate(groups):
+        g2, a = [], None
+        for f in g:
+            if f.arbitration_id == accel and codec.decode(f).status == "ok":
+                a = codec.decode(f).values
+            if f.arbitration_id == status and a is not None and not 250 <= k < 270:
+                vals = ssi2_values([a["AccelX"], a["AccelY"], a["AccelZ"]], True)
+                if 200 <= k < 210:
+                    vals["RollFigureOfMerit"] = 1.0
+                g2.append(codec.encode("SSI2", vals))
+            g2.append(f)
+        out.append(g2)
+    return out
 
 
 def _faulty(groups):
@@ -121,18 +154,28 @@ def _faulty(groups):
 
 
 def test_packed_endpoint_and_node_agree_with_the_reference_on_recorded_frames(recorded):
-    groups = _faulty(recorded)
+    groups = _with_ssi2(_faulty(recorded))
     eps = [ControllerEndpoint(), ControllerEndpoint(reference=True)]
     assert not eps[0].reference and eps[1].reference
     ctrls = [PostureController(COURSE), PostureController(COURSE)]
     nodes = [ControllerNode(c) for c in ctrls]
     saw_flags = set()
+    tilts = []
     for g in groups:
         bursts = [any([ep.accept(f) for f in g]) for ep in eps]
         assert bursts[0] == bursts[1]
         fa, fb = eps[0].feedback(), eps[1].feedback()
         assert (fa.ecu_state, fa.flags, fa.frame.valid, fa.frame.t) == (
             fb.ecu_state, fb.flags, fb.frame.valid, fb.frame.t)
+        assert (fa.tilt is None) == (fb.tilt is None)
+        if fa.tilt is not None:
+            np.testing.assert_array_equal(fa.tilt, fb.tilt)
+            # the inclinometer's tilt is the accelerometer's, to SSI2's resolution
+            f = fa.frame.accel_b
+            roll, pitch = math.atan2(f[1], f[2]), math.atan2(-f[0], math.hypot(f[1], f[2]))
+            if any(f.arbitration_id == 0x0CF029E2 for f in g):  # this cycle's (else held)
+                assert abs(fa.tilt[0] - roll) < 1e-6 and abs(fa.tilt[1] - pitch) < 1e-6
+        tilts.append(fa.tilt is not None)
         saw_flags.update(fa.flags)
         for name in ("gyro_b", "accel_b", "alpha", "stroke", "beta", "pressure",
                      "drive_torque"):  # the same floats: the same operations in one process
@@ -144,8 +187,11 @@ def test_packed_endpoint_and_node_agree_with_the_reference_on_recorded_frames(re
         np.testing.assert_array_equal(cmds[0].drive_rad_s, cmds[1].drive_rad_s)
         frames = [ep.encode(c) for ep, c in zip(eps, cmds, strict=True)]
         assert [bytes(f.data) for f in frames[0]] == [bytes(f.data) for f in frames[1]]
-    for a in ("frames_received", "checksum_errors", "unknown_frames", "cycle"):
+    for a in ("frames_received", "checksum_errors", "unknown_frames", "cycle", "ssi2_frames"):
         assert getattr(eps[0], a) == getattr(eps[1], a), a
+    # SSI2 usable, but not while a figure of merit is degraded, nor once stale
+    assert sum(tilts) > 300 and not any(tilts[200:210]) and all(tilts[190:200])
+    assert all(tilts[250:260]) and not any(tilts[261:270]) and all(tilts[271:280])
     assert (eps[0].alive.lost, eps[0].alive.repeats) == (eps[1].alive.lost,
                                                           eps[1].alive.repeats) == (16, 1)
     # lost: the dropped frame, the corrupted one (skipped), the 14 hip frames left out

@@ -223,7 +223,8 @@ def test_docs_list_the_fault_codes_as_generated():
 # -- addresses from the DBC, decoding by PGN and SA ---------------------------------------
 def test_decoding_is_by_pgn_and_source_address_and_the_dbc_option_moves_the_nodes(tmp_path):
     db = load_database(_dbc(tmp_path, {"ECU": 0x20, "CONTROLLER": 0x81}))
-    assert source_addresses(db) == {"CONTROLLER": 0x81, "ECU": 0x20, "OPERATOR": 0x30}
+    assert source_addresses(db) == {"CONTROLLER": 0x81, "ECU": 0x20, "OPERATOR": 0x30,
+                                    "INCLINOMETER": 0xE2}
     codec = FrameCodec(db)
     frame = codec.encode("HIP_ENC", {"Hip1": 0.5})
     assert frame.arbitration_id == 0x10FF3220
@@ -339,11 +340,14 @@ def test_a_second_controller_on_the_address_is_detected_and_refused(second):
         assert any(e.startswith("cannot claim") for e in ecu_events), ecu_events
         if second != "same NAME":
             assert any("contended" in e for e in ecu_events), ecu_events
-        # the Cannot Claim is on the bus; the loser sent at most two command cycles (its
-        # first, before it heard the other's claim) after the second controller appeared
+        # the Cannot Claim is on the bus. A losing second controller sent no command frame
+        # at all (the J1939 hold-off: nothing but its claim until it stood 250 ms); a
+        # running one that loses to a lower NAME sent one command cycle more (the claim
+        # is handled after that cycle's send)
         assert any(m.arbitration_id == 0x18EEFFFE for m in bench.log)
         after = loser[0].frames_sent - (sent_before if loser[0] is a_hw else 0)
-        assert after <= 4, after
+        assert after == (2 if loser[0] is a_hw else 0), after
+        assert b_hw.cycles_held >= 1 and (b_node.cycles_held >= 1)
         # the contention is broadcast as a DM1 by the nodes that saw it
         dm1 = decode_dm1_frames(bench.log)
         contended = [r for r in dm1 if r[2] == 520199]
@@ -410,3 +414,72 @@ def test_the_course_runs_on_a_dbc_with_other_source_addresses(tmp_path):
     sources = {f.arbitration_id & 0xFF for f in frames}
     assert sources == {0x20, 0x81, 0x30}
     assert run.ecu.network.claim.state == "claimed"
+
+
+def test_the_controller_holds_its_commands_250_ms_after_its_claim_and_the_ecu_waits():
+    """J1939-81: a node at 0x80 (128-247) sends nothing but network frames until its claim
+    has stood 250 ms; the ECU (0x10) may send at once and stays in INIT meanwhile."""
+    bench = _Bench()
+    try:
+        hw, node = bench.add_controller()  # the claim at t = 0
+        sent = []
+        for _ in range(30):
+            bench.step()
+            sent.append(hw.frames_sent)
+        # cycles at t = 0, 0.01, ..., 0.25 held (the claim stands from the poll at 0.25 s)
+        first = next(k for k, n in enumerate(sent) if n > 0)
+        assert first == 26 and 0.01 * first >= 0.25 and sent[first] == 2
+        assert hw.cycles_held == node.cycles_held == 26
+        assert bench.ecu.trace_state[25] == 0 and bench.ecu.state == "RUN"  # INIT, then RUN
+        ids = [m.arbitration_id for m in bench.log]
+        k_cmd = ids.index(0x0CFF1080)
+        assert [i for i in ids[:k_cmd] if i & 0xFF == 0x80] == [0x18EEFF80]  # its claim only
+        assert ids.count(0x10FF3F10) > 25 and ids.index(0x10FF3F10) < k_cmd  # ECU at once
+    finally:
+        bench.close()
+
+
+def test_dm1_waits_for_the_end_of_the_hold_off():
+    from quadcrawler.hardware.j1939 import J1939Node
+
+    net = J1939Node(DEFAULT_NAMES["CONTROLLER"], 0x80)
+    net.start(0.0)
+    assert net.claim.holding and net.poll(0.1, ["node_feedback_stale"]) == []
+    out = net.poll(0.25, ["node_feedback_stale"])
+    assert not net.claim.holding and [f.can_id for f in out] == [0x18FECA80]
+    ecu = J1939Node(DEFAULT_NAMES["ECU"], 0x10)
+    ecu.start(0.0)
+    assert not ecu.claim.holding and len(ecu.poll(0.0, ["ecu_cmd_timeout"])) == 1
+
+
+def test_the_ecu_sends_ssi2_from_its_accelerometer_reading_before_ecu_status():
+    import math
+
+    from quadcrawler.machine import load_machine
+
+    channel = f"ssi2-{uuid.uuid4().hex[:8]}"
+    ecu_bus, rx = open_bus("virtual", channel), open_bus("virtual", channel)
+    try:
+        plant = FakeHydraulicPlant.for_machine(load_machine("default"))
+        ecu = EcuEmulator(plant, ecu_bus, bus_attitude="ssi2", trace_cycles=10)
+        assert ecu.ssi2 and not EcuEmulator(plant, ecu_bus, trace_cycles=10).ssi2  # default off
+        ecu.cycle(0.0)
+        frames = []
+        while (m := rx.recv(timeout=0.0)) is not None:
+            frames.append(m)
+        ids = [f.arbitration_id for f in frames]
+        k = ids.index(0x0CF029E2)
+        assert ids[k + 1] == 0x10FF3F10  # SSI2, then ECU_STATUS
+        codec = FrameCodec()
+        accel = codec.decode(frames[ids.index(0x10FF3110)]).values
+        ssi2 = codec.decode(frames[k]).values
+        fx, fy, fz = (plant.read().accel_b[i] for i in range(3))
+        roll, pitch = math.atan2(fy, fz), math.atan2(-fx, math.hypot(fy, fz))
+        assert abs(ssi2["RollAngleExtRange"] - math.degrees(roll)) <= 1 / 32768
+        assert abs(ssi2["PitchAngleExtRange"] + math.degrees(pitch)) <= 1 / 32768
+        assert abs(accel["AccelZ"] - fz) <= 1e-3
+        with pytest.raises(ValueError, match="bus_attitude"):
+            EcuEmulator(plant, ecu_bus, bus_attitude="ssi1")
+    finally:
+        ecu_bus.shutdown()
+        rx.shutdown()

@@ -57,6 +57,14 @@ def test_a_sensors_table_overrides_only_its_keys():
     assert s.accel_noise_density == SensorSpec().accel_noise_density
 
 
+def test_bus_attitude_is_off_by_default_and_ssi2_on_request():
+    assert SensorSpec().bus_attitude == "off"
+    data = machine_dict()
+    data["sensors"] = {"bus_attitude": "ssi2"}
+    s = machine_from_dict(data).sensors
+    assert s.bus_attitude == "ssi2" and s.scaled(2.0).bus_attitude == "ssi2"
+
+
 def test_scaled_doubles_noise_and_coarsens_encoders():
     s, d = SensorSpec(), SensorSpec().scaled(2.0)
     assert d.gyro_noise_density == 2 * s.gyro_noise_density
@@ -76,6 +84,8 @@ def test_scaled_doubles_noise_and_coarsens_encoders():
         ({"gyro_noise_densty": 1e-4}, "sensors.gyro_noise_densty", "did you mean"),
         ({"pressure_noise": math.inf}, "sensors.pressure_noise", "inf"),
         ({"accel_range": 5.0}, "sensors.accel_range", "1 g"),
+        ({"bus_attitude": "ssi1"}, "sensors.bus_attitude", "'ssi1'"),
+        ({"bus_attitude": 1}, "sensors.bus_attitude", "'off', 'ssi2'"),
     ],
 )
 def test_bad_sensor_values_raise_input_error_naming_the_key(change, key, needle):

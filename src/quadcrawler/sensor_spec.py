@@ -40,7 +40,11 @@ from dataclasses import dataclass, fields, replace
 
 from ._validate import Table
 
-__all__ = ["SENSOR_KEYS", "SensorSpec", "sensor_spec_from_table"]
+__all__ = ["BUS_ATTITUDES", "SENSOR_KEYS", "SensorSpec", "sensor_spec_from_table"]
+
+BUS_ATTITUDES = ("off", "ssi2")
+"""Values of ``bus_attitude``: ``"ssi2"`` has the ECU send the IMU's tilt as the standard
+J1939 slope-sensor message SSI2 (PGN 61481; docs/hardware.md)."""
 
 
 @dataclass(frozen=True)
@@ -87,6 +91,10 @@ class SensorSpec:
         pressures).
     drive_torque_range : float, N m
         Full scale of that reading (|reading| beyond it is invalid).
+    bus_attitude : str
+        ``"off"`` (default) or ``"ssi2"``: on the bus, the ECU also sends the IMU's
+        accelerometer tilt as the J1939 slope-sensor message SSI2 (PGN 61481), as an
+        off-the-shelf inclinometer does (the ECU emulator of the hardware layer).
     """
 
     imu_rate_hz: float = 200.0
@@ -108,6 +116,7 @@ class SensorSpec:
     pressure_range: float = 400e5
     drive_torque_noise: float = 50.0
     drive_torque_range: float = 2.0e4
+    bus_attitude: str = "off"
 
     @property
     def dt(self) -> float:
@@ -181,6 +190,11 @@ def sensor_spec_from_table(t: Table) -> SensorSpec:
             "sprocket_counts_per_rev", "must be an integer from 1 to 2^31", counts
         )
     values["sprocket_counts_per_rev"] = counts
+    attitude = t.raw("bus_attitude", default.bus_attitude)
+    if attitude not in BUS_ATTITUDES:
+        raise t.error("bus_attitude", f"must be one of {', '.join(map(repr, BUS_ATTITUDES))}",
+                      attitude)
+    values["bus_attitude"] = attitude
     if values["gyro_range"] <= 5.0 * values["gyro_bias"]:  # type: ignore[operator]
         raise t.error("gyro_range", "must exceed five times gyro_bias", values["gyro_range"])
     if values["accel_range"] <= 9.80665:  # type: ignore[operator]

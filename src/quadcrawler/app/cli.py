@@ -215,7 +215,8 @@ def _add_dbc(sub: argparse._SubParsersAction) -> None:
     """The ``dbc`` subcommand's arguments."""
     p = sub.add_parser("dbc", help="write the machine's CAN database (DBC file)")
     p.add_argument("-o", "--output", required=True, type=Path, help="DBC file to write")
-    for node, default in (("controller", "0x80"), ("ecu", "0x10"), ("operator", "0x30")):
+    for node, default in (("controller", "0x80"), ("ecu", "0x10"), ("operator", "0x30"),
+                          ("inclinometer", "0xE2")):
         p.add_argument(f"--{node}-address", default=None, metavar="SA",
                        help=f"the {node}'s J1939 source address (default {default}; "
                        "decimal or 0x hex)")
@@ -640,7 +641,7 @@ def _dbc(args: argparse.Namespace) -> int:
     from .bus_report import write_dbc
 
     addresses = {}
-    for node in ("controller", "ecu", "operator"):
+    for node in ("controller", "ecu", "operator", "inclinometer"):
         text = getattr(args, f"{node}_address")
         if text is not None:
             try:

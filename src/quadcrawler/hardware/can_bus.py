@@ -172,11 +172,18 @@ class BusFeedback:
         ``"NO_FEEDBACK"`` before the first ``ECU_STATUS``.
     flags : tuple of str
         What is wrong (``"hip_enc_stale"``, ``"imu_invalid"``, ``"stroke_missing"``, ...).
+    tilt : ndarray, shape (2,), rad, or None
+        The inclinometer's roll and pitch (the J1939 SSI2 message, :data:`~quadcrawler.
+        hardware.dbc.SSI2_SIGNALS`) in the project's convention (positive roll lifts the
+        left side, positive pitch lowers the nose: SSI2's SAE J670 pitch with its sign
+        turned); None when no SSI2 frame came fresh within the endpoint's
+        ``stale_cycles``, or either of its figures of merit is not 0 (fully functional).
     """
 
     frame: SensorFrame
     ecu_state: str
     flags: tuple[str, ...]
+    tilt: np.ndarray | None = None
 
     @property
     def usable(self) -> bool:
@@ -228,6 +235,8 @@ class ControllerEndpoint:
         """Unwrapped sprocket angles, rad (continuous from the first ``SPROCKET_ENC``)."""
         self._command_ids = {self.codec.frame_ids[n] & PGN_SA_MASK
                              for n in ("VALVE_CMD", "DRIVE_CMD")}
+        self.ssi2_frames = 0
+        """SSI2 frames taken (the inclinometer's; counted in ``frames_received`` too)."""
         self.network: J1939Node | None = None
         """The node's J1939 part (set by :class:`CanHardware`): takes the network frames."""
         pc = PackedCodec(self.codec.db)
@@ -291,6 +300,11 @@ class ControllerEndpoint:
         drive = pc.signal_names[self._i_drive]
         self._drive_vals = [0.0] * len(drive)
         self._p_drive = tuple(drive.index(f"Drive{i}") for i in legs)
+        self._i_ssi2 = idx.get("SSI2")
+        if self._i_ssi2 is not None:
+            self._p_ssi2 = pos("SSI2", list(_SSI2_FIELDS))[1]
+        self._tilt = np.zeros(2)
+        self._tilt_out = readonly(self._tilt)
 
     def is_command(self, frame: can.Message) -> bool:
         """Whether ``frame`` is one of the controller's own command frames (by PGN and SA)."""
@@ -313,6 +327,13 @@ class ControllerEndpoint:
             return False
         name = pc.names[i]
         data = frame.data
+        if not pc.checked[i]:  # a standard J1939 message (SSI2): no counter, no CRC
+            if len(data) == 8:
+                pc.decode_into(i, data, self._raw[i])
+                self._have[i] = True
+                self.fresh_cycle[name] = self.cycle
+                self.ssi2_frames += 1
+            return False
         if len(data) != 8 or crc8_j1850(data[:7]) != data[7]:
             self.checksum_errors += 1
             self.checksum_in_row[name] = self.checksum_in_row.get(name, 0) + 1
@@ -340,6 +361,11 @@ class ControllerEndpoint:
         if d.status == "checksum":
             self.checksum_errors += 1
             self.checksum_in_row[d.name] = self.checksum_in_row.get(d.name, 0) + 1
+            return False
+        if not self.codec.checked[d.name]:  # a standard J1939 message (SSI2)
+            self.values[d.name] = d.values
+            self.fresh_cycle[d.name] = self.cycle
+            self.ssi2_frames += 1
             return False
         self.checksum_in_row[d.name] = 0
         if self.alive.check(d.name, d.counter) == "repeat":
@@ -435,9 +461,17 @@ class ControllerEndpoint:
         if frame.valid is not valid:
             object.__setattr__(frame, "valid", valid)
         state = ECU_STATES.get(int(status[ps[1]]), "?")
+        tilt = None
+        j = self._i_ssi2
+        if j is not None and have[j] and fresh["SSI2"] >= limit:
+            r, p = raw[j], self._p_ssi2
+            if r[p[2]] == 0 and r[p[3]] == 0:  # both figures of merit: fully functional
+                self._tilt[0] = math.radians(r[p[1]])
+                self._tilt[1] = -math.radians(r[p[0]])
+                tilt = self._tilt_out
         fb = self._feedback
-        if fb is None or fb.ecu_state != state or fb.flags != flags:
-            fb = self._feedback = BusFeedback(frame, state, flags)
+        if fb is None or fb.ecu_state != state or fb.flags != flags or fb.tilt is not tilt:
+            fb = self._feedback = BusFeedback(frame, state, flags, tilt)
         return fb
 
     def _validity(self, status: list[float]) -> tuple[tuple[bool, ...], tuple[str, ...]]:
@@ -485,7 +519,13 @@ class ControllerEndpoint:
                             np.array(four("HIP_ENC", "Hip")), np.array(four("STROKE", "Stroke")),
                             self.beta.copy(), pressure, valid,  # type: ignore[arg-type]
                             np.array(four("DRIVE_TORQUE", "DriveTorque")))
-        return BusFeedback(frame, ECU_STATES.get(int(status["EcuState"]), "?"), flags)
+        tilt = None
+        m = v.get("SSI2")
+        if m is not None and self.cycle - self.fresh_cycle["SSI2"] <= self.stale_cycles \
+                and m[_SSI2_FIELDS[2]] == 0 and m[_SSI2_FIELDS[3]] == 0:
+            tilt = np.array([math.radians(m[_SSI2_FIELDS[1]]),
+                             -math.radians(m[_SSI2_FIELDS[0]])])
+        return BusFeedback(frame, ECU_STATES.get(int(status["EcuState"]), "?"), flags, tilt)
 
     def sensor_frame(self) -> SensorFrame:
         """The latest feedback's :class:`SensorFrame` (:meth:`feedback` ``.frame``)."""
@@ -532,6 +572,8 @@ class ControllerEndpoint:
 
 
 _TWO_PI = 2.0 * math.pi
+_SSI2_FIELDS = ("PitchAngleExtRange", "RollAngleExtRange", "PitchFigureOfMerit",
+                "RollFigureOfMerit")
 _ALL_VALID = (True,) * 6
 _NO_OPERATOR = OperatorInput()
 
@@ -549,6 +591,16 @@ class CanHardware(HardwareInterface):
         NAME ``DEFAULT_NAMES["CONTROLLER"]`` or ``name``, the DBC's controller
         address): :func:`~quadcrawler.hardware.node.run_controller` claims the
         address and broadcasts DM1 through :meth:`serve_network`.
+
+    Notes
+    -----
+    **The J1939-81 hold-off.** Once the claim is started, :meth:`write` sends nothing
+    while the claim holds the node back (:attr:`~quadcrawler.hardware.j1939.AddressClaim.
+    holding`: an address in 128-247, the controller's 0x80, for the 250 ms after its
+    Address Claimed, and for good once the claim is lost); those cycles are counted in
+    :attr:`cycles_held`. The node runs them all the same (the estimator warms up on the
+    feedback; :meth:`~quadcrawler.hardware.node.ControllerNode.cycle` asks no command of
+    the controller while held).
     """
 
     def __init__(self, bus: can.BusABC, endpoint: ControllerEndpoint | None = None,
@@ -574,6 +626,8 @@ class CanHardware(HardwareInterface):
         """Wall time (s) of the last :meth:`write`'s encoding."""
         self.send_s = 0.0
         """Wall time (s) of the last :meth:`write`'s sends (python-can's)."""
+        self.cycles_held = 0
+        """Cycles whose command frames the J1939 hold-off kept off the bus."""
 
     def wait_feedback(self, deadline: float) -> float | None:
         """Take frames until a feedback cycle ends or the monotonic ``deadline`` (s) passes.
@@ -617,7 +671,14 @@ class CanHardware(HardwareInterface):
 
     def write(self, command: ActuatorCommand) -> None:
         """Encode and send the command frames (a bus failure raises ``can.CanError``);
-        the encoding's and the sending's wall times in :attr:`encode_s`, :attr:`send_s`."""
+        the encoding's and the sending's wall times in :attr:`encode_s`, :attr:`send_s`.
+        Nothing is encoded or sent while the address claim holds the node back (the
+        first frame sent carries alive counter 0)."""
+        net = self.network
+        if net is not None and net.claim.holding:
+            self.cycles_held += 1
+            self.encode_s = self.send_s = 0.0
+            return
         clock = time.perf_counter
         e0 = clock()
         frames = self.endpoint.encode(command)

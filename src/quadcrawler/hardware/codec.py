@@ -37,7 +37,8 @@ def load_database(path: str | Path | None = None) -> Database:
     ------
     InputError
         The file cannot be read, is not a DBC, or lacks a message or the
-        ``AliveCounter``/``Checksum`` signals the bus layer needs.
+        ``AliveCounter``/``Checksum`` signals the bus layer needs (a standard J1939
+        message, SSI2, may be absent and has neither).
     """
     import cantools
 
@@ -56,9 +57,12 @@ def load_database(path: str | Path | None = None) -> Database:
     names = {m.name for m in db.messages}
     for spec in MESSAGES:
         if spec.name not in names:
+            if not spec.required:
+                continue
             raise InputError("message missing from the database", file=file, key=spec.name)
         sigs = {s.name for s in db.get_message_by_name(spec.name).signals}
-        for need in ("AliveCounter", "Checksum", *(s.name for s in spec.signals)):
+        checks = ("AliveCounter", "Checksum") if spec.checked else ()
+        for need in (*checks, *(s.name for s in spec.signals)):
             if need not in sigs:
                 raise InputError("signal missing from the database", file=file,
                                  key=f"{spec.name}.{need}")
@@ -70,7 +74,9 @@ class Decoded:
     """A received frame: message name, signal values (SI), counter, and its status.
 
     ``status`` is ``"ok"``, ``"checksum"`` (bad CRC or length; ``values`` empty)
-    or ``"unknown"`` (an identifier not in the database).
+    or ``"unknown"`` (an identifier not in the database). A message without
+    ``AliveCounter`` and ``Checksum`` (a standard J1939 one: SSI2) has ``counter`` -1
+    and is ``"ok"`` at 8 bytes (nothing else to check).
     """
 
     name: str
@@ -102,6 +108,8 @@ class FrameCodec:
                         for m in self.db.messages}
         self._counters = {m.name: 0 for m in self.db.messages}
         self.frame_ids = {m.name: m.frame_id for m in self.db.messages}
+        self.checked = {m.name: _checked(m) for m in self.db.messages}
+        """Message name -> whether it carries ``AliveCounter`` and ``Checksum``."""
         # messages whose checksum is byte 7 as it stands (8 bits from bit 56, Intel, scale
         # 1, offset 0): encoded once and the CRC written into that byte
         self._crc_in_byte7 = {m.name: any(
@@ -114,13 +122,19 @@ class FrameCodec:
         """The next frame of message ``name`` (a ``can.Message``, 29-bit identifier).
 
         Values are held to their signal's range; the alive counter advances
-        modulo 16; the checksum is the CRC-8 of bytes 0-6 of the encoding.
+        modulo 16; the checksum is the CRC-8 of bytes 0-6 of the encoding (a message
+        without them, SSI2: the values only).
         """
         msg = self._by_name[name]
         data = {}
         for sig, lo, hi in self._ranges[name]:
             x = float(values.get(sig, 0.0))
             data[sig] = min(max(x, lo), hi) if x == x else 0.0  # NaN -> 0
+        if not self.checked[name]:
+            raw = msg.encode(data, scaling=True, padding=False, strict=False)
+            return self._can.Message(arbitration_id=msg.frame_id, data=raw,
+                                     is_extended_id=True, dlc=len(raw), timestamp=timestamp,
+                                     is_rx=False)
         counter = self._counters[name]
         self._counters[name] = (counter + 1) & 0xF
         data["AliveCounter"] = counter
@@ -143,10 +157,21 @@ class FrameCodec:
         if msg is None:
             return Decoded("", {}, -1, "unknown")
         data = bytes(frame.data)
+        if not self.checked[msg.name]:
+            if len(data) != msg.length:
+                return Decoded(msg.name, {}, -1, "checksum")
+            return Decoded(msg.name, msg.decode(data, decode_choices=False, scaling=True),
+                           -1, "ok")
         if len(data) != 8 or crc8_j1850(data[:7]) != data[7]:
             return Decoded(msg.name, {}, -1, "checksum")
         values = msg.decode(data, decode_choices=False, scaling=True)
         return Decoded(msg.name, values, int(values["AliveCounter"]), "ok")
+
+
+def _checked(m) -> bool:
+    """Whether cantools message ``m`` carries an ``AliveCounter`` and a ``Checksum``."""
+    names = {s.name for s in m.signals}
+    return "AliveCounter" in names and "Checksum" in names
 
 
 class AliveMonitor:
@@ -197,7 +222,9 @@ class PackedCodec:
 
     Only messages of 8 bytes whose signals are all little-endian integers, with the
     ``Checksum`` in byte 7, are packed here (:meth:`supports`); a database with others
-    (a user's DBC) leaves those to :class:`FrameCodec`.
+    (a user's DBC) leaves those to :class:`FrameCodec`. A standard J1939 message without
+    ``AliveCounter`` and ``Checksum`` (SSI2) is packed too when its signals are such
+    integers: :attr:`checked` is False for it, no counter and no CRC go in or out.
 
     Parameters
     ----------
@@ -220,15 +247,21 @@ class PackedCodec:
         self._encoders: list[tuple] = []
         self._counter_at: list[tuple[int, int]] = []
         self._supported: list[bool] = []
+        self.checked: list[bool] = []
+        """Per message, whether it carries ``AliveCounter`` and ``Checksum``."""
         self._counters: list[int] = []
         for i, m in enumerate(db.messages):
             sigs = [s for s in m.signals if s.name not in ("AliveCounter", "Checksum")]
             by_name = {s.name: s for s in m.signals}
-            ok = (m.length == 8 and "AliveCounter" in by_name and "Checksum" in by_name
-                  and all(s.byte_order == "little_endian" and not s.is_float
-                          and s.start + s.length <= 64 for s in m.signals))
+            checked = "AliveCounter" in by_name and "Checksum" in by_name
+            ok = (m.length == 8 and all(s.byte_order == "little_endian" and not s.is_float
+                                        and s.start + s.length <= 64 for s in m.signals))
             cs = by_name.get("Checksum")
-            ok = ok and cs is not None and cs.start == 56 and cs.length == 8
+            if checked:
+                ok = ok and cs is not None and cs.start == 56 and cs.length == 8
+            elif cs is not None or "AliveCounter" in by_name:
+                ok = False  # one of the two without the other: left to FrameCodec
+            self.checked.append(checked)
             ac = by_name.get("AliveCounter")
             self.index[m.frame_id & PGN_SA_MASK] = i
             self.names.append(m.name)
@@ -264,7 +297,8 @@ class PackedCodec:
         """Unpack message ``index``'s checked 8 bytes into ``out`` (its signals in
         :attr:`signal_names` order, written in place); returns the alive counter.
 
-        The caller has checked the length and the checksum (as :meth:`FrameCodec.decode`).
+        The caller has checked the length and the checksum (as :meth:`FrameCodec.decode`);
+        a message without an alive counter returns 0.
         """
         word = int.from_bytes(data, "little")
         j = 0
@@ -290,6 +324,7 @@ class PackedCodec:
         start, mask = self._counter_at[index]
         word |= (counter & mask) << start
         raw = bytearray(word.to_bytes(8, "little"))
-        raw[7] = crc8_j1850(raw[:7])
+        if self.checked[index]:
+            raw[7] = crc8_j1850(raw[:7])
         return self._can.Message(arbitration_id=self.frame_ids[index], data=raw,
                                  is_extended_id=True, dlc=8, timestamp=timestamp, is_rx=False)

@@ -16,7 +16,14 @@ theirs from the DBC they load, and frames are matched by PGN and source
 address, whatever their priority bits). The J1939 network frames (address
 claim, DM1) are ``j1939.py``'s, not in the DBC.
 
-Signals are little-endian (Intel). Every message carries, at the same place,
+One standard parameter group is in the DBC too: **SSI2** (Slope Sensor Information 2,
+PGN 61481 = 0xF029, J1939-71; PDU2, priority 3, 10 ms), the pitch and roll an
+off-the-shelf inclinometer sends, from the ``INCLINOMETER`` node (source address 0xE2 by
+default; the ECU emulator sends it for the machine's IMU when the machine file asks,
+``[sensors] bus_attitude = "ssi2"``). Its layout (:data:`SSI2_SIGNALS`) is J1939's, with
+no alive counter or checksum, and it is optional in a user's DBC.
+
+Signals are little-endian (Intel). Every proprietary message carries, at the same place,
 
 - ``AliveCounter``: 4 bits at bit 52 (byte 6, high nibble), incremented modulo 16
   with each frame of that message;
@@ -45,6 +52,7 @@ __all__ = [
     "FEEDBACK_MESSAGES",
     "MESSAGES",
     "SOURCE_ADDRESS",
+    "SSI2_SIGNALS",
     "MessageSpec",
     "SignalSpec",
     "build_database",
@@ -59,7 +67,7 @@ COUNTER_START = 52
 CHECKSUM_START = 56
 """Start bit of the 8-bit checksum (byte 7) in every frame."""
 PDU_FORMAT = 0xFF
-SOURCE_ADDRESS = {"CONTROLLER": 0x80, "ECU": 0x10, "OPERATOR": 0x30}
+SOURCE_ADDRESS = {"CONTROLLER": 0x80, "ECU": 0x10, "OPERATOR": 0x30, "INCLINOMETER": 0xE2}
 ECU_STATES = {0: "INIT", 1: "RUN", 2: "SAFE_CMD_TIMEOUT", 3: "SAFE_ALIVE", 4: "SAFE_STOP_REQUEST",
               5: "SAFE_CHECKSUM", 6: "SAFE_ADDRESS_LOST"}
 """The ECU's states as sent in ``ECU_STATUS.EcuState``; every state but RUN is safe."""
@@ -81,7 +89,13 @@ class SignalSpec:
 
 @dataclass(frozen=True)
 class MessageSpec:
-    """One message: its group extension, priority, sender, cycle time (ms) and signals."""
+    """One message: its group extension, priority, sender, cycle time (ms) and signals.
+
+    ``pdu_format`` 0xFF (proprietary B) for the project's own messages, with
+    ``checked``: an ``AliveCounter`` and a ``Checksum`` added; a standard J1939 message
+    (SSI2) has its own PF and PS, no counter or checksum, and is ``required=False`` in a
+    user's DBC.
+    """
 
     name: str
     group_extension: int
@@ -90,11 +104,20 @@ class MessageSpec:
     cycle_ms: int
     signals: tuple[SignalSpec, ...]
     comment: str
+    pdu_format: int = PDU_FORMAT
+    checked: bool = True
+    required: bool = True
+
+    @property
+    def pgn(self) -> int:
+        """The parameter group number (PDU2: PF and PS)."""
+        return (self.pdu_format << 8) | self.group_extension
 
 
-def frame_id(priority: int, group_extension: int, source_address: int) -> int:
-    """The 29-bit J1939 identifier: priority, PF = 0xFF (proprietary B), PS = GE, SA."""
-    return (priority << 26) | (PDU_FORMAT << 16) | (group_extension << 8) | source_address
+def frame_id(priority: int, group_extension: int, source_address: int,
+             pdu_format: int = PDU_FORMAT) -> int:
+    """The 29-bit J1939 identifier: priority, PF (0xFF: proprietary B), PS = GE, SA."""
+    return (priority << 26) | (pdu_format << 16) | (group_extension << 8) | source_address
 
 
 def _four(prefix: str, length: int, signed: bool, scale: float, unit: str, what: str,
@@ -113,6 +136,30 @@ def _three(prefix: str, scale: float, unit: str, what: str) -> tuple[SignalSpec,
 def _flag(name: str, start: int, comment: str) -> SignalSpec:
     return SignalSpec(name, start, 1, False, 1.0, "", comment)
 
+
+SSI2_SIGNALS: tuple[SignalSpec, ...] = (
+    SignalSpec("PitchAngleExtRange", 0, 24, False, 1.0 / 32768.0, "deg",
+               "SPN 4976: pitch, + nose up (SAE J670), 1/32768 deg/bit, -250 deg offset",
+               -250.0),
+    SignalSpec("RollAngleExtRange", 24, 24, False, 1.0 / 32768.0, "deg",
+               "SPN 4977: roll, + right side down (SAE J670), 1/32768 deg/bit, -250 deg "
+               "offset", -250.0),
+    SignalSpec("PitchCompensation", 48, 2, False, 1.0, "",
+               "SPN 4978: pitch compensation (3: not available, as sent here)"),
+    SignalSpec("PitchFigureOfMerit", 50, 2, False, 1.0, "",
+               "SPN 4979: 0 fully functional, 1 degraded, 2 error, 3 not available"),
+    SignalSpec("RollCompensation", 52, 2, False, 1.0, "",
+               "SPN 4980: roll compensation (3: not available, as sent here)"),
+    SignalSpec("RollFigureOfMerit", 54, 2, False, 1.0, "",
+               "SPN 4981: 0 fully functional, 1 degraded, 2 error, 3 not available"),
+    SignalSpec("MeasurementLatency", 56, 8, False, 0.5, "ms",
+               "SPN 4982: roll and pitch measurement latency, 0.5 ms/bit"),
+)
+"""The SSI2 layout (J1939-71 PGN 61481) as the Axiomatic tri-axial J1939 inclinometer
+manual (UMAX0608XX-1000 v9B, 2.5.1.2) lists it with its SPNs, and the ifm JD inclinometer
+manual (8.3) by bit position: bytes 1-3 pitch, 4-6 roll, byte 7 two bits each of pitch
+compensation, pitch figure of merit, roll compensation, roll figure of merit, byte 8 the
+latency."""
 
 MESSAGES: tuple[MessageSpec, ...] = (
     MessageSpec("VALVE_CMD", 0x10, 3, "CONTROLLER", 10,
@@ -165,8 +212,13 @@ MESSAGES: tuple[MessageSpec, ...] = (
                  _flag("PressureValid", 45, "1: pressure sensors valid"),
                  _flag("DriveValid", 46, "1: drive torque readings valid")),
                 "ECU status; the last frame of each feedback cycle"),
+    MessageSpec("SSI2", 0x29, 3, "INCLINOMETER", 10, SSI2_SIGNALS,
+                "Slope Sensor Information 2 (J1939-71, PGN 61481): extended-range pitch "
+                "and roll (SAE J670 axes: pitch + nose up, roll + right side down)",
+                pdu_format=0xF0, checked=False, required=False),
 )
-"""Every message, in the order the feedback frames are sent within a cycle."""
+"""Every message, in the order the feedback frames are sent within a cycle (SSI2, when
+sent, after ``ECU_STATUS``)."""
 COMMAND_MESSAGES = ("VALVE_CMD", "DRIVE_CMD")
 FEEDBACK_MESSAGES = tuple(m.name for m in MESSAGES if m.sender == "ECU")
 
@@ -232,8 +284,9 @@ def build_database(addresses: dict[str, int] | None = None) -> Database:
     Returns
     -------
     cantools.database.can.Database
-        Twelve messages (:data:`MESSAGES`), nodes CONTROLLER, ECU, OPERATOR;
-        each with ``AliveCounter`` and ``Checksum`` signals added.
+        Thirteen messages (:data:`MESSAGES`), nodes CONTROLLER, ECU, INCLINOMETER,
+        OPERATOR; each proprietary one with ``AliveCounter`` and ``Checksum`` signals
+        added.
     """
     from cantools.database.can import Database, Message, Node, Signal
     from cantools.database.conversion import BaseConversion
@@ -252,16 +305,17 @@ def build_database(addresses: dict[str, int] | None = None) -> Database:
     nodes = sorted(sa)
     messages = []
     for m in MESSAGES:
-        receivers = [n for n in nodes if n != m.sender]
+        receivers = [n for n in nodes if n not in (m.sender, "INCLINOMETER")]  # a sensor
         sigs = [signal(s, receivers) for s in m.signals]
-        sigs.append(Signal("AliveCounter", COUNTER_START, 4, byte_order="little_endian",
-                           minimum=0, maximum=15, receivers=receivers,
-                           comment="alive counter, +1 modulo 16 with each frame"))
-        sigs.append(Signal("Checksum", CHECKSUM_START, 8, byte_order="little_endian",
-                           minimum=0, maximum=255, receivers=receivers,
-                           comment="CRC-8/SAE-J1850 over bytes 0-6"))
+        if m.checked:
+            sigs.append(Signal("AliveCounter", COUNTER_START, 4, byte_order="little_endian",
+                               minimum=0, maximum=15, receivers=receivers,
+                               comment="alive counter, +1 modulo 16 with each frame"))
+            sigs.append(Signal("Checksum", CHECKSUM_START, 8, byte_order="little_endian",
+                               minimum=0, maximum=255, receivers=receivers,
+                               comment="CRC-8/SAE-J1850 over bytes 0-6"))
         messages.append(Message(
-            frame_id=frame_id(m.priority, m.group_extension, sa[m.sender]),
+            frame_id=frame_id(m.priority, m.group_extension, sa[m.sender], m.pdu_format),
             name=m.name, length=8, signals=sigs, comment=m.comment, senders=[m.sender],
             cycle_time=m.cycle_ms, is_extended_frame=True))
     return Database(messages=messages,

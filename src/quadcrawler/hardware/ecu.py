@@ -63,10 +63,32 @@ if TYPE_CHECKING:  # annotations only: python-can and cantools load when a bus i
     import can
     from cantools.database.can import Database
 
-__all__ = ["EcuEmulator", "EcuSettings", "FeedbackFault", "OperatorStation", "ValveCheck"]
+__all__ = ["EcuEmulator", "EcuSettings", "FeedbackFault", "OperatorStation", "ValveCheck",
+           "ssi2_values"]
 
 _STATE_CODE = {v: k for k, v in ECU_STATES.items()}
 _FEEDBACK = tuple(m for m in MESSAGES if m.sender == "ECU")
+_SSI2 = next(m for m in MESSAGES if m.name == "SSI2")
+_WITH_SSI2 = _FEEDBACK[:-1] + (_SSI2, _FEEDBACK[-1])  # SSI2 before ECU_STATUS
+
+
+def ssi2_values(accel_b, imu_valid: bool) -> dict[str, float]:
+    """The SSI2 signals (:data:`~quadcrawler.hardware.dbc.SSI2_SIGNALS`) an
+    accelerometer-based inclinometer sends for the specific force ``accel_b`` (m/s^2, in
+    {B}): the tilt of gravity, ``roll = atan2(f_y, f_z)``, ``pitch = atan2(-f_x,
+    hypot(f_y, f_z))`` in the project's convention, sent in SAE J670's (pitch + nose
+    up: the sign turned; roll + right side down: as is), in degrees; figures of merit 0
+    (fully functional) or 2 (error) when the IMU is not valid; compensation 3 (not
+    available); latency 0 (the tilt of the sample the same cycle sends)."""
+    import math
+
+    fx, fy, fz = (float(a) for a in accel_b)
+    roll = math.atan2(fy, fz)
+    pitch = math.atan2(-fx, math.hypot(fy, fz))
+    fom = 0.0 if imu_valid else 2.0
+    return {"PitchAngleExtRange": -math.degrees(pitch), "RollAngleExtRange": math.degrees(roll),
+            "PitchCompensation": 3.0, "PitchFigureOfMerit": fom, "RollCompensation": 3.0,
+            "RollFigureOfMerit": fom, "MeasurementLatency": 0.0}
 
 
 @dataclass(frozen=True)
@@ -213,13 +235,26 @@ class EcuEmulator:
     valve_check : bool
         Run the :class:`ValveCheck` (a plant with ``valve`` and ``hydraulics``
         attributes; others: off) and report ``ecu_valve_stuck``.
+    bus_attitude : str, optional
+        ``"ssi2"``: also send the IMU's tilt as the J1939 slope-sensor message SSI2
+        (:func:`ssi2_values`, from the inclinometer's source address, before
+        ``ECU_STATUS`` in each feedback cycle), as the machine's inclinometer would;
+        ``"off"``: not. Default: the plant's machine file (``plant.spec.bus_attitude``,
+        ``[sensors] bus_attitude``), else off. A database without SSI2: not sent.
+
+    Notes
+    -----
+    The SSI2 tilt is the accelerometer's, computed from the same sampled reading the
+    ``IMU_ACCEL`` frame carries (its noise, bias and faults included, and the machine's
+    own accelerations: an inclinometer cannot tell them from tilt), not from the
+    plant's true attitude: the ECU emulator sees only what the sensors read.
     """
 
     def __init__(self, plant: SimulatedHardware, bus: can.BusABC,
                  settings: EcuSettings | None = None, fault: FeedbackFault | None = None,
                  db: Database | None = None, trace_cycles: int = 100_000,
                  name: Name | None = None, j1939: bool = True,
-                 valve_check: bool = True) -> None:
+                 valve_check: bool = True, bus_attitude: str | None = None) -> None:
         import can
 
         self._can_error = can.CanError
@@ -231,6 +266,13 @@ class EcuEmulator:
         self.network = (J1939Node(name or DEFAULT_NAMES["ECU"],
                                   source_addresses(self.codec.db)["ECU"]) if j1939 else None)
         self._valid: tuple = ()
+        if bus_attitude is None:
+            bus_attitude = getattr(getattr(plant, "spec", None), "bus_attitude", "off")
+        if bus_attitude not in ("off", "ssi2"):
+            raise ValueError(f"bus_attitude must be 'off' or 'ssi2', got {bus_attitude!r}")
+        self.ssi2 = bus_attitude == "ssi2" and "SSI2" in self.codec.frame_ids
+        """Whether the SSI2 frames are sent."""
+        self._feedback_specs = _WITH_SSI2 if self.ssi2 else _FEEDBACK
         valve, hyd = getattr(plant, "valve", None), getattr(plant, "hydraulics", None)
         self.valve_check = (ValveCheck(valve, hyd) if valve_check and valve is not None
                             and hyd is not None else None)
@@ -348,6 +390,8 @@ class EcuEmulator:
             self.valve_check.update(self.time + self.settings.period, self.spool,
                                     self.settings.period, f.stroke, bool(f.valid[2]))
         ok = [1.0 if x else 0.0 for x in f.valid]
+        if self.ssi2:
+            v["SSI2"] = ssi2_values(f.accel_b, bool(f.valid[0]))
         v["ECU_STATUS"] = {"EcuTime": self.time % 16777.0, "EcuState": _STATE_CODE[self.state],
                            "CmdChecksumErrors": min(self.checksum_errors, 255),
                            "ValvesClosed": float(not np.any(self.spool)),
@@ -360,7 +404,7 @@ class EcuEmulator:
         values = self._feedback_values()
         fault = self.fault
         out = []
-        for spec in _FEEDBACK:
+        for spec in self._feedback_specs:
             vals = values[spec.name]
             if fault is not None and fault.kind == "out_of_range" and \
                     spec.name == fault.message and fault.active(self.k):

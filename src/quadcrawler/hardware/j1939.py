@@ -47,11 +47,13 @@ inside its window), and two started together both stop (neither can tell
 itself from the other). Nodes that only watch (:class:`NetworkMonitor`) record
 the contention and the Cannot Claim.
 
-**Deviation.** J1939-81 lets a node with an address in 128-247 (the
-controller's 0x80) send other traffic only 250 ms after its claim; the
-controller node sends its commands from its first cycle (the claim settles in
-parallel, and a lost claim stops it within the window). Holding the commands
-back would change the cycle structure a replay rebuilds from the log.
+**Hold-off.** J1939-81 lets a node with an address in 128-247 (the controller's
+0x80) send other traffic only 250 ms after its claim (:attr:`AddressClaim.holding`):
+the controller node runs its cycles from the start but keeps its command frames (and
+DM1) off the bus until its claim has stood 250 ms
+(:class:`~quadcrawler.hardware.can_bus.CanHardware`), so a controller that loses its
+claim sends no command frame at all; :func:`~quadcrawler.hardware.replay.replay_log`
+rebuilds the cycles held back from the feedback logged before the first command.
 """
 
 from __future__ import annotations
@@ -70,6 +72,7 @@ __all__ = [
     "FAULT_CODES",
     "GLOBAL_ADDRESS",
     "GUARD_REJECTS",
+    "HOLD_OFF_ADDRESSES",
     "NULL_ADDRESS",
     "PGN_ADDRESS_CLAIMED",
     "PGN_DM1",
@@ -118,6 +121,9 @@ GLOBAL_ADDRESS = 0xFF
 NULL_ADDRESS = 0xFE
 ADDRESS_CLAIM_TIMEOUT = 0.25
 """s: how long a claim waits for contention (J1939-81 4.4.4.3)."""
+HOLD_OFF_ADDRESSES = (128, 247)
+"""Source addresses whose node sends no other traffic until its claim has stood for
+:data:`ADDRESS_CLAIM_TIMEOUT` (J1939-81)."""
 BAM_CONTROL = 32
 BAM_PACKET_GAP = 0.05
 """s: time between the TP.DT packets of a BAM (J1939-21: 50-200 ms)."""
@@ -312,6 +318,16 @@ class AddressClaim:
     def may_transmit(self) -> bool:
         """Whether the node may send with its address (claiming or claimed, not lost)."""
         return self.state in ("claiming", "claimed")
+
+    @property
+    def holding(self) -> bool:
+        """Whether the node must send nothing but network frames now: the claim lost, or
+        (J1939-81 4.5.2, an address in 128-247, the controller's 0x80) still claiming,
+        i.e. not yet 250 ms after its Address Claimed without a winning contender. Nodes
+        at 0-127 and 248-253 (the ECU's 0x10, the operator's 0x30) may send at once."""
+        return self.state == "lost" or (self.state == "claiming"
+                                        and HOLD_OFF_ADDRESSES[0] <= self.address
+                                        <= HOLD_OFF_ADDRESSES[1])
 
     def on_frame(self, pgn: int, destination: int, source: int, data: bytes,
                  now: float) -> list[Frame]:
@@ -826,6 +842,8 @@ class J1939Node:
         out, self._out = self._out, []
         if not self.claim.may_transmit():
             out = [f for f in out if f.can_id & 0xFF == NULL_ADDRESS]  # Cannot Claim only
+        elif self.claim.holding:
+            pass  # claim answers only: DM1 waits for the end of the hold-off
         else:
             keys = list(fault_keys)
             if m is not None and now - m <= CONTENTION_HOLD:

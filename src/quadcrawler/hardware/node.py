@@ -162,6 +162,8 @@ class ControllerNode:
         self.cycles_without_feedback = 0
         self.max_cycles_without_feedback = 0
         self.stopping = False
+        self.cycles_held = 0
+        """Cycles run while held (the J1939 hold-off; see :meth:`cycle`)."""
         self._slew = self.settings.stop_deceleration * self.settings.period
         self._observe = getattr(controller, "observe", None)
 
@@ -215,14 +217,28 @@ class ControllerNode:
     def _stop(self, safe: bool) -> ActuatorCommand:
         return ActuatorCommand.stop(self._ramp(_ZEROS4), safe=safe)
 
-    def cycle(self, ep: ControllerEndpoint, burst: bool) -> ActuatorCommand:
-        """The command of one cycle; ``burst``: a feedback cycle completed in it."""
+    def cycle(self, ep: ControllerEndpoint, burst: bool,
+              held: bool | None = None) -> ActuatorCommand:
+        """The command of one cycle; ``burst``: a feedback cycle completed in it.
+
+        ``held``: the cycle's commands are kept off the bus (the J1939 hold-off after
+        the address claim; default: the endpoint's network part says so,
+        :attr:`~quadcrawler.hardware.j1939.AddressClaim.holding`). A held cycle
+        supervises and observes as any other, but asks the controller for nothing: its
+        command is the stop (valves closed, drives zero), never sent.
+        """
         self._supervise(ep, burst)
         fb = ep.feedback()
         observe = self._observe
         if burst and observe is not None and fb.ecu_state != "NO_FEEDBACK":
             observe(fb.frame)
-        if self.latched is not None or not self.had_feedback:
+        if held is None:
+            net = ep.network
+            held = net is not None and net.claim.holding
+        if held:
+            self.cycles_held += 1
+            cmd = self._stop(self.latched is not None)
+        elif self.latched is not None or not self.had_feedback:
             cmd = self._stop(self.latched is not None)
         else:
             op = ep.operator()
@@ -300,6 +316,8 @@ class ControllerRun:
     latched: str | None
     events: list[tuple[int, str]]
     error: str | None
+    cycles_held: int = 0
+    """Cycles whose commands the J1939 hold-off kept off the bus (the first 250 ms)."""
 
     def metrics(self) -> dict:
         """The run's figures as a JSON-ready dict (latencies in ms)."""
@@ -309,6 +327,7 @@ class ControllerRun:
                "checksum_errors": self.checksum_errors, "lost_frames": self.lost_frames,
                "repeated_frames": self.repeated_frames,
                "cycles_without_feedback": self.cycles_without_feedback,
+               "cycles_held": self.cycles_held,
                "max_feedback_gap_ms": 1e3 * self.max_feedback_gap_s,
                "latched": self.latched, "error": self.error,
                "events": [f"cycle {c}: {t}" for c, t in self.events]}
@@ -365,6 +384,7 @@ def _controller_loop(hw, node, n, stop, silent_after, latency, work,
         if expected is not None and expected < now - 2.0 * period:
             expected = now  # far behind (a stall): lock again rather than spin
         deadline = now + period if expected is None else expected + 0.5 * period
+        held_before = hw.cycles_held
         try:  # the bus may fail under the node while it waits or while it sends
             arrival = hw.wait_feedback(deadline)
             cmd = node.cycle(ep, arrival is not None)
@@ -381,12 +401,14 @@ def _controller_loop(hw, node, n, stop, silent_after, latency, work,
             if expected is not None:
                 expected += period
         else:
-            # from the frame's bus timestamp (it includes time queued while the node was
-            # busy); the pickup time where that stamp is not on the wall clock's scale
-            from_stamp = sent_wall - hw.feedback_stamp
-            latency[n_lat] = from_stamp if 0.0 <= from_stamp < 10.0 else sent - arrival
-            work[n_lat] = sent - arrival
-            n_lat += 1
+            if hw.cycles_held == held_before:  # a cycle held back sent nothing to time
+                # from the frame's bus timestamp (it includes time queued while the node
+                # was busy); the pickup time where that stamp is not on the wall clock's
+                # scale
+                from_stamp = sent_wall - hw.feedback_stamp
+                latency[n_lat] = from_stamp if 0.0 <= from_stamp < 10.0 else sent - arrival
+                work[n_lat] = sent - arrival
+                n_lat += 1
             if last_arrival is not None:
                 max_gap = max(max_gap, arrival - last_arrival)
             last_arrival = arrival
@@ -406,23 +428,25 @@ def _controller_loop(hw, node, n, stop, silent_after, latency, work,
     return ControllerRun(cycles, misses, hw.frames_sent, ep.frames_received, ep.checksum_errors,
                          ep.alive.lost, ep.alive.repeats, no_feedback, max_gap,
                          time.monotonic() - t0, latency[:n_lat].copy(), work[:n_lat].copy(),
-                         node.latched, list(node.events), error)
+                         node.latched, list(node.events), error, hw.cycles_held)
 
 
 def command_latencies(frames, status_id: int, command_ids: set[int] | frozenset[int]
                       ) -> tuple[list[float], int]:
     """Each answered feedback cycle's latency (s) by :func:`command_latency`'s rule, in bus
-    time order, and the number of unanswered cycles."""
+    time order, and the number of unanswered cycles (from the first command frame on: the
+    feedback before it is the controller's J1939 hold-off, or before it started)."""
     lat: list[float] = []
     unanswered = 0
     t_status: float | None = None
     t_last: float | None = None
+    commanding = False
 
     def close() -> None:
         nonlocal unanswered
         if t_status is not None:
             if t_last is None:
-                unanswered += 1
+                unanswered += commanding
             else:
                 lat.append(t_last - t_status)
 
@@ -432,8 +456,10 @@ def command_latencies(frames, status_id: int, command_ids: set[int] | frozenset[
         if f.arbitration_id == status_id:
             close()
             t_status, t_last = f.timestamp, None
-        elif f.arbitration_id in command_ids and t_status is not None:
-            t_last = f.timestamp
+        elif f.arbitration_id in command_ids:
+            commanding = True
+            if t_status is not None:
+                t_last = f.timestamp
     close()
     return lat, unanswered
 
@@ -461,7 +487,7 @@ def command_latency(frames, status_id: int, command_ids: set[int] | frozenset[in
     dict
         ``bus_latency_median_ms`` / ``_p99_ms`` / ``_max_ms`` (None without an answered
         cycle), ``bus_cycles_answered`` and ``bus_cycles_unanswered`` (an ``ECU_STATUS``
-        no command frame followed before the next).
+        no command frame followed before the next, once the commands began).
     """
     lat, unanswered = command_latencies(frames, status_id, command_ids)
     summary = latency_summary(np.array(lat))

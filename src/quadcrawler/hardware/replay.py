@@ -12,7 +12,14 @@ feedback), the node computes its command, and the two frames it encodes are
 compared byte for byte with the recorded ``VALVE_CMD`` and ``DRIVE_CMD``.
 Since the node's decisions depend only on the frames and the cycle count,
 a run replays identically on the same machine and versions
-(``commands_identical``). A cycle whose feedback arrived between the node's
+(``commands_identical``). The node's first cycles send nothing (the J1939-81
+hold-off: 250 ms after its Address Claimed, :class:`~quadcrawler.hardware.can_bus.
+CanHardware`): before the first recorded command every logged feedback cycle but the
+last is one held cycle, run and its command discarded (``held_cycles``). Held
+cycles that got no feedback leave no trace in a log; they are not replayed, which
+changes nothing the node decides (before the first feedback a cycle without it does
+nothing; after it, a held cycle asks the controller for nothing, and only a gap of
+``stale_cycles`` would latch). A cycle whose feedback arrived between the node's
 deadline and its send could be assigned differently; that is the one race
 a listener's log cannot resolve (docs/hardware.md). A controller node's own log
 (``view="node"``, written by ``quadcrawler controller``: the frames in the order
@@ -33,6 +40,7 @@ import numpy as np
 
 from ..errors import InputError
 from .can_bus import ControllerEndpoint
+from .codec import PGN_SA_MASK
 from .node import ControllerNode, NodeController, NodeSettings
 
 if TYPE_CHECKING:  # annotations only: python-can and cantools load when a bus is used
@@ -83,6 +91,9 @@ class ReplayResult:
         The replayed node's latch reason.
     diagnostics : tuple of dict
         Every DTC of the log's DM1 messages (:func:`log_diagnostics`), in order.
+    held_cycles : int
+        Node cycles run before the first recorded command (the J1939 hold-off: their
+        commands were not sent; see :func:`replay_log`).
     """
 
     frames: int
@@ -96,6 +107,7 @@ class ReplayResult:
     time: np.ndarray
     latched: str | None
     diagnostics: tuple = ()
+    held_cycles: int = 0
 
     @property
     def commands_identical(self) -> bool:
@@ -104,7 +116,8 @@ class ReplayResult:
 
     def metrics(self) -> dict:
         return {"commands_identical": self.commands_identical, "frames": self.frames,
-                "cycles": self.cycles, "command_frames": self.command_frames,
+                "cycles": self.cycles, "held_cycles": self.held_cycles,
+                "command_frames": self.command_frames,
                 "mismatches": self.mismatches, "first_mismatch": self.first_mismatch,
                 "latched": self.latched, "dm1": list(self.diagnostics),
                 "dm1_codes": active_codes(self.diagnostics)}
@@ -195,10 +208,14 @@ def replay_log(path: str | Path, controller: NodeController,
                          "recorded": bytes(recorded.data).hex(),
                          "replayed": bytes(replayed.data).hex()}
 
+    status_key = ep.codec.frame_ids["ECU_STATUS"] & PGN_SA_MASK
+    held = 0
     for frame in frames:
         if view == "node" and frame.is_rx:
             pending.append(frame)  # what the node received, its own echo included
         elif frame.arbitration_id == valve_id and frame.is_extended_id:
+            if not times:  # the first command: the cycles held back before it
+                held = _held_cycles(ep, node, pending, status_key)
             burst = False
             while pending and not burst:
                 burst = ep.accept(pending.popleft())
@@ -224,4 +241,28 @@ def replay_log(path: str | Path, controller: NodeController,
     return ReplayResult(len(frames), n, command_frames, mismatches, first,
                         np.array(spool).reshape(n, 4), np.array(drive).reshape(n, 4),
                         np.array(safe, dtype=bool), np.array(times), node.latched,
-                        log_diagnostics(frames))
+                        log_diagnostics(frames), held)
+
+
+def _held_cycles(ep: ControllerEndpoint, node: ControllerNode, pending: deque,
+                 status_key: int) -> int:
+    """Run the node's cycles held back by the J1939 hold-off (its commands not sent) on
+    the frames logged before its first command: one cycle per feedback cycle, every one
+    but the last (that one the first command answers), each command discarded; the
+    number of cycles run."""
+    statuses = sum(1 for f in pending if f.is_extended_id
+                   and f.arbitration_id & PGN_SA_MASK == status_key)
+    held = 0
+    while statuses > 1:
+        burst = False
+        while pending:
+            f = pending.popleft()
+            is_status = f.is_extended_id and f.arbitration_id & PGN_SA_MASK == status_key
+            burst = ep.accept(f)
+            if is_status:
+                statuses -= 1
+                if burst:
+                    break
+        node.cycle(ep, burst, held=True)
+        held += 1
+    return held

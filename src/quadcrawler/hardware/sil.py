@@ -524,6 +524,7 @@ def _lockstep(plant: SimulatedHardware, ctrl: NodeController, operator: Scripted
                             if arrival is None and catching_up:
                                 break  # nothing more queued
                             n0 = time.perf_counter()
+                            h0 = hw.cycles_held
                             cmd = node.cycle(ep, arrival is not None)
                             n1 = time.perf_counter()
                             hw.write(cmd)
@@ -542,6 +543,9 @@ def _lockstep(plant: SimulatedHardware, ctrl: NodeController, operator: Scripted
                         if arrival is None:
                             no_feedback += 1
                             break
+                        if hw.cycles_held != h0:  # the J1939 hold-off: nothing sent
+                            catching_up, wait_until = True, time.monotonic()
+                            continue
                         lat = time.time() - hw.feedback_stamp
                         latency[n_lat] = lat if 0.0 <= lat < 10.0 else sent - arrival
                         work[n_lat] = sent - arrival
@@ -556,7 +560,7 @@ def _lockstep(plant: SimulatedHardware, ctrl: NodeController, operator: Scripted
         m = ControllerRun(cycles, int(misses), hw.frames_sent, ep.frames_received,
                           ep.checksum_errors, ep.alive.lost, ep.alive.repeats, no_feedback, 0.0,
                           0.0, latency[:n_lat].copy(), work[:n_lat].copy(), node.latched,
-                          list(node.events), error).metrics()
+                          list(node.events), error, hw.cycles_held).metrics()
         m.pop("rate_hz")
         m.pop("max_feedback_gap_ms")
         m["clock"] = "lockstep"
