@@ -51,11 +51,12 @@ def test_a_run_counts_its_frames_and_replays_bit_for_bit(tmp_path, suffix):
     assert m["log_errors"] == 0, m["log_error"]
     c = m["cycles"]
     assert 100 <= c <= 151 and 50 <= m["rate_hz"] <= 110  # 100 Hz, loaded machine
-    assert m["frames_sent"] == 2 * c
+    held = m["cycles_held"]  # J1939: no commands for 250 ms after the claim
+    assert 20 <= held <= 30 and m["frames_sent"] == 2 * (c - held)
     assert m["frames_received"] >= 10 * (c - 10)  # 9 feedback + 1 operator frame a cycle
     assert m["checksum_errors"] == 0 and m["lost_frames"] == 0 and m["latched"] is None
     assert 0 < m["latency_median_ms"] <= m["latency_p99_ms"] <= m["latency_max_ms"] < 100
-    assert m["ecu"]["state"] == "RUN" and m["ecu"]["frames_received"] >= 2 * c - 4
+    assert m["ecu"]["state"] == "RUN" and m["ecu"]["frames_received"] >= 2 * (c - held) - 4
     frames = sorted(read_log(log), key=lambda f: f.timestamp)
     # and the three J1939 address claims (ECU, controller, operator); no fault, so no DM1
     claims = [f for f in frames if (f.arbitration_id >> 8) & 0xFFFF == 0xEEFF]
@@ -65,12 +66,15 @@ def test_a_run_counts_its_frames_and_replays_bit_for_bit(tmp_path, suffix):
                            + len(claims))
     assert all(f.is_extended_id for f in frames)
     replay = replay_log(log, HoldPostureController.for_machine(MACHINE))
-    assert replay.commands_identical and replay.cycles == c
+    # the held cycles rebuilt from the feedback before the first command (a held cycle
+    # that got no feedback leaves no trace in the log: at most those are missing)
+    assert replay.commands_identical and replay.cycles == c - held
+    assert held - m["cycles_without_feedback"] <= replay.held_cycles <= held
     assert replay.metrics()["commands_identical"] is True
     # the logger's queue may get a command before the status frame it answers (virtual
     # puts a frame in the receivers' queues one by one): replay goes by bus timestamps
     status = [i for i, f in enumerate(frames) if f.arbitration_id == 0x10FF3F10]
-    j = status[20]  # before the operator starts driving at 0.3 s: a lag would show
+    j = status[held + 2]  # commanding, before the operator drives at 0.3 s: a lag would show
     assert frames[j + 1].arbitration_id == 0x0CFF1080  # VALVE_CMD answers it
     swapped = frames[:j] + [frames[j + 1], frames[j + 2], frames[j]] + frames[j + 3:]
     reordered = tmp_path / f"reordered.{suffix}"
@@ -205,9 +209,11 @@ def test_cli_controller_alone_against_an_ecu_elsewhere_on_the_bus(tmp_path, caps
         op_bus.shutdown()
     assert code == 0, capsys.readouterr().err
     m = json.loads((out / "metrics.json").read_text())
-    assert m["latched"] is None and m["cycles"] >= 80 and m["frames_sent"] == 2 * m["cycles"]
+    held = m["cycles_held"]  # J1939: no commands for 250 ms after the claim
+    assert m["latched"] is None and m["cycles"] >= 80 and m["frames_sent"] == 2 * (
+        m["cycles"] - held) and 20 <= held <= 30
     assert m["cycles_without_feedback"] <= 3  # the first cycle or two, before the ECU answers
-    assert ecu.frames_received >= 2 * m["cycles"] - 4
+    assert ecu.frames_received >= 2 * (m["cycles"] - held) - 4
     # RUN while the node ran; after it ended (the ECU runs on) the watchdog closed the valves
     t, st = ecu.trace_t[:ecu.k], ecu.trace_state[:ecu.k]
     during = (t > t[np.argmax(st == 1)]) & (t <= ecu.last_command_at)
@@ -218,7 +224,8 @@ def test_cli_controller_alone_against_an_ecu_elsewhere_on_the_bus(tmp_path, caps
     assert side["view"] == "node" and side["controller"]["kind"] == "stand-in"
     replay = replay_log(out / "bus.blf", HoldPostureController.for_machine(MACHINE),
                         view="node")
-    assert replay.commands_identical and replay.cycles == m["cycles"]
+    assert replay.commands_identical and replay.cycles == m["cycles"] - held
+    assert held - m["cycles_without_feedback"] <= replay.held_cycles <= held
     assert main(["controller", "--bus", "nosuch", "--channel", "x", "--out",
                  str(tmp_path / "c2")]) == 2
 

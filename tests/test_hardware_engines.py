@@ -41,7 +41,9 @@ def test_kinematic_engine_behind_the_bus_levels_the_machine_like_the_direct_loop
     assert m["cycles"] == m["ecu"]["cycles"] == round(T_SLOPE / 0.01)
     assert m["checksum_errors_total"] == 0 and m["lost_frames"] == 0
     assert m["latched"] is None and m["safe_state_events"] == 0 and m["ecu"]["state"] == "RUN"
-    assert m["frames_sent"] == 2 * m["cycles"] and m["frames_received"] == 10 * m["cycles"]
+    # the first 26 cycles held back (J1939: 250 ms after the claim), feedback taken all along
+    assert m["cycles_held"] == 26
+    assert m["frames_sent"] == 2 * (m["cycles"] - 26) and m["frames_received"] == 10 * m["cycles"]
     counts = m["controller_status_counts"]
     assert counts.get("ok", 0) >= 0.9 * m["cycles"] and "failed" not in counts
     bus = slope_run.plant.truth_metrics(after=SETTLED)
@@ -68,7 +70,8 @@ def test_kinematic_engine_behind_the_bus_levels_the_machine_like_the_direct_loop
 def test_the_logged_engine_run_replays_bit_for_bit(slope_run):
     replay = replay_log(slope_run.log_path, PostureController(SLOPE))
     assert replay.commands_identical, replay.first_mismatch
-    assert replay.cycles == slope_run.metrics["cycles"]
+    assert replay.held_cycles == 26  # rebuilt: the lockstep node had feedback in every one
+    assert replay.cycles + replay.held_cycles == slope_run.metrics["cycles"]
     # the commands moved the legs (not a run of closed valves)
     assert np.max(np.abs(replay.spool_percent)) > 10.0
 
@@ -286,6 +289,7 @@ def test_replay_lists_the_dm1_codes_the_machine_broadcast(tmp_path):
     timeout = next(c for c in FAULT_CODES if c.key == "ecu_cmd_timeout")
     mine = [c for c in codes if (c["spn"], c["fmi"]) == (timeout.spn, timeout.fmi)]
     assert len(mine) == 1 and mine[0]["source"] == "0x10" and mine[0]["key"] == timeout.key
-    assert result.cycles == 50 and mine[0]["first_s"] > result.time[-1]
+    assert (result.held_cycles, result.cycles) == (26, 24)  # 50 cycles, the first 26 held
+    assert mine[0]["first_s"] > result.time[-1]
     assert mine[0]["messages"] >= 2  # repeated each second while active
     assert all(d["key"] is not None for d in result.diagnostics)
