@@ -329,6 +329,9 @@ def test_the_noisy_example_machine_doubles_every_sensor_figure():
     m = load_machine(path)
     want = SensorSpec().scaled(2.0)
     for f in dataclasses.fields(SensorSpec):
+        if f.name == "bus_attitude":  # not a figure: the default, off
+            assert m.sensors.bus_attitude == "off"
+            continue
         assert getattr(m.sensors, f.name) == pytest.approx(getattr(want, f.name), rel=1e-12), f.name
     assert m.sensors.gyro_noise_density == pytest.approx(2 * SensorSpec().gyro_noise_density)
     assert m.total_mass == load_machine("default").total_mass  # only the sensors differ
