@@ -673,7 +673,7 @@ def test_modules_stay_small_unless_they_say_why():
 def test_argparse_lives_in_the_command_only():
     users = sorted(str(p.relative_to(ROOT)) for p in ROOT.rglob("*.py")
                    if "argparse" in p.read_text())
-    assert users == ["app/cli.py"]
+    assert users == ["app/cli.py", "app/cli_bus.py"]  # the command line and its bus commands
 
 
 # --- the folder list of docs/architecture.md -------------------------------------------------
