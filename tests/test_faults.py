@@ -415,3 +415,57 @@ def test_mujoco_on_oil_no_false_alarm_and_spools_found(mujoco_oil_runs):
     assert np.max(np.abs(rpy)) < 1.0  # without the unload: 6.5 deg and a hanging crawler
     gaps = r["spool_open_fr"].trajectory.gap[-1]
     assert np.all(gaps < F.detection.LOST_CONTACT_GAP_M)  # four crawlers still down
+
+
+def test_monitor_keeps_no_view_of_frames_refilled_in_place(monkeypatch):
+    # a bus node hands the monitor read-only views of its decoder's buffers, refilled in
+    # place every cycle: the monitor must keep copies. Its inputs on 2 s of the course are
+    # recorded, then fed to two fresh monitors, as fresh arrays and as views of one set of
+    # buffers refilled before each step: the monitors' kept state and residual sums must
+    # agree step by step (a kept view makes the second see this step's pressures as the
+    # last step's, and its oil balance count the whole pressure change as missing oil)
+    import dataclasses
+
+    from quadcrawler.control.faults.detection import FaultMonitor
+    from quadcrawler.sensors import SensorFrame
+
+    seen = []
+    orig = FaultMonitor.update
+
+    def spy(self, frames, est, ar, br):
+        seen.append(([dataclasses.replace(f) for f in frames], est, np.array(ar), np.array(br)))
+        return orig(self, frames, est, ar, br)
+
+    monkeypatch.setattr(FaultMonitor, "update", spy)
+    sc = load_scenario("course")
+    run_closed_loop(sc, "kinematic", duration=2.0, monitor=True)
+    monkeypatch.setattr(FaultMonitor, "update", orig)
+    assert len(seen) > 150
+    names = ("gyro_b", "accel_b", "alpha", "stroke", "beta", "pressure", "drive_torque")
+    bufs = {n: np.array(getattr(seen[0][0][0], n), dtype=float) for n in names}
+
+    def refilled(f):
+        for n in names:
+            bufs[n][...] = getattr(f, n)
+        views = {}
+        for n in names:
+            v = bufs[n].view()
+            v.flags.writeable = False
+            views[n] = v
+        return SensorFrame(f.t, views["gyro_b"], views["accel_b"], views["alpha"],
+                           views["stroke"], views["beta"], views["pressure"], f.valid,
+                           views["drive_torque"])
+
+    from quadcrawler.control.closed_loop import control_config
+
+    settings = control_config(sc).settings
+    fresh, shared = (FaultMonitor(sc.machine, settings) for _ in range(2))
+    for frames, est, ar, br in seen:
+        fresh.update(frames, est, ar, br)
+        shared.update([refilled(f) for f in frames], est, ar, br)
+        a, b = fresh._prev, shared._prev
+        for key in ("alpha", "alpha_oil", "beta", "pressures"):
+            np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+        np.testing.assert_array_equal(np.asarray(fresh._oil_win, dtype=float),
+                                      np.asarray(shared._oil_win, dtype=float))
+    assert [e.as_dict() for e in fresh.events] == [e.as_dict() for e in shared.events]
