@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -258,3 +259,121 @@ def test_fit_refuses_corrupt_and_foreign_logs(short_log, tmp_path, capsys):
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and words in err and str(log.name) in err
         assert not out.exists()
+
+
+# -- standard errors, per-leg keys -----------------------------------------------------
+
+@pytest.mark.slow
+def test_round_trip_standard_errors_cover_the_errors(round_trip):
+    """Every machine-file value within 3 of its standard errors of the value recorded
+    (the HAC sandwich with the masses' errors carried into the valves: the white
+    errors left max_flow 5 and the deadband 2.2 of them off)."""
+    cal = json.loads((round_trip / "fit" / "calibration.json").read_text())
+    for name, true in TRUE.items():
+        p = cal["parameters"][name]
+        assert abs(p["fitted"] - true) <= 3.0 * p["std_error"], (name, p["fitted"],
+                                                                 p["std_error"])
+
+
+def test_hac_standard_error_of_an_autocorrelated_mean():
+    """The mean of an AR(1) series (rho 0.9): its standard error is
+    sigma_e/(1 - rho)/sqrt(n) (the long-run variance, a closed form), 4.4x the white
+    one. The sandwich (one parameter, J = 1) gets within 25 % of it over 200 series."""
+    from types import SimpleNamespace
+
+    from quadcrawler.calibration.fit import _stat_errors
+
+    rng = np.random.default_rng(3)
+    rho, n = 0.9, 4000
+    means, ses, white = [], [], []
+    for _ in range(200):
+        e = rng.standard_normal(n)
+        x = np.empty(n)
+        x[0] = e[0] / math.sqrt(1 - rho * rho)
+        for k in range(1, n):
+            x[k] = rho * x[k - 1] + e[k]
+        m = x.mean()
+        res = SimpleNamespace(jac=np.ones((n, 1)), fun=x - m)
+        se, _, _ = _stat_errors(res, 1, rows=n)
+        means.append(m)
+        ses.append(se[0])
+        white.append(x.std() / math.sqrt(n))
+    exact = 1.0 / (1.0 - rho) / math.sqrt(n)
+    assert np.std(means) == pytest.approx(exact, rel=0.15)  # the closed form holds
+    assert np.median(ses) == pytest.approx(exact, rel=0.25)
+    assert np.median(white) < exact / 3.0
+
+
+def test_machine_text_writes_per_leg_cylinder_keys_and_combine_legs():
+    import tomllib
+
+    from quadcrawler._files import resolve
+    from quadcrawler.calibration.calibrate import combine_legs, machine_text
+    from quadcrawler.machine import load_machine, machine_hydraulics
+
+    text = resolve("default", "machine").read_text()
+    out = machine_text(text, [("leg2.cylinder", "max_flow_lpm", "44.0", "leg 2"),
+                              ("leg4.cylinder", "max_flow_lpm", "47.5", "leg 4"),
+                              ("hydraulics", "spool_deadband", "0.12", "all")])
+    tomllib.loads(out)
+    import tempfile
+    from pathlib import Path
+
+    with tempfile.TemporaryDirectory() as tmp:
+        f = Path(tmp) / "m.toml"
+        f.write_text(out)
+        hyd = machine_hydraulics(load_machine(f))
+    assert np.allclose(hyd.max_flow * 60000, [40.0, 44.0, 40.0, 47.5])
+    assert hyd.circuit.spool_deadband == pytest.approx(0.12)
+    # legs that agree within their errors: one key; four that do not: per leg
+    same = combine_legs(np.array([1.0, 1.01, 0.99, 1.0]), np.full(4, 0.02))
+    assert not same["legs_differ"] and same["value"] == pytest.approx(1.0)
+    assert same["std_error"] == pytest.approx(0.02)  # not 0.01: the legs' errors shared
+    assert combine_legs(np.array([1.0, 1.2, 0.9, 1.0]), np.full(4, 0.02))["legs_differ"]
+
+
+# -- the round trip on MuJoCo ----------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def mujoco_trip(tmp_path_factory):
+    """The short plan recorded on the MuJoCo plant, fitted, validated on MuJoCo."""
+    pytest.importorskip("mujoco")
+    from quadcrawler.app.cli import main
+
+    d = tmp_path_factory.mktemp("calib-mj")
+    true, start = _machine_files(d)
+    assert main(["calibrate", "plan", str(true), "--short", "--out", str(d / "plan")]) == 0
+    assert main(["calibrate", "record", str(d / "plan"), "--machine", str(true),
+                 "--engine", "mujoco", "--out", str(d / "rec")]) == 0
+    assert main(["calibrate", "fit", str(d / "rec" / "run.blf"), "--machine", str(start),
+                 "--truth", str(d / "rec" / "truth.csv"), "--engine", "mujoco",
+                 "--no-plots", "--out", str(d / "fit")]) == 0
+    return d
+
+
+@pytest.mark.slow
+def test_mujoco_round_trip_says_what_it_cannot_fit(mujoco_trip):
+    """On the multibody plant the level statics and the valve replay's static loads do
+    not hold (the ground friction locks a squeeze in after leg motion: the rest
+    windows' forces sum to twice the weight): those parameters are reported not
+    identifiable, with the misfit, and keep their start values; the sprocket radius
+    is fitted within 1 % and 3 standard errors; the validation ran on MuJoCo."""
+    from quadcrawler.machine import load_machine, machine_hydraulics
+
+    cal = json.loads((mujoco_trip / "fit" / "calibration.json").read_text())
+    params = cal["parameters"]
+    for name in ("platform_mass", "payload_x", "payload_y"):
+        assert not params[name]["identifiable"] and "statics" in params[name]["note"]
+        assert params[name]["fitted"] is None
+    for name in ("spool_deadband", "valve_dead_time", "valve_time_constant", "max_flow"):
+        assert not params[name]["identifiable"] and "replay stays" in params[name]["note"]
+    sp = params["sprocket_radius"]
+    assert sp["fitted"] == pytest.approx(TRUE["sprocket_radius"], rel=0.01)
+    assert abs(sp["fitted"] - TRUE["sprocket_radius"]) <= 3.0 * sp["std_error"]
+    m = load_machine(mujoco_trip / "fit" / "machine.toml")
+    hyd = machine_hydraulics(m)
+    assert m.platform_mass == pytest.approx(8000.0)  # the start kept
+    assert hyd.valve_dead_time == pytest.approx(0.02)
+    v = json.loads((mujoco_trip / "fit" / "validation.json").read_text())
+    assert v["engine"] == "mujoco"
+    assert v["nrmse"]["all"]["fitted"] <= 1.05 * v["nrmse"]["all"]["start"]

@@ -28,7 +28,7 @@ from .output import atomic_output_dir, check_output_dir, write_json
 __all__ = ["format_fit", "run_fit", "run_plan", "run_record", "write_fit_plots"]
 
 
-def run_plan(machine: str, out: str | Path):
+def run_plan(machine: str, out: str | Path, *, short: bool = False):
     """Write the calibration plan of ``machine`` (a shipped name or a file) into ``out``."""
     from ..calibration.plan import build_plan, write_plan
     from ..machine import load_machine
@@ -36,7 +36,7 @@ def run_plan(machine: str, out: str | Path):
     check_output_dir(out)
     m = load_machine(machine)
     ref = str(Path(machine).absolute()) if str(machine).endswith(".toml") else str(machine)
-    plan = build_plan(m, ref)
+    plan = build_plan(m, ref, short=short)
     with atomic_output_dir(out) as tmp:
         write_plan(plan, tmp)
     return plan
@@ -69,12 +69,16 @@ def run_record(plan_dir: str | Path, machine: str, out: str | Path, *,
 
 
 def run_fit(log: str | Path, machine: str, out: str | Path, *,
-            truth: str | Path | None = None, plots: bool = True):
+            truth: str | Path | None = None, plots: bool = True, engine: str = "kinematic"):
     """Fit ``machine`` to ``log``; write the fitted machine, its report and plots to ``out``."""
     from ..calibration.calibrate import calibrate_log
+    from ..engines.interface import ENGINES
 
     check_output_dir(out)
-    cal = calibrate_log(log, machine, truth)
+    if engine not in ENGINES:
+        raise InputError(f"unknown engine; one of {', '.join(ENGINES)}", file="<argument>",
+                         key="--engine", value=engine)
+    cal = calibrate_log(log, machine, truth, engine=engine)
     with atomic_output_dir(out) as tmp:
         (tmp / "machine.toml").write_text(cal.fitted_text, encoding="utf-8")
         write_json(tmp / "calibration.json", cal.as_dict())

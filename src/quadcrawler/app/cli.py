@@ -334,6 +334,8 @@ def _add_calibrate(sub: argparse._SubParsersAction) -> None:
     cal = p.add_subparsers(dest="step", required=True, parser_class=_Parser)
     q = cal.add_parser("plan", help="the test plan to drive (plan.toml, plan.md, plan.csv)")
     q.add_argument("machine", help="shipped machine name or machine file")
+    q.add_argument("--short", action="store_true", help="two step openings per leg, a "
+                   "shorter sweep and drive (%(prog)s for tests: about half the plan)")
     q.add_argument("--out", required=True, type=Path, help="output folder (replaced)")
     q.set_defaults(func=_calibrate)
     q = cal.add_parser("record", help="play a plan over a virtual bus against a SIMULATED "
@@ -350,6 +352,8 @@ def _add_calibrate(sub: argparse._SubParsersAction) -> None:
     q.add_argument("--machine", required=True, help="the machine file to start from")
     q.add_argument("--truth", type=Path, default=None,
                    help="ground-speed reference, a t,x,y CSV (the sprocket radius)")
+    q.add_argument("--engine", default="kinematic", help="the engine of the held-out "
+                   "replay (kinematic or mujoco: a simulated log's own)")
     q.add_argument("--no-plots", action="store_true")
     q.add_argument("--out", required=True, type=Path, help="output folder (replaced)")
     q.set_defaults(func=_calibrate)
@@ -951,7 +955,7 @@ def _calibrate(args: argparse.Namespace) -> int:
     from . import calibration_report as cr
 
     if args.step == "plan":
-        plan = cr.run_plan(args.machine, args.out)
+        plan = cr.run_plan(args.machine, args.out, short=args.short)
         print(f"plan of {plan.duration:.1f} s, {len(plan.segments)} segments -> {args.out}")
     elif args.step == "record":
         rec = cr.run_record(args.plan, args.machine, args.out, engine=args.engine,
@@ -960,7 +964,7 @@ def _calibrate(args: argparse.Namespace) -> int:
               f"machine) -> {args.out}")
     else:
         cal = cr.run_fit(args.log, args.machine, args.out, truth=args.truth,
-                         plots=not args.no_plots)
+                         plots=not args.no_plots, engine=args.engine)
         print(cr.format_fit(cal), end="")
         print(f"-> {args.out}")
     return 0

@@ -43,11 +43,76 @@ from ..errors import InputError
 from . import fit as F
 from .log import MachineCycles, decode_log, machine_cycles
 
-__all__ = ["Calibration", "calibrate_log", "machine_text", "nrmse", "replay_held_out",
-           "validate"]
+__all__ = ["LEGS_DIFFER_P", "PER_LEG_KEYS", "STATICS_MISFIT", "VALVE_MISFIT_M",
+           "VALVE_MISFIT_PA", "Calibration", "calibrate_log", "combine_legs", "machine_text",
+           "nrmse", "replay_held_out", "statics_misfit", "validate", "valve_misfit"]
 
 LPM = 60_000.0
 """m^3/s -> L/min."""
+
+PER_LEG_KEYS = frozenset({"max_flow_lpm"})
+"""The fitted valve keys the machine file takes per leg (a ``[leg.cylinder]`` table under
+its ``[[leg]]``); ``spool_deadband``, ``valve_dead_time`` and ``valve_time_constant``
+are ``[hydraulics]`` keys of all four legs."""
+
+LEGS_DIFFER_P = 0.01
+"""The legs' fits differ when their chi-square of homogeneity is beyond this tail."""
+
+
+STATICS_MISFIT = 0.05
+"""The statics hold when the rest windows' cylinder forces lie within this share (RMS)
+of their mean magnitude from the fitted statics (the kinematic round trip: 0.4 %)."""
+VALVE_MISFIT_PA = 10e5
+"""The valve model holds when its replay is within this RMS of the logged chamber
+pressures, Pa (the kinematic round trip: 0.6 to 0.8 bar) ..."""
+VALVE_MISFIT_M = 0.002
+"""... and within this RMS of the logged strokes, m (the kinematic round trip: 0.07 mm)."""
+
+
+def statics_misfit(st: dict) -> str:
+    """Why the statics do not hold for the log ('' when they do): the rest windows'
+    forces further from the fitted statics than :data:`STATICS_MISFIT`."""
+    share = st["rms_N"] / max(st["mean_force_N"], 1e-9)
+    if share <= STATICS_MISFIT:
+        return ""
+    return (f"the rest windows' cylinder forces are {st['rms_N'] / 1e3:.3g} kN RMS "
+            f"({100 * share:.0f} % of their mean) from the level statics of any mass and "
+            f"payload place: the legs carry loads the statics do not hold (on a multibody "
+            f"plant or a machine: a squeeze locked in by the ground friction after leg "
+            f"motion)")
+
+
+def valve_misfit(r: dict) -> str:
+    """Why a leg's valve fit does not describe the log ('' when it does)."""
+    if r["rms_pressure_pa"] <= VALVE_MISFIT_PA and r["rms_stroke_m"] <= VALVE_MISFIT_M:
+        return ""
+    return (f"the pressure model's replay stays {r['rms_pressure_pa'] / 1e5:.3g} bar / "
+            f"{r['rms_stroke_m'] * 1e3:.3g} mm RMS from the logged pressures / strokes "
+            f"(limits {VALVE_MISFIT_PA / 1e5:g} bar, {VALVE_MISFIT_M * 1e3:g} mm): its "
+            f"static loads do not hold for the log (leg dynamics, ground friction)")
+
+
+def combine_legs(vals: np.ndarray, ses: np.ndarray) -> dict:
+    """The four legs' fits of one parameter as one value, and whether they differ.
+
+    The value is the inverse-variance weighted mean; its standard error is the
+    weighted mean of the legs' (the legs' errors are not independent: one model, one
+    plan, one oil, so ``1/sqrt(sum w)`` would be up to 2x too small), at least the
+    spread's standard error of the mean. The legs differ when
+    ``chi2 = sum((x_i - mean)^2 / se_i^2)`` lies beyond the :data:`LEGS_DIFFER_P` tail
+    of the chi-square law on ``n - 1`` degrees of freedom.
+    """
+    from scipy.stats import chi2 as chi2_law
+
+    w = 1.0 / np.square(ses)
+    value = float(np.sum(w * vals) / np.sum(w))
+    n = vals.size
+    spread = float(np.std(vals, ddof=1)) if n > 1 else 0.0
+    se = max(float(np.sum(w * ses) / np.sum(w)), spread / math.sqrt(n) if n > 1 else 0.0)
+    q = float(np.sum(np.square(vals - value) * w))
+    differ = bool(n > 1 and q > chi2_law.ppf(1.0 - LEGS_DIFFER_P, n - 1))
+    return {"value": value, "std_error": se, "spread": spread, "chi2": q,
+            "legs_differ": differ}
 
 
 @dataclass
@@ -87,14 +152,17 @@ class Calibration:
         for leg, r in self.valve_fits.items():
             out.setdefault("valve_per_leg", {})[f"leg{leg + 1}"] = {
                 "names": list(r["names"]), "start": r["start"], "fitted": r["theta"],
-                "std_error": r["std_error"], "correlation": r["corr"],
+                "std_error": r["std_error"],
+                "std_error_given_masses": r.get("std_error_given_masses", r["std_error"]),
+                "hac_lags": r["hac_lags"], "correlation": r["corr"],
                 "rms_stroke_m": r["rms_stroke_m"], "rms_pressure_pa": r["rms_pressure_pa"],
                 "function_evaluations": r["nfev"]}
         if self.statics is not None:
             out["statics"] = {"windows": self.statics["windows"],
                               "rms_force_n": self.statics["rms_N"],
                               "correlation": self.statics["corr"],
-                              "payload_mass_kg": self.statics["payload_mass"]}
+                              "payload_mass_kg": self.statics["payload_mass"],
+                              "hac_lags": self.statics["hac_lags"]}
         if self.imu is not None:
             out["imu"] = {"gyro_bias_rad_s": self.imu["gyro_bias"],
                           "gyro_bias_se": self.imu["gyro_se"],
@@ -122,8 +190,8 @@ def _identifiable(corr: np.ndarray, i: int) -> tuple[bool, str]:
 
 
 def calibrate_log(log_path: str | Path, machine_path: str | Path,
-                  truth_path: str | Path | None = None, *, validation: bool = True
-                  ) -> Calibration:
+                  truth_path: str | Path | None = None, *, validation: bool = True,
+                  engine: str = "kinematic") -> Calibration:
     """Fit the machine file ``machine_path`` to the bus log ``log_path`` (module docstring).
 
     Parameters
@@ -134,6 +202,9 @@ def calibrate_log(log_path: str | Path, machine_path: str | Path,
     validation : bool
         Replay the held-out segment with the start and the fitted machine
         (:func:`validate`).
+    engine : str
+        The engine of that replay (``"kinematic"`` or ``"mujoco"``: the log's, for a
+        simulated run).
 
     Raises
     ------
@@ -170,6 +241,9 @@ def calibrate_log(log_path: str | Path, machine_path: str | Path,
         units = {"platform_mass": "kg", "payload_x": "m", "payload_y": "m"}
         for i, name in enumerate(st["names"]):
             ok, why = _identifiable(st["corr"], i)
+            misfit = statics_misfit(st)
+            if misfit:
+                ok, why = False, misfit
             table, key = ("platform", "mass") if i == 0 else ("payload", "position")
             cal.parameters.append(F.FitParameter(
                 name, table, key, float(st["start"][i]), float(st["theta"][i]) if ok else None,
@@ -198,13 +272,24 @@ def calibrate_log(log_path: str | Path, machine_path: str | Path,
         fitted_machine = machine_from_dict(data, file=mfile)
 
     # 2. valves
+    masses_fitted = st is not None and all(
+        q.identifiable for q in cal.parameters if q.name in st["names"])
     for leg in range(4):
         if leg not in seg.steps:
             _skip(cal, [f"{n}[leg{leg + 1}]" for n in F.VALVE_NAMES],
                   f"no step segment of leg {leg + 1} in the log (only its spool open)")
             continue
         try:
-            cal.valve_fits[leg] = F.fit_valve(c, leg, *seg.steps[leg], fitted_machine)
+            r = F.fit_valve(c, leg, *seg.steps[leg], fitted_machine)
+            if masses_fitted:  # the masses' errors move the loads and so the valve values
+                cov = r["corr"] * np.outer(r["std_error"], r["std_error"])
+                cov = cov + F.mass_propagation(c, leg, r, st)
+                se = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    r["corr"] = cov / np.outer(se, se)
+                r["std_error_given_masses"] = r["std_error"]
+                r["std_error"] = se
+            cal.valve_fits[leg] = r
         except InputError as exc:
             _skip(cal, [f"{n}[leg{leg + 1}]" for n in F.VALVE_NAMES],
                   f"leg {leg + 1}: {exc.message}")
@@ -216,11 +301,13 @@ def calibrate_log(log_path: str | Path, machine_path: str | Path,
                  ("max_flow", "hydraulics.cylinder", "max_flow_lpm", "L/min", LPM, "{:.2f}"))
         legs = sorted(cal.valve_fits)
         for i, (name, table, key, unit, scale, fmt) in enumerate(specs):
-            vals, ses, oks, hits = [], [], [], []
+            vals, ses, oks, hits, used = [], [], [], [], []
             for leg in legs:
                 r = cal.valve_fits[leg]
                 ok, _ = _identifiable(r["corr"], i)
+                ok = ok and not valve_misfit(r)
                 if ok and math.isfinite(r["std_error"][i]) and r["std_error"][i] > 0.0:
+                    used.append(leg)
                     vals.append(r["theta"][i])
                     ses.append(r["std_error"][i])
                 oks.append(ok)
@@ -230,21 +317,42 @@ def calibrate_log(log_path: str | Path, machine_path: str | Path,
             lo, hi = (float(b[i]) * scale for b in r0["bounds"])
             segname = "steps_leg" + "/".join(str(leg + 1) for leg in legs)
             if not vals:
-                _, why = _identifiable(r0["corr"], i)
+                why = "; ".join(f"leg {g + 1}: " + (valve_misfit(cal.valve_fits[g]) or
+                                                    _identifiable(cal.valve_fits[g]["corr"],
+                                                                  i)[1]) for g in legs)
                 cal.parameters.append(F.FitParameter(name, table, key, start, None, None, lo,
                                                      hi, segname, unit, any(hits), False, why,
                                                      scale))
                 continue
-            w = 1.0 / np.square(ses)
-            value = float(np.sum(w * np.array(vals)) / np.sum(w))
-            se = float(1.0 / math.sqrt(np.sum(w)))
-            spread = float(np.std(vals)) if len(vals) > 1 else 0.0
+            combined = combine_legs(np.array(vals), np.array(ses))
+            value, se = combined["value"], combined["std_error"]
+            per_leg = key in PER_LEG_KEYS and combined["legs_differ"] and len(vals) == len(legs)
+            what = (f"mean of {len(vals)} legs (spread {combined['spread'] * scale:.3g} {unit}, "
+                    f"chi2 {combined['chi2']:.3g} on {len(vals) - 1} dof: the legs "
+                    + ("differ" if combined["legs_differ"] else "agree") + ")")
+            if per_leg:
+                what += "; written per leg ([leg.cylinder])"
+            elif combined["legs_differ"]:
+                what += "; one key (the machine file has no per-leg key for it)"
             param = F.FitParameter(
                 name, table, key, start, value * scale, se * scale, lo, hi, segname, unit,
-                any(hits), True, f"inverse-variance mean of {len(vals)} legs (spread "
-                f"{spread * scale:.3g} {unit})".replace(" )", ")"), scale)
+                any(hits), True, what.replace(" )", ")"), scale)
+            param.per_leg = ([float(v) * scale for v in vals], [float(e) * scale for e in ses])
             cal.parameters.append(param)
-            changes.append((table, key, fmt.format(value * scale), _note(param, unit, fmt)))
+            if per_leg:
+                for j, leg in enumerate(legs):
+                    leg_param = F.FitParameter(
+                        f"{name}[leg{leg + 1}]", table, key, start, vals[j] * scale,
+                        ses[j] * scale, lo, hi, f"steps_leg{leg + 1}", unit, hits[j], True,
+                        "", scale)
+                    changes.append((f"leg{leg + 1}.cylinder", key, fmt.format(vals[j] * scale),
+                                    _note(leg_param, unit, fmt) + " (this leg's own fit: the "
+                                    "legs differ beyond their standard errors)"))
+            else:
+                changes.append((table, key, fmt.format(value * scale),
+                                _note(param, unit, fmt) + (
+                                    f"; mean of legs {'/'.join(str(g + 1) for g in used)}"
+                                    if len(vals) > 1 else "")))
     # 3. the sprocket radius
     if seg.drive is None:
         _skip(cal, "sprocket_radius", "no drive segment in the log")
@@ -274,7 +382,7 @@ def calibrate_log(log_path: str | Path, machine_path: str | Path,
     except (tomllib.TOMLDecodeError, InputError) as exc:
         raise InputError(f"the fitted machine file does not load: {exc}", file=mfile) from None
     if validation:
-        cal.validation = validate(cal)
+        cal.validation = validate(cal, engine)
     return cal
 
 
@@ -296,6 +404,10 @@ def machine_text(text: str, changes: list[tuple[str, str, str, str]]) -> str:
     """
     lines = text.splitlines()
     for table, key, value, comment in changes:
+        leg = re.fullmatch(r"leg(\d)\.cylinder", table)
+        if leg is not None:
+            _set_leg_key(lines, int(leg.group(1)), key, f"{key} = {value}  # {comment}")
+            continue
         header = re.compile(r"^\s*\[\s*" + re.escape(table) + r"\s*\]\s*(#.*)?$")
         start = next((i for i, ln in enumerate(lines) if header.match(ln)), None)
         new = f"{key} = {value}  # {comment}"
@@ -312,6 +424,30 @@ def machine_text(text: str, changes: list[tuple[str, str, str, str]]) -> str:
             last = max((i for i in range(start, end) if lines[i].strip()), default=start)
             lines.insert(last + 1, new)
     return "\n".join(lines) + "\n"
+
+
+def _set_leg_key(lines: list[str], n: int, key: str, new: str) -> None:
+    """Set ``key`` in the ``[leg.cylinder]`` table of the ``n``-th ``[[leg]]`` (added
+    at the end of that leg's tables when missing)."""
+    heads = [i for i, ln in enumerate(lines) if re.match(r"^\s*\[\[\s*leg\s*\]\]", ln)]
+    if len(heads) < n:
+        raise InputError(f"the machine file has no [[leg]] number {n}", key=key)
+    start = heads[n - 1]
+    end = next((i for i in range(start + 1, len(lines)) if re.match(r"^\s*\[", lines[i])
+                and not re.match(r"^\s*\[\s*leg\.", lines[i])), len(lines))
+    cyl = next((i for i in range(start + 1, end)
+                if re.match(r"^\s*\[\s*leg\.cylinder\s*\]", lines[i])), None)
+    keyre = re.compile(r"^\s*" + re.escape(key) + r"\s*=")
+    if cyl is not None:
+        sub_end = next((i for i in range(cyl + 1, end) if re.match(r"^\s*\[", lines[i])), end)
+        hit = next((i for i in range(cyl + 1, sub_end) if keyre.match(lines[i])), None)
+        if hit is not None:
+            lines[hit] = new
+        else:
+            lines.insert(cyl + 1, new)
+        return
+    last = max((i for i in range(start, end) if lines[i].strip()), default=start)
+    lines[last + 1:last + 1] = ["[leg.cylinder]", new]
 
 
 # -- validation -------------------------------------------------------------------

@@ -54,7 +54,10 @@ __all__ = [
     "fit_sprocket",
     "fit_statics",
     "fit_valve",
+    "hac_bandwidth",
+    "hac_scores",
     "leg_loads",
+    "mass_propagation",
     "valve_replay",
     "with_valve",
 ]
@@ -86,12 +89,17 @@ class FitParameter:
     note: str = ""
     scale: float = 1.0
     """Machine-file value = ``value * scale`` (e.g. a fraction written as is, m^3/s as L/min)."""
+    per_leg: tuple[list[float], list[float]] | None = None
+    """The legs' own values and standard errors (file units) of a combined valve key."""
 
     def as_dict(self) -> dict:
-        return {"table": self.table, "key": self.key, "start": self.start, "fitted": self.value,
-                "std_error": self.std_error, "bounds": [self.lower, self.upper],
-                "bound_hit": self.bound_hit, "identifiable": self.identifiable,
-                "segment": self.segment, "unit": self.unit, "note": self.note}
+        out = {"table": self.table, "key": self.key, "start": self.start, "fitted": self.value,
+               "std_error": self.std_error, "bounds": [self.lower, self.upper],
+               "bound_hit": self.bound_hit, "identifiable": self.identifiable,
+               "segment": self.segment, "unit": self.unit, "note": self.note}
+        if self.per_leg is not None:
+            out["per_leg"] = {"fitted": self.per_leg[0], "std_error": self.per_leg[1]}
+        return out
 
 
 @dataclass
@@ -158,20 +166,60 @@ def find_segments(c: MachineCycles) -> Segments:
     return seg
 
 
-def _stat_errors(res, n_params: int) -> tuple[np.ndarray, np.ndarray]:
-    """Standard errors and the correlation matrix from a least_squares result."""
-    J = res.jac
-    r = res.fun
+def _stat_errors(res, n_params: int, rows: int | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, int]:
+    """Standard errors, the correlation matrix and the HAC bandwidth of a least_squares fit.
+
+    The residuals are not white (a model error runs through a whole step, the sensor
+    noise is filtered), so ``(J^T J)^-1 s^2`` is too small. With ``rows`` (the residual
+    vector row-major, a row one cycle or one rest window) the covariance is the
+    Newey-West sandwich ``(J^T J)^-1 S (J^T J)^-1`` (:func:`hac_scores`: ``S`` the
+    Bartlett-weighted autocovariances of the per-row scores ``g_t = J_t^T r_t``, the
+    bandwidth from their lag-1 autocorrelation), each variance at least the white one.
+    Bandwidth 0: white.
+    """
+    J = np.asarray(res.jac, dtype=float)
+    r = np.asarray(res.fun, dtype=float)
     dof = max(r.size - n_params, 1)
     s2 = float(r @ r) / dof
-    try:
-        cov = np.linalg.pinv(J.T @ J) * s2
-    except np.linalg.LinAlgError:
-        cov = np.full((n_params, n_params), np.nan)
+    H = np.linalg.pinv(J.T @ J)
+    cov = H * s2
+    lags = 0
+    if rows is not None and rows > 1 and np.isfinite(H).all():
+        g = (J * r[:, None]).reshape(rows, -1, n_params).sum(axis=1)
+        S, lags = hac_scores(g)
+        hac = H @ (S * (r.size / dof)) @ H
+        d = np.sqrt(np.maximum(np.diag(hac), np.diag(cov)))
+        dh = np.sqrt(np.clip(np.diag(hac), 1e-300, None))
+        cov = hac / np.outer(dh, dh) * np.outer(d, d)
     se = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(se, se)
-    return se, corr
+    return se, corr, lags
+
+
+def hac_bandwidth(g: np.ndarray) -> int:
+    """Newey-West bandwidth (lags) of the scores ``g`` (rows: time): Andrews' AR(1)
+    plug-in ``1.1447 (4 rho^2 n / ((1 - rho)^2 (1 + rho)^2))^(1/3)``, ``rho`` the
+    scores' lag-1 autocorrelation pooled over the parameters, within ``[1, n/4]``."""
+    n = g.shape[0]
+    x = g - g.mean(axis=0)
+    den = float(np.sum(x * x))
+    rho = min(max(float(np.sum(x[1:] * x[:-1])) / den, 0.0), 0.995) if den > 0.0 else 0.0
+    a = 4.0 * rho * rho / ((1.0 - rho) ** 2 * (1.0 + rho) ** 2)
+    return int(min(max(math.ceil(1.1447 * (a * n) ** (1.0 / 3.0)), 1), max(n // 4, 1)))
+
+
+def hac_scores(g: np.ndarray, lags: int | None = None) -> tuple[np.ndarray, int]:
+    """``sum_t g_t g_t^T`` plus the Bartlett-weighted lagged cross terms (Newey-West),
+    with ``lags`` (default :func:`hac_bandwidth`); returns it and the lags."""
+    g = np.asarray(g, dtype=float)
+    L = hac_bandwidth(g) if lags is None else int(lags)
+    S = g.T @ g
+    for k in range(1, min(L, g.shape[0] - 1) + 1):
+        G = g[k:].T @ g[:-k]
+        S = S + (1.0 - k / (L + 1.0)) * (G + G.T)
+    return S, L
 
 
 # -- the valve --------------------------------------------------------------------
@@ -339,7 +387,7 @@ def fit_valve(c: MachineCycles, leg: int, k0: int, k1: int, machine) -> dict:
     res = least_squares(resid, x0, bounds=(lo, hi), diff_step=VALVE_DIFF_STEP,
                         x_scale=np.array([0.01, 0.005, 0.01, 0.1 * start[3]]), method="trf",
                         max_nfev=200)
-    se, corr = _stat_errors(res, 4)
+    se, corr, lags = _stat_errors(res, 4, rows=k1 - k0)
     hit = (np.abs(res.x - lo) < 1e-6 * np.maximum(1.0, np.abs(lo))) | (
         np.abs(res.x - hi) < 1e-6 * np.maximum(1.0, np.abs(hi)))
     r = res.fun.reshape(-1, 3)
@@ -349,7 +397,41 @@ def fit_valve(c: MachineCycles, leg: int, k0: int, k1: int, machine) -> dict:
             "rms_pressure_pa": float(np.sqrt(np.mean(r[:, 1:] ** 2))) * PRESSURE_SCALE,
             "model": valve_replay(machine, res.x, c, loads, k0, k1),
             "start_model": valve_replay(machine, x0, c, loads, k0, k1), "measured": meas,
-            "k0": k0, "k1": k1, "nfev": int(res.nfev)}
+            "k0": k0, "k1": k1, "nfev": int(res.nfev), "hac_lags": lags,
+            "jac": res.jac, "fun": res.fun}
+
+
+MASS_STEPS = (0.01, 0.01, 0.01)
+"""Finite-difference steps of :func:`mass_propagation`: platform mass (relative), payload
+x and y (m)."""
+
+
+def mass_propagation(c: MachineCycles, leg: int, r: dict, st: dict) -> np.ndarray:
+    """The covariance a leg's valve fit inherits from the fitted masses (4 x 4).
+
+    The valve fit holds the statics' masses fixed; their errors move its loads and so
+    its values: ``D = -(J^T J)^-1 J^T dr/dm`` (``dr/dm`` by finite differences of the
+    replay's residuals in the mass parameters, ``J`` the valve fit's Jacobian), and the
+    valve covariance gains ``D C_m D^T`` (``C_m`` the statics' covariance). On the
+    kinematic round trip this is what makes ``max_flow``'s error (-0.3 %, five white
+    standard errors) one of its standard errors.
+    """
+    k0, k1 = r["k0"], r["k1"]
+    meas = r["measured"]
+    scale = np.array([STROKE_SCALE, PRESSURE_SCALE, PRESSURE_SCALE])
+    theta_m = np.asarray(st["theta"], dtype=float)
+    cols = []
+    for j in range(theta_m.size):
+        step = MASS_STEPS[j] * (theta_m[0] if j == 0 else 1.0)
+        th = theta_m.copy()
+        th[j] += step
+        m = st["machine_at"](th)
+        out = valve_replay(m, r["theta"], c, leg_loads(m, c, k0, k1), k0, k1)[:, :, leg]
+        cols.append((((out - meas) / scale).ravel() - r["fun"]) / step)
+    J = np.asarray(r["jac"], dtype=float)
+    D = -np.linalg.pinv(J) @ np.column_stack(cols)
+    cov_m = np.asarray(st["cov"], dtype=float)
+    return D @ cov_m @ D.T
 
 
 def _finite(x: float) -> float:
@@ -430,12 +512,14 @@ def fit_statics(c: MachineCycles, seg: Segments, raw: dict, file: Path) -> dict:
     hi = np.array([5.0 * start[0]] + ([3.0, 3.0] if with_payload else []))
     res = least_squares(resid, start, bounds=(lo, hi), x_scale=np.array(
         [0.05 * start[0]] + ([0.1, 0.1] if with_payload else [])), method="trf")
-    se, corr = _stat_errors(res, start.size)
+    se, corr, lags = _stat_errors(res, start.size, rows=alpha.shape[0])
     hit = (np.abs(res.x - lo) < 1e-9) | (np.abs(res.x - hi) < 1e-9)
     return {"names": names, "theta": res.x, "start": start, "std_error": se, "corr": corr,
             "bounds": (lo, hi), "bound_hit": hit, "windows": int(alpha.shape[0]),
             "rms_N": 1e3 * float(np.sqrt(np.mean(res.fun ** 2))),
-            "payload_mass": payload_mass}
+            "mean_force_N": float(np.mean(np.abs(force))),
+            "payload_mass": payload_mass, "hac_lags": lags,
+            "cov": corr * np.outer(se, se), "machine_at": machine_at}
 
 
 def _deep_copy(d):
@@ -492,8 +576,13 @@ def fit_sprocket(c: MachineCycles, seg: Segments, truth: np.ndarray | None) -> d
     coef, *_ = np.linalg.lstsq(A, dist, rcond=None)
     r = dist - A @ coef
     s2 = float(r @ r) / max(r.size - 2, 1)
-    cov = np.linalg.inv(A.T @ A) * s2
-    return {"radius": float(coef[0]), "se": float(math.sqrt(cov[0, 0])),
+    H = np.linalg.inv(A.T @ A)
+    white = H * s2
+    S, lags = hac_scores(A * r[:, None])  # the distance's residuals are far from white
+    cov = H @ (S * (r.size / max(r.size - 2, 1))) @ H
+    return {"radius": float(coef[0]),
+            "se": float(math.sqrt(max(cov[0, 0], white[0, 0]))),
+            "se_white": float(math.sqrt(white[0, 0])), "hac_lags": lags,
             "distance_m": float(dist[-1])}
 
 

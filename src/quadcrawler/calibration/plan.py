@@ -40,14 +40,17 @@ import numpy as np
 
 from ..errors import InputError
 
-__all__ = ["PERIOD", "CalibrationPlan", "PlanPlayer", "Segment", "build_plan", "load_plan",
-           "plan_scenario", "record_plan", "write_plan"]
+__all__ = ["PERIOD", "SHORT_STEP_OPENINGS", "CalibrationPlan", "PlanPlayer", "Segment",
+           "build_plan", "load_plan", "plan_scenario", "record_plan", "write_plan"]
 
 PERIOD = 0.01
 """The plan's command period, s (the bus cycle)."""
 
 STEP_OPENINGS = (14.0, 22.0, 40.0, 70.0)
 """Spool openings of the step segments, % (the default deadband is 10 %)."""
+
+SHORT_STEP_OPENINGS = (22.0, 70.0)
+"""Spool openings of the short plan's step segments, %."""
 
 HELD_OUT_OPENINGS = (28.0, -34.0, 45.0, -18.0, 33.0, -26.0)
 """Spool openings of the held-out segment, % (leg i starts i places further on)."""
@@ -114,7 +117,8 @@ class _Script:
 
 
 def build_plan(machine, machine_ref: str = "default", *, alpha0_deg: float = 60.0,
-               drive_rates: tuple[float, float] = (1.0, 2.0)) -> CalibrationPlan:
+               drive_rates: tuple[float, float] = (1.0, 2.0), short: bool = False
+               ) -> CalibrationPlan:
     """The test plan of ``machine`` (see the module docstring).
 
     Parameters
@@ -126,6 +130,9 @@ def build_plan(machine, machine_ref: str = "default", *, alpha0_deg: float = 60.
         The legs' starting angle, deg (within every leg's limits).
     drive_rates : (float, float), rad/s
         The two sprocket speeds of the drive segment.
+    short : bool
+        The short plan (tests): :data:`SHORT_STEP_OPENINGS`, the sweep one step up and
+        down, each drive speed 1.5 s.
     """
     from ..machine import machine_hydraulics
 
@@ -145,7 +152,7 @@ def build_plan(machine, machine_ref: str = "default", *, alpha0_deg: float = 60.
     s.segment("stand_still", "stand_still", t0, "IMU gyro and accelerometer biases")
     for i in range(4):
         t0 = s.t
-        for u in STEP_OPENINGS:
+        for u in SHORT_STEP_OPENINGS if short else STEP_OPENINGS:
             cmd = np.zeros(4)
             cmd[i] = u
             s.hold(0.4, cmd)
@@ -156,15 +163,16 @@ def build_plan(machine, machine_ref: str = "default", *, alpha0_deg: float = 60.
         s.segment(f"steps_leg{i + 1}", "steps", t0, "valve deadband, flow gain "
                   "(max_flow_lpm), dead time, time constant of this leg", (i,))
     t0 = s.t
-    for u, seconds in ((25.0, 1.2), (25.0, 1.2), (-25.0, 1.2), (-25.0, 1.2), (-25.0, 1.2),
-                       (25.0, 1.2)):
+    sweep = ((25.0, 1.2), (-25.0, 1.2), (-25.0, 1.2), (25.0, 1.2)) if short else (
+        (25.0, 1.2), (25.0, 1.2), (-25.0, 1.2), (-25.0, 1.2), (-25.0, 1.2), (25.0, 1.2))
+    for u, seconds in sweep:
         s.hold(seconds if u > 0 else seconds * float(np.mean(ratio)), (u,) * 4)
         s.hold(1.2)
     s.segment("sweep", "sweep", t0, "static chamber pressures against the leg angles: "
               "platform mass, payload centre of gravity", (0, 1, 2, 3))
     t0 = s.t
     for rate in drive_rates:
-        s.hold(3.0, drive=(rate,) * 4)
+        s.hold(1.5 if short else 3.0, drive=(rate,) * 4)
     s.hold(1.5)
     s.segment("drive", "drive", t0, "track speed gain (effective sprocket radius) against a "
               "ground-speed reference")
