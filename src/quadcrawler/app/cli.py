@@ -228,7 +228,7 @@ def _add_calibrate(sub: argparse._SubParsersAction) -> None:
     q = cal.add_parser("plan", help="the test plan to drive (plan.toml, plan.md, plan.csv)")
     q.add_argument("machine", help="shipped machine name or machine file")
     q.add_argument("--short", action="store_true", help="two step openings per leg, a "
-                   "shorter sweep and drive (%(prog)s for tests: about half the plan)")
+                   "shorter sweep and drive (about half the plan: a quick check, or for tests)")
     q.add_argument("--out", required=True, type=Path, help="output folder (replaced)")
     q.set_defaults(func=_calibrate)
     q = cal.add_parser("record", help="play a plan over a virtual bus against a SIMULATED "
