@@ -259,7 +259,8 @@ def test_no_allocation_after_warm_up():
         tracemalloc.stop()
         if not was:
             nrt.memsys_disable_stats()
-    # numba's dispatcher wraps each of the 4 array arguments in a handle per call (its only
-    # allocations: the kernel allocates none); nothing is kept
-    assert n_alloc == 4 * 1000
+    # numba's dispatcher wraps each of the 12 array arguments of step_frame (the estimator's
+    # 4, the frame's 8) in a handle per call (its only allocations: the kernel allocates
+    # none); nothing is kept
+    assert n_alloc == 12 * 1000
     assert c1 - c0 <= 512  # bytes: no growth (tracemalloc's own bookkeeping aside)

@@ -790,6 +790,31 @@ def step_packed(t_now, P, lp, sp, buf):
 
 
 @njit(**JIT)
+def step_frame(t_now, P, lp, sp, buf, t_frame, g, a, al, st, be, pr, dr, valid):
+    """:func:`step_packed` with the sample packed into the buffer's frame first: its time,
+    gyro and accelerometer (3), hip angles, strokes, sprocket angles (4), pressures (4, 2),
+    drive torques (4) and the six valid flags as floats (one call instead of two: numba's
+    dispatch of an array argument costs about 0.1 us, as much as its copy)."""
+    (mem, R, Pc, aw_t, aw_x, bw_t, bw_x, vw_t, vw_x, lag_f, lag_R, lag_ok, fr, wk, wm, geo,
+     out) = _views(sp, buf)
+    fr[FR_T] = t_frame
+    for i in range(3):
+        fr[FR_G + i] = g[i]
+        fr[FR_A + i] = a[i]
+    for i in range(4):
+        fr[FR_AL + i] = al[i]
+        fr[FR_ST + i] = st[i]
+        fr[FR_BE + i] = be[i]
+        fr[FR_PR + 2 * i] = pr[i, 0]
+        fr[FR_PR + 2 * i + 1] = pr[i, 1]
+        fr[FR_DR + i] = dr[i]
+    for c in range(6):
+        fr[FR_V + c] = valid[c]
+    return estimator_step(fr, t_now, P, lp, sp, mem, R, Pc, aw_t, aw_x, bw_t, bw_x, vw_t,
+                          vw_x, lag_f, lag_R, lag_ok, wk, wm, geo, out)
+
+
+@njit(**JIT)
 def finish_packed(t_now, P, lp, sp, buf):
     """:func:`estimator_finish` on the one buffer ``buf``."""
     (mem, R, Pc, _, _, _, _, vw_t, vw_x, lag_f, lag_R, lag_ok, fr, wk, wm, _,

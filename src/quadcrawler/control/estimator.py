@@ -766,6 +766,10 @@ class ReferenceEstimator:
 _ACCEPTED = tuple(tuple(bool((k >> c) & 1) for c in range(6)) for k in range(64))
 _CONTACTS = tuple(tuple(bool((k >> c) & 1) for c in range(4)) for k in range(16))
 _S3, _S4, _S42 = (3,), (4,), (4, 2)
+_VALID_ROWS = {a: np.array(a, dtype=float) for a in _ACCEPTED}
+_F8 = np.dtype(float)
+"""A frame's six valid flags (a tuple of bools, or of anything equal to them) as the packed
+frame's floats."""
 
 
 class Estimator:
@@ -893,10 +897,9 @@ class Estimator:
         for k, name in enumerate(ek.BUF_PARTS):
             a, b = int(sp[off + k]), int(sp[off + k + 1])
             setattr(self, "_" + name, self._buf[a:b].reshape(shapes[name]))
-        self._fr_arrays = self._fr[ek.FR_G:ek.FR_V]  # the frame's arrays, in field order
 
     def __getstate__(self) -> dict:
-        views = {"_" + name for name in ek.BUF_PARTS} | {"_fr_arrays"}
+        views = {"_" + name for name in ek.BUF_PARTS}
         return {k: v for k, v in self.__dict__.items() if k not in views}
 
     def __setstate__(self, state: dict) -> None:
@@ -936,6 +939,8 @@ class Estimator:
 
     # ------------------------------------------------------------------ step
     def _pack(self, frame: SensorFrame) -> None:
+        """``frame`` into the buffer's packed frame, whatever its fields hold (a wrong shape
+        rejects its channel, as :func:`.guards.check_frame` does)."""
         fr = self._fr
         t = frame.t
         fr[ek.FR_T] = t if isinstance(t, float | int) else math.nan
@@ -943,16 +948,8 @@ class Estimator:
         for c in range(5):
             fr[ek.FR_V + c] = 1.0 if v[c] else 0.0
         fr[ek.FR_V + 5] = 1.0 if (len(v) > 5 and v[5]) else 0.0
-        g, a, al, st, be, p, d = (frame.gyro_b, frame.accel_b, frame.alpha, frame.stroke,
-                                  frame.beta, frame.pressure, frame.drive_torque)
-        try:  # the usual frame: arrays of the right shapes, copied in one call
-            if (g.shape == _S3 and a.shape == _S3 and al.shape == _S4 and st.shape == _S4
-                    and be.shape == _S4 and p.shape == _S42 and d.shape == _S4):
-                np.concatenate((g, a, al, st, be, p.reshape(8), d), out=self._fr_arrays)
-                return
-        except (AttributeError, TypeError, ValueError):
-            pass
-        arrays = (g, a, al, st, be, p, d)
+        arrays = (frame.gyro_b, frame.accel_b, frame.alpha, frame.stroke, frame.beta,
+                  frame.pressure, frame.drive_torque)
         for x, (name, off, shape) in zip(arrays, _FRAME_FIELDS, strict=True):
             x = np.asarray(x, dtype=float)
             if x.shape == shape:
@@ -960,6 +957,27 @@ class Estimator:
             else:  # a wrong shape rejects its channel (as check_frame does)
                 fr[off:off + math.prod(shape)] = 0.0
                 fr[ek.FR_V + _FIELD_CHANNEL[name]] = 0.0
+
+    def _step_frame(self, frame: SensorFrame, t_now: float) -> int:
+        """The usual frame (six flags, float arrays of the right shapes) packed and stepped
+        in one compiled call (:func:`._estimator_kernels.step_frame`); -1 for any other."""
+        v = frame.valid
+        g, a, al, st, be, p, d = (frame.gyro_b, frame.accel_b, frame.alpha, frame.stroke,
+                                  frame.beta, frame.pressure, frame.drive_torque)
+        try:
+            row = _VALID_ROWS.get(v)
+            if (row is None or g.dtype != _F8 or a.dtype != _F8 or al.dtype != _F8
+                    or st.dtype != _F8 or be.dtype != _F8 or p.dtype != _F8
+                    or d.dtype != _F8 or g.shape != _S3 or a.shape != _S3
+                    or al.shape != _S4 or st.shape != _S4 or be.shape != _S4
+                    or p.shape != _S42 or d.shape != _S4):
+                return -1
+        except (AttributeError, TypeError):
+            return -1
+        t = frame.t
+        t = float(t) if isinstance(t, float | int) else math.nan
+        return ek.step_frame(t_now, self._P, self._lp, self._sp, self._buf, t, g, a, al, st,
+                             be, p, d, row)
 
     def step_into(self, frame: SensorFrame, t_now: float | None = None) -> np.ndarray:
         """Fold one sensor sample in; return the estimator's flat output array (the
@@ -970,9 +988,13 @@ class Estimator:
             t_now = float(frame.t) if math.isfinite(frame.t) else t_prev
         if not math.isfinite(t_now):
             t_now = 0.0 if not math.isfinite(t_prev) else t_prev
-        self._pack(frame)
-        args = (float(t_now), self._P, self._lp, self._sp, self._buf)
-        if ek.step_packed(*args) == ek.NEED_ODOMETRY:
+        t_now = float(t_now)
+        args = (t_now, self._P, self._lp, self._sp, self._buf)
+        code = self._step_frame(frame, t_now)
+        if code < 0:  # an unusual frame: packed field by field
+            self._pack(frame)
+            code = ek.step_packed(*args)
+        if code == ek.NEED_ODOMETRY:
             wk = self._wk
             m = ek.MEM_ALPHA
             twist, self._model_status = _reference_odometry(
@@ -1010,33 +1032,49 @@ class Estimator:
             status = "initialising"
         else:
             status = "ok" if (acc[0] and acc[1] and acc[3]) else "degraded"
-        return _new_estimate({
-            "t": v[ek.O_T], "roll": v[ek.O_ROLL], "pitch": v[ek.O_PITCH],
+        e = object.__new__(_PackedEstimate)
+        e.__dict__.update({
+            "_o": o, "t": v[ek.O_T], "roll": v[ek.O_ROLL], "pitch": v[ek.O_PITCH],
             "yaw_rate": v[ek.O_YAW], "yaw_rate_gyro": v[ek.O_YAWG], "height": v[ek.O_H],
-            "support_normal_h": o[ek.O_NH:ek.O_NH + 3],
-            "support_normal_b": o[ek.O_NB:ek.O_NB + 3], "plane_residual": v[ek.O_RMS],
-            "twist_b": o[ek.O_TW:ek.O_TW + 6], "angular_velocity_b": o[ek.O_W:ek.O_W + 3],
-            "gyro_bias_b": o[ek.O_BG:ek.O_BG + 3], "accel_bias_b": o[ek.O_BA:ek.O_BA + 3],
-            "alpha": o[ek.O_AL:ek.O_AL + 4], "alpha_rate": o[ek.O_AR:ek.O_AR + 4],
-            "sprocket_rate": o[ek.O_BR:ek.O_BR + 4],
-            "contact": _CONTACTS[int(v[ek.O_CONTACTBITS])],
-            "pressure": o[ek.O_PR:ek.O_PR + 8].reshape(4, 2),
-            "crawler_load": o[ek.O_LOAD:ek.O_LOAD + 4],
-            "covariance": o[ek.O_COV:ek.O_COV + 25].reshape(5, 5), "accepted": acc,
-            "consecutive_rejects": tuple(map(int, v[ek.O_REJ:ek.O_REJ + 6])),
+            "plane_residual": v[ek.O_RMS], "contact": _CONTACTS[int(v[ek.O_CONTACTBITS])],
+            "accepted": acc, "consecutive_rejects": tuple(map(int, v[ek.O_REJ:ek.O_REJ + 6])),
             "accel_gated": int(v[ek.O_GATED]), "status": status,
-            "model_status": self._model_status, "drive_torque": o[ek.O_DR:ek.O_DR + 4],
-            "thrust_compensated": v[ek.O_THRUST] != 0.0,
+            "model_status": self._model_status, "thrust_compensated": v[ek.O_THRUST] != 0.0,
         })
+        return e
 
 
-def _new_estimate(fields: dict) -> Estimate:
-    """An :class:`Estimate` of ``fields`` (every field, checked types) without the frozen
-    dataclass's ``__init__`` (a ``object.__setattr__`` per field: a fifth of the compiled
-    step's time)."""
-    e = object.__new__(Estimate)
-    e.__dict__.update(fields)
-    return e
+_LAZY_FIELDS = {
+    "support_normal_h": (ek.O_NH, 3, None), "support_normal_b": (ek.O_NB, 3, None),
+    "twist_b": (ek.O_TW, 6, None), "angular_velocity_b": (ek.O_W, 3, None),
+    "gyro_bias_b": (ek.O_BG, 3, None), "accel_bias_b": (ek.O_BA, 3, None),
+    "alpha": (ek.O_AL, 4, None), "alpha_rate": (ek.O_AR, 4, None),
+    "sprocket_rate": (ek.O_BR, 4, None), "pressure": (ek.O_PR, 8, (4, 2)),
+    "crawler_load": (ek.O_LOAD, 4, None), "covariance": (ek.O_COV, 25, (5, 5)),
+    "drive_torque": (ek.O_DR, 4, None),
+}
+"""The array fields of a :class:`_PackedEstimate`: (offset in the output layout ``O_*``,
+size, shape)."""
+
+
+class _PackedEstimate(Estimate):
+    """An :class:`Estimate` of the compiled :class:`Estimator`: its scalar fields set, its
+    array fields views of ``_o`` (the estimator's flat output of that step, copied: the
+    estimate's own, not overwritten by the next step), each made on its first read
+    (:data:`_LAZY_FIELDS`; building fifteen views per sample was half the step's time, and
+    most samples' estimates are read in part or not at all). It reads, copies, pickles and
+    :func:`dataclasses.replace`-s as an :class:`Estimate` does; :meth:`Controller.step
+    <quadcrawler.control.controller.Controller.step>` reads ``_o`` at once."""
+
+    def __getattr__(self, name: str):  # only for names not yet in __dict__
+        spec = _LAZY_FIELDS.get(name)
+        if spec is None:
+            raise AttributeError(name)
+        a, k, shape = spec
+        o = self.__dict__["_o"]
+        v = o[a:a + k] if shape is None else o[a:a + k].reshape(shape)
+        self.__dict__[name] = v
+        return v
 
 
 _FRAME_FIELDS = (
