@@ -245,8 +245,8 @@ class SensorModel:
         z = self.rng.standard_normal(24)
         zd = self._rng_drive.standard_normal(4)
         has = self._has
-        has[0], has[1], has[2] = stroke is not None, pressure is not None, (
-            drive_torque is not None)
+        ok_s, ok_p, ok_d = stroke is not None, pressure is not None, drive_torque is not None
+        has[0], has[1], has[2] = ok_s, ok_p, ok_d
         out = self._out
         k(self._P, S, z, zd, np.asarray(gyro_b, dtype=float),
           np.asarray(specific_force_b, dtype=float), np.asarray(alpha, dtype=float),
@@ -256,10 +256,14 @@ class SensorModel:
           self._zero4 if drive_torque is None else np.asarray(drive_torque, dtype=float),
           has, out)
         r = out.copy()
-        return SensorFrame(float(t), r[0:3], r[3:6], r[6:10], r[14:18], r[10:14],
-                           r[18:26].reshape(4, 2),
-                           (True, True, bool(has[0]), True, bool(has[1]), bool(has[2])),
-                           r[26:30])
+        # the frozen dataclass's __init__ (an object.__setattr__ per field) skipped: every
+        # field set here, as SensorFrame(...) would
+        frame = object.__new__(SensorFrame)
+        frame.__dict__.update({
+            "t": float(t), "gyro_b": r[0:3], "accel_b": r[3:6], "alpha": r[6:10],
+            "stroke": r[14:18], "beta": r[10:14], "pressure": r[18:26].reshape(4, 2),
+            "valid": (True, True, ok_s, True, ok_p, ok_d), "drive_torque": r[26:30]})
+        return frame
 
     def sample_reference(
         self,

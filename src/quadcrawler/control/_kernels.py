@@ -40,7 +40,10 @@ from .._stability_kernels import margins_kernel, roll_over_kernel, support_geome
  SP_SMARGIN, SP_KDAMP, SP_FF, SP_DA, SP_DV, SP_KFILT, SP_MAXWARP, SP_SLOW,
  SP_RELEASE, SP_THR, SP_PUMP, SP_COLTOL, SP_TIETOL, SP_BIG, SP_KYAW, SP_KYAWI, SP_WYAW,
  SP_YAWIMAX, SP_DYAW, SP_DT, SP_WFADE, SP_KWFILT, SP_AXLE, SP_ROLLBAND, SP_ROLLREL,
- SP_N) = range(36)
+ SP_WLOW, SP_QUARTER, SP_WGAP, SP_WLIFT, SP_PMARGIN, SP_PPRESS, SP_PPOWER, SP_PFLOW,
+ SP_VDROP, SP_PLAM, SP_N) = range(46)
+# SP_WLOW .. SP_WLIFT: warp_kernel's low share, quarter weight (N), gap per quarter (m) and
+# lift gap (m); SP_PMARGIN .. SP_PLAM: the circuit of pump_share_kernel (Pa, W, m^3/s)
 # entries of the controller memory ``mem``
 (MEM_INIT, MEM_STAGE, MEM_FILT, MEM_PREV, MEM_SPEED, MEM_LOCK, MEM_YAW, MEM_YAWI, MEM_GAPF,
  MEM_YAWF, MEM_N) = 0, 1, 4, 7, 11, 12, 13, 14, 15, 19, 20
@@ -50,6 +53,46 @@ centring, yaw rate."""
 # rows of the bounds array ``lim`` (shape (4, 4))
 LIM_LB_A, LIM_UB_A, LIM_LB_S, LIM_UB_S = 0, 1, 2, 3
 NO_BOUND = 1e30  # DAQP's "no lower bound" (as qpsolvers passes it)
+
+QP_PARTS = (
+    ("R", (3, 3)), ("p0", (3,)), ("alpha", (4,)), ("e", (4,)), ("gaps", (4,)),
+    ("frozen", (4,)), ("tparams", (4,)), ("mem", (MEM_N,)), ("A", (4, 3, 10)),
+    ("M", (N_OBJ, 10)), ("r", (N_OBJ,)), ("ryz", (8,)), ("H", (10, 10)), ("f", (10,)),
+    ("C", (16, 10)), ("bu", (26,)), ("bl", (26,)), ("lim", (4, 4)), ("s_b", (4, 3)),
+    ("s_a", (4, 3)), ("normals", (4, 3)), ("csa", (2, 4)), ("verts", (16, 3)),
+    ("acc", (3,)), ("zz", (10,)), ("out", (22,)), ("pump_rows", (16, 4)),
+    ("pump_out", (16, 4)),
+)
+"""The parts of the controller's one buffer ``qb`` (name, shape; each C-contiguous, in this
+order): :func:`build_qp`'s and :func:`finish_qp`'s arrays, so that a call passes a few arrays
+(numba's dispatch of an array argument costs about 0.1 us; build_qp takes 29)."""
+
+
+def _qp_offsets():
+    off, k = {}, 0
+    for name, shape in QP_PARTS:
+        n = 1
+        for d in shape:
+            n *= d
+        off[name] = (k, k + n)
+        k += n
+    return off, k
+
+
+QP_OFF, QP_SIZE = _qp_offsets()
+"""(start, stop) of each part of ``qb``, and its length."""
+(_R0, _R1), (_P00, _P01), (_AL0, _AL1), (_E0, _E1), (_G0, _G1) = (
+    QP_OFF["R"], QP_OFF["p0"], QP_OFF["alpha"], QP_OFF["e"], QP_OFF["gaps"])
+(_FZ0, _FZ1), (_TP0, _TP1), (_MEM0, _MEM1), (_A0, _A1), (_M0, _M1) = (
+    QP_OFF["frozen"], QP_OFF["tparams"], QP_OFF["mem"], QP_OFF["A"], QP_OFF["M"])
+(_r0, _r1), (_RYZ0, _RYZ1), (_H0, _H1), (_F0, _F1), (_C0, _C1) = (
+    QP_OFF["r"], QP_OFF["ryz"], QP_OFF["H"], QP_OFF["f"], QP_OFF["C"])
+(_BU0, _BU1), (_BL0, _BL1), (_LIM0, _LIM1), (_SB0, _SB1), (_SA0, _SA1) = (
+    QP_OFF["bu"], QP_OFF["bl"], QP_OFF["lim"], QP_OFF["s_b"], QP_OFF["s_a"])
+(_N0, _N1), (_CSA0, _CSA1), (_V0, _V1), (_ACC0, _ACC1), (_ZZ0, _ZZ1) = (
+    QP_OFF["normals"], QP_OFF["csa"], QP_OFF["verts"], QP_OFF["acc"], QP_OFF["zz"])
+(_OUT0, _OUT1), (_PR0, _PR1), (_PO0, _PO1) = (
+    QP_OFF["out"], QP_OFF["pump_rows"], QP_OFF["pump_out"])
 
 
 @njit(cache=True, inline="always")
@@ -127,12 +170,30 @@ def all_finite3(a, b, c):
 
 
 @njit(cache=True)
+def pump_share_kernel(sp, pressure):
+    """:func:`quadcrawler.hydraulics.system.pump_share_at` the highest entry of ``pressure``
+    (Pa), the circuit in ``sp`` (``SP_PMARGIN`` .. ``SP_PLAM``); 0 for a non-finite one."""
+    p_load = max_entry(pressure)
+    if not math.isfinite(p_load):
+        return 0.0
+    p_s = _py_min(p_load + sp[SP_PMARGIN], sp[SP_PPRESS])
+    power = sp[SP_PPOWER] / (_py_max(p_s, 1.0) * sp[SP_PFLOW])
+    dp = _py_min(_py_max(sp[SP_PPRESS] - p_load, 0.0), sp[SP_VDROP])
+    dp_r, p_lam = sp[SP_VDROP], sp[SP_PLAM]
+    cutoff = (dp / math.sqrt(dp + p_lam)) / (dp_r / math.sqrt(dp_r + p_lam))
+    return _py_min(_py_min(1.0, power), cutoff)
+
+
+@njit(cache=True)
 def build_qp(R, p, alpha, e, gaps, roll_m, pitch_m, height_m, ref_roll, ref_pitch,
              ref_height, ref_speed, ref_roll_rate, ref_pitch_rate, ref_height_rate,
              ref_yaw_rate, yaw_m, stop, frozen, P, mp, lp, tkind, tparams, sp, mem, A, M, r,
              ryz, H, f, C, bu, bl, lim, s_b, s_a, normals, csa, verts, hull_idx, acc):
     """The step up to the solve. Returns (static margin (m), event: 0, 1 stop, 2 release,
     roll-over margin (rad), cause: 1 static margin, 2 crawler roll-over, 3 both).
+
+    ``R``, ``gaps`` and ``sp[SP_PUMP]`` as :func:`prepare_qp` leaves them, ``tparams`` as
+    :func:`quadcrawler.terrain.plane_params` does.
 
     The static margin is on the axle support (``sp[SP_AXLE]`` 1) or the patch polygon
     (0); with the axle support the interlock also acts while a crawler is within
@@ -333,9 +394,30 @@ def build_qp(R, p, alpha, e, gaps, roll_m, pitch_m, height_m, ref_roll, ref_pitc
 
 
 @njit(cache=True)
-def finish_qp(z, found, relaxed, lim, A, ryz, P, mem, out, pump_rows, C, zz):
+def prepare_qp(R, gaps, roll, pitch, loads, pressure, sp):
+    """The estimate's part of the step before :func:`build_qp`: ``R`` = R_y(pitch) R_x(roll),
+    ``gaps`` the warp gaps (:func:`warp_kernel` of ``loads``) and ``sp[SP_PUMP]`` the pump's
+    share at the highest of ``pressure`` (:func:`pump_share_kernel`, returned). (The support
+    plane's parameters stay with :func:`quadcrawler.terrain.plane_params`: numba's
+    ``math.hypot`` is libm's, a last bit off CPython's now and then.)"""
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp_ = math.cos(pitch), math.sin(pitch)
+    R[0, 0], R[0, 1], R[0, 2] = cp, sp_ * sr, sp_ * cr
+    R[1, 0], R[1, 1], R[1, 2] = 0.0, cr, -sr
+    R[2, 0], R[2, 1], R[2, 2] = -sp_, cp * sr, cp * cr
+    warp_kernel(loads, sp[SP_WLOW], sp[SP_QUARTER], sp[SP_WGAP], gaps, sp[SP_WLIFT])
+    share = pump_share_kernel(sp, pressure)
+    sp[SP_PUMP] = share
+    return share
+
+
+@njit(cache=True)
+def finish_qp(z, found, relaxed, lim, A, ryz, P, mem, out, pump_rows, C, zz, pump_scale=1.0,
+              pump_out=None):
     """The step after the solve: fills ``out`` = [alpha_rate, sprocket_rate, twist, lower,
-    upper] (22) and ``pump_rows`` (16, 4); returns the slip residual. ``zz`` (10,): work."""
+    upper] (22), ``pump_rows`` (16, 4) and, given, ``pump_out`` = ``pump_rows * pump_scale``;
+    returns the slip residual, or -1 when an entry of ``out`` is not finite (``pump_out``
+    then left as it was). ``zz`` (10,): work."""
     lo = LIM_LB_A if relaxed else LIM_LB_S
     hi = LIM_UB_A if relaxed else LIM_UB_S
     for c in range(6):
@@ -365,4 +447,49 @@ def finish_qp(z, found, relaxed, lim, A, ryz, P, mem, out, pump_rows, C, zz):
     for kk in range(16):
         for i in range(4):
             pump_rows[kk, i] = C[kk, 6 + i]
+    for v in out:
+        if not math.isfinite(v):
+            return -1.0
+    if pump_out is not None:
+        for kk in range(16):
+            for i in range(4):
+                pump_out[kk, i] = pump_rows[kk, i] * pump_scale
     return math.sqrt(ss)
+
+
+@njit(cache=True)
+def step_qp(qb, hull_idx, P, mp, lp, sp, tkind, est_alpha, loads, pressure, roll_m, pitch_m,
+            height_m, ref_roll, ref_pitch, ref_height, ref_speed, ref_roll_rate,
+            ref_pitch_rate, ref_height_rate, ref_yaw_rate, yaw_m, stop):
+    """:func:`prepare_qp` and :func:`build_qp` on the parts of the one buffer ``qb``
+    (:data:`QP_PARTS`; ``tparams`` set before, the estimate's hip angles ``est_alpha``
+    copied into ``alpha``): one call of a few arrays. Returns build_qp's four values and
+    the pump's share."""
+    R = qb[_R0:_R1].reshape((3, 3))
+    alpha = qb[_AL0:_AL1]
+    for i in range(4):
+        alpha[i] = est_alpha[i]
+    gaps = qb[_G0:_G1]
+    share = prepare_qp(R, gaps, roll_m, pitch_m, loads, pressure, sp)
+    margin, event, roll_margin, cause = build_qp(
+        R, qb[_P00:_P01], alpha, qb[_E0:_E1], gaps, roll_m, pitch_m, height_m,
+        ref_roll, ref_pitch, ref_height, ref_speed, ref_roll_rate, ref_pitch_rate,
+        ref_height_rate, ref_yaw_rate, yaw_m, stop, qb[_FZ0:_FZ1], P, mp, lp, tkind,
+        qb[_TP0:_TP1], sp, qb[_MEM0:_MEM1], qb[_A0:_A1].reshape((4, 3, 10)),
+        qb[_M0:_M1].reshape((N_OBJ, 10)), qb[_r0:_r1], qb[_RYZ0:_RYZ1],
+        qb[_H0:_H1].reshape((10, 10)), qb[_F0:_F1], qb[_C0:_C1].reshape((16, 10)),
+        qb[_BU0:_BU1], qb[_BL0:_BL1], qb[_LIM0:_LIM1].reshape((4, 4)),
+        qb[_SB0:_SB1].reshape((4, 3)), qb[_SA0:_SA1].reshape((4, 3)),
+        qb[_N0:_N1].reshape((4, 3)), qb[_CSA0:_CSA1].reshape((2, 4)),
+        qb[_V0:_V1].reshape((16, 3)), hull_idx, qb[_ACC0:_ACC1])
+    return margin, event, roll_margin, cause, share
+
+
+@njit(cache=True)
+def finish_step(qb, z, relaxed, P, pump_scale):
+    """:func:`finish_qp` on the parts of ``qb`` (``pump_out`` filled)."""
+    return finish_qp(z, True, relaxed, qb[_LIM0:_LIM1].reshape((4, 4)),
+                     qb[_A0:_A1].reshape((4, 3, 10)), qb[_RYZ0:_RYZ1], P, qb[_MEM0:_MEM1],
+                     qb[_OUT0:_OUT1], qb[_PR0:_PR1].reshape((16, 4)),
+                     qb[_C0:_C1].reshape((16, 10)), qb[_ZZ0:_ZZ1], pump_scale,
+                     qb[_PO0:_PO1].reshape((16, 4)))

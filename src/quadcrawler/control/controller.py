@@ -25,9 +25,10 @@ mode that four legs on uneven ground need). The priorities (no slip, then
 attitude, then height and speed, then stroke centring) come from weights
 decades apart (:class:`ControllerSettings`); the QP is solved by a maintained
 dense solver: DAQP (the default) called directly, quadprog or OSQP through
-``qpsolvers``. The whole QP is built by one compiled call into arrays allocated
-once per controller (:func:`build_qp`); :class:`.reference_step.ReferenceController` is
-the plain NumPy form of the same step, which the tests hold it to.
+``qpsolvers``. The whole QP is built by one compiled call into the parts of one buffer
+allocated once per controller (:func:`._kernels.step_qp`, around
+:func:`._kernels.build_qp`); :class:`.reference_step.ReferenceController` is the plain
+NumPy form of the same step, which the tests hold it to.
 
 Stability: each step computes the static stability margin
 (:func:`quadcrawler.stability.stability_margins`) on the support the machine
@@ -56,7 +57,6 @@ from .._kernels import machine_params, mass_params
 from ..constants import GRAVITY
 from ..hydraulics.system import (
     HydraulicSystem,
-    pump_share_at,
     stroke_jacobian,
     stroke_length,
 )
@@ -78,12 +78,13 @@ from ._kernels import (
     LP_ROD,
     LP_THETA0,
     MEM_LOCK,
-    MEM_N,
     MEM_PREV,
     MEM_SPEED,
     MEM_YAW,
     MEM_YAWI,
-    N_OBJ,
+    QP_OFF,
+    QP_PARTS,
+    QP_SIZE,
     SP_AXLE,
     SP_BIG,
     SP_COLTOL,
@@ -103,7 +104,13 @@ from ._kernels import (
     SP_KYAWI,
     SP_MAXWARP,
     SP_N,
+    SP_PFLOW,
+    SP_PLAM,
+    SP_PMARGIN,
+    SP_PPOWER,
+    SP_PPRESS,
     SP_PUMP,
+    SP_QUARTER,
     SP_RELEASE,
     SP_ROLLBAND,
     SP_ROLLREL,
@@ -111,20 +118,22 @@ from ._kernels import (
     SP_SMARGIN,
     SP_THR,
     SP_TIETOL,
+    SP_VDROP,
     SP_WA,
     SP_WC,
     SP_WFADE,
+    SP_WGAP,
     SP_WH,
+    SP_WLIFT,
+    SP_WLOW,
     SP_WREG,
     SP_WS,
     SP_WV,
     SP_WYAW,
     SP_YAWIMAX,
     all_finite3,
-    build_qp,
-    finish_qp,
-    max_entry,
-    warp_kernel,
+    finish_step,
+    step_qp,
 )
 from .commands import (
     ControlCommand,
@@ -404,49 +413,59 @@ class Controller:
         sp[SP_KWFILT] = 1.0 - math.exp(-2.0 * math.pi * s.warp_filter_hz * s.period)
         sp[SP_AXLE] = 1.0 if s.support == "axle" else 0.0
         sp[SP_ROLLBAND], sp[SP_ROLLREL] = s.roll_over_band, s.roll_over_release_band
+        sp[SP_WLOW], sp[SP_WGAP], sp[SP_WLIFT] = (s.warp_low_share, s.warp_load_gap,
+                                                  s.warp_lift_gap)
+        sp[SP_QUARTER] = 0.25 * m.total_mass * GRAVITY
+        c = hyd.circuit  # pump_share_at's, for the compiled pump_share_kernel
+        sp[SP_PMARGIN], sp[SP_PPRESS], sp[SP_PPOWER] = (c.pump_margin, c.pump_pressure,
+                                                        c.pump_power)
+        sp[SP_PFLOW], sp[SP_VDROP], sp[SP_PLAM] = (hyd.pump_flow, c.valve_pressure_drop,
+                                                   c.laminar_pressure)
         self._lp, self._sp = lp, sp
         # the shared packing of the machine for compiled code (quadcrawler._kernels)
         self._P = machine_params(m)
         self._mp = mass_params(m)
-        self._mem = np.zeros(MEM_N)
-        self._A = np.zeros((4, 3, 10))  # no-slip rows of the last step
-        self._M = np.zeros((N_OBJ, 10))  # objective rows, scaled by sqrt(weight)
-        self._r = np.zeros(N_OBJ)
-        self._ryz = np.zeros(8)
-        self._H = np.zeros((10, 10))
-        self._f = np.zeros(10)
-        self._C = np.zeros((16, 10))  # pump rows on z
-        self._bu = np.zeros(26)  # DAQP: 10 simple bounds, then the 16 pump rows
-        self._bl = np.zeros(26)
-        self._lim = np.zeros((4, 4))  # lb_a, ub_a (no slew), lb_s, ub_s
+        # the compiled step's arrays: parts of one buffer (QP_PARTS), bound as attributes
+        # (``_mem``, ``_H``, ... views of it) by _bind_views
+        self._qb = np.zeros(QP_SIZE)
+        self._hull_idx = np.empty(16, dtype=np.int64)  # work of the margin's hull
         self._sense = np.zeros(26, dtype=np.intc)
-        self._no_frozen = np.zeros(4)
-        self._frozen = np.zeros(4)
-        # work arrays of the compiled step and its inputs
-        self._wk = (np.empty((4, 3)), np.empty((4, 3)), np.empty((4, 3)), np.empty((2, 4)),
-                    np.empty((16, 3)), np.empty(16, dtype=np.int64), np.zeros(3))
-        self._zz = np.empty(10)
-        self._R = np.eye(3)
-        self._p0 = np.zeros(3)
-        self._alpha = np.zeros(4)
-        self._e = np.ascontiguousarray(m.outriggers, dtype=float).copy()
-        self._gaps = np.zeros(4)
-        self._out = np.zeros(22)
-        self._pump_rows = np.zeros((16, 4))
-        self._pump_out = np.zeros((16, 4))
+        self._bind_views()
+        self._R[:] = np.eye(3)
+        self._e[:] = np.ascontiguousarray(m.outriggers, dtype=float)
+        self._any_frozen = False
         self._radii = np.ascontiguousarray(m.sprocket_radii, dtype=float)
-        self._quarter = 0.25 * m.total_mass * GRAVITY
-        self._cmd = ControlCommand(
-            alpha_rate=self._out[0:4], sprocket_rate=self._out[4:8], twist_b=self._out[8:14],
-            lower=self._out[14:18], upper=self._out[18:22], pump_rows=self._pump_out,
-            pump_bound=0.0, slip_residual=0.0, static_margin=math.nan, forward_speed_ref=0.0,
-            interlock=False, status=_STATUS_INIT)
         self._daqp = None
         self._daqp_opts = {"iter_limit": int(s.qp_iter_limit)}
         if s.solver == "daqp":
             import daqp
 
             self._daqp = daqp.solve
+
+    def _bind_views(self) -> None:
+        """The parts of the one buffer ``_qb`` as attributes (``_R``, ``_mem``, ``_H``, ...),
+        and the command whose arrays are views of ``_out`` and ``_pump_out``."""
+        for name, shape in QP_PARTS:
+            a, b = QP_OFF[name]
+            setattr(self, "_" + name, self._qb[a:b].reshape(shape))
+        out = self._out
+        self._cmd = ControlCommand(
+            alpha_rate=out[0:4], sprocket_rate=out[4:8], twist_b=out[8:14],
+            lower=out[14:18], upper=out[18:22], pump_rows=self._pump_out,
+            pump_bound=0.0, slip_residual=0.0, static_margin=math.nan, forward_speed_ref=0.0,
+            interlock=False, status=_STATUS_INIT)
+
+    def __getstate__(self) -> dict:
+        views = {"_" + name for name, _ in QP_PARTS}
+        return {k: v for k, v in self.__dict__.items() if k not in views}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        old = state["_cmd"]
+        self._bind_views()
+        for k, v in vars(old).items():  # the last command's scalars
+            if not isinstance(v, np.ndarray):
+                setattr(self._cmd, k, v)
 
     def reset(self) -> None:
         """Forget the filters, the previous command, the interlock and the safe state."""
@@ -507,11 +526,6 @@ class Controller:
             return "sensor_rejects"
         return None
 
-    def _pump_share(self, p_load: float) -> float:
-        """:func:`quadcrawler.hydraulics.system.pump_share_at` the highest pressure ``p_load``
-        (Pa); none of the pump for a non-finite reading."""
-        return pump_share_at(self.hyd, p_load) if math.isfinite(p_load) else 0.0
-
     def latch(self, t: float, reason: str) -> None:
         """Latch the safe state now (released only by :meth:`reset`)."""
         if not self.safe:
@@ -560,10 +574,14 @@ class Controller:
         estimate, ``max_rejects`` consecutive sensor rejects, ``max_qp_failures``
         failed solves in a row, or a non-finite solution latch the safe state
         (:class:`SafeStateEvent`). The QP is built by one compiled call
-        (:func:`build_qp`) into arrays allocated once, solved by ``daqp.solve``
+        (:func:`._kernels.step_qp`: the rotation, warp gaps and pump share of
+        :func:`._kernels.prepare_qp`, then :func:`._kernels.build_qp`) into the parts of
+        one buffer allocated once (:data:`._kernels.QP_PARTS`), solved by ``daqp.solve``
         directly (iterations capped at ``qp_iter_limit``) or through ``qpsolvers``
-        for the other solvers, and finished by :func:`finish_qp`.
-        :class:`.reference_step.ReferenceController` is the plain NumPy form of it.
+        for the other solvers, and finished by :func:`._kernels.finish_step` (which also
+        refuses a non-finite command). :class:`.reference_step.ReferenceController` is the
+        plain NumPy form of it. The returned command's arrays are views of that buffer,
+        overwritten by the next step (the callers copy what they keep).
         """
         if self.safe:
             return self._hold(_STATUS_SAFE)
@@ -574,42 +592,33 @@ class Controller:
         if est.status == _STATUS_INIT:
             return self._hold(_STATUS_INIT)
         stop = False
-        frozen = self._no_frozen
+        frozen = self._frozen
         if degradation is not None:
             stop = bool(degradation.stop)
             if any(degradation.frozen_legs):
-                frozen = self._frozen
+                self._any_frozen = True
                 for i in range(4):
                     frozen[i] = 1.0 if degradation.frozen_legs[i] else 0.0
-        s = self.settings
-        R = self._R
-        cr, sr = math.cos(est.roll), math.sin(est.roll)
-        cp, sp_ = math.cos(est.pitch), math.sin(est.pitch)
-        R[0, 0], R[0, 1], R[0, 2] = cp, sp_ * sr, sp_ * cr  # R_y(pitch) R_x(roll)
-        R[1, 0], R[1, 1], R[1, 2] = 0.0, cr, -sr
-        R[2, 0], R[2, 1], R[2, 2] = -sp_, cp * sr, cp * cr
+            elif self._any_frozen:
+                frozen[:] = 0.0
+                self._any_frozen = False
+        elif self._any_frozen:
+            frozen[:] = 0.0
+            self._any_frozen = False
+        # loads with the track thrust taken out need no fade in a turn
+        self._sp[SP_WFADE] = 0.0 if est.thrust_compensated else self._wfade
         n = est.support_normal_h
         nz = float(n[2])
         height_v = float(est.height) / nz  # vertical height above the plane
         plane_params(-float(n[0]) / nz, -float(n[1]) / nz, -height_v, self._tparams)
-        self._alpha[:] = est.alpha
-        gaps = self._gaps
-        warp_kernel(est.crawler_load, s.warp_low_share, self._quarter, s.warp_load_gap, gaps,
-                    s.warp_lift_gap)
-        # loads with the track thrust taken out need no fade in a turn
-        self._sp[SP_WFADE] = 0.0 if est.thrust_compensated else self._wfade
-        H, f, C, bu, bl, lim = self._H, self._f, self._C, self._bu, self._bl, self._lim
-        share = self._pump_share(max_entry(est.pressure))  # the pump at these pressures
-        self._sp[SP_PUMP] = share
-        wk = self._wk
-        margin, event, roll_margin, cause = build_qp(
-            R, self._p0, self._alpha, self._e, gaps, float(est.roll), float(est.pitch),
+        # R_y(pitch) R_x(roll), the warp gaps, the pump's share at these pressures, the QP
+        margin, event, roll_margin, cause, share = step_qp(
+            self._qb, self._hull_idx, self._P, self._mp, self._lp, self._sp, self._tkind,
+            est.alpha, est.crawler_load, est.pressure, float(est.roll), float(est.pitch),
             height_v, float(ref.roll), float(ref.pitch), float(ref.height),
             float(ref.forward_speed), float(ref.roll_rate), float(ref.pitch_rate),
-            float(ref.height_rate), float(ref.yaw_rate), float(est.yaw_rate_gyro), stop,
-            frozen, self._P, self._mp, self._lp, self._tkind, self._tparams, self._sp,
-            self._mem, self._A, self._M, self._r, self._ryz, H, f, C, bu, bl, lim,
-            wk[0], wk[1], wk[2], wk[3], wk[4], wk[5], wk[6])
+            float(ref.height_rate), float(ref.yaw_rate), float(est.yaw_rate_gyro), stop)
+        bu, bl, lim = self._bu, self._bl, self._lim
         if event:
             self.events.append(InterlockEvent(
                 est.t, margin, "stop_and_level" if event == 1 else "release", roll_margin,
@@ -624,20 +633,17 @@ class Controller:
             status = "relaxed_slew"
         if z is None:
             self._fails += 1
-            if self._fails >= s.max_qp_failures:
+            if self._fails >= self.settings.max_qp_failures:
                 self.latch(est.t, "qp_failed")
                 return self._hold(_STATUS_SAFE, margin, roll_margin)
             return self._hold("failed", margin, roll_margin)
         self._fails = 0
         out = self._out
-        res = finish_qp(z, True, relaxed, lim, self._A, self._ryz, self._P, self._mem, out,
-                        self._pump_rows, C, self._zz)
-        for v in out:
-            if not math.isfinite(v):
-                out[:] = 0.0
-                self.latch(est.t, "non_finite_command")
-                return self._hold(_STATUS_SAFE, margin, roll_margin)
-        np.multiply(self._pump_rows, self._pump, out=self._pump_out)
+        res = finish_step(self._qb, z, relaxed, self._P, self._pump)
+        if res < 0.0:  # an entry of the command is not finite
+            out[:] = 0.0
+            self.latch(est.t, "non_finite_command")
+            return self._hold(_STATUS_SAFE, margin, roll_margin)
         mem, c = self._mem, self._cmd
         c.pump_bound, c.slip_residual, c.static_margin = self._pump * share, res, margin
         c.roll_over_margin = roll_margin

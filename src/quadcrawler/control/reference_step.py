@@ -19,8 +19,8 @@ from ..machine import Machine, machine_hydraulics
 from ..rotations import cross_rows, roll_pitch, rpy_to_matrix
 from ..state import State
 from ..terrain import PlaneTerrain, Terrain
+from ._kernels import N_OBJ
 from .controller import (
-    N_OBJ,
     ControlCommand,
     Controller,
     ControllerSettings,
