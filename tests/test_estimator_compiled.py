@@ -264,3 +264,39 @@ def test_no_allocation_after_warm_up():
     # none); nothing is kept
     assert n_alloc == 12 * 1000
     assert c1 - c0 <= 512  # bytes: no growth (tracemalloc's own bookkeeping aside)
+
+
+def test_an_estimate_is_its_own_and_reads_as_a_plain_one():
+    """The compiled estimator's estimates (array fields made on first read from a copy of
+    its output) hold their values after later steps, and read, replace, copy and pickle
+    as :class:`Estimate` fields do; the reference's estimates are the independent values."""
+    import pickle
+
+    from quadcrawler.control.estimator import Estimate
+
+    frames = _static_frames(120, seed=5)
+    cmp_, ref = Estimator(MACHINE), ReferenceEstimator(MACHINE)
+    kept, refs = [], []
+    for f, t in frames:
+        kept.append(cmp_.step(f, t))
+        refs.append(ref.step(f, t))
+    for a, b in zip(refs, kept, strict=True):  # every estimate kept, compared after the run
+        assert_same(a, b)
+    e = kept[-1]
+    assert isinstance(e, Estimate)
+    names = [fl.name for fl in fields(Estimate)]
+    for other in (copy.copy(e), copy.deepcopy(e), pickle.loads(pickle.dumps(e)),
+                  replace(e, roll=e.roll)):
+        for name in names:
+            x, y = getattr(e, name), getattr(other, name)
+            if isinstance(x, np.ndarray):
+                np.testing.assert_array_equal(x, y)
+                assert x.shape == y.shape, name
+            else:
+                assert x == y, name
+    moved = replace(e, roll=0.25, alpha=np.zeros(4))
+    assert moved.roll == 0.25 and not moved.alpha.any() and e.alpha.any()
+    with pytest.raises(AttributeError):
+        e.not_a_field  # noqa: B018
+    with pytest.raises(AttributeError):  # frozen as an Estimate is
+        e.roll = 0.0
