@@ -1026,23 +1026,32 @@ class Estimator:
         if self._ref is not None:
             return self._ref.step(frame, t_now)
         o = self.step_into(frame, t_now).copy()
-        v = o.tolist()
-        acc = _ACCEPTED[int(v[ek.O_ACCBITS])]
-        if not v[ek.O_READY]:
+        # the scalars as Python numbers, from the two runs of the layout that hold them
+        # (a tolist of all 103 entries was a fifth of the step)
+        t, roll, pitch, yaw, yaw_g, h = o[ek.O_T:ek.O_H + 1].tolist()
+        r0, r1, r2, r3, r4, r5, gated, thrust, ready, _, accbits, cbits = o[
+            ek.O_REJ:ek.O_CONTACTBITS + 1].tolist()
+        acc = _ACCEPTED[int(accbits)]
+        if not ready:
             status = "initialising"
         else:
             status = "ok" if (acc[0] and acc[1] and acc[3]) else "degraded"
         e = object.__new__(_PackedEstimate)
         e.__dict__.update({
-            "_o": o, "t": v[ek.O_T], "roll": v[ek.O_ROLL], "pitch": v[ek.O_PITCH],
-            "yaw_rate": v[ek.O_YAW], "yaw_rate_gyro": v[ek.O_YAWG], "height": v[ek.O_H],
-            "plane_residual": v[ek.O_RMS], "contact": _CONTACTS[int(v[ek.O_CONTACTBITS])],
-            "accepted": acc, "consecutive_rejects": tuple(map(int, v[ek.O_REJ:ek.O_REJ + 6])),
-            "accel_gated": int(v[ek.O_GATED]), "status": status,
-            "model_status": self._model_status, "thrust_compensated": v[ek.O_THRUST] != 0.0,
+            "_o": o, "t": t, "roll": roll, "pitch": pitch, "yaw_rate": yaw,
+            "yaw_rate_gyro": yaw_g, "height": h, "plane_residual": float(o[ek.O_RMS]),
+            "contact": _CONTACTS[int(cbits)], "accepted": acc,
+            "consecutive_rejects": (int(r0), int(r1), int(r2), int(r3), int(r4), int(r5)),
+            "accel_gated": int(gated), "status": status, "model_status": self._model_status,
+            "thrust_compensated": thrust != 0.0,
         })
         return e
 
+
+if ((ek.O_T, ek.O_ROLL, ek.O_PITCH, ek.O_YAW, ek.O_YAWG, ek.O_H) != tuple(range(6))
+        or (ek.O_GATED, ek.O_THRUST, ek.O_READY, ek.O_DAGE, ek.O_ACCBITS, ek.O_CONTACTBITS)
+        != tuple(range(ek.O_REJ + 6, ek.O_REJ + 12))):  # Estimator.step reads them as runs
+    raise ImportError("the estimator's output layout has changed: update Estimator.step")
 
 _LAZY_FIELDS = {
     "support_normal_h": (ek.O_NH, 3, None), "support_normal_b": (ek.O_NB, 3, None),
