@@ -513,8 +513,12 @@ def run_closed_loop(
         # read: the last period's sensor samples (at t = 0: one of the machine at rest)
         frames = eng.read()
         if not passive:  # the passive machine decides nothing from an estimate
-            for frame in frames:
-                est = estimator.step(frame, t_now=frame.t)
+            last = len(frames) - 1  # only the period's last estimate is read: the others
+            for i, frame in enumerate(frames):  # are folded in without building one
+                if i < last:
+                    estimator.step_into(frame, t_now=frame.t)
+                else:
+                    est = estimator.step(frame, t_now=frame.t)
         # decide and write
         command, margin = side.decide(k, frames, est, truth, v_ref, yaw_ref, rec)
         eng.write(command)
