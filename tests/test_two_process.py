@@ -111,6 +111,7 @@ def test_controller_killed_mid_course_the_machine_watchdog_closes_valves_and_sto
     m = json.loads((tmp_path / "m" / "metrics.json").read_text())
     assert np.all(~closed[~after][-50:]), m  # driving in RUN, valves open, before the kill
     t_safe = t_status[after & closed][0]
+    print(f"measured: last command -> valves closed {1e3 * (t_safe - t_last):.1f} ms")
     assert 0.19 < t_safe - t_last < 0.25  # the 200 ms command timeout, within 250 ms
     assert all(closed[t_status >= t_safe])  # latched: stays safe with valves closed
     assert [t["state"] for t in m["watchdog_trips"]] == ["SAFE_CMD_TIMEOUT"]
@@ -120,6 +121,9 @@ def test_controller_killed_mid_course_the_machine_watchdog_closes_valves_and_sto
     at_trip = np.abs(rate[csv["bus_time"] <= t_safe][-1])
     assert at_trip.max() > 0.2  # it was driving when the controller died
     stopped_by = t_safe + at_trip.max() / TRACK_DECELERATION + 0.02
+    t_zero = csv["bus_time"][np.all(rate == 0.0, axis=1) & (csv["bus_time"] > t_safe)][0]
+    print(f"measured: tracks at zero {1e3 * (t_zero - t_last):.1f} ms after the last command "
+          f"(from {at_trip.max():.2f} rad/s)")
     assert np.all(rate[csv["bus_time"] >= stopped_by] == 0.0)
     assert np.sum(csv["bus_time"] >= stopped_by) > 50  # and it stayed stopped a while
     gone = csv["bus_time"] > t_last
@@ -151,6 +155,7 @@ def test_machine_killed_the_controller_latches_within_250_ms_and_says_so(tmp_pat
     stop = np.array([DB.decode_message(f.arbitration_id, f.data)["SafeStop"] for f in sent])
     assert np.all(stop[t_sent <= t_fb] == 0)
     t_safe = t_sent[stop == 1][0]
+    print(f"measured: last feedback -> SafeStop sent {1e3 * (t_safe - t_fb):.1f} ms")
     assert 0.09 < t_safe - t_fb < 0.25  # 10 stale cycles (100 ms), within 250 ms
     assert np.all(stop[t_sent >= t_safe] == 1)  # latched
     assert abs(m["safe_state_after_last_feedback_ms"] - 1e3 * (t_safe - t_fb)) < 20
