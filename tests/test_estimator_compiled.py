@@ -42,9 +42,9 @@ def recorded():
             super().__init__(*a, **k)
             meta.append((self.settings, self.spec))
 
-        def step(self, frame, t_now=None):
+        def step_into(self, frame, t_now=None):  # every sample (step calls it too)
             frames.append((frame, t_now))
-            return super().step(frame, t_now)
+            return super().step_into(frame, t_now)
 
     sc = qc.load_scenario("course")
     estimator_module.Estimator = Recording
