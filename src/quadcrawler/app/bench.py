@@ -233,9 +233,9 @@ def recorded_frames(duration: float = 5.0) -> tuple[Any, list]:
             super().__init__(*a, **k)
             made.append(self)
 
-        def step(self, frame: Any, t_now: float | None = None) -> Any:
-            frames.append((frame, t_now))
-            return super().step(frame, t_now)
+        def step_into(self, frame: Any, t_now: float | None = None) -> Any:
+            frames.append((frame, t_now))  # every sample (``step`` calls it too)
+            return super().step_into(frame, t_now)
 
     est_mod.Estimator = _Recording  # type: ignore[misc]
     try:
