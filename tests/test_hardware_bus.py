@@ -58,12 +58,16 @@ def test_a_run_counts_its_frames_and_replays_bit_for_bit(tmp_path, suffix):
     assert 0 < m["latency_median_ms"] <= m["latency_p99_ms"] <= m["latency_max_ms"] < 100
     assert m["ecu"]["state"] == "RUN" and m["ecu"]["frames_received"] >= 2 * (c - held) - 4
     frames = sorted(read_log(log), key=lambda f: f.timestamp)
-    # and the three J1939 address claims (ECU, controller, operator); no fault, so no DM1
+    # and the J1939 network frames: the three address claims (ECU, controller, operator),
+    # the controller's Request for Address Claimed (from the null address) and the ECU's
+    # and the operator's answers to it (claims again); no fault, so no DM1
     claims = [f for f in frames if (f.arbitration_id >> 8) & 0xFFFF == 0xEEFF]
-    assert {f.arbitration_id for f in claims} == {0x18EEFF10, 0x18EEFF80, 0x18EEFF30} \
-        and len(claims) == 3
+    requests = [f for f in frames if f.arbitration_id == 0x18EAFFFE]
+    assert {f.arbitration_id for f in claims} == {0x18EEFF10, 0x18EEFF80, 0x18EEFF30}
+    assert len(requests) == 1 and bytes(requests[0].data) == bytes([0x00, 0xEE, 0x00])
+    assert 3 <= len(claims) <= 5  # the answers may fall before the others' first claims
     assert len(frames) == (m["frames_sent"] + m["ecu"]["frames_sent"] + m["ecu"]["cycles"]
-                           + len(claims))
+                           + len(claims) + len(requests))
     assert all(f.is_extended_id for f in frames)
     replay = replay_log(log, HoldPostureController.for_machine(MACHINE))
     # the held cycles rebuilt from the feedback before the first command (a held cycle

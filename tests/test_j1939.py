@@ -412,7 +412,7 @@ def test_the_course_runs_on_a_dbc_with_other_source_addresses(tmp_path):
     assert m["checksum_errors_total"] == 0 and m["cycles"] >= 190
     frames = read_log(tmp_path / "bus.blf")
     sources = {f.arbitration_id & 0xFF for f in frames}
-    assert sources == {0x20, 0x81, 0x30}
+    assert sources == {0x20, 0x81, 0x30, 0xFE}  # 0xFE: the controller's claim request
     assert run.ecu.network.claim.state == "claimed"
 
 

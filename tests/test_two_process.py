@@ -197,3 +197,49 @@ def test_a_controller_started_first_waits_then_runs_and_its_log_replays(tmp_path
     # the cycle rate right after the wait is not analysed)
     assert rp["commands_identical"] and rp["cycles"] == 500 - held and 20 <= held <= 80
     assert held - c["cycles_without_feedback"] <= rp["held_cycles"] <= held
+
+
+def test_a_second_controller_on_the_bus_is_detected_by_both_sides_and_refused(tmp_path):
+    # a second copy of the controller joins a running pair: the same NAME on the same
+    # address. J1939-81: the running controller defends its address, the newcomer cannot
+    # claim it, sends Cannot Claim and stops (its safe state latched, no command sent); the
+    # machine sees the contention and broadcasts it as a DM1; the first pair runs on
+    from quadcrawler.hardware.j1939 import FAULT_CODES, NULL_ADDRESS, PGN_ADDRESS_CLAIMED
+    from quadcrawler.hardware.replay import log_diagnostics
+
+    group, port, env = _bus_env()
+    mach = _machine(group, env, tmp_path / "m", 12.0)
+    first = _controller(group, env, tmp_path / "a", 10.0)  # runs all through the second's life
+    second = None
+    try:
+        _wait_for_commands(group, port, 1.0, [mach, first])
+        second = _controller(group, env, tmp_path / "b", 3.0)
+        second.communicate(timeout=60)
+        _finish(first)
+        _finish(mach)
+    finally:
+        for p in (mach, first, second):
+            if p is not None and p.poll() is None:
+                p.kill()
+    a = json.loads((tmp_path / "a" / "metrics.json").read_text())
+    b = json.loads((tmp_path / "b" / "metrics.json").read_text())
+    m = json.loads((tmp_path / "m" / "metrics.json").read_text())
+    why = (b["latched"], b["frames_sent"], b["network_events"], a["network_events"],
+           m["network_events"])
+    # the newcomer never commanded (held off, then lost) and latched its safe state (its
+    # first reason kept: the loss, or feedback gone stale while it waited for its first poll)
+    assert b["frames_sent"] == 0 and b["latched"] is not None, why
+    assert any("lost" in e["event"] for e in b["network_events"]), why
+    assert a["latched"] is None and a["ended_by"] == "duration"
+    assert any("defended" in e["event"] for e in a["network_events"]), a["network_events"]
+    assert any("cannot claim" in e["event"] or ("0x80" in e["event"] and "contended" in
+               e["event"]) for e in m["network_events"]), m["network_events"]
+    assert m["attitude_targets_met"]
+    frames = read_log(tmp_path / "m" / "bus.blf")
+    pf = PGN_ADDRESS_CLAIMED >> 8
+    cannot = [f for f in frames if (f.arbitration_id >> 16) & 0xFF == pf
+              and f.arbitration_id & 0xFF == NULL_ADDRESS]
+    assert cannot, "no Cannot Claim on the bus"
+    contended = next(c for c in FAULT_CODES if c.key == "address_contended")
+    assert any(d["source"] == "0x10" and (d["spn"], d["fmi"]) == (contended.spn, contended.fmi)
+               for d in log_diagnostics(frames))

@@ -608,7 +608,8 @@ class CanHardware(HardwareInterface):
         self.bus = bus
         self.endpoint = endpoint or ControllerEndpoint()
         self.network = (J1939Node(name or DEFAULT_NAMES["CONTROLLER"],
-                                  source_addresses(self.endpoint.codec.db)["CONTROLLER"])
+                                  source_addresses(self.endpoint.codec.db)["CONTROLLER"],
+                                  request_on_start=True)
                         if j1939 else None)
         self.endpoint.network = self.network
         import can

@@ -235,7 +235,8 @@ def run_controller_side(controller: NodeController, duration: float, *, interfac
         with switch_interval(2e-4):
             came = tap.wait_for_feedback(stop, wait_timeout)
             t_wait = time.time() - t_open
-            run = run_controller(CanHardware(tap), node, duration if came else 0.0, stop)
+            hw = CanHardware(tap)
+            run = run_controller(hw, node, duration if came else 0.0, stop)
     finally:
         try:
             if log is not None:
@@ -249,6 +250,8 @@ def run_controller_side(controller: NodeController, duration: float, *, interfac
     m["log_errors"] = 0 if log is None else log.errors
     m["log_error"] = None if log is None else log.first_error
     m["log_view"] = "node"
+    m["network_events"] = ([] if hw.network is None else  # J1939: claims, contentions
+                           [{"t": t, "event": what} for t, what in hw.network.events])
     m["machine_feedback_seen"] = came
     m["waited_for_machine_s"] = t_wait
     m["first_feedback_at"] = tap.first_feedback_at

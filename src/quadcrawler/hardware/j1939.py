@@ -776,7 +776,9 @@ class J1939Node:
     the other nodes' DM1s.
     """
 
-    def __init__(self, name: Name, address: int) -> None:
+    def __init__(self, name: Name, address: int, *, request_on_start: bool = False) -> None:
+        self.request_on_start = request_on_start
+        """Follow the claim with a Request for Address Claimed (:meth:`start`)."""
         self.claim = AddressClaim(name, address)
         self.dm1 = Dm1Sender(address)
         self.monitor = NetworkMonitor()
@@ -796,7 +798,16 @@ class J1939Node:
         return sorted(self.claim.events + self.monitor.events)
 
     def start(self, now: float) -> list[Frame]:
-        return self.claim.start(now)
+        """The node's Address Claimed; with :attr:`request_on_start` (the controller node)
+        then a Request for Address Claimed (from the null address, to all): every node
+        holding an address answers with its claim, so a node claiming an address already
+        held hears the holder twice (its defence and its answer). On CAN once would do; on
+        a lossy transport (``udp_multicast`` drops datagrams when a socket falls behind) a
+        lost defence would leave two controllers on one address."""
+        frames = self.claim.start(now)
+        if self.request_on_start:
+            frames.append(request_frame(PGN_ADDRESS_CLAIMED, NULL_ADDRESS))
+        return frames
 
     def accept(self, frame: Any) -> bool:
         """Take a received frame if it is a J1939 network frame (claim, request, DM1, TP);

@@ -194,6 +194,8 @@ class MachineRun:
                                 "since_last_command_s": t.since_last_command_s}
                                for t in self.trips],
             "ecu_states_seen": sorted({ECU_STATES[int(s)] for s in self.row_state}),
+            "network_events": ([] if e.network is None else
+                               [{"t": t, "event": what} for t, what in e.network.events]),
             "loop": {"cycles": self.loop.cycles, "rate_hz": self.loop.rate_hz,
                      "deadline_misses": self.loop.deadline_misses,
                      "max_work_ms": 1e3 * self.loop.max_work,
