@@ -2,8 +2,11 @@
 
 Segments are found from the logged commands (the plan's pattern, :mod:`.plan`): rest
 windows (every valve closed and the drives at rest for at least ``REST_MIN_S``), the
-step segment of each leg (only that leg's spool open), the drive (sprocket commands
-not zero), the held-out segment (several legs open at unequal openings).
+step segment of each leg (its spool open, every open spool at one opening, not all
+four: the plan steps the two legs of each end together), the drive (the four sprocket
+commands equal and forward, one rate held for at least ``DRIVE_MIN_S``, the valves
+closed), the
+held-out segment (several legs open at unequal openings).
 
 - **Valve, per leg** (:func:`fit_valve`): the leg's strokes and chamber pressures over
   its step segment (both signs) against the package's own pressure model replayed on
@@ -65,6 +68,10 @@ __all__ = [
 CORRELATION_LIMIT = 0.95
 REST_MIN_S = 0.6
 """Shortest rest window, s (valves closed, drives at rest)."""
+SPROCKET_SETTLE_S = 0.3
+"""The start of each constant-rate hold of the drive left out of the sprocket fit, s."""
+DRIVE_MIN_S = 1.4
+"""Shortest constant-rate hold of a straight forward drive taken as the drive segment, s."""
 REST_TAIL_S = 0.3
 """The end of each rest window averaged for the statics, s (the oil settled)."""
 LPM = 1e-3 / 60.0
@@ -150,19 +157,30 @@ def find_segments(c: MachineCycles) -> Segments:
         a, b = first_still[0]
         seg.stand_still = (a + int(0.5 / P), b)
     n_on = spool_on.sum(axis=1)
+    # a step of leg i: its spool open, every open spool at one opening, not all four
+    hi = np.where(spool_on, c.spool, -np.inf).max(axis=1)
+    same = hi - np.where(spool_on, c.spool, np.inf).min(axis=1) < 1e-6
     for i in range(4):
-        only = spool_on[:, i] & (n_on == 1)
+        only = spool_on[:, i] & (n_on < 4) & same
         if only.any():
             a, b = _first_group(np.flatnonzero(only), gap)
             seg.steps[i] = (a, min(b + tail, c.n))
-    # held out: several legs open, not all at one opening (the sweep opens all four equally)
-    several = (n_on >= 2) & ~(np.all(spool_on, axis=1) & (np.ptp(c.spool, axis=1) < 1e-6))
+    # held out: several legs open, not all at one opening (the sweep opens all four equally,
+    # a step both legs of one end)
+    several = (n_on >= 2) & ~same
     if several.any():
         a, b = _first_group(np.flatnonzero(several), gap)
         seg.held_out = (a, min(b + tail, c.n))
-    if drive_on.any():
-        a, b = _first_group(np.flatnonzero(drive_on), gap)
-        seg.drive = (a, b + 1)
+    # the drive: the first run of the four sprockets commanded forward together, the
+    # valves closed, that holds one rate for at least DRIVE_MIN_S (not the tracks
+    # following the legs, nor the ramped forward-and-back rolls that release a squeeze)
+    straight = (~spool_on.any(axis=1) & np.all(c.drive > 1e-6, axis=1)
+                & (np.ptp(c.drive, axis=1) < 1e-6))
+    held = straight & np.concatenate([[False], np.abs(np.diff(c.drive[:, 0])) < 1e-9])
+    for a, b in _runs(straight):
+        if any((y - x) * P >= DRIVE_MIN_S for x, y in _runs(held[a:b])):
+            seg.drive = (int(a), int(b))
+            break
     return seg
 
 
@@ -563,7 +581,8 @@ def read_truth(path: str | Path) -> np.ndarray:
 
 
 def fit_sprocket(c: MachineCycles, seg: Segments, truth: np.ndarray | None) -> dict | None:
-    """The effective sprocket radius: ground distance against sprocket angle over the drive."""
+    """The effective sprocket radius: ground distance against sprocket angle over the
+    drive's constant-rate holds (each with its own offset; not the ramps between)."""
     if seg.drive is None or truth is None:
         return None
     a, b = seg.drive
@@ -572,14 +591,29 @@ def fit_sprocket(c: MachineCycles, seg: Segments, truth: np.ndarray | None) -> d
     xy = np.column_stack([np.interp(t, truth[:, 0] - truth[0, 0], truth[:, 1]),
                           np.interp(t, truth[:, 0] - truth[0, 0], truth[:, 2])])
     dist = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
-    A = np.column_stack([beta - beta[0], np.ones_like(beta)])
+    # the constant-rate holds only (a ramp's acceleration slips the tracks), each its
+    # own offset, less its first SPROCKET_SETTLE_S
+    cmd = c.drive[a:b, 0]
+    held = np.concatenate([[False], np.abs(np.diff(cmd)) < 1e-9])
+    skip = int(round(SPROCKET_SETTLE_S / c.period))
+    holds = [(x + skip, y) for x, y in _runs(held) if y - x - skip >= 20]
+    if not holds:
+        holds = [(0, b - a)]
+    keep = np.concatenate([np.arange(x, y) for x, y in holds])
+    ind = np.zeros((keep.size, len(holds)))
+    j = 0
+    for h, (x, y) in enumerate(holds):
+        ind[j:j + y - x, h] = 1.0
+        j += y - x
+    A = np.column_stack([beta[keep] - beta[0], ind])
+    dist = dist[keep]
     coef, *_ = np.linalg.lstsq(A, dist, rcond=None)
     r = dist - A @ coef
-    s2 = float(r @ r) / max(r.size - 2, 1)
+    s2 = float(r @ r) / max(r.size - A.shape[1], 1)
     H = np.linalg.inv(A.T @ A)
     white = H * s2
     S, lags = hac_scores(A * r[:, None])  # the distance's residuals are far from white
-    cov = H @ (S * (r.size / max(r.size - 2, 1))) @ H
+    cov = H @ (S * (r.size / max(r.size - A.shape[1], 1))) @ H
     return {"radius": float(coef[0]),
             "se": float(math.sqrt(max(cov[0, 0], white[0, 0]))),
             "se_white": float(math.sqrt(white[0, 0])), "hac_lags": lags,

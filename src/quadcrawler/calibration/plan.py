@@ -40,8 +40,23 @@ import numpy as np
 
 from ..errors import InputError
 
-__all__ = ["PERIOD", "SHORT_STEP_OPENINGS", "CalibrationPlan", "PlanPlayer", "Segment",
-           "build_plan", "load_plan", "plan_scenario", "record_plan", "write_plan"]
+__all__ = [
+    "DRIVE_SLEW",
+    "FOLLOW_GAIN",
+    "FOLLOW_MAX_RATE",
+    "PERIOD",
+    "RELEASE_ACCEL",
+    "RELEASE_RATE",
+    "SHORT_STEP_OPENINGS",
+    "CalibrationPlan",
+    "PlanPlayer",
+    "Segment",
+    "build_plan",
+    "load_plan",
+    "plan_scenario",
+    "record_plan",
+    "write_plan",
+]
 
 PERIOD = 0.01
 """The plan's command period, s (the bus cycle)."""
@@ -51,6 +66,13 @@ STEP_OPENINGS = (14.0, 22.0, 40.0, 70.0)
 
 SHORT_STEP_OPENINGS = (22.0, 70.0)
 """Spool openings of the short plan's step segments, %."""
+
+RELEASE_RATE = 1.5
+"""Top sprocket rate of the tracks' forward-and-back roll before a rest window, rad/s."""
+
+RELEASE_ACCEL = 1.0
+"""The tracks' acceleration in that roll and at the drive's ends, rad/s^2 (gentle: a
+harder stop locks the platform's momentum into the legs as a squeeze)."""
 
 HELD_OUT_OPENINGS = (28.0, -34.0, 45.0, -18.0, 33.0, -26.0)
 """Spool openings of the held-out segment, % (leg i starts i places further on)."""
@@ -78,6 +100,9 @@ class CalibrationPlan:
     drive: np.ndarray
     segments: tuple[Segment, ...]
     period: float = PERIOD
+    follow: np.ndarray | None = None
+    """Per cycle, shape (n,) bool: the tracks follow the legs (:class:`PlanPlayer`'s
+    follow law replaces the drive commands; None: never)."""
 
     @property
     def duration(self) -> float:
@@ -99,16 +124,35 @@ class _Script:
         self.period = period
         self.spool: list[np.ndarray] = []
         self.drive: list[np.ndarray] = []
+        self.follow: list[bool] = []
         self.segments: list[Segment] = []
 
     @property
     def t(self) -> float:
         return len(self.spool) * self.period
 
-    def hold(self, seconds: float, spool=(0.0,) * 4, drive=(0.0,) * 4) -> None:
+    def hold(self, seconds: float, spool=(0.0,) * 4, drive=(0.0,) * 4,
+             follow: bool = False) -> None:
         n = max(1, int(round(seconds / self.period)))
         self.spool += [np.array(spool, dtype=float)] * n
         self.drive += [np.array(drive, dtype=float)] * n
+        self.follow += [bool(follow)] * n
+
+    def ramp(self, r0: float, r1: float, accel: float) -> None:
+        """The four drives ramped from ``r0`` to ``r1`` rad/s at ``accel`` rad/s^2."""
+        n = max(1, int(math.ceil(abs(r1 - r0) / accel / self.period)))
+        for j in range(1, n + 1):
+            self.hold(self.period, drive=(r0 + (r1 - r0) * j / n,) * 4)
+
+    def release(self, rate: float, accel: float) -> None:
+        """Roll the tracks forward and back (each a ramp up to ``rate`` and down again at
+        ``accel``), the valves closed: the ground's shear state under the belts is carried
+        out from under them and the legs' squeeze with it; gently, so that the stop locks
+        no new one in."""
+        if rate > 0.0:
+            for r in (rate, -rate):
+                self.ramp(0.0, r, accel)
+                self.ramp(r, 0.0, accel)
 
     def segment(self, name: str, kind: str, t0: float, identifies: str,
                 legs: tuple[int, ...] = ()) -> None:
@@ -117,7 +161,8 @@ class _Script:
 
 
 def build_plan(machine, machine_ref: str = "default", *, alpha0_deg: float = 60.0,
-               drive_rates: tuple[float, float] = (1.0, 2.0), short: bool = False
+               drive_rates: tuple[float, float] = (1.0, 2.0), short: bool = False,
+               follow: bool = True, release_rate: float = RELEASE_RATE, pairs: bool = True
                ) -> CalibrationPlan:
     """The test plan of ``machine`` (see the module docstring).
 
@@ -133,6 +178,15 @@ def build_plan(machine, machine_ref: str = "default", *, alpha0_deg: float = 60.
     short : bool
         The short plan (tests): :data:`SHORT_STEP_OPENINGS`, the sweep one step up and
         down, each drive speed 1.5 s.
+    follow : bool
+        The tracks follow the legs while a valve is open (:class:`PlanPlayer`'s follow
+        law): no squeeze builds between the crawlers and the ground.
+    release_rate : float, rad/s
+        Before each rest window after leg motion the tracks roll forward and back, up to
+        this rate and down again at :data:`RELEASE_ACCEL` (0: not).
+    pairs : bool
+        Step the two legs of each end together (the platform pitches, all four crawlers
+        stay down), not one leg at a time (which rocks the machine onto a diagonal).
     """
     from ..machine import machine_hydraulics
 
@@ -150,50 +204,77 @@ def build_plan(machine, machine_ref: str = "default", *, alpha0_deg: float = 60.
     t0 = s.t
     s.hold(3.0)
     s.segment("stand_still", "stand_still", t0, "IMU gyro and accelerometer biases")
-    for i in range(4):
+    d = np.asarray(machine.directions)
+    if pairs:  # the legs of one end (front, rear) together: the platform pitches
+        groups = [tuple(int(i) for i in np.flatnonzero(d == v)) for v in (1.0, -1.0)]
+    else:
+        groups = [(i,) for i in range(4)]
+    for legs in groups:
         t0 = s.t
+        name = "".join(str(i + 1) for i in legs)
         for u in SHORT_STEP_OPENINGS if short else STEP_OPENINGS:
             cmd = np.zeros(4)
-            cmd[i] = u
-            s.hold(0.4, cmd)
-            s.hold(0.5)
-            cmd[i] = -u
-            s.hold(0.4, cmd)
-            s.hold(0.5)
-        s.segment(f"steps_leg{i + 1}", "steps", t0, "valve deadband, flow gain "
-                  "(max_flow_lpm), dead time, time constant of this leg", (i,))
+            cmd[list(legs)] = u
+            s.hold(0.4, cmd, follow=follow)
+            s.hold(0.5, follow=follow)
+            cmd[list(legs)] = -u
+            s.hold(0.4, cmd, follow=follow)
+            s.hold(0.5, follow=follow)
+        s.segment(f"steps_leg{name}", "steps", t0, "valve deadband, flow gain "
+                  "(max_flow_lpm), dead time, time constant of "
+                  + ("these legs" if len(legs) > 1 else "this leg"), legs)
+        t0 = s.t
+        s.release(release_rate, RELEASE_ACCEL)
+        s.hold(1.0)
+        s.segment(f"release_leg{name}", "release", t0, "statics (a rest window after the "
+                  "tracks rolled forward and back)")
     t0 = s.t
     sweep = ((25.0, 1.2), (-25.0, 1.2), (-25.0, 1.2), (25.0, 1.2)) if short else (
         (25.0, 1.2), (25.0, 1.2), (-25.0, 1.2), (-25.0, 1.2), (-25.0, 1.2), (25.0, 1.2))
     for u, seconds in sweep:
-        s.hold(seconds if u > 0 else seconds * float(np.mean(ratio)), (u,) * 4)
+        s.hold(seconds if u > 0 else seconds * float(np.mean(ratio)), (u,) * 4, follow=follow)
+        s.hold(0.2, follow=follow)
+        s.release(release_rate, RELEASE_ACCEL)
         s.hold(1.2)
     s.segment("sweep", "sweep", t0, "static chamber pressures against the leg angles: "
               "platform mass, payload centre of gravity", (0, 1, 2, 3))
     t0 = s.t
+    last = 0.0
     for rate in drive_rates:
+        s.ramp(last, rate, RELEASE_ACCEL)
         s.hold(1.5 if short else 3.0, drive=(rate,) * 4)
+        last = rate
+    s.ramp(last, 0.0, RELEASE_ACCEL)
     s.hold(1.5)
     s.segment("drive", "drive", t0, "track speed gain (effective sprocket radius) against a "
               "ground-speed reference")
     t0 = s.t
     k = len(HELD_OUT_OPENINGS)
     for j in range(k):
-        cmd = np.array([HELD_OUT_OPENINGS[(j + i) % k] for i in range(4)])
-        s.hold(0.5, cmd)
-        s.hold(0.4)
+        # the two legs of one end at one opening (all four crawlers stay down), the ends
+        # at unequal ones; one leg at a time: each at its own
+        cmd = np.array([HELD_OUT_OPENINGS[(j + (2 if d[i] < 0 else 0)) % k] for i in range(4)]
+                       if pairs else [HELD_OUT_OPENINGS[(j + i) % k] for i in range(4)])
+        s.hold(0.5, cmd, follow=follow)
+        s.hold(0.4, follow=follow)
     s.segment("held_out", "held_out", t0, "nothing: the validation of the fitted machine",
               (0, 1, 2, 3))
     t0 = s.t
+    s.release(release_rate, RELEASE_ACCEL)
     s.hold(1.5)
-    s.segment("stand_still_end", "rest", t0, "nothing (rest at the end)")
+    s.segment("stand_still_end", "rest", t0, "statics (rest at the end)")
     return CalibrationPlan(machine_ref, (alpha0_deg,) * 4, np.array(s.spool),
-                           np.array(s.drive), tuple(s.segments))
+                           np.array(s.drive), tuple(s.segments), PERIOD,
+                           np.array(s.follow, dtype=bool))
+
+
+def _follow(plan: CalibrationPlan) -> np.ndarray:
+    return np.zeros(plan.n, dtype=bool) if plan.follow is None else plan.follow
 
 
 def _breakpoints(plan: CalibrationPlan) -> list[int]:
     """Cycles at which the commands change (and the first)."""
-    both = np.hstack([plan.spool, plan.drive])
+    both = np.hstack([plan.spool, plan.drive, _follow(plan)[:, None]])
     change = np.any(np.diff(both, axis=0) != 0.0, axis=1)
     return [0] + [int(k) + 1 for k in np.flatnonzero(change)]
 
@@ -201,6 +282,7 @@ def _breakpoints(plan: CalibrationPlan) -> list[int]:
 def write_plan(plan: CalibrationPlan, folder: Path) -> list[Path]:
     """Write ``plan.toml``, ``plan.md`` and ``plan.csv`` into ``folder``."""
     ks = _breakpoints(plan)
+    follow = _follow(plan)
     lines = ["# quadcrawler calibration plan (quadcrawler calibrate plan): commands held",
              "# between the breakpoints; the posture controller off, level ground.",
              f'machine = "{plan.machine}"', f"duration = {plan.duration:.2f}",
@@ -215,7 +297,9 @@ def write_plan(plan: CalibrationPlan, folder: Path) -> list[Path]:
               "spool_percent = [" + ", ".join(
                   "[" + ", ".join(f"{v:g}" for v in plan.spool[k]) + "]" for k in ks) + "]",
               "drive_rad_s = [" + ", ".join(
-                  "[" + ", ".join(f"{v:g}" for v in plan.drive[k]) + "]" for k in ks) + "]", ""]
+                  "[" + ", ".join(f"{v:g}" for v in plan.drive[k]) + "]" for k in ks) + "]",
+              "# 1: the tracks follow the legs (the node's follow law replaces drive_rad_s)",
+              f"tracks_follow = [{', '.join(str(int(follow[k])) for k in ks)}]", ""]
     toml = folder / "plan.toml"
     toml.write_text("\n".join(lines), encoding="utf-8")
     rows = []
@@ -224,7 +308,8 @@ def write_plan(plan: CalibrationPlan, folder: Path) -> list[Path]:
         t = k * plan.period
         seg = next(s.name for s in plan.segments if s.start - 1e-9 <= t < s.end - 1e-9)
         rows.append((f"{t:.2f}", f"{(end - k) * plan.period:.2f}", seg,
-                     *(f"{v:g}" for v in plan.spool[k]), *(f"{v:g}" for v in plan.drive[k])))
+                     *(f"{v:g}" for v in plan.spool[k]),
+                     *(("follow",) * 4 if follow[k] else (f"{v:g}" for v in plan.drive[k]))))
     head = ("t_s", "hold_s", "segment", "spool1_pct", "spool2_pct", "spool3_pct",
             "spool4_pct", "drive1_rad_s", "drive2_rad_s", "drive3_rad_s", "drive4_rad_s")
     with open(folder / "plan.csv", "w", newline="", encoding="utf-8") as fh:
@@ -236,7 +321,11 @@ def write_plan(plan: CalibrationPlan, folder: Path) -> list[Path]:
           f"{plan.period * 1e3:.0f} ms. Level ground, room around the machine, the posture "
           "controller off: the spools and sprockets are driven open loop (`plan.toml` played "
           "by the controller node, or by an operator from the table below). Start with every "
-          f"leg at {plan.alpha0_deg[0]:g} deg. Record the bus for the whole plan.", "",
+          f"leg at {plan.alpha0_deg[0]:g} deg. Record the bus for the whole plan. A drive "
+          "marked `follow`: the tracks follow the legs (each sprocket turned so that its "
+          "crawler's contact stays still as the hip swings: the node's follow law), so that "
+          "the ground locks no squeeze into the legs; the short forward-and-back rolls "
+          "before the rests release what squeeze there is.", "",
           "| segment | start s | end s | identifies |", "|---|---|---|---|"]
     md += [f"| {s.name} | {s.start:.2f} | {s.end:.2f} | {s.identifies} |"
            for s in plan.segments]
@@ -268,6 +357,7 @@ def load_plan(path: str | Path) -> CalibrationPlan:
     drive = cmd.matrix("drive_rad_s", 4, low=-20.0, high=20.0)
     if spool.shape[0] != t.size or drive.shape[0] != t.size:
         raise cmd.error("time", "expected one spool and drive row per time", t.size)
+    follow = cmd.vector("tracks_follow", t.size, np.zeros(t.size), low=0.0, high=1.0)
     n = int(round(duration / period))
     k = np.clip(np.round(t / period).astype(int), 0, n)
     idx = np.searchsorted(k, np.arange(n), side="right") - 1
@@ -278,7 +368,17 @@ def load_plan(path: str | Path) -> CalibrationPlan:
                             st.number("end"), st.string("identifies", ""),
                             tuple(int(x) - 1 for x in st.raw("legs", []))))
     return CalibrationPlan(top.string("machine", "default"), tuple(float(a) for a in alpha),
-                           spool[idx], drive[idx], tuple(segs), period)
+                           spool[idx], drive[idx], tuple(segs), period, follow[idx] > 0.5)
+
+
+FOLLOW_GAIN = 30.0
+"""The follow law's position gain, 1/s (sprocket angle error to rate)."""
+FOLLOW_MAX_RATE = 3.0
+"""The follow law's largest sprocket rate, rad/s."""
+DRIVE_SLEW = 25.0
+"""The drive commands' slew limit of the node playing the plan, rad/s^2 (its
+``stop_deceleration``; the node's default, 4, lets the tracks lag the legs by 0.1 s
+and the ground lock a squeeze in)."""
 
 
 class PlanPlayer:
@@ -286,20 +386,68 @@ class PlanPlayer:
 
     The node calls it once per cycle with usable feedback; call ``k`` returns the
     plan's command of cycle ``k`` (after the plan: valves closed, drives at rest).
+
+    Where the plan's tracks follow the legs (``plan.follow``), the drive commands are
+    the follow law's: each sprocket is turned so that its belt lays down, under the
+    crawler, the ground distance its contact moves as the hip swings, so the contact
+    does not slide and the ground locks no squeeze into the legs. From the first
+    follow cycle of a run (the references ``alpha_0``, ``beta_0``, measured), the
+    sprocket's wanted angle is ``beta_0 + (x(alpha) - x(alpha_0)) / r`` with ``x``
+    the sprocket's x in the platform frame
+    (:func:`~quadcrawler.kinematics.sprocket_positions`) at the measured hip angles
+    and ``r`` the sprocket radius (the platform held in x by the crawlers that do not
+    move: the coordinated sprocket rates of
+    :func:`~quadcrawler.model.coordinated_sprocket_rates` at zero forward speed, to
+    first order in the platform's tilt); the rate commanded is the wanted angle's rate
+    (from the measured hip rate) plus :data:`FOLLOW_GAIN` times the angle error,
+    within :data:`FOLLOW_MAX_RATE`.
     """
 
-    def __init__(self, plan: CalibrationPlan) -> None:
+    def __init__(self, plan: CalibrationPlan, machine=None) -> None:
         self.plan = plan
         self.k = 0
+        self.follow = _follow(plan)
+        if self.follow.any() and machine is None:
+            raise ValueError("a plan whose tracks follow the legs needs the machine")
+        self.machine = machine
+        self._ref: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._beta: np.ndarray | None = None
+        self._alpha: np.ndarray | None = None
+
+    def _sprocket_x(self, alpha: np.ndarray) -> np.ndarray:
+        from ..kinematics import sprocket_positions
+
+        return sprocket_positions(self.machine, alpha)[:, 0]
 
     def __call__(self, frame, operator):
         from ..hardware.interface import ActuatorCommand
 
         k = self.k
         self.k += 1
+        alpha = np.asarray(frame.alpha, dtype=float)
+        raw = np.asarray(frame.beta, dtype=float)
+        beta = raw if self._beta is None else self._beta + (
+            (raw - self._beta + math.pi) % (2.0 * math.pi) - math.pi)
+        alpha_prev = alpha if self._alpha is None else self._alpha
+        self._beta, self._alpha = beta, alpha
         if k >= self.plan.n:
             return ActuatorCommand(np.zeros(4), np.zeros(4))
-        return ActuatorCommand(self.plan.spool[k], self.plan.drive[k])
+        drive = self.plan.drive[k]
+        if self.follow[k]:
+            if self._ref is None:
+                self._ref = (alpha.copy(), beta.copy(), self._sprocket_x(alpha))
+            _a0, b0, x0 = self._ref
+            r = np.asarray(self.machine.sprocket_radii, dtype=float)
+            x = self._sprocket_x(alpha)
+            ff = (x - self._sprocket_x(alpha_prev)) / r / self.plan.period
+            want = b0 + (x - x0) / r
+            drive = np.clip(ff + FOLLOW_GAIN * (want - beta), -FOLLOW_MAX_RATE,
+                            FOLLOW_MAX_RATE)
+            if not np.all(np.isfinite(drive)):
+                drive = np.zeros(4)
+        else:
+            self._ref = None
+        return ActuatorCommand(self.plan.spool[k], drive)
 
 
 def plan_scenario(machine_path: str | Path, alpha0_deg, duration: float, name: str = "calibration"):
@@ -352,12 +500,12 @@ def record_plan(plan: CalibrationPlan, machine_path: str | Path, log_path: str |
     from ..hardware.ecu import EcuEmulator
     from ..hardware.engines import EngineHardware
     from ..hardware.loop import paused_gc
-    from ..hardware.node import ControllerNode
+    from ..hardware.node import ControllerNode, NodeSettings
 
     scenario = plan_scenario(machine_path, plan.alpha0_deg, plan.duration + 1.0)
     n = plan.n + 2
     plant = EngineHardware(scenario, engine, seed=seed, trace_cycles=n + 10)
-    player = PlanPlayer(plan)
+    player = PlanPlayer(plan, scenario.machine)
     channel = f"quadcrawler-calib-{uuid.uuid4().hex[:8]}"
     buses = [open_bus("virtual", channel) for _ in range(4)]
     ecu_bus, op_bus, ctl_bus, log_bus = buses
@@ -373,7 +521,7 @@ def record_plan(plan: CalibrationPlan, machine_path: str | Path, log_path: str |
         try:
             ecu = EcuEmulator(plant, ecu_bus, trace_cycles=n + 10)
             op_codec = FrameCodec()
-            node = ControllerNode(player)
+            node = ControllerNode(player, NodeSettings(stop_deceleration=DRIVE_SLEW))
             hw = CanHardware(ctl_bus)
             op = {"ForwardSpeed": 0.0, "YawRate": 0.0, "Deadman": 1.0}
             with paused_gc():
