@@ -448,6 +448,12 @@ def test_plan_follow_law_keeps_the_contacts_still():
         P.write_plan(plan, Path(tmp))
         back = P.load_plan(Path(tmp) / "plan.toml")
         assert "follow" in (Path(tmp) / "plan.md").read_text()
+        rows = (Path(tmp) / "plan.csv").read_text().splitlines()
     assert np.array_equal(back.follow, plan.follow) and back.follow.any()
+    # the ramped track rolls: one row each way up and down, every cycle's drive read back
+    assert len(rows) < 100 and any(" -> " in r for r in rows)
+    assert np.array_equal(back.spool, plan.spool)
+    assert np.allclose(back.drive, plan.drive, rtol=0.0, atol=1e-12)
+    assert np.ptp(np.diff(plan.drive[:, 0])) > 0.0  # it ramps
     with pytest.raises(ValueError):
         P.PlanPlayer(plan)  # following needs the machine's geometry

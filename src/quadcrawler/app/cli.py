@@ -227,8 +227,8 @@ def _add_calibrate(sub: argparse._SubParsersAction) -> None:
     cal = p.add_subparsers(dest="step", required=True, parser_class=_Parser)
     q = cal.add_parser("plan", help="the test plan to drive (plan.toml, plan.md, plan.csv)")
     q.add_argument("machine", help="shipped machine name or machine file")
-    q.add_argument("--short", action="store_true", help="two step openings per leg, a "
-                   "shorter sweep and drive (about half the plan: a quick check, or for tests)")
+    q.add_argument("--short", action="store_true", help="two step openings per end, a "
+                   "shorter sweep and drive (80 s against 107: a quick check, or for tests)")
     q.add_argument("--out", required=True, type=Path, help="output folder (replaced)")
     q.set_defaults(func=_calibrate)
     q = cal.add_parser("record", help="play a plan over a virtual bus against a SIMULATED "

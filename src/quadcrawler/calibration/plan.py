@@ -272,16 +272,34 @@ def _follow(plan: CalibrationPlan) -> np.ndarray:
     return np.zeros(plan.n, dtype=bool) if plan.follow is None else plan.follow
 
 
-def _breakpoints(plan: CalibrationPlan) -> list[int]:
-    """Cycles at which the commands change (and the first)."""
-    both = np.hstack([plan.spool, plan.drive, _follow(plan)[:, None]])
-    change = np.any(np.diff(both, axis=0) != 0.0, axis=1)
-    return [0] + [int(k) + 1 for k in np.flatnonzero(change)]
+def _breakpoints(plan: CalibrationPlan) -> tuple[list[int], np.ndarray]:
+    """The rows of the plan file: the cycles at which the commands change (and the
+    first), and each row's drive ramp (rad/s per cycle; 0: held). A row's drive at cycle
+    ``k`` is its value plus ``(k - row) * ramp``; a ramp starts a row where the spools
+    and the follow flag stay and the drives change by one step per cycle."""
+    follow = _follow(plan)
+    ks, ramps = [0], []
+    inc = np.zeros(4)
+    for k in range(1, plan.n + 1):
+        if k < plan.n:
+            same = (np.array_equal(plan.spool[k], plan.spool[k - 1])
+                    and follow[k] == follow[k - 1])
+            want = plan.drive[ks[-1]] + inc * (k - ks[-1])
+            if same and np.allclose(plan.drive[k], want, rtol=0.0, atol=1e-9):
+                continue
+        ramps.append(inc)
+        if k == plan.n:
+            break
+        ks.append(k)
+        nxt = k + 1 < plan.n and np.array_equal(plan.spool[k + 1], plan.spool[k]) and \
+            follow[k + 1] == follow[k]
+        inc = plan.drive[k + 1] - plan.drive[k] if nxt else np.zeros(4)
+    return ks, np.array(ramps).reshape(-1, 4)
 
 
 def write_plan(plan: CalibrationPlan, folder: Path) -> list[Path]:
     """Write ``plan.toml``, ``plan.md`` and ``plan.csv`` into ``folder``."""
-    ks = _breakpoints(plan)
+    ks, ramps = _breakpoints(plan)
     follow = _follow(plan)
     lines = ["# quadcrawler calibration plan (quadcrawler calibrate plan): commands held",
              "# between the breakpoints; the posture controller off, level ground.",
@@ -297,7 +315,11 @@ def write_plan(plan: CalibrationPlan, folder: Path) -> list[Path]:
               "spool_percent = [" + ", ".join(
                   "[" + ", ".join(f"{v:g}" for v in plan.spool[k]) + "]" for k in ks) + "]",
               "drive_rad_s = [" + ", ".join(
-                  "[" + ", ".join(f"{v:g}" for v in plan.drive[k]) + "]" for k in ks) + "]",
+                  "[" + ", ".join(f"{v:.12g}" for v in plan.drive[k]) + "]" for k in ks) + "]",
+              "# the drives ramp from the row's value at this rate (0: held), rad/s^2",
+              "drive_ramp_rad_s2 = [" + ", ".join(
+                  "[" + ", ".join(f"{v / plan.period:.12g}" for v in r) + "]" for r in ramps)
+              + "]",
               "# 1: the tracks follow the legs (the node's follow law replaces drive_rad_s)",
               f"tracks_follow = [{', '.join(str(int(follow[k])) for k in ks)}]", ""]
     toml = folder / "plan.toml"
@@ -307,11 +329,15 @@ def write_plan(plan: CalibrationPlan, folder: Path) -> list[Path]:
         end = ks[j + 1] if j + 1 < len(ks) else plan.n
         t = k * plan.period
         seg = next(s.name for s in plan.segments if s.start - 1e-9 <= t < s.end - 1e-9)
+        ramp = ramps[j][0] / plan.period
+        drive = (("follow",) * 4 if follow[k] else tuple(f"{v:.3g}" for v in plan.drive[k])
+                 if ramp == 0.0 else tuple(f"{v:.3g} -> {v + ramps[j][i] * (end - k - 1):.3g}"
+                                           for i, v in enumerate(plan.drive[k])))
         rows.append((f"{t:.2f}", f"{(end - k) * plan.period:.2f}", seg,
-                     *(f"{v:g}" for v in plan.spool[k]),
-                     *(("follow",) * 4 if follow[k] else (f"{v:g}" for v in plan.drive[k]))))
+                     *(f"{v:g}" for v in plan.spool[k]), *drive, f"{ramp:g}"))
     head = ("t_s", "hold_s", "segment", "spool1_pct", "spool2_pct", "spool3_pct",
-            "spool4_pct", "drive1_rad_s", "drive2_rad_s", "drive3_rad_s", "drive4_rad_s")
+            "spool4_pct", "drive1_rad_s", "drive2_rad_s", "drive3_rad_s", "drive4_rad_s",
+            "drive_ramp_rad_s2")
     with open(folder / "plan.csv", "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
         w.writerow(head)
@@ -329,7 +355,8 @@ def write_plan(plan: CalibrationPlan, folder: Path) -> list[Path]:
           "| segment | start s | end s | identifies |", "|---|---|---|---|"]
     md += [f"| {s.name} | {s.start:.2f} | {s.end:.2f} | {s.identifies} |"
            for s in plan.segments]
-    md += ["", "## Commands (held until the next row)", "",
+    md += ["", "## Commands (held until the next row; a drive ramp: from the first value to "
+           "the second at drive_ramp_rad_s2)", "",
            "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     md += ["| " + " | ".join(r) + " |" for r in rows]
     (folder / "plan.md").write_text("\n".join(md) + "\n", encoding="utf-8")
@@ -358,9 +385,14 @@ def load_plan(path: str | Path) -> CalibrationPlan:
     if spool.shape[0] != t.size or drive.shape[0] != t.size:
         raise cmd.error("time", "expected one spool and drive row per time", t.size)
     follow = cmd.vector("tracks_follow", t.size, np.zeros(t.size), low=0.0, high=1.0)
+    ramp = cmd.matrix("drive_ramp_rad_s2", 4, low=-100.0, high=100.0) \
+        if "drive_ramp_rad_s2" in cmd.data else np.zeros((t.size, 4))
+    if ramp.shape[0] != t.size:
+        raise cmd.error("drive_ramp_rad_s2", "expected one row per time", ramp.shape[0])
     n = int(round(duration / period))
     k = np.clip(np.round(t / period).astype(int), 0, n)
     idx = np.searchsorted(k, np.arange(n), side="right") - 1
+    drive = drive[idx] + ramp[idx] * period * (np.arange(n) - k[idx])[:, None]
     segs = []
     for j, seg in enumerate(data.get("segment", [])):
         st = Table(seg, file, f"segment[{j}]")
@@ -368,7 +400,7 @@ def load_plan(path: str | Path) -> CalibrationPlan:
                             st.number("end"), st.string("identifies", ""),
                             tuple(int(x) - 1 for x in st.raw("legs", []))))
     return CalibrationPlan(top.string("machine", "default"), tuple(float(a) for a in alpha),
-                           spool[idx], drive[idx], tuple(segs), period, follow[idx] > 0.5)
+                           spool[idx], drive, tuple(segs), period, follow[idx] > 0.5)
 
 
 FOLLOW_GAIN = 30.0
