@@ -749,11 +749,15 @@ RATIO_KEYS = (
 
 
 def two_process_figures(engine: str = "mujoco", duration: float = 85.0, *,
-                        hog: bool = False, scenario: str = "course") -> dict[str, Any]:
+                        hog: bool = False, realtime: bool = False,
+                        scenario: str = "course") -> dict[str, Any]:
     """The machine and the controller as two processes over ``udp_multicast`` (issue 27):
     ``quadcrawler controller`` started first, then ``quadcrawler machine``, on a fresh
     group and port, for ``duration`` s of course; with ``hog`` a CPU-bound process runs
-    beside them the whole time (one core's worth of a busy loop).
+    beside them the whole time (one core's worth of a busy loop, pinned to the first core:
+    "a job on the other core"); with ``realtime`` the controller runs as on a real-time
+    core: ``--cpu`` the last core, ``--realtime-priority 50`` (SCHED_FIFO, where the OS
+    allows it; the controller warns where it does not).
 
     Returns
     -------
@@ -778,12 +782,15 @@ def two_process_figures(engine: str = "mujoco", duration: float = 85.0, *,
            "--wait", "180"]
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)
-        hog_proc = (subprocess.Popen([sys.executable, "-c", "while True: pass"])
-                    if hog else None)
+        hog_proc = (subprocess.Popen([sys.executable, "-c", "import os\n"
+                                      "os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})"
+                                      "\nwhile True: pass"]) if hog else None)
+        rt = (["--cpu", str(max(os.sched_getaffinity(0))), "--realtime-priority", "50"]
+              if realtime else [])
         try:
-            ctl = subprocess.Popen([*exe, "controller", "--scenario", scenario, *bus, "--out",
-                                    str(out / "ctl")], env=env, stdout=subprocess.DEVNULL,
-                                   stderr=subprocess.DEVNULL)
+            ctl = subprocess.Popen([*exe, "controller", "--scenario", scenario, *bus, *rt,
+                                    "--out", str(out / "ctl")], env=env,
+                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
             time.sleep(1.0)
             subprocess.run([*exe, "machine", scenario, "--engine", engine, *bus, "--out",
                             str(out / "machine")], env=env, check=True,
@@ -806,7 +813,7 @@ def two_process_figures(engine: str = "mujoco", duration: float = 85.0, *,
     k = "two_process_"
     return {
         k + "scenario": f"{scenario}, {duration:g} s, {engine}",
-        k + "cpu_hog": hog,
+        k + "cpu_hog": hog, k + "realtime": realtime,
         k + "roll_rms_deg": _r(m["roll_rms_deg"]), k + "roll_max_deg": _r(m["roll_max_deg"]),
         k + "pitch_rms_deg": _r(m["pitch_rms_deg"]),
         k + "pitch_max_deg": _r(m["pitch_max_deg"]),
@@ -861,18 +868,31 @@ TARGETS = (
      "two processes + a CPU-bound job: share of cycles late (issue 27)"),
     ("two_process_hog_late_over_period", "<=", 0,
      "two processes + a CPU-bound job: cycles later than one period (issue 27)"),
+    ("two_process_rt_cycle_p99_ms", "<=", 2.0,
+     "two processes, real-time core: controller cycle p99, ms (issue 27)"),
+    ("two_process_rt_cycle_max_ms", "<=", 5.0,
+     "two processes, real-time core: controller cycle max, ms (issue 27)"),
+    ("two_process_rt_deadline_misses", "<=", 0,
+     "two processes, real-time core: deadline misses (issue 27)"),
+    ("two_process_rt_hog_late_share", "<=", 0.001,
+     "two processes, real-time core + a CPU-bound job: share of cycles late (issue 27)"),
+    ("two_process_rt_hog_late_over_period", "<=", 0,
+     "two processes, real-time core + a CPU-bound job: cycles later than a period (issue 27)"),
 )
 """The issues' speed targets the figures are held to by :func:`targets_markdown`."""
 
 
 def two_process_benchmarks(duration: float = 85.0) -> dict[str, Any]:
     """``quadcrawler bench --only two-process``: the CPU, then :func:`two_process_figures`
-    on the MuJoCo course idle and with a CPU-bound job beside it (``*_hog_*`` keys)."""
+    on the MuJoCo course, the controller as a plain process (``two_process_*``) and on a
+    real-time core (``two_process_rt_*``), each idle and with a CPU-bound job on the other
+    core (``*_hog_*``)."""
     figures: dict[str, Any] = {"cpu": _cpu_name(), "cores": os.cpu_count(),
                                "versions": _versions()}
-    figures.update(two_process_figures(duration=duration))
-    hog = two_process_figures(duration=duration, hog=True)
-    figures.update({k.replace("two_process_", "two_process_hog_"): v for k, v in hog.items()})
+    for realtime, tag in ((False, "two_process_"), (True, "two_process_rt_")):
+        for hog, sub in ((False, ""), (True, "hog_")):
+            run = two_process_figures(duration=duration, hog=hog, realtime=realtime)
+            figures.update({k.replace("two_process_", tag + sub): v for k, v in run.items()})
     return figures
 
 

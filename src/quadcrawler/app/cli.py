@@ -108,7 +108,8 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
                    help="only these figures: closed-loop (the estimator's step, the course "
                    "on both engines, the bus node's cycle; a few minutes), two-process (the "
                    "machine and the controller processes over udp_multicast on the MuJoCo "
-                   "course, idle and beside a CPU-bound job; about 3 minutes)")
+                   "course, the controller plain and on a real-time core, idle and beside a "
+                   "CPU-bound job; about 7 minutes)")
     p.set_defaults(func=_bench)
 
 
