@@ -328,9 +328,11 @@ def test_command_latency_from_bus_timestamps_by_hand():
 @pytest.mark.parametrize("args, key", [(["--cpu", "-1"], "--cpu"),
                                        (["--realtime-priority", "0"], "--realtime-priority"),
                                        (["--realtime-priority", "100"], "--realtime-priority")])
-def test_cli_controller_refuses_a_bad_core_or_priority(tmp_path, capsys, args, key):
-    code = main(["controller", "--bus", "virtual", "--channel", "x", *args, "--out",
-                 str(tmp_path / "c")])
+@pytest.mark.parametrize("command", [["controller"],
+                                     ["machine", "course", "--engine", "kinematic"]])
+def test_cli_bus_processes_refuse_a_bad_core_or_priority(tmp_path, capsys, args, key, command):
+    code = main([*command, "--bus", "virtual", "--channel", f"x-{tmp_path.name}", *args,
+                 "--out", str(tmp_path / "c")])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and key in err[0]
     assert not (tmp_path / "c").exists()

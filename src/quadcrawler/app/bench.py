@@ -755,9 +755,10 @@ def two_process_figures(engine: str = "mujoco", duration: float = 85.0, *,
     ``quadcrawler controller`` started first, then ``quadcrawler machine``, on a fresh
     group and port, for ``duration`` s of course; with ``hog`` a CPU-bound process runs
     beside them the whole time (one core's worth of a busy loop, pinned to the first core:
-    "a job on the other core"); with ``realtime`` the controller runs as on a real-time
-    core: ``--cpu`` the last core, ``--realtime-priority 50`` (SCHED_FIFO, where the OS
-    allows it; the controller warns where it does not).
+    "a job on the other core"); with ``realtime`` both run as on real-time cores: the
+    controller ``--cpu`` the last core, ``--realtime-priority 50``, the machine the first
+    core at priority 40, above the job (SCHED_FIFO, where the OS allows it; each warns
+    where it does not).
 
     Returns
     -------
@@ -785,15 +786,17 @@ def two_process_figures(engine: str = "mujoco", duration: float = 85.0, *,
         hog_proc = (subprocess.Popen([sys.executable, "-c", "import os\n"
                                       "os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})"
                                       "\nwhile True: pass"]) if hog else None)
-        rt = (["--cpu", str(max(os.sched_getaffinity(0))), "--realtime-priority", "50"]
-              if realtime else [])
+        cores = sorted(os.sched_getaffinity(0))
+        rt = (["--cpu", str(cores[-1]), "--realtime-priority", "50"] if realtime else [])
+        rt_machine = (["--cpu", str(cores[0]), "--realtime-priority", "40"] if realtime
+                      else [])
         try:
             ctl = subprocess.Popen([*exe, "controller", "--scenario", scenario, *bus, *rt,
                                     "--out", str(out / "ctl")], env=env,
                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
             time.sleep(1.0)
-            subprocess.run([*exe, "machine", scenario, "--engine", engine, *bus, "--out",
-                            str(out / "machine")], env=env, check=True,
+            subprocess.run([*exe, "machine", scenario, "--engine", engine, *bus, *rt_machine,
+                            "--out", str(out / "machine")], env=env, check=True,
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
             ctl.wait(timeout=300)
         finally:

@@ -99,14 +99,34 @@ def _add_controller(sub: argparse._SubParsersAction) -> None:
                    help="give up after S s without the machine's feedback (default: wait "
                    "until SIGINT/SIGTERM)")
     p.add_argument("--log-format", choices=("blf", "asc"), default="blf")
+    _add_realtime_options(p)
+    p.add_argument("--out", required=True, type=Path, help="output folder (replaced)")
+    p.set_defaults(func=_controller)
+
+
+def _add_realtime_options(p: argparse.ArgumentParser) -> None:
+    """``--cpu`` and ``--realtime-priority`` (the controller's and the machine's)."""
     p.add_argument("--cpu", type=int, default=None, metavar="N",
                    help="pin the process to core N (os.sched_setaffinity; a warning where "
                    "refused)")
     p.add_argument("--realtime-priority", type=int, default=None, metavar="P",
                    help="run at SCHED_FIFO priority P, 1-99 (needs the privilege; a warning "
                    "where refused)")
-    p.add_argument("--out", required=True, type=Path, help="output folder (replaced)")
-    p.set_defaults(func=_controller)
+
+
+def _realtime_setup(args: argparse.Namespace) -> None:
+    """Check ``--cpu`` and ``--realtime-priority`` (exit 2 on a bad value) and apply them
+    (one warning line for each the OS refuses)."""
+    from ..hardware.loop import realtime_setup
+
+    if args.cpu is not None and args.cpu < 0:
+        raise InputError("must be a core index >= 0", file="<argument>", key="--cpu",
+                         value=args.cpu)
+    if args.realtime_priority is not None and not 1 <= args.realtime_priority <= 99:
+        raise InputError("must be from 1 to 99", file="<argument>", key="--realtime-priority",
+                         value=args.realtime_priority)
+    for line in realtime_setup(args.cpu, args.realtime_priority):
+        print(f"quadcrawler: warning: {line}", file=sys.stderr)
 
 
 def _add_machine(sub: argparse._SubParsersAction) -> None:
@@ -128,6 +148,7 @@ def _add_machine(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-operator", action="store_true",
                    help="send no operator frames (an operator station elsewhere on the bus)")
     p.add_argument("--log-format", choices=("blf", "asc"), default="blf")
+    _add_realtime_options(p)
     p.add_argument("--out", required=True, type=Path, help="output folder (replaced)")
     p.set_defaults(func=_machine)
 
@@ -293,7 +314,6 @@ def _campaign_fault(ref: str, scenario):
 def _controller(args: argparse.Namespace) -> int:
     from ..hardware.can_bus import open_bus
     from ..hardware.codec import FrameCodec
-    from ..hardware.loop import realtime_setup
     from ..hardware.machine_node import stop_on_signals
     from ..hardware.node import command_latency
     from ..hardware.provenance import controller_info, log_provenance
@@ -304,12 +324,6 @@ def _controller(args: argparse.Namespace) -> int:
     check_output_dir(args.out)
     _check_seconds(args.duration, "--duration", 86400.0)
     _check_seconds(args.wait, "--wait", 86400.0)
-    if args.cpu is not None and args.cpu < 0:
-        raise InputError("must be a core index >= 0", file="<argument>", key="--cpu",
-                         value=args.cpu)
-    if args.realtime_priority is not None and not 1 <= args.realtime_priority <= 99:
-        raise InputError("must be from 1 to 99", file="<argument>", key="--realtime-priority",
-                         value=args.realtime_priority)
     controller = _bus_controller(args.scenario, args.machine)
     if args.scenario is not None:
         from ..scenario import load_scenario
@@ -326,8 +340,7 @@ def _controller(args: argparse.Namespace) -> int:
         prov = log_provenance("controller", view="node", machine=mach,
                               controller=controller_info(machine=mach))
     open_bus(args.bus, args.channel).shutdown()  # an unknown interface or channel: exit 2 now
-    for line in realtime_setup(args.cpu, args.realtime_priority):
-        print(f"quadcrawler: warning: {line}", file=sys.stderr)
+    _realtime_setup(args)  # bad values: exit 2; refused: a warning
     with atomic_output_dir(args.out) as tmp, stop_on_signals() as stop:
         log = tmp / f"bus.{args.log_format}"
         _, metrics = run_controller_side(controller, args.duration, interface=args.bus,
@@ -371,6 +384,7 @@ def _machine(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     open_bus(args.bus, args.channel).shutdown()  # an unknown interface or channel: exit 2 now
     check_no_other_machine(args.bus, args.channel)
+    _realtime_setup(args)  # bad values: exit 2; refused: a warning
     prov = log_provenance("machine", scenario=scenario, engine=args.engine,
                           scenario_given=args.scenario)
     with atomic_output_dir(args.out) as tmp, stop_on_signals() as stop:
