@@ -279,8 +279,11 @@ def run_machine(scenario, engine: str = "kinematic", *, interface: str, channel:
     trips: list[WatchdogTrip] = []
     state = {"t_first": None, "wall_first": None, "n_t": 0, "n_row": 0, "t0": None,
              "prev": "INIT", "ended_by": "duration"}
-    buses = [open_bus(interface, channel) for _ in range(3)]
-    ecu_bus, op_bus, log_bus = buses
+    # the scripted operator's frames go out on the ECU's bus object: a bus object of its
+    # own would never be read, and on udp_multicast its socket would fill and drop
+    buses = [open_bus(interface, channel) for _ in range(2)]
+    ecu_bus, log_bus = buses
+    op_bus = ecu_bus
     setup_s = time.perf_counter() - wall0
     try:
         with logged_bus(log_bus, log) as forward:
