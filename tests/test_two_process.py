@@ -200,7 +200,7 @@ def test_a_controller_started_first_waits_then_runs_and_its_log_replays(tmp_path
 
 
 @pytest.mark.xfail(strict=False, reason=(
-    "a known flaw, seen on a loaded box (about 1 run in 5 under CI's load): a node judges "
+    "a known flaw, seen in CI and locally (not every run): a node judges "
     "its 250 ms claim window on the wall clock when it handles its inbox, not on when the "
     "frames arrived; a newcomer behind on its receive queue (catching up one feedback "
     "cycle at a time) takes its address as claimed before it has read the holder's "
