@@ -31,7 +31,6 @@ import hashlib
 import json
 import os
 import sys
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -129,17 +128,11 @@ def log_provenance(written_by: str, *, view: str = "bus", scenario=None, machine
 
 def write_sidecar(log_path: str | Path, provenance: LogProvenance) -> Path:
     """Write the sidecar of ``log_path`` atomically (a temporary file beside it, renamed)."""
+    from .._files import atomic_write, json_bytes
+
     out = sidecar_path(log_path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.tmp-{os.getpid()}-", dir=out.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(provenance.as_dict(), f, indent=2)
-            f.write("\n")
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, out)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write(out, json_bytes(provenance.as_dict()))
+    os.chmod(out, 0o644)
     return out
 
 
